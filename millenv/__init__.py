@@ -1,0 +1,12 @@
+"""millenv: robotic-milling simulator and Gymnasium environment for adaptive feed control.
+
+>>> import millenv
+>>> r = millenv.simulate_pass("traditional", feed_mm_s=2.0, depth_mm=0.5)   # doctest: +SKIP
+"""
+
+from . import params
+from .sim.simulate import PassResult, PassSimulator, SimulationDivergedError, simulate_pass
+from .sim.workpiece import Workpiece
+
+__all__ = ["params", "simulate_pass", "PassResult", "PassSimulator", "SimulationDivergedError", "Workpiece"]
+__version__ = "0.1.0"

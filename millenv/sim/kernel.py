@@ -1,0 +1,432 @@
+"""Compiled time-domain loop of the robot-drive-milling system (numba, fixed step).
+
+One call advances the coupled system by ``n_steps`` steps of semi-implicit (symplectic) Euler:
+velocities are updated from the forces at the current positions, then positions from the new
+velocities.  The slowly varying configuration-dependent matrices (from Pinocchio) come in as
+tables along the path and are interpolated (cubic Hermite for the joint reference, linear for
+M^-1, J, g, dg/dq and the Coriolis term).
+
+All quantities are SI.  Motor angles are on the motor shaft (rad); gear deflection is on the
+output (link) side: ``delta = theta_m / N - q``.
+
+Layouts (indices are module constants so the Python side never uses magic numbers).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# ---- state vector ------------------------------------------------------------------------------
+S_T, S_S, S_V, S_PHI = 0, 1, 2, 3          # time, path position s, path speed S_ref, spindle angle
+S_JOINT0, S_JSTRIDE = 8, 8                 # per joint block start and size
+J_Q, J_QD, J_THP, J_OMP, J_IV, J_U, J_THL, J_OML = range(8)
+STATE_SIZE = S_JOINT0 + 4 * S_JSTRIDE
+
+# ---- drive parameters (per joint row) ----------------------------------------------------------
+D_N, D_C, D_CHI, D_B, D_JM, D_BM, D_KV, D_TIV, D_KPP, D_TMAX, D_DUAL, D_TPC, D_KIMP, D_PRE, D_KDL = range(15)
+DRIVE_SIZE = 15
+
+# ---- force parameters --------------------------------------------------------------------------
+(F_MODEL, F_KF, F_N1, F_N2, F_N3, F_SIGN, F_BMM, F_OMEGA, F_TEETH, F_R, F_TANB, F_UP, F_KTC, F_KRC,
+ F_KAC, F_KTE, F_KRE, F_KAE, F_NSL, F_EXT_X, F_EXT_Y, F_EXT_Z, F_EXT_AMP, F_EXT_HZ, F_RIPPLE,
+ F_FEEDBACK, F_RATIO_FEED, F_RATIO_AX) = range(28)
+FORCE_SIZE = 28
+MODEL_EMPIRICAL, MODEL_MECHANISTIC, MODEL_EXT_SINE, MODEL_EXT_SQUARE = 0, 1, 2, 3
+
+# ---- effects -----------------------------------------------------------------------------------
+E_RES_STEP, E_ENC_STEP, E_SAT, E_AMAX, E_DIVERGE, E_ADM = range(6)
+EFFECT_SIZE = 6
+
+# ---- statistics accumulated at full rate -------------------------------------------------------
+(ST_INT_ABS, ST_MAX_ABS, ST_INT_FY, ST_TIME, ST_TIME_OVER, ST_INT_DEPTH, ST_MAX_FY, ST_MAX_TORQ,
+ ST_MIN_DY, ST_MAX_DY, ST_INT_DY, ST_INT_FX, ST_INT_S) = range(13)
+STATS_SIZE = 13
+
+# ---- recorded channels (per record window) -----------------------------------------------------
+R_T, R_S, R_V, R_DY_MEAN, R_DY_MIN, R_DY_MAX, R_FY, R_FX, R_DEPTH = range(9)
+R_JOINT0, R_JSTRIDE = 9, 6
+RJ_LINK_ERR, RJ_MOTOR_ERR, RJ_GEAR_P, RJ_GEAR_L, RJ_TAU_M, RJ_TAU_L = range(6)
+REC_SIZE = R_JOINT0 + 4 * R_JSTRIDE
+
+STATUS_OK, STATUS_DIVERGED, STATUS_END = 0, 1, 2
+
+
+@njit(cache=True, inline="always")
+def _deadzone(x: float, b: float) -> float:
+    if x > b:
+        return x - b
+    if x < -b:
+        return x + b
+    return 0.0
+
+
+@njit(cache=True, inline="always")
+def _quant(x: float, step: float) -> float:
+    if step > 0.0:
+        return step * math.floor(x / step + 0.5)
+    return x
+
+
+@njit(cache=True)
+def chip_area(phi: float, ae: float, R: float, teeth: int, tanb: float, width: float,
+              nsl: int, up: float) -> float:
+    """Instantaneous uncut-chip cross-section per unit feed per tooth (m), helical cutter."""
+    if ae <= 0.0:
+        return 0.0
+    c = 1.0 - ae / R
+    if c < -1.0:
+        c = -1.0
+    phi_e = math.acos(c)
+    if up > 0:
+        st, ex = 0.0, phi_e
+    else:
+        st, ex = math.pi - phi_e, math.pi
+    dz = width / nsl
+    pitch = 2.0 * math.pi / teeth
+    a = 0.0
+    for k in range(nsl):
+        lag = (k + 0.5) * dz * tanb / R
+        for j in range(teeth):
+            p = (phi + j * pitch - lag) % (2.0 * math.pi)
+            if st <= p <= ex:
+                a += math.sin(p) * dz
+    return a
+
+
+@njit(cache=True)
+def mechanistic_force(phi: float, ae: float, fz: float, fp: np.ndarray) -> tuple[float, float, float]:
+    """Altintas linear edge-force model summed over helical slices and teeth.
+
+    Returns ``(f_feed, f_normal, f_axial)`` acting on the cutter: ``f_feed`` along the
+    direction of travel, ``f_normal`` toward the machined wall (+ pulls the tool into the wall).
+    """
+    if ae <= 0.0:
+        return 0.0, 0.0, 0.0
+    R = fp[F_R]
+    teeth = int(fp[F_TEETH])
+    nsl = int(fp[F_NSL])
+    width = fp[F_BMM] * 1e-3
+    tanb = fp[F_TANB]
+    up = fp[F_UP]
+    c = 1.0 - ae / R
+    if c < -1.0:
+        c = -1.0
+    phi_e = math.acos(c)
+    if up > 0:
+        st, ex = 0.0, phi_e
+    else:
+        st, ex = math.pi - phi_e, math.pi
+    dz = width / nsl
+    pitch = 2.0 * math.pi / teeth
+    fx = 0.0
+    fy = 0.0
+    fa = 0.0
+    for k in range(nsl):
+        lag = (k + 0.5) * dz * tanb / R
+        for j in range(teeth):
+            p = (phi + j * pitch - lag) % (2.0 * math.pi)
+            if st <= p <= ex:
+                s = math.sin(p)
+                co = math.cos(p)
+                h = fz * s
+                ft = (fp[F_KTC] * h + fp[F_KTE]) * dz
+                fr = (fp[F_KRC] * h + fp[F_KRE]) * dz
+                fx += -ft * co - fr * s
+                fy += ft * s - fr * co
+                fa += (fp[F_KAC] * h + fp[F_KAE]) * dz
+    if up < 0:
+        fy = -fy   # down-milling engages on the other side: mirror so + stays "into the wall"
+    return fx, fy, fa
+
+
+@njit(cache=True)
+def run(st, n_steps, dt, dp, fp, eff,
+        node_ds, q_n, dq_n, minv_n, jac_n, g_n, cm_n, cor_n,
+        wp_tab, wp_ds, feed_tab, feed_ds, rip_tab, rip_dh, rip_np,
+        s_end, stats, out, rec_n, rec_pos):
+    """Advance the system; returns ``(status, steps_done, records_written)``.
+
+    Stops early with ``STATUS_END`` when the path position reaches ``s_end`` and with
+    ``STATUS_DIVERGED`` when the deviation is not finite or exceeds ``eff[E_DIVERGE]``.
+    """
+    n_nodes = q_n.shape[0]
+    model = int(fp[F_MODEL])
+    omega = fp[F_OMEGA]
+    teeth = fp[F_TEETH]
+    pitch = 2.0 * math.pi / teeth
+    amax = eff[E_AMAX]
+    res_step = eff[E_RES_STEP]
+    enc_step = eff[E_ENC_STEP]
+    sat = eff[E_SAT] > 0.5
+    adm = eff[E_ADM]
+    n_wp = wp_tab.shape[0]
+    n_feed = feed_tab.shape[0]
+    n_rh = rip_tab.shape[0]
+    max_rec = out.shape[0]
+
+    q = np.empty(4)
+    qd = np.empty(4)
+    qref = np.empty(4)
+    qdref = np.empty(4)
+    tlink = np.empty(4)
+    text = np.empty(4)
+    rhs = np.empty(4)
+    dqv = np.empty(4)
+    acc = np.zeros(REC_SIZE)
+    wmin = 1e300
+    wmax = -1e300
+    cnt = 0
+    status = STATUS_OK
+    step = 0
+    while step < n_steps:
+        # ---------------- path reference (CNC interpolator with acceleration limit) ----------
+        s = st[S_S]
+        if n_feed == 1:
+            s_cmd = feed_tab[0]
+        else:
+            uf = s / feed_ds
+            kf = int(uf)
+            if kf >= n_feed - 1:
+                s_cmd = feed_tab[n_feed - 1]
+            else:
+                ff = uf - kf
+                s_cmd = feed_tab[kf] * (1.0 - ff) + feed_tab[kf + 1] * ff
+        v = st[S_V]
+        dv = s_cmd - v
+        lim = amax * dt
+        if dv > lim:
+            dv = lim
+        elif dv < -lim:
+            dv = -lim
+        v += dv
+        s += v * dt
+        st[S_V] = v
+        st[S_S] = s
+        st[S_T] += dt
+        st[S_PHI] = (st[S_PHI] + omega * dt) % (2.0 * math.pi)
+
+        un = s / node_ds
+        kn = int(un)
+        if kn > n_nodes - 2:
+            kn = n_nodes - 2
+        fr = un - kn
+        f1 = 1.0 - fr
+        h00 = (1 + 2 * fr) * f1 * f1
+        h10 = fr * f1 * f1
+        h01 = fr * fr * (3 - 2 * fr)
+        h11 = fr * fr * (fr - 1)
+        for j in range(4):
+            qref[j] = (h00 * q_n[kn, j] + h10 * node_ds * dq_n[kn, j]
+                       + h01 * q_n[kn + 1, j] + h11 * node_ds * dq_n[kn + 1, j])
+            qdref[j] = (f1 * dq_n[kn, j] + fr * dq_n[kn + 1, j]) * v
+            b = S_JOINT0 + j * S_JSTRIDE
+            q[j] = st[b + J_Q]
+            qd[j] = st[b + J_QD]
+            dqv[j] = q[j] - qref[j]
+
+        # tool deviation (linearised about the reference; error ~ reach * dq^2)
+        dx = 0.0
+        dy = 0.0
+        for j in range(4):
+            dx += (f1 * jac_n[kn, 0, j] + fr * jac_n[kn + 1, 0, j]) * dqv[j]
+            dy += (f1 * jac_n[kn, 1, j] + fr * jac_n[kn + 1, 1, j]) * dqv[j]
+
+        if not (abs(dy) < eff[E_DIVERGE]):
+            status = STATUS_DIVERGED
+            break
+
+        # ---------------- cutting force ------------------------------------------------------
+        fxw = 0.0
+        fyw = 0.0
+        fzw = 0.0
+        depth = 0.0
+        if model <= MODEL_MECHANISTIC:
+            uw = s / wp_ds
+            kw = int(uw)
+            if kw >= n_wp - 1:
+                depth = wp_tab[n_wp - 1]
+            else:
+                fw = uw - kw
+                depth = wp_tab[kw] * (1.0 - fw) + wp_tab[kw + 1] * fw
+            if fp[F_FEEDBACK] > 0.5:
+                depth += dy
+            if depth < 0.0:
+                depth = 0.0
+            if model == MODEL_EMPIRICAL:
+                if v > 0.0 and depth > 0.0:
+                    fmean = fp[F_SIGN] * fp[F_KF] * fp[F_BMM] ** fp[F_N1] * (depth * 1e3) ** fp[F_N2] \
+                        * (v * 1e3) ** fp[F_N3]
+                    # tooth-passing shape: instantaneous chip area / its mean (bilinear table)
+                    uh = depth / rip_dh
+                    kh = int(uh)
+                    if kh > n_rh - 2:
+                        kh = n_rh - 2
+                        fh = 1.0
+                    else:
+                        fh = uh - kh
+                    up_ = (st[S_PHI] % pitch) / pitch * rip_np
+                    kp = int(up_)
+                    fpp = up_ - kp
+                    kp1 = kp + 1
+                    if kp >= rip_np:
+                        kp -= rip_np
+                    if kp1 >= rip_np:
+                        kp1 -= rip_np
+                    g = ((1 - fh) * ((1 - fpp) * rip_tab[kh, kp] + fpp * rip_tab[kh, kp1])
+                         + fh * ((1 - fpp) * rip_tab[kh + 1, kp] + fpp * rip_tab[kh + 1, kp1]))
+                    fn = fmean * (1.0 + fp[F_RIPPLE] * (g - 1.0))
+                    fyw = fn
+                    fxw = fp[F_RATIO_FEED] * abs(fn)   # opposes travel (travel is -X)
+                    fzw = fp[F_RATIO_AX] * abs(fn)
+            else:
+                fz_tooth = v / (teeth * omega / (2.0 * math.pi))
+                f_feed, f_norm, f_ax = mechanistic_force(st[S_PHI], depth, fz_tooth, fp)
+                fxw = -f_feed
+                fyw = f_norm
+                fzw = f_ax
+        else:
+            fxw = fp[F_EXT_X]
+            fzw = fp[F_EXT_Z]
+            w = 2.0 * math.pi * fp[F_EXT_HZ] * st[S_T]
+            if model == MODEL_EXT_SINE:
+                fyw = fp[F_EXT_Y] + fp[F_EXT_AMP] * math.sin(w)
+            else:
+                fyw = fp[F_EXT_Y] if math.sin(w) >= 0.0 else -fp[F_EXT_Y]
+
+        for j in range(4):
+            text[j] = ((f1 * jac_n[kn, 0, j] + fr * jac_n[kn + 1, 0, j]) * fxw
+                       + (f1 * jac_n[kn, 1, j] + fr * jac_n[kn + 1, 1, j]) * fyw
+                       + (f1 * jac_n[kn, 2, j] + fr * jac_n[kn + 1, 2, j]) * fzw)
+
+        # ---------------- drives -------------------------------------------------------------
+        max_torq = 0.0
+        for j in range(4):
+            b = S_JOINT0 + j * S_JSTRIDE
+            N = dp[j, D_N]
+            C = dp[j, D_C]
+            chi = dp[j, D_CHI]
+            bl = dp[j, D_B]
+            Jm = dp[j, D_JM]
+            bm = dp[j, D_BM]
+            thp = st[b + J_THP]
+            omp = st[b + J_OMP]
+            thp_meas = _quant(thp, res_step)
+            if dp[j, D_DUAL] > 0.5:
+                q_meas = _quant(q[j], enc_step)
+                st[b + J_U] += (qref[j] - q_meas) / dp[j, D_TPC] * dt
+                th_ref = N * (qref[j] + st[b + J_U])
+                om_ref = dp[j, D_KPP] * (th_ref - thp_meas) + N * qdref[j] \
+                    + N * dp[j, D_KIMP] * (qdref[j] - qd[j])
+            else:
+                th_ref = N * qref[j]
+                om_ref = dp[j, D_KPP] * (th_ref - thp_meas) + N * qdref[j]
+            e_om = om_ref - omp
+            tau_m = dp[j, D_KV] * (e_om + st[b + J_IV] / dp[j, D_TIV])
+            tmax = dp[j, D_TMAX]
+            if sat and abs(tau_m) > tmax:
+                tau_m = tmax if tau_m > 0 else -tmax     # no integration while saturated
+            else:
+                st[b + J_IV] += e_om * dt
+            r = abs(tau_m) / tmax
+            if r > max_torq:
+                max_torq = r
+            dl = thp / N - q[j]
+            x = _deadzone(dl, bl)
+            tg = C * x + (chi * (omp / N - qd[j]) if x != 0.0 else 0.0)
+            st[b + J_OMP] = omp + (tau_m - tg / N - bm * omp) / Jm * dt
+            tl_link = tg
+            tau_l = 0.0
+            tgl = 0.0
+            if dp[j, D_DUAL] > 0.5:
+                thl = st[b + J_THL]
+                oml = st[b + J_OML]
+                tau_l = -dp[j, D_PRE] / N - dp[j, D_KDL] * (oml - N * qd[j])
+                xl = _deadzone(thl / N - q[j], bl)
+                tgl = C * xl + (chi * (oml / N - qd[j]) if xl != 0.0 else 0.0)
+                st[b + J_OML] = oml + (tau_l - tgl / N - bm * oml) / Jm * dt
+                st[b + J_THL] = thl + st[b + J_OML] * dt
+                tl_link += tgl
+            st[b + J_THP] = thp + st[b + J_OMP] * dt
+            tlink[j] = tl_link
+            if rec_n > 0:
+                ra = R_JOINT0 + j * R_JSTRIDE
+                acc[ra + RJ_LINK_ERR] += dqv[j]
+                acc[ra + RJ_MOTOR_ERR] += thp / N - qref[j]
+                acc[ra + RJ_GEAR_P] += tg
+                acc[ra + RJ_GEAR_L] += tgl
+                acc[ra + RJ_TAU_M] += tau_m
+                acc[ra + RJ_TAU_L] += tau_l
+
+        # ---------------- manipulator dynamics (Pinocchio tables) ----------------------------
+        v2 = v * v
+        for i in range(4):
+            acc_i = tlink[i] + text[i] - (f1 * g_n[kn, i] + fr * g_n[kn + 1, i]) \
+                - (f1 * cor_n[kn, i] + fr * cor_n[kn + 1, i]) * v2
+            for j in range(4):
+                acc_i -= (f1 * cm_n[kn, i, j] + fr * cm_n[kn + 1, i, j]) * dqv[j]
+            rhs[i] = acc_i
+        for i in range(4):
+            a = 0.0
+            for j in range(4):
+                a += (f1 * minv_n[kn, i, j] + fr * minv_n[kn + 1, i, j]) * rhs[j]
+            b = S_JOINT0 + i * S_JSTRIDE
+            qd_new = qd[i] + a * dt
+            st[b + J_QD] = qd_new
+            st[b + J_Q] = q[i] + qd_new * dt
+
+        # ---------------- statistics and records --------------------------------------------
+        ady = abs(dy)
+        stats[ST_INT_ABS] += ady * dt
+        stats[ST_INT_DY] += dy * dt
+        stats[ST_INT_FY] += fyw * dt
+        stats[ST_INT_FX] += fxw * dt
+        stats[ST_INT_DEPTH] += depth * dt
+        stats[ST_INT_S] += v * dt
+        stats[ST_TIME] += dt
+        if ady > stats[ST_MAX_ABS]:
+            stats[ST_MAX_ABS] = ady
+        if dy < stats[ST_MIN_DY]:
+            stats[ST_MIN_DY] = dy
+        if dy > stats[ST_MAX_DY]:
+            stats[ST_MAX_DY] = dy
+        if abs(fyw) > stats[ST_MAX_FY]:
+            stats[ST_MAX_FY] = abs(fyw)
+        if max_torq > stats[ST_MAX_TORQ]:
+            stats[ST_MAX_TORQ] = max_torq
+        if ady > adm:
+            stats[ST_TIME_OVER] += dt
+        step += 1
+
+        if rec_n > 0:
+            acc[R_DY_MEAN] += dy
+            acc[R_FY] += fyw
+            acc[R_FX] += fxw
+            acc[R_DEPTH] += depth
+            if dy < wmin:
+                wmin = dy
+            if dy > wmax:
+                wmax = dy
+            cnt += 1
+            if cnt == rec_n:
+                if rec_pos < max_rec:
+                    out[rec_pos, R_T] = st[S_T]
+                    out[rec_pos, R_S] = s
+                    out[rec_pos, R_V] = v
+                    out[rec_pos, R_DY_MIN] = wmin
+                    out[rec_pos, R_DY_MAX] = wmax
+                    for c in range(R_DY_MEAN, REC_SIZE):
+                        if c != R_DY_MIN and c != R_DY_MAX:
+                            out[rec_pos, c] = acc[c] / cnt
+                    rec_pos += 1
+                for c in range(REC_SIZE):
+                    acc[c] = 0.0
+                cnt = 0
+                wmin = 1e300
+                wmax = -1e300
+        if s >= s_end:
+            status = STATUS_END
+            break
+    return status, step, rec_pos

@@ -1,0 +1,465 @@
+"""Time-domain simulation of a milling pass: :func:`simulate_pass` and :class:`PassSimulator`.
+
+The pass starts in the cut at static equilibrium (cutter engaged, robot moving at the initial
+feed), as the paper's computing experiment implies: its dual-drive Delta d_max of 0.01-0.05 um
+leaves no room for an entry transient.  ``start="rest"`` instead applies the cutting force to a
+robot with relaxed gears (a step load).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..params import MillingParams, preset
+from . import kernel as K
+from .cutting import empirical_mean_force, force_array, ripple_table
+from .drives import check_drive, drive_array
+from .metrics import pass_metrics
+from .robot import PathTables, Robot, path_tables
+from .workpiece import Workpiece
+
+FEED_RANGE_MM_S = (0.1, 100.0)
+DEPTH_RANGE_MM = (0.0, 6.0)
+LENGTH_RANGE_MM = (0.0, 300.0)
+FEED_TABLE_STEP_M = 1e-4
+
+
+class SimulationDivergedError(RuntimeError):
+    """The integration blew up (non-finite or absurd deviation)."""
+
+
+def _check_number(name: str, value: float, lo: float, hi: float, lo_open: bool = True) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number in {'(' if lo_open else '['}{lo}, {hi}], got {value!r}") from None
+    ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi
+    if not ok:
+        raise ValueError(f"{name} must lie in {'(' if lo_open else '['}{lo}, {hi}], got {value!r}")
+    return v
+
+
+@functools.lru_cache(maxsize=16)
+def _robot_and_tables(robot_params, cell_params, length_m: float, ds: float) -> tuple[Robot, PathTables]:
+    p = preset("paper")
+    p = MillingParams(p.name, robot_params, p.joints, p.cutter, p.process, cell_params, p.effects, p.sim)
+    robot = Robot(p)
+    return robot, path_tables(robot, length_m, ds)
+
+
+@functools.lru_cache(maxsize=8)
+def _ripple(cutter, process) -> np.ndarray:
+    p = preset("paper")
+    p = MillingParams(p.name, p.robot, p.joints, cutter, process, p.cell, p.effects, p.sim)
+    return ripple_table(p)
+
+
+def feed_table(feed_mm_s, length_mm: float, schedule_x_mm=None) -> np.ndarray:
+    """Commanded feed (m/s) on a uniform path grid of ``FEED_TABLE_STEP_M``.
+
+    ``feed_mm_s`` is a number, an array sampled uniformly over ``[0, length_mm]`` (or at
+    ``schedule_x_mm``), or a callable ``f(x_mm) -> feed_mm_s``.
+    """
+    lo, hi = FEED_RANGE_MM_S
+    if callable(feed_mm_s):
+        xs = np.arange(0.0, length_mm + 1e-9, FEED_TABLE_STEP_M * 1e3)
+        vals = np.array([feed_mm_s(float(x)) for x in xs], dtype=float)
+        _check_schedule(vals, lo, hi)
+        return np.append(vals, vals[-1]) * 1e-3
+    arr = np.asarray(feed_mm_s, dtype=float) if not np.isscalar(feed_mm_s) else None
+    if arr is None or arr.ndim == 0:
+        return np.array([_check_number("feed_mm_s", feed_mm_s, lo, hi) * 1e-3])
+    if arr.ndim != 1 or arr.size < 2:
+        raise ValueError(f"feed_mm_s schedule must be a 1-D array of >= 2 values over x, got shape {arr.shape}")
+    if schedule_x_mm is None:
+        xs_in = np.linspace(0.0, length_mm, arr.size)
+    else:
+        xs_in = np.asarray(schedule_x_mm, dtype=float)
+        if xs_in.shape != arr.shape:
+            raise ValueError(f"feed_mm_s schedule has {arr.size} values but schedule_x_mm has "
+                             f"{xs_in.size}; they must match")
+        if np.any(np.diff(xs_in) <= 0):
+            raise ValueError("schedule_x_mm must increase strictly")
+    _check_schedule(arr, lo, hi)
+    xs = np.arange(0.0, length_mm + 1e-9, FEED_TABLE_STEP_M * 1e3)
+    vals = np.interp(xs, xs_in, arr)
+    return np.append(vals, vals[-1]) * 1e-3
+
+
+def _check_schedule(vals: np.ndarray, lo: float, hi: float) -> None:
+    if not np.all(np.isfinite(vals)) or vals.min() < lo or vals.max() > hi:
+        raise ValueError(f"feed_mm_s schedule values must lie in [{lo}, {hi}] mm/s and be finite, "
+                         f"got range [{np.nanmin(vals):.4g}, {np.nanmax(vals):.4g}]")
+
+
+@dataclass(frozen=True)
+class PassResult:
+    """Outcome of a simulated pass.  Arrays are per record window (``sim.record_dt_s``);
+    the scalar metrics are computed at the full integration rate."""
+
+    drive: str
+    time_s: np.ndarray
+    x_mm: np.ndarray
+    feed_mm_s: np.ndarray
+    deviation_um: np.ndarray          # delta_T along Y, window mean, + into the wall
+    deviation_min_um: np.ndarray
+    deviation_max_um: np.ndarray
+    force_y_n: np.ndarray
+    force_x_n: np.ndarray
+    depth_mm: np.ndarray              # actual radial depth (includes the deviation)
+    link_error_rad: np.ndarray        # (n, 4) q - q_ref
+    motor_error_rad: np.ndarray       # (n, 4) theta_primary/N - q_ref
+    gear_torque_nm: np.ndarray        # (n, 4) primary gear, link side
+    loader_gear_torque_nm: np.ndarray  # (n, 4) loader gear (dual), link side
+    motor_torque_nm: np.ndarray       # (n, 4) primary motor
+    loader_torque_nm: np.ndarray      # (n, 4) loader motor (dual)
+    preload_nm: np.ndarray            # (4,) loader preload at the link (dual; 0 traditional)
+    d_um: float
+    dd_max_um: float
+    peak_deviation_um: float
+    force_y_mean_n: float
+    stiffness_n_per_m: float
+    mrr_mm3_s: float
+    duration_s: float
+    mean_deviation_signed_um: float
+    max_torque_ratio: float
+    violation_time_s: float
+    steps: int
+    extra: dict = field(default_factory=dict)
+
+
+class PassSimulator:
+    """Stepwise simulator of one pass (what the environment drives).
+
+    Parameters
+    ----------
+    drive : {"traditional", "dual"}
+    workpiece : Workpiece
+    params : MillingParams, optional
+        Defaults to ``preset("paper")``.  Never mutated.
+    length_mm : float
+        Path length, (0, 300].
+    force_model : {"empirical", "mechanistic"}, optional
+        Overrides ``params.process.force_model``.
+    admissible_deviation_um : float
+        Threshold for the violation-time statistic.
+    external_force : dict, optional
+        Replace cutting by a test load: ``{"force_n": (Fx, Fy, Fz), "amplitude_n": A,
+        "frequency_hz": f, "waveform": "sine" | "square"}`` (no depth feedback).
+    """
+
+    def __init__(self, drive: str, workpiece: Workpiece, params: MillingParams | None = None, *,
+                 length_mm: float = 200.0, force_model: str | None = None,
+                 admissible_deviation_um: float = math.inf, external_force: dict | None = None,
+                 start: str = "steady"):
+        self.drive = check_drive(drive)
+        self.params = preset("paper") if params is None else params
+        if not isinstance(workpiece, Workpiece):
+            raise ValueError("workpiece must be a millenv.sim.workpiece.Workpiece")
+        self.workpiece = workpiece
+        self.length_mm = _check_number("length_mm", length_mm, *LENGTH_RANGE_MM)
+        if start not in ("steady", "rest"):
+            raise ValueError(f"start must be 'steady' or 'rest', got {start!r}")
+        self.start = start
+        adm = float(admissible_deviation_um)
+        if math.isnan(adm) or adm <= 0:
+            raise ValueError(f"admissible_deviation_um must be > 0, got {admissible_deviation_um!r}")
+        p = self.params
+        self.dt = _check_number("sim.dt_s", p.sim.dt_s, 0.0, 1e-3)
+        self.rec_n = max(1, int(round(p.sim.record_dt_s / self.dt)))
+        self.robot, self.tables = _robot_and_tables(p.robot, p.cell, self.length_mm * 1e-3 + 2e-3,
+                                                    p.sim.node_spacing_m)
+        t = self.tables
+        self._nodes = (t.ds, t.q, t.dq_ds, t.minv, t.jac, t.grav, t.grav_stiff, t.coriolis_unit)
+        self.fp = force_array(p, force_model)
+        if external_force is not None:
+            self._set_external(external_force)
+        self.rip = _ripple(p.cutter, p.process)
+        self.rip_dh = 5e-5
+        self.wp_ds = 1e-4
+        self.wp_tab = workpiece.table(self.wp_ds, self.length_mm * 1e-3)
+        self.eff = np.zeros(K.EFFECT_SIZE)
+        e = p.effects
+        self.eff[K.E_RES_STEP] = 2 * math.pi / e.resolver_counts if e.resolver_counts > 0 else 0.0
+        self.eff[K.E_ENC_STEP] = 2 * math.pi / e.encoder_counts if e.encoder_counts > 0 else 0.0
+        self.eff[K.E_SAT] = 1.0 if e.torque_saturation else 0.0
+        self.eff[K.E_AMAX] = p.cell.max_path_accel_m_s2
+        self.eff[K.E_DIVERGE] = p.sim.divergence_m
+        self.eff[K.E_ADM] = adm * 1e-6
+        # Preload in the sense of each joint's static load at mid-path (nominal force).
+        mid = len(t.s) // 2
+        tau_needed = self._static_torque(mid, self._nominal_force(workpiece.mean_depth_mm(self.length_mm), 5.0))
+        sign = np.where(tau_needed >= 0, 1.0, -1.0)
+        self.dp = drive_array(p, self.drive, t.mass[mid], sign)
+        self.state = np.zeros(K.STATE_SIZE)
+        self.stats = np.zeros(K.STATS_SIZE)
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _set_external(self, ext: dict) -> None:
+        f = np.asarray(ext.get("force_n", (0.0, 0.0, 0.0)), dtype=float)
+        if f.shape != (3,) or not np.all(np.isfinite(f)):
+            raise ValueError("external_force['force_n'] must be 3 finite numbers (Fx, Fy, Fz) in N")
+        wf = ext.get("waveform", "sine")
+        if wf not in ("sine", "square"):
+            raise ValueError(f"external_force['waveform'] must be 'sine' or 'square', got {wf!r}")
+        self.fp[K.F_MODEL] = K.MODEL_EXT_SINE if wf == "sine" else K.MODEL_EXT_SQUARE
+        self.fp[K.F_EXT_X], self.fp[K.F_EXT_Y], self.fp[K.F_EXT_Z] = f
+        self.fp[K.F_EXT_AMP] = float(ext.get("amplitude_n", 0.0))
+        self.fp[K.F_EXT_HZ] = _check_number("external_force['frequency_hz']",
+                                            ext.get("frequency_hz", 0.0), 0.0, 1e4, lo_open=False)
+
+    def _nominal_force(self, depth_mm: float, feed_mm_s: float) -> np.ndarray:
+        """Mean force on the cutter in world axes (N) at a depth and feed."""
+        fp = self.fp
+        model = int(fp[K.F_MODEL])
+        if model == K.MODEL_EMPIRICAL:
+            fy = empirical_mean_force(depth_mm, feed_mm_s, self.params)
+            return np.array([fp[K.F_RATIO_FEED] * abs(fy), fy, fp[K.F_RATIO_AX] * abs(fy)])
+        if model == K.MODEL_MECHANISTIC:
+            fz = feed_mm_s * 1e-3 / (fp[K.F_TEETH] * fp[K.F_OMEGA] / (2 * math.pi))
+            phis = np.linspace(0, 2 * math.pi / fp[K.F_TEETH], 48, endpoint=False)
+            f = np.mean([K.mechanistic_force(ph, depth_mm * 1e-3, fz, fp) for ph in phis], axis=0)
+            return np.array([-f[0], f[1], f[2]])
+        fy = fp[K.F_EXT_Y]
+        return np.array([fp[K.F_EXT_X], fy, fp[K.F_EXT_Z]])
+
+    def _static_torque(self, k: int, f_world: np.ndarray, dq: np.ndarray | None = None,
+                       v: float = 0.0) -> np.ndarray:
+        """Link torque the drives must supply to hold node ``k`` against gravity and ``f``."""
+        t = self.tables
+        dq = np.zeros(4) if dq is None else dq
+        return t.grav[k] + t.grav_stiff[k] @ dq + t.coriolis_unit[k] * v**2 - t.jac[k].T @ f_world
+
+    # ------------------------------------------------------------------ public API
+    def reset(self, feed_mm_s: float, s0_mm: float = 0.0) -> None:
+        """Put the system at the start of the pass (or at ``s0_mm``) in static equilibrium."""
+        v0 = _check_number("feed_mm_s", feed_mm_s, 0.0, FEED_RANGE_MM_S[1], lo_open=False) * 1e-3
+        s0 = _check_number("s0_mm", s0_mm, 0.0, self.length_mm, lo_open=False) * 1e-3
+        t = self.tables
+        k = int(round(s0 / t.ds))
+        st = np.zeros(K.STATE_SIZE)
+        st[K.S_S] = s0
+        st[K.S_V] = v0
+        qref, qdref = t.q[k], t.dq_ds[k] * v0
+        depth0 = float(np.interp(s0 * 1e3, self.workpiece.x_mm, self.workpiece.depth_mm))
+        dp = self.dp
+        N, C, B = dp[:, K.D_N], dp[:, K.D_C], dp[:, K.D_B]
+        dual = self.drive == "dual"
+        dq = np.zeros(4)
+        steady = self.start == "steady"
+        for _ in range(60):   # fixed point: force depends on depth, depth on deviation
+            dy = float(t.jac[k, 1] @ dq)
+            feedback = self.fp[K.F_FEEDBACK] > 0.5 and int(self.fp[K.F_MODEL]) <= K.MODEL_MECHANISTIC
+            depth = max(depth0 + (dy * 1e3 if feedback else 0.0), 0.0)
+            f = self._nominal_force(depth, v0 * 1e3) if (steady and (v0 > 0 or self.fp[K.F_MODEL] >= 2)) \
+                else np.zeros(3)
+            tau = self._static_torque(k, f, dq, v0)
+            if dual:
+                new_dq = np.zeros(4)
+            else:
+                defl = tau / C + B * np.sign(tau)
+                new_dq = -defl
+            if np.max(np.abs(new_dq - dq)) < 1e-13:
+                dq = new_dq
+                break
+            dq = new_dq
+        tau = self._static_torque(k, f, dq, v0)
+        for j in range(4):
+            b = K.S_JOINT0 + j * K.S_JSTRIDE
+            st[b + K.J_Q] = qref[j] + dq[j]
+            st[b + K.J_QD] = qdref[j]
+            om = N[j] * qdref[j]
+            st[b + K.J_OMP] = om
+            if dual:
+                pre = dp[j, K.D_PRE]
+                tgl = -pre
+                defl_l = tgl / C[j] + B[j] * np.sign(tgl)
+                tgp = tau[j] - tgl
+                defl_p = tgp / C[j] + B[j] * np.sign(tgp)
+                st[b + K.J_THP] = N[j] * (qref[j] + defl_p)
+                st[b + K.J_U] = defl_p
+                st[b + K.J_THL] = N[j] * (qref[j] + defl_l)
+                st[b + K.J_OML] = om
+            else:
+                tgp = tau[j]
+                st[b + K.J_THP] = N[j] * qref[j]
+            tau_m = tgp / N[j] + dp[j, K.D_BM] * om
+            st[b + K.J_IV] = tau_m * dp[j, K.D_TIV] / dp[j, K.D_KV]
+        self.state = st
+        self.stats = self._fresh_stats()
+
+    @staticmethod
+    def _fresh_stats() -> np.ndarray:
+        s = np.zeros(K.STATS_SIZE)
+        s[K.ST_MIN_DY] = np.inf
+        s[K.ST_MAX_DY] = -np.inf
+        return s
+
+    @property
+    def s_mm(self) -> float:
+        return self.state[K.S_S] * 1e3
+
+    @property
+    def time_s(self) -> float:
+        return self.state[K.S_T]
+
+    def advance(self, n_steps: int, feed_tab: np.ndarray, *, stats: np.ndarray | None = None,
+                record: np.ndarray | None = None, rec_pos: int = 0,
+                s_end_mm: float | None = None) -> tuple[int, int, int]:
+        """Advance up to ``n_steps``; returns ``(status, steps_done, records_written_until)``.
+
+        Raises
+        ------
+        SimulationDivergedError
+            If the integration blew up.
+        """
+        stats = self.stats if stats is None else stats
+        out = np.zeros((0, K.REC_SIZE)) if record is None else record
+        rec_n = self.rec_n if record is not None else 0
+        s_end = (self.length_mm if s_end_mm is None else s_end_mm) * 1e-3
+        status, done, pos = K.run(self.state, int(n_steps), self.dt, self.dp, self.fp, self.eff,
+                                  *self._nodes, self.wp_tab, self.wp_ds, feed_tab, FEED_TABLE_STEP_M,
+                                  self.rip, self.rip_dh, self.rip.shape[1], s_end, stats, out, rec_n, rec_pos)
+        if status == K.STATUS_DIVERGED:
+            raise SimulationDivergedError(
+                f"simulation diverged at t = {self.state[K.S_T]:.4f} s, x = {self.s_mm:.2f} mm "
+                f"({self.drive} drive, dt = {self.dt:g} s): |deviation| exceeded "
+                f"{self.eff[K.E_DIVERGE] * 1e3:g} mm or became non-finite; reduce sim.dt_s or check the gains")
+        return status, done, pos
+
+    def run_pass(self, feed_mm_s, *, schedule_x_mm=None, record: bool = True,
+                 max_time_s: float | None = None,
+                 progress: Callable[[float], None] | None = None) -> PassResult:
+        """Simulate the whole pass from the equilibrium start and return a :class:`PassResult`."""
+        ftab = feed_table(feed_mm_s, self.length_mm, schedule_x_mm)
+        self.reset(ftab[0] * 1e3)
+        lo = FEED_RANGE_MM_S[0] * 1e-3
+        t_est = self.length_mm * 1e-3 * np.mean(1.0 / np.maximum(ftab, lo)) * 1.05 + 0.1
+        t_max = t_est * 2 + 1.0 if max_time_s is None else float(max_time_s)
+        n_total = int(t_max / self.dt) + 1
+        chunk = self.rec_n * 20000
+        recs = []
+        done_total = 0
+        while done_total < n_total:
+            n = min(chunk, n_total - done_total)
+            buf = np.zeros((n // self.rec_n + 1, K.REC_SIZE)) if record else None
+            status, done, pos = self.advance(n, ftab, record=buf)
+            done_total += done
+            if record:
+                recs.append(buf[:pos])
+            if progress is not None:
+                progress(min(self.s_mm / self.length_mm, 1.0))
+            if status == K.STATUS_END:
+                break
+        rec = np.concatenate(recs) if record and recs else np.zeros((0, K.REC_SIZE))
+        return self._result(rec, done_total)
+
+    def _result(self, rec: np.ndarray, steps: int) -> PassResult:
+        st = self.stats
+        m = pass_metrics(st, width_mm=self.params.process.width_m * 1e3,
+                         nominal_depth_mm=self.workpiece.mean_depth_mm(self.length_mm),
+                         length_mm=min(self.s_mm, self.length_mm))
+        def jcols(c: int) -> np.ndarray:
+            return rec[:, [K.R_JOINT0 + j * K.R_JSTRIDE + c for j in range(4)]]
+        return PassResult(
+            drive=self.drive,
+            time_s=rec[:, K.R_T].copy(), x_mm=rec[:, K.R_S] * 1e3, feed_mm_s=rec[:, K.R_V] * 1e3,
+            deviation_um=rec[:, K.R_DY_MEAN] * 1e6, deviation_min_um=rec[:, K.R_DY_MIN] * 1e6,
+            deviation_max_um=rec[:, K.R_DY_MAX] * 1e6, force_y_n=rec[:, K.R_FY].copy(),
+            force_x_n=rec[:, K.R_FX].copy(), depth_mm=rec[:, K.R_DEPTH] * 1e3,
+            link_error_rad=jcols(K.RJ_LINK_ERR), motor_error_rad=jcols(K.RJ_MOTOR_ERR),
+            gear_torque_nm=jcols(K.RJ_GEAR_P), loader_gear_torque_nm=jcols(K.RJ_GEAR_L),
+            motor_torque_nm=jcols(K.RJ_TAU_M), loader_torque_nm=jcols(K.RJ_TAU_L),
+            preload_nm=self.dp[:, K.D_PRE].copy(), steps=int(steps), **m)
+
+
+def simulate_pass(drive: str, feed_mm_s, depth_mm=None, *, length_mm: float = 200.0,
+                  params: MillingParams | None = None, **options) -> PassResult:
+    """Simulate one milling pass of the paper's experiment.
+
+    Parameters
+    ----------
+    drive : {"traditional", "dual"}
+        Drive structure of all four joints.
+    feed_mm_s : float, array or callable
+        Path velocity S: a number, an array sampled uniformly over ``[0, length_mm]`` (or at
+        ``schedule_x_mm``), or ``f(x_mm) -> S``; each value in [0.1, 100] mm/s.
+    depth_mm : float or Workpiece
+        Rated radial depth h0 in (0, 6] mm, or a :class:`Workpiece` with a depth profile.
+    length_mm : float
+        Path length in (0, 300] mm (paper: 200).
+    params : MillingParams, optional
+        Defaults to ``preset("paper")``.
+    **options
+        ``surface_mm`` (array or callable dh0 over x, added to h0), ``schedule_x_mm``,
+        ``force_model``, ``admissible_deviation_um``, ``record`` (bool), ``start``
+        ("steady" | "rest"), ``external_force`` (see :class:`PassSimulator`).
+
+    Returns
+    -------
+    PassResult
+    """
+    known = {"surface_mm", "schedule_x_mm", "force_model", "admissible_deviation_um", "record",
+             "start", "external_force", "progress"}
+    unknown = set(options) - known
+    if unknown:
+        raise ValueError(f"unknown option(s) {sorted(unknown)}; allowed: {sorted(known)}")
+    length_mm = _check_number("length_mm", length_mm, *LENGTH_RANGE_MM)
+    wp = make_workpiece(depth_mm, length_mm, options.get("surface_mm"))
+    sim = PassSimulator(drive, wp, params, length_mm=length_mm, force_model=options.get("force_model"),
+                        admissible_deviation_um=options.get("admissible_deviation_um", math.inf),
+                        external_force=options.get("external_force"), start=options.get("start", "steady"))
+    return sim.run_pass(feed_mm_s, schedule_x_mm=options.get("schedule_x_mm"),
+                        record=options.get("record", True), progress=options.get("progress"))
+
+
+def make_workpiece(depth_mm, length_mm: float, surface_mm=None) -> Workpiece:
+    """Build a :class:`Workpiece` from a rated depth and an optional surface deviation."""
+    if isinstance(depth_mm, Workpiece):
+        if surface_mm is not None:
+            raise ValueError("surface_mm cannot be combined with a Workpiece depth_mm")
+        return depth_mm
+    if depth_mm is None:
+        raise ValueError("depth_mm is required: a rated depth in (0, 6] mm or a Workpiece")
+    h0 = _check_number("depth_mm", depth_mm, *DEPTH_RANGE_MM)
+    if surface_mm is None:
+        return Workpiece.flat(h0, length_mm)
+    xs = np.linspace(0.0, length_mm, 2001)
+    if callable(surface_mm):
+        dh = np.array([surface_mm(float(x)) for x in xs], dtype=float)
+    else:
+        arr = np.asarray(surface_mm, dtype=float)
+        if arr.ndim != 1 or arr.size < 2:
+            raise ValueError(f"surface_mm must be a 1-D array of >= 2 values over x, got shape {arr.shape}")
+        dh = np.interp(xs, np.linspace(0.0, length_mm, arr.size), arr)
+    if not np.all(np.isfinite(dh)):
+        raise ValueError("surface_mm must be finite")
+    return Workpiece(xs, h0 + dh)
+
+
+def simulate_fixed_pose(drive: str, force_n=(0.0, 0.0, 0.0), *, x_mm: float = 100.0,
+                        amplitude_n: float = 0.0, frequency_hz: float = 0.0, waveform: str = "sine",
+                        duration_s: float = 1.0, params: MillingParams | None = None,
+                        start: str = "steady") -> PassResult:
+    """Hold the robot still at path position ``x_mm`` and load the tool with a test force.
+
+    The load is ``force_n`` (world Fx, Fy, Fz) plus ``amplitude_n * sin(2 pi f t)`` on Fy
+    (``waveform="square"``: Fy switches between +Fy and -Fy at ``frequency_hz``).  With
+    ``start="steady"`` the robot starts in equilibrium with ``force_n``; with ``"rest"`` the
+    load is applied as a step at t = 0.
+    """
+    wp = Workpiece.flat(0.0, 300.0)
+    sim = PassSimulator(drive, wp, params, length_mm=max(x_mm, 1.0) + 1.0, start=start,
+                        external_force={"force_n": force_n, "amplitude_n": amplitude_n,
+                                        "frequency_hz": frequency_hz, "waveform": waveform})
+    sim.reset(0.0, s0_mm=x_mm)
+    duration_s = _check_number("duration_s", duration_s, 0.0, 1e4)
+    n = int(round(duration_s / sim.dt))
+    buf = np.zeros((n // sim.rec_n + 1, K.REC_SIZE))
+    _, done, pos = sim.advance(n, np.array([0.0]), record=buf, s_end_mm=1e9)
+    return sim._result(buf[:pos], done)
