@@ -7,6 +7,9 @@
 from . import params
 from .sim.simulate import PassResult, PassSimulator, SimulationDivergedError, simulate_pass
 from .sim.workpiece import Workpiece
+from .envs import register_envs
+
+register_envs()
 
 __all__ = ["params", "simulate_pass", "PassResult", "PassSimulator", "SimulationDivergedError", "Workpiece"]
 __version__ = "0.1.0"
