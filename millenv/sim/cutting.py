@@ -27,6 +27,7 @@ RIPPLE_DEPTH_STEP_M = 5e-5     # table resolution in immersion
 RIPPLE_ANGLE_POINTS = 96       # table resolution over one tooth pitch
 FEED_FORCE_RATIO = 1.0         # assumed: feed-direction / normal force magnitude (empirical model)
 AXIAL_FORCE_RATIO = 0.3        # assumed: axial / normal (tan of the 20 deg helix, rounded)
+RIPPLE_FADE_S = 0.05           # assumed: fade-in of the tooth-passing part at the start (~40 teeth)
 
 
 def force_array(params: MillingParams, model: str | None = None) -> np.ndarray:
@@ -59,27 +60,47 @@ def force_array(params: MillingParams, model: str | None = None) -> np.ndarray:
     fp[K.F_FEEDBACK] = 1.0
     fp[K.F_RATIO_FEED] = FEED_FORCE_RATIO
     fp[K.F_RATIO_AX] = AXIAL_FORCE_RATIO
+    fp[K.F_FADE] = RIPPLE_FADE_S
     return fp
 
 
 def ripple_table(params: MillingParams, max_depth_m: float | None = None) -> np.ndarray:
-    """Normalised chip-area shape ``g[depth, angle]`` over one tooth pitch (mean 1 per row)."""
+    """Normalised chip-area shape ``g[depth, angle]`` over one tooth pitch (mean 1 per row).
+
+    Each entry is the average of the shape over the spindle rotation of one integration step
+    starting at that angle (``Omega * dt``): the kernel samples the force once per step, and
+    point samples of the kinked chip-area curve alias its harmonics onto DC (at dt = 1e-4 s a
+    tooth period is exactly 12 steps), biasing the mean force by a step-dependent amount.
+    """
     cu, pr = params.cutter, params.process
     R = cu.diameter_m / 2
     max_depth_m = cu.diameter_m if max_depth_m is None else max_depth_m
     depths = np.arange(0.0, max_depth_m + 2 * RIPPLE_DEPTH_STEP_M, RIPPLE_DEPTH_STEP_M)
     pitch = 2 * math.pi / cu.teeth
-    phis = np.arange(RIPPLE_ANGLE_POINTS) * pitch / RIPPLE_ANGLE_POINTS
+    fine = 16 * RIPPLE_ANGLE_POINTS
+    phis = np.arange(fine) * pitch / fine
     tanb = math.tan(math.radians(cu.helix_deg))
     up = 1.0 if pr.up_milling else -1.0
     nsl = 4 * pr.axial_slices
-    tab = np.ones((depths.size, phis.size))
+    window = (cu.spindle_rpm * 2 * math.pi / 60.0) * params.sim.dt_s     # rad per step
+    starts = np.arange(RIPPLE_ANGLE_POINTS) * pitch / RIPPLE_ANGLE_POINTS
+    tab = np.ones((depths.size, RIPPLE_ANGLE_POINTS))
     for i, h in enumerate(depths):
         if h <= 0:
             continue
         row = np.array([K.chip_area(p, h, R, cu.teeth, tanb, pr.width_m, nsl, up) for p in phis])
-        if row.mean() > 0:
-            tab[i] = row / row.mean()
+        if row.mean() <= 0:
+            continue
+        row = row / row.mean()
+        # periodic cumulative integral -> exact box average over [phi, phi + window]
+        cum = np.concatenate([[0.0], np.cumsum(row) * (pitch / fine)])
+        grid = np.arange(fine + 1) * pitch / fine
+
+        def G(x: np.ndarray) -> np.ndarray:
+            n, r = np.divmod(x, pitch)
+            return n * cum[-1] + np.interp(r, grid, cum)
+
+        tab[i] = (G(starts + window) - G(starts)) / window
     return tab
 
 

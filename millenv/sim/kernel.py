@@ -32,8 +32,8 @@ DRIVE_SIZE = 15
 # ---- force parameters --------------------------------------------------------------------------
 (F_MODEL, F_KF, F_N1, F_N2, F_N3, F_SIGN, F_BMM, F_OMEGA, F_TEETH, F_R, F_TANB, F_UP, F_KTC, F_KRC,
  F_KAC, F_KTE, F_KRE, F_KAE, F_NSL, F_EXT_X, F_EXT_Y, F_EXT_Z, F_EXT_AMP, F_EXT_HZ, F_RIPPLE,
- F_FEEDBACK, F_RATIO_FEED, F_RATIO_AX) = range(28)
-FORCE_SIZE = 28
+ F_FEEDBACK, F_RATIO_FEED, F_RATIO_AX, F_FADE, F_INIT_X, F_INIT_Y, F_INIT_Z) = range(32)
+FORCE_SIZE = 32
 MODEL_EMPIRICAL, MODEL_MECHANISTIC, MODEL_EXT_SINE, MODEL_EXT_SQUARE = 0, 1, 2, 3
 
 # ---- effects -----------------------------------------------------------------------------------
@@ -52,6 +52,7 @@ RJ_LINK_ERR, RJ_MOTOR_ERR, RJ_GEAR_P, RJ_GEAR_L, RJ_TAU_M, RJ_TAU_L = range(6)
 REC_SIZE = R_JOINT0 + 4 * R_JSTRIDE
 
 STATUS_OK, STATUS_DIVERGED, STATUS_END = 0, 1, 2
+MAT_REFRESH = 16
 
 
 @njit(cache=True, inline="always")
@@ -175,7 +176,13 @@ def run(st, n_steps, dt, dp, fp, eff,
     text = np.empty(4)
     rhs = np.empty(4)
     dqv = np.empty(4)
+    jx = np.empty(4)
+    jy = np.empty(4)
+    jz = np.empty(4)
     acc = np.zeros(REC_SIZE)
+    minv = np.empty((4, 4))
+    cm = np.empty((4, 4))
+    k_last = -1
     wmin = 1e300
     wmax = -1e300
     cnt = 0
@@ -227,12 +234,13 @@ def run(st, n_steps, dt, dp, fp, eff,
             qd[j] = st[b + J_QD]
             dqv[j] = q[j] - qref[j]
 
-        # tool deviation (linearised about the reference; error ~ reach * dq^2)
-        dx = 0.0
+        # tool deviation along Y (linearised about the reference; error ~ reach * dq^2)
         dy = 0.0
         for j in range(4):
-            dx += (f1 * jac_n[kn, 0, j] + fr * jac_n[kn + 1, 0, j]) * dqv[j]
-            dy += (f1 * jac_n[kn, 1, j] + fr * jac_n[kn + 1, 1, j]) * dqv[j]
+            jx[j] = f1 * jac_n[kn, 0, j] + fr * jac_n[kn + 1, 0, j]
+            jy[j] = f1 * jac_n[kn, 1, j] + fr * jac_n[kn + 1, 1, j]
+            jz[j] = f1 * jac_n[kn, 2, j] + fr * jac_n[kn + 1, 2, j]
+            dy += jy[j] * dqv[j]
 
         if not (abs(dy) < eff[E_DIVERGE]):
             status = STATUS_DIVERGED
@@ -244,6 +252,12 @@ def run(st, n_steps, dt, dp, fp, eff,
         fzw = 0.0
         depth = 0.0
         if model <= MODEL_MECHANISTIC:
+            # The pass starts in steady cutting at the mean force; the tooth-passing part fades
+            # in over F_FADE (raised cosine) so that switching it on does not kick the
+            # lightly damped link modes.
+            env = 1.0
+            if st[S_T] < fp[F_FADE]:
+                env = 0.5 - 0.5 * math.cos(math.pi * st[S_T] / fp[F_FADE])
             uw = s / wp_ds
             kw = int(uw)
             if kw >= n_wp - 1:
@@ -277,16 +291,16 @@ def run(st, n_steps, dt, dp, fp, eff,
                         kp1 -= rip_np
                     g = ((1 - fh) * ((1 - fpp) * rip_tab[kh, kp] + fpp * rip_tab[kh, kp1])
                          + fh * ((1 - fpp) * rip_tab[kh + 1, kp] + fpp * rip_tab[kh + 1, kp1]))
-                    fn = fmean * (1.0 + fp[F_RIPPLE] * (g - 1.0))
+                    fn = fmean * (1.0 + env * fp[F_RIPPLE] * (g - 1.0))
                     fyw = fn
                     fxw = fp[F_RATIO_FEED] * abs(fn)   # opposes travel (travel is -X)
                     fzw = fp[F_RATIO_AX] * abs(fn)
             else:
                 fz_tooth = v / (teeth * omega / (2.0 * math.pi))
                 f_feed, f_norm, f_ax = mechanistic_force(st[S_PHI], depth, fz_tooth, fp)
-                fxw = -f_feed
-                fyw = f_norm
-                fzw = f_ax
+                fxw = (1.0 - env) * fp[F_INIT_X] - env * f_feed
+                fyw = (1.0 - env) * fp[F_INIT_Y] + env * f_norm
+                fzw = (1.0 - env) * fp[F_INIT_Z] + env * f_ax
         else:
             fxw = fp[F_EXT_X]
             fzw = fp[F_EXT_Z]
@@ -297,9 +311,7 @@ def run(st, n_steps, dt, dp, fp, eff,
                 fyw = fp[F_EXT_Y] if math.sin(w) >= 0.0 else -fp[F_EXT_Y]
 
         for j in range(4):
-            text[j] = ((f1 * jac_n[kn, 0, j] + fr * jac_n[kn + 1, 0, j]) * fxw
-                       + (f1 * jac_n[kn, 1, j] + fr * jac_n[kn + 1, 1, j]) * fyw
-                       + (f1 * jac_n[kn, 2, j] + fr * jac_n[kn + 1, 2, j]) * fzw)
+            text[j] = jx[j] * fxw + jy[j] * fyw + jz[j] * fzw
 
         # ---------------- drives -------------------------------------------------------------
         max_torq = 0.0
@@ -361,17 +373,26 @@ def run(st, n_steps, dt, dp, fp, eff,
                 acc[ra + RJ_TAU_L] += tau_l
 
         # ---------------- manipulator dynamics (Pinocchio tables) ----------------------------
+        # M^-1 and dg/dq change by ~0.2 %/mm: re-interpolated every MAT_REFRESH steps (< 6 um of
+        # path at 7 mm/s).  g, J and the Coriolis term are interpolated every step because their
+        # torques must stay continuous.
+        if step % MAT_REFRESH == 0 or kn != k_last:
+            k_last = kn
+            for i in range(4):
+                for j in range(4):
+                    minv[i, j] = f1 * minv_n[kn, i, j] + fr * minv_n[kn + 1, i, j]
+                    cm[i, j] = f1 * cm_n[kn, i, j] + fr * cm_n[kn + 1, i, j]
         v2 = v * v
         for i in range(4):
             acc_i = tlink[i] + text[i] - (f1 * g_n[kn, i] + fr * g_n[kn + 1, i]) \
                 - (f1 * cor_n[kn, i] + fr * cor_n[kn + 1, i]) * v2
             for j in range(4):
-                acc_i -= (f1 * cm_n[kn, i, j] + fr * cm_n[kn + 1, i, j]) * dqv[j]
+                acc_i -= cm[i, j] * dqv[j]
             rhs[i] = acc_i
         for i in range(4):
             a = 0.0
             for j in range(4):
-                a += (f1 * minv_n[kn, i, j] + fr * minv_n[kn + 1, i, j]) * rhs[j]
+                a += minv[i, j] * rhs[j]
             b = S_JOINT0 + i * S_JSTRIDE
             qd_new = qd[i] + a * dt
             st[b + J_QD] = qd_new

@@ -53,9 +53,9 @@ def _robot_and_tables(robot_params, cell_params, length_m: float, ds: float) -> 
 
 
 @functools.lru_cache(maxsize=8)
-def _ripple(cutter, process) -> np.ndarray:
+def _ripple(cutter, process, sim) -> np.ndarray:
     p = preset("paper")
-    p = MillingParams(p.name, p.robot, p.joints, cutter, process, p.cell, p.effects, p.sim)
+    p = MillingParams(p.name, p.robot, p.joints, cutter, process, p.cell, p.effects, sim)
     return ripple_table(p)
 
 
@@ -179,7 +179,7 @@ class PassSimulator:
         self.fp = force_array(p, force_model)
         if external_force is not None:
             self._set_external(external_force)
-        self.rip = _ripple(p.cutter, p.process)
+        self.rip = _ripple(p.cutter, p.process, p.sim)
         self.rip_dh = 5e-5
         self.wp_ds = 1e-4
         self.wp_tab = workpiece.table(self.wp_ds, self.length_mm * 1e-3)
@@ -268,28 +268,48 @@ class PassSimulator:
                 dq = new_dq
                 break
             dq = new_dq
+        self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = f
         tau = self._static_torque(k, f, dq, v0)
+        # Rate of the load torque along the path (reach and gravity change, depth profile):
+        # the loops start in their steady ramp state, not with zero lag.
+        tau_rate = np.zeros(4)
+        if steady and v0 > 0:
+            ka, kb = max(k - 1, 0), min(k + 1, len(t.s) - 1)
+            def tau_at(kk: int) -> np.ndarray:
+                dk = float(np.interp(t.s[kk] * 1e3, self.workpiece.x_mm, self.workpiece.depth_mm))
+                dk = max(dk + (float(t.jac[k, 1] @ dq) * 1e3 if feedback else 0.0), 0.0)
+                return self._static_torque(kk, self._nominal_force(dk, v0 * 1e3), dq, v0)
+            tau_rate = (tau_at(kb) - tau_at(ka)) / (t.s[kb] - t.s[ka]) * v0
         for j in range(4):
             b = K.S_JOINT0 + j * K.S_JSTRIDE
-            st[b + K.J_Q] = qref[j] + dq[j]
-            st[b + K.J_QD] = qdref[j]
-            om = N[j] * qdref[j]
-            st[b + K.J_OMP] = om
+            kv, tiv, kpp = dp[j, K.D_KV], dp[j, K.D_TIV], dp[j, K.D_KPP]
+            rate_c = tau_rate[j] / C[j]                      # gear wind-up rate, rad/s
+            eps = tau_rate[j] * tiv / (N[j] * kv)            # PI velocity error under a torque ramp
+            e_in = (eps + N[j] * rate_c) / kpp if dual else eps / kpp   # inner position error
             if dual:
                 pre = dp[j, K.D_PRE]
                 tgl = -pre
                 defl_l = tgl / C[j] + B[j] * np.sign(tgl)
                 tgp = tau[j] - tgl
                 defl_p = tgp / C[j] + B[j] * np.sign(tgp)
-                st[b + K.J_THP] = N[j] * (qref[j] + defl_p)
-                st[b + K.J_U] = defl_p
-                st[b + K.J_THL] = N[j] * (qref[j] + defl_l)
-                st[b + K.J_OML] = om
+                lag = dp[j, K.D_TPC] * rate_c                # type-1 loop behind a ramp: T * dtau/dt / C
+                q_j = qref[j] - lag
+                st[b + K.J_THP] = N[j] * (q_j + defl_p)
+                st[b + K.J_U] = defl_p - lag + e_in / N[j]
+                st[b + K.J_THL] = N[j] * (q_j + defl_l)
+                st[b + K.J_OML] = N[j] * qdref[j]
+                st[b + K.J_OMP] = N[j] * (qdref[j] + rate_c)
+                qd_j = qdref[j]
             else:
                 tgp = tau[j]
-                st[b + K.J_THP] = N[j] * qref[j]
-            tau_m = tgp / N[j] + dp[j, K.D_BM] * om
-            st[b + K.J_IV] = tau_m * dp[j, K.D_TIV] / dp[j, K.D_KV]
+                st[b + K.J_THP] = N[j] * qref[j] - e_in
+                q_j = qref[j] + dq[j] - e_in / N[j]
+                st[b + K.J_OMP] = N[j] * qdref[j]
+                qd_j = qdref[j] - rate_c
+            st[b + K.J_Q] = q_j
+            st[b + K.J_QD] = qd_j
+            tau_m = tgp / N[j] + dp[j, K.D_BM] * st[b + K.J_OMP]
+            st[b + K.J_IV] = tiv * (tau_m / kv - eps)
         self.state = st
         self.stats = self._fresh_stats()
 
