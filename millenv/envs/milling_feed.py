@@ -1,0 +1,679 @@
+"""Gymnasium environment for online feed (path-velocity) control of a robotic milling pass.
+
+A thin adapter over :class:`millenv.sim.simulate.PassSimulator`: the environment maps actions to
+a commanded path velocity, advances the simulator through one control interval, and turns the
+simulator's full-rate interval statistics and decimated record into an observation, a reward,
+a constraint cost and an ``info`` dict.  It contains no physics.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .. import params as P
+from ..params import MillingParams
+from ..sim import kernel as K
+from ..sim.simulate import FEED_RANGE_MM_S, PassSimulator
+from ..sim.workpiece import Workpiece
+
+__all__ = ["MillingFeedEnv", "DEFAULT_FEED_RANGE_MM_S", "FIDELITIES", "DR_DEFAULT_RANGES"]
+
+#: default action range [S_min, S_max] (mm/s) per drive: wide enough for the 180 um constraint to bind
+DEFAULT_FEED_RANGE_MM_S = {"traditional": (0.5, 8.0), "dual": (1.0, 30.0)}
+
+#: integration step per fidelity (s); "fast" is validated against "reference" by eval.bench_env
+FIDELITIES = {"reference": None, "fast": 2e-4}
+
+#: domain-randomisation ranges: multiplicative scales, except ``reach_offset_m`` (additive, m)
+DR_DEFAULT_RANGES = {
+    "k_f_scale": (0.8, 1.2),
+    "backlash_scale": (0.5, 1.5),
+    "gear_stiffness_scale": (0.8, 1.2),
+    "reach_offset_m": (-0.05, 0.05),
+}
+#: reach offsets are rounded to this grid so the (Pinocchio) path tables are cached and reused
+DR_REACH_GRID_M = 0.005
+
+WORKPIECE_KINDS = ("flat", "step", "ramp", "random")
+ACTION_MODES = ("absolute", "relative")
+OBSERVATION_MODES = ("privileged", "sensors")
+
+_DEV_BOUND = 20.0      # deviation / delta_ADM
+_FORCE_SCALE_N = 100.0
+_FORCE_BOUND = 20.0
+_SLOG_X0_RAD = 1e-9    # signed-log scale of encoder errors
+_SLOG_BOUND = 12.0
+_TORQUE_BOUND = 10.0   # motor torque / rated torque
+_DEPTH_BOUND = 6.0     # mm (cutter diameter)
+
+
+def _slog(x: np.ndarray | float, x0: float) -> np.ndarray | float:
+    """Signed log10 compression ``sign(x) log10(1 + |x|/x0)``."""
+    return np.sign(x) * np.log10(1.0 + np.abs(x) / x0)
+
+
+def _num(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False,
+         hi_open: bool = False) -> float:
+    """Validate a real kwarg; the error names the kwarg and its allowed range."""
+    rng = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number in {rng}, got {value!r}") from None
+    ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        raise ValueError(f"{name} must lie in {rng}, got {value!r}")
+    return v
+
+
+def _choice(name: str, value: Any, allowed: tuple) -> Any:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {list(allowed)}, got {value!r}")
+    return value
+
+
+class MillingFeedEnv(gym.Env):
+    r"""Adaptive feed control of a robotic up-milling pass (paper: "An Increase in Accuracy of
+    Robotic Milling").
+
+    The robot mills a straight pass of length ``length_mm`` (paper: 200 mm) along the lateral
+    face of a plate.  Every control interval (default 50 ms) the agent sets the path velocity
+    S (feed) for the next interval; the simulator integrates the robot, drive and milling
+    dynamics through it.  The goal: finish the pass as fast as possible while the tool
+    deviation normal to the path stays admissible, :math:`|\delta_T| \le \delta_{ADM}`
+    (paper eq. 3; default 180 um).
+
+    ## Action Space
+
+    ``Box(-1, 1, (1,), float32)``.
+
+    * ``action_mode="absolute"`` (default): ``S = S_min + (a + 1)/2 (S_max - S_min)``.
+    * ``action_mode="relative"``: a feed-override change, as on a CNC override knob with a
+      rate limit: ``S <- clip(S + a * max_feed_change * (S_max - S_min), S_min, S_max)``.
+
+    The commanded S is further limited inside the simulator by the CNC path-acceleration limit
+    (``cell.max_path_accel_m_s2``, 0.5 m/s^2).  Non-finite actions raise ``ValueError``;
+    finite actions outside [-1, 1] are clipped to [-1, 1].
+
+    ## Observation Space
+
+    ``Box(low, high, (n,), float32)`` with finite bounds; every value is clipped to them.
+    ``P = preview_points``.  Index ranges for ``observation_mode="privileged"``:
+
+    ==========  ====================================================  ================
+    index       observation                                           range
+    ==========  ====================================================  ================
+    0           commanded S / S_max                                   [0, 1]
+    1           actual path speed / S_max (after the accel. limit)    [0, 1.5]
+    2           progress s / L                                        [0, 1]
+    3           nominal depth at the tool, h0 + dh0 (mm)              [0, 6]
+    4 .. 3+P    nominal depth ahead at s + k*preview_spacing_mm (mm)  [0, 6]
+    4+P         last interval: peak abs(delta_T) / delta_ADM          [0, 20]
+    5+P         last interval: mean abs(delta_T) / delta_ADM          [0, 20]
+    6+P         last interval: mean signed delta_T / delta_ADM        [-20, 20]
+    7+P         last interval: fraction of time abs(delta_T) > ADM    [0, 1]
+    8+P         last interval: mean cutting force F_Y / 100 N         [-20, 20]
+    9+P         reach: column axis to tool, horizontal (m)            [0, 2]
+    ==========  ====================================================  ================
+
+    ``observation_mode="sensors"`` replaces indices 4+P .. 8+P (true delta_T and force) by what a
+    real cell measures (interval means):
+
+    ==============  ===================================================================  ===========
+    index           observation                                                          range
+    ==============  ===================================================================  ===========
+    4+P .. 7+P      motor resolver error theta/N - q_ref per joint, slog (rad)           [-12, 12]
+    8+P .. 11+P     link encoder error q - q_ref per joint, slog (rad); 0 on the          [-12, 12]
+                    traditional drive (it has no link encoders)
+    12+P .. 15+P    motor torque / rated torque per joint (motor-current proxy)          [-10, 10]
+    16+P            wrist force sensor F_Y / 100 N (only if ``force_sensor=True``)        [-20, 20]
+    last            reach (m)                                                            [0, 2]
+    ==============  ===================================================================  ===========
+
+    ``slog(x) = sign(x) log10(1 + abs(x)/1e-9 rad)`` compresses errors spanning 1e-9..1e-2 rad.
+
+    ## Rewards
+
+    Per step, with the interval's path travel :math:`\Delta s` (counted up to L), its duration
+    :math:`\Delta t`, the nominal stock removed in it :math:`\Delta V = B\int h\,ds`, the pass's
+    stock :math:`V = B\int_0^L h\,ds`:
+
+    .. math::
+
+        r = w_{mrr}\frac{\Delta V}{V} - w_{time}\frac{\Delta t\,S_{max}}{L}
+            - w_{violation}\,c_{dev} - w_{excess}\max(0, \frac{\max|\delta_T|}{\delta_{ADM}} - 1)
+            - w_{overload}\,[\text{terminated by overload}]
+
+    where :math:`c_{dev}` is the fraction of the interval with :math:`|\delta_T| > \delta_{ADM}`.
+    Over a finished admissible pass of duration T the return is
+    :math:`w_{mrr} - w_{time} T S_{max}/L`: strictly higher for a faster pass, whatever the
+    discount (no term is a constant in disguise: :math:`\sum Q\Delta t = V` alone would teach
+    nothing, it is the time term that rewards speed).  A pass at S_max with no violation earns
+    :math:`w_{mrr} - w_{time}`.  The terms are in ``info`` as ``reward_mrr``, ``reward_time``,
+    ``reward_violation``, ``reward_excess``, ``reward_overload``.
+
+    ## Cost (constraint)
+
+    ``info["cost"] = cost_deviation + cost_overload``: ``cost_deviation`` is the fraction of the
+    interval with abs(delta_T) > delta_ADM (in [0, 1]; full-rate, from the simulator's
+    statistics); ``cost_overload`` is 1 when a motor's torque demand exceeded its peak torque
+    in the interval, else 0 (never in the paper's operating range).  Σ cost_deviation · Δt is
+    the episode's violation time.  :class:`millenv.envs.wrappers.SafetyGymnasiumWrapper`
+    returns Safety-Gymnasium's 6-tuple ``(obs, reward, cost, terminated, truncated, info)``.
+
+    ## Starting State
+
+    The tool is in the cut at path position 0 in static equilibrium, moving at
+    ``initial_feed_mm_s`` (default S_min), as in the paper's experiment.  With
+    ``domain_randomization`` the material coefficient, backlash, gear stiffness and reach are
+    drawn per episode from ``self.np_random``; with ``workpiece="random"`` so is the stock.
+
+    ## Episode End
+
+    * ``terminated``: the tool reached the end of the pass (s >= L); or, with
+      ``terminate_on_overload=True``, a gross violation (peak abs(delta_T) >
+      ``overload_factor`` * delta_ADM or a motor torque demand above its peak torque).
+    * ``truncated``: only by the time limit (``max_episode_steps`` of the registration).
+
+    At the end (terminated) ``info`` has ``is_success`` (finished, no violation),
+    ``cycle_time_s``, ``violation_time_s``, ``d_um``/``dd_max_um``/``peak_deviation_um``
+    (paper eqs. 10-11 over the episode, full rate) and ``terminated_by``.
+
+    ## Info (every step)
+
+    ``deviation_um`` (interval peak abs(delta_T)), ``deviation_mean_um``, ``feed_mm_s``
+    (commanded), ``feed_actual_mm_s`` (mean actual), ``mrr_mm3_s`` (B h_nominal S, interval mean),
+    ``x_mm``, ``depth_mm`` (nominal at the tool), ``time_s``, ``force_y_n``, ``cost``,
+    ``cost_deviation``, ``cost_overload``, ``reward_*``.
+
+    ## Arguments
+
+    Parameters
+    ----------
+    drive : {"traditional", "dual"}
+        Drive structure (paper: one motor per joint, or the precision dual-motor drive).
+    feed_min_mm_s, feed_max_mm_s : float, optional
+        Action range [S_min, S_max] in mm/s, within [0.1, 100]; defaults per drive
+        (``DEFAULT_FEED_RANGE_MM_S``: traditional 0.5-8, dual 1-30).
+    action_mode : {"absolute", "relative"}
+    max_feed_change : float
+        Relative mode: largest change of S per step, as a fraction of S_max - S_min, (0, 1].
+    initial_feed_mm_s : float, optional
+        Feed at the start of the episode, in [S_min, S_max]; default S_min.
+    observation_mode : {"privileged", "sensors"}
+    force_sensor : bool
+        Sensors mode: include a wrist force sensor's F_Y.
+    preview_points : int
+        Depth preview points ahead of the tool, [0, 20].
+    preview_spacing_mm : float
+        Spacing of the preview points, (0, 50] mm.
+    control_interval_s : float
+        Control interval, [1 ms, 1 s].  Default 50 ms: about three position-loop time constants
+        of the drives (K_p = 60 1/s: 17 ms) and 40 tooth periods (1.2 ms), so an interval's
+        statistics are settled and the ripple averages out, while 0.1-0.4 mm of path at 2-8 mm/s
+        keeps the agent ahead of a depth change (a 20 Hz adaptive-feed loop, as CNC
+        adaptive-control units run).  A 200 mm pass is 500-8000 steps.
+    length_mm : float
+        Path length (0, 300] mm (paper 200).  Short lengths make fast tests.
+    depth_mm : float
+        Rated depth h0 (0, 6] mm (default 0.5, the paper's).
+    workpiece : {"flat", "step", "ramp", "random"}, dict or Workpiece
+        ``"flat"``: constant h0; ``"step"``: h0, jumping to 2 h0 at L/2; ``"ramp"``: h0 rising
+        linearly to 3 h0 at L; ``"random"``: a random allowance profile (piecewise linear,
+        h0 * [0.5, 2.5]) plus smooth surface deviations dh0 (+-0.1 mm), drawn per episode from
+        ``self.np_random``; or a user profile ``{"x_mm": ..., "depth_mm": ...}`` (x from 0,
+        depth in [0, 6] mm).  Can be changed per episode by ``reset(options={"workpiece": ...})``.
+    admissible_deviation_um : float
+        delta_ADM, (0, 1e4] um (paper: 180).
+    w_mrr, w_time, w_violation, w_excess, w_overload : float
+        Reward weights, each in [0, 1e6] (defaults 1, 1, 1, 0.1, 100).
+    terminate_on_overload : bool
+    overload_factor : float
+        Gross violation threshold as a multiple of delta_ADM, [1, 1000] (default 5).
+    domain_randomization : bool or dict
+        ``True`` uses ``DR_DEFAULT_RANGES``; a dict overrides some of its ranges
+        (``{"k_f_scale": (lo, hi), ...}``).  Scales: k_f (material), backlash (play), gear
+        stiffness; ``reach_offset_m`` adds to ``cell.reach_mid_m`` (rounded to 5 mm so path
+        tables are cached).  The drawn values are in ``info["domain"]`` after reset.
+    fidelity : {"fast", "reference"}
+        ``"reference"``: the parameter set's ``sim.dt_s`` (5e-5 s); ``"fast"`` (default):
+        ``sim.dt_s = 2e-4`` s, d within 1 % of the reference over the paper's grid (see
+        ``python -m eval.bench_env``), about 4x the speed.
+    params : MillingParams, optional
+        Base parameter set (default ``preset("paper")``).
+    render_mode : {"rgb_array", "human"}, optional
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(self, drive: str = "traditional", *, feed_min_mm_s: float | None = None,
+                 feed_max_mm_s: float | None = None, action_mode: str = "absolute",
+                 max_feed_change: float = 0.05, initial_feed_mm_s: float | None = None,
+                 observation_mode: str = "privileged", force_sensor: bool = True,
+                 preview_points: int = 5, preview_spacing_mm: float = 1.0,
+                 control_interval_s: float = 0.05, length_mm: float = 200.0, depth_mm: float = 0.5,
+                 workpiece: str | Mapping | Workpiece = "flat", admissible_deviation_um: float = 180.0,
+                 w_mrr: float = 1.0, w_time: float = 1.0, w_violation: float = 1.0,
+                 w_excess: float = 0.1, w_overload: float = 100.0,
+                 terminate_on_overload: bool = False, overload_factor: float = 5.0,
+                 domain_randomization: bool | Mapping = False, fidelity: str = "fast",
+                 params: MillingParams | None = None, render_mode: str | None = None):
+        super().__init__()
+        self.drive = _choice("drive", drive, tuple(DEFAULT_FEED_RANGE_MM_S))
+        lo_def, hi_def = DEFAULT_FEED_RANGE_MM_S[drive]
+        flo, fhi = FEED_RANGE_MM_S
+        self.feed_min = _num("feed_min_mm_s", lo_def if feed_min_mm_s is None else feed_min_mm_s, flo, fhi)
+        self.feed_max = _num("feed_max_mm_s", hi_def if feed_max_mm_s is None else feed_max_mm_s,
+                             self.feed_min, fhi, lo_open=True)
+        self.action_mode = _choice("action_mode", action_mode, ACTION_MODES)
+        self.max_feed_change = _num("max_feed_change", max_feed_change, 0.0, 1.0, lo_open=True)
+        self.initial_feed = _num("initial_feed_mm_s",
+                                 self.feed_min if initial_feed_mm_s is None else initial_feed_mm_s,
+                                 self.feed_min, self.feed_max)
+        self.observation_mode = _choice("observation_mode", observation_mode, OBSERVATION_MODES)
+        self.force_sensor = _choice("force_sensor", force_sensor, (True, False))
+        if isinstance(preview_points, bool) or not isinstance(preview_points, (int, np.integer)) \
+                or not 0 <= preview_points <= 20:
+            raise ValueError(f"preview_points must be an integer in [0, 20], got {preview_points!r}")
+        self.preview_points = int(preview_points)
+        self.preview_spacing_mm = _num("preview_spacing_mm", preview_spacing_mm, 0.0, 50.0, lo_open=True)
+        self.control_interval_s = _num("control_interval_s", control_interval_s, 1e-3, 1.0)
+        self.length_mm = _num("length_mm", length_mm, 0.0, 300.0, lo_open=True)
+        self.depth_mm = _num("depth_mm", depth_mm, 0.0, 6.0, lo_open=True)
+        self.admissible_um = _num("admissible_deviation_um", admissible_deviation_um, 0.0, 1e4, lo_open=True)
+        self.w = {k: _num(k, v, 0.0, 1e6) for k, v in
+                  dict(w_mrr=w_mrr, w_time=w_time, w_violation=w_violation, w_excess=w_excess,
+                       w_overload=w_overload).items()}
+        self.terminate_on_overload = _choice("terminate_on_overload", terminate_on_overload, (True, False))
+        self.overload_factor = _num("overload_factor", overload_factor, 1.0, 1000.0)
+        self.dr_ranges = self._check_dr(domain_randomization)
+        self.fidelity = _choice("fidelity", fidelity, tuple(FIDELITIES))
+        if params is not None and not isinstance(params, MillingParams):
+            raise ValueError(f"params must be a millenv.params.MillingParams or None, got {type(params).__name__}")
+        base = P.preset("paper") if params is None else params
+        if FIDELITIES[self.fidelity] is not None:
+            base = P.replace(base, {"sim.dt_s": FIDELITIES[self.fidelity]})
+        self.base_params = base
+        self.render_mode = _choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
+        self._workpiece_spec = self._check_workpiece(workpiece, "workpiece")
+
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        low, high, self.obs_names = self._obs_layout()
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._obs_low, self._obs_high = low.astype(np.float64), high.astype(np.float64)
+
+        self._sim: PassSimulator | None = None
+        self._sim_key: tuple | None = None
+        self._params = base
+        self._wp: Workpiece | None = None
+        self._fig = None
+        self._history: dict[str, list] = {}
+        self._ready = False
+
+    # ------------------------------------------------------------------ validation helpers
+    @staticmethod
+    def _check_dr(dr: bool | Mapping) -> dict | None:
+        if dr is False or dr is None:
+            return None
+        if dr is True:
+            return dict(DR_DEFAULT_RANGES)
+        if not isinstance(dr, Mapping):
+            raise ValueError(f"domain_randomization must be a bool or a dict with keys "
+                             f"{sorted(DR_DEFAULT_RANGES)}, got {dr!r}")
+        unknown = set(dr) - set(DR_DEFAULT_RANGES)
+        if unknown:
+            raise ValueError(f"domain_randomization: unknown key(s) {sorted(unknown)}; allowed: "
+                             f"{sorted(DR_DEFAULT_RANGES)}")
+        out = dict(DR_DEFAULT_RANGES)
+        limits = {"k_f_scale": (0.1, 10.0), "backlash_scale": (0.0, 10.0),
+                  "gear_stiffness_scale": (0.1, 10.0), "reach_offset_m": (-0.2, 0.2)}
+        for k, v in dr.items():
+            try:
+                a, b = (float(x) for x in v)
+            except (TypeError, ValueError):
+                raise ValueError(f"domain_randomization[{k!r}] must be a (low, high) pair, got {v!r}") from None
+            lo, hi = limits[k]
+            name = f"domain_randomization[{k!r}]"
+            _num(name + " low", a, lo, hi)
+            _num(name + " high", b, a, hi)
+            out[k] = (a, b)
+        return out
+
+    def _check_workpiece(self, wp: Any, name: str) -> str | Workpiece:
+        if isinstance(wp, str):
+            return _choice(name, wp, WORKPIECE_KINDS)
+        if isinstance(wp, Workpiece):
+            return wp
+        if isinstance(wp, Mapping):
+            if set(wp) != {"x_mm", "depth_mm"}:
+                raise ValueError(f"{name} as a dict must have exactly the keys 'x_mm' and 'depth_mm', "
+                                 f"got {sorted(wp)}")
+            try:
+                return Workpiece(np.asarray(wp["x_mm"], dtype=float), np.asarray(wp["depth_mm"], dtype=float))
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"{name}: {e}") from None
+        raise ValueError(f"{name} must be one of {list(WORKPIECE_KINDS)}, a dict with 'x_mm' and "
+                         f"'depth_mm', or a Workpiece; got {wp!r}")
+
+    # ------------------------------------------------------------------ spaces
+    def _obs_layout(self) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        rows: list[tuple[str, float, float]] = [
+            ("feed_cmd", 0.0, 1.0), ("feed_actual", 0.0, 1.5), ("progress", 0.0, 1.0),
+            ("depth_at_tool_mm", 0.0, _DEPTH_BOUND)]
+        rows += [(f"depth_preview_{k + 1}_mm", 0.0, _DEPTH_BOUND) for k in range(self.preview_points)]
+        if self.observation_mode == "privileged":
+            rows += [("dev_peak", 0.0, _DEV_BOUND), ("dev_mean", 0.0, _DEV_BOUND),
+                     ("dev_signed_mean", -_DEV_BOUND, _DEV_BOUND), ("violation_fraction", 0.0, 1.0),
+                     ("force_y", -_FORCE_BOUND, _FORCE_BOUND)]
+        else:
+            rows += [(f"motor_error_{j}", -_SLOG_BOUND, _SLOG_BOUND) for j in range(4)]
+            rows += [(f"link_error_{j}", -_SLOG_BOUND, _SLOG_BOUND) for j in range(4)]
+            rows += [(f"motor_torque_{j}", -_TORQUE_BOUND, _TORQUE_BOUND) for j in range(4)]
+            if self.force_sensor:
+                rows.append(("force_y", -_FORCE_BOUND, _FORCE_BOUND))
+        rows.append(("reach_m", 0.0, 2.0))
+        names = [r[0] for r in rows]
+        return (np.array([r[1] for r in rows], np.float32), np.array([r[2] for r in rows], np.float32), names)
+
+    # ------------------------------------------------------------------ episode set-up
+    def _make_workpiece(self, spec: str | Workpiece) -> Workpiece:
+        L, h0 = self.length_mm, self.depth_mm
+        if isinstance(spec, Workpiece):
+            return spec
+        if spec == "flat":
+            return Workpiece.flat(h0, L)
+        if spec == "step":
+            xs = np.array([0.0, 0.5 * L, 0.5 * L + min(1e-3, 0.25 * L), L])
+            return Workpiece(xs, np.clip(np.array([h0, h0, 2 * h0, 2 * h0]), 0.0, 6.0))
+        if spec == "ramp":
+            return Workpiece(np.array([0.0, L]), np.clip(np.array([h0, 3 * h0]), 0.0, 6.0))
+        # random allowance: piecewise linear knots + smooth surface deviations dh0
+        rng = self.np_random
+        n_knots = int(rng.integers(2, 7))
+        xk = np.linspace(0.0, L, n_knots)
+        hk = h0 * rng.uniform(0.5, 2.5, n_knots)
+        xs = np.linspace(0.0, L, 401)
+        h = np.interp(xs, xk, hk)
+        n_modes = 4
+        amp = rng.uniform(0.0, 0.1, n_modes) / math.sqrt(n_modes)
+        wl = rng.uniform(2.0, 40.0, n_modes)       # wavelengths (mm)
+        ph = rng.uniform(0.0, 2 * math.pi, n_modes)
+        dh = np.sum(amp[:, None] * np.sin(2 * math.pi * xs[None, :] / wl[:, None] + ph[:, None]), axis=0)
+        return Workpiece(xs, np.clip(h + dh, 0.0, 6.0))
+
+    def _draw_params(self) -> tuple[MillingParams, dict]:
+        if self.dr_ranges is None:
+            return self.base_params, {}
+        rng, r, p = self.np_random, self.dr_ranges, self.base_params
+        d = {k: float(rng.uniform(*r[k])) for k in ("k_f_scale", "backlash_scale",
+                                                     "gear_stiffness_scale", "reach_offset_m")}
+        d["reach_offset_m"] = round(d["reach_offset_m"] / DR_REACH_GRID_M) * DR_REACH_GRID_M
+        changes: dict[str, Any] = {
+            "process.empirical.k_f": p.process.empirical.k_f * d["k_f_scale"],
+            "cell.reach_mid_m": p.cell.reach_mid_m + d["reach_offset_m"]}
+        for j, jp in enumerate(p.joints):
+            changes[f"joints.{j}.gear.backlash_rad"] = jp.gear.backlash_rad * d["backlash_scale"]
+            changes[f"joints.{j}.gear.stiffness_nm_per_rad"] = jp.gear.stiffness_nm_per_rad * d["gear_stiffness_scale"]
+        return P.replace(p, changes), d
+
+    def _build_sim(self, params: MillingParams, wp: Workpiece) -> None:
+        if self._sim is not None and self._sim.workpiece is wp and self._sim_key == params:
+            return
+        # The simulator caches its tooth-passing ripple table on the whole ProcessParams, so a
+        # randomised k_f would recompute it (~1 s) every episode although the table is pure
+        # geometry.  Build with the base k_f and set the randomised one afterwards (both the
+        # kernel's force array and the params the equilibrium start uses).
+        k_f = params.process.empirical.k_f
+        k_f0 = self.base_params.process.empirical.k_f
+        build = params if k_f == k_f0 else P.replace(params, {"process.empirical.k_f": k_f0})
+        self._sim = PassSimulator(self.drive, wp, build, length_mm=self.length_mm,
+                                  admissible_deviation_um=self.admissible_um)
+        if build is not params:
+            self._sim.params = params
+            self._sim.fp[K.F_KF] = k_f
+        self._sim_key = params
+        sim = self._sim
+        self._n_interval = max(1, int(round(self.control_interval_s / sim.dt)))
+        sim.rec_n = self._n_interval          # one record row (interval means) per step
+        self._rec = np.zeros((1, K.REC_SIZE))
+        self._rated = np.array([jp.motor.rated_torque_nm for jp in params.joints])
+        self._gear_n = sim.dp[:, K.D_N].copy()
+
+    def _set_workpiece_tables(self, wp: Workpiece) -> None:
+        xs = np.linspace(0.0, self.length_mm, max(2001, int(self.length_mm * 20) + 1))
+        h = np.interp(xs, wp.x_mm, wp.depth_mm)
+        cum = np.concatenate([[0.0], np.cumsum(0.5 * (h[1:] + h[:-1]) * np.diff(xs))])
+        self._wp_x, self._wp_h = wp.x_mm, wp.depth_mm
+        self._cum_x, self._cum_v = xs, cum
+        self._area_total = float(cum[-1])
+        self._preview_off = self.preview_spacing_mm * np.arange(0, self.preview_points + 1)
+
+    # ------------------------------------------------------------------ Gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = {} if options is None else dict(options)
+        unknown = set(options) - {"workpiece"}
+        if unknown:
+            raise ValueError(f"reset options: unknown key(s) {sorted(unknown)}; allowed: ['workpiece']")
+        if "workpiece" in options:
+            self._workpiece_spec = self._check_workpiece(options["workpiece"], "options['workpiece']")
+        spec = self._workpiece_spec
+        if isinstance(spec, str) and spec != "random" and self._wp is not None \
+                and getattr(self, "_wp_kind", None) == spec:
+            wp = self._wp                      # deterministic profile: reuse (and its simulator)
+        else:
+            wp = self._make_workpiece(spec)
+        self._wp, self._wp_kind = wp, spec
+        self._params, self._domain = self._draw_params()
+        self._build_sim(self._params, wp)
+        self._set_workpiece_tables(wp)
+        sim = self._sim
+        self._feed = self.initial_feed
+        sim.reset(self._feed)
+        self._episode_stats = sim._fresh_stats()
+        self._last = {"peak": 0.0, "mean": 0.0, "signed": 0.0, "viol": 0.0, "fy": 0.0,
+                      "motor": np.zeros(4), "link": np.zeros(4), "torque": np.zeros(4)}
+        self._init_sensors_from_state()
+        self._done = False
+        self._ready = True
+        self._history = {"x_mm": [0.0], "feed_mm_s": [self._feed], "dev_um": [np.nan],
+                         "depth_mm": [float(np.interp(0.0, self._wp_x, self._wp_h))]}
+        info = {"x_mm": 0.0, "time_s": 0.0, "feed_mm_s": self._feed,
+                "depth_mm": self._history["depth_mm"][0], "domain": dict(self._domain)}
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), info
+
+    def _init_sensors_from_state(self) -> None:
+        """Initial readings at the equilibrium start: a zero-length "interval" (force from
+        one kernel step would move the state, so the first obs uses the static values)."""
+        st = self._sim.state
+        for j in range(4):
+            b = K.S_JOINT0 + j * K.S_JSTRIDE
+            tau_m = st[b + K.J_IV] * self._sim.dp[j, K.D_KV] / self._sim.dp[j, K.D_TIV]
+            self._last["torque"][j] = tau_m / self._rated[j]
+
+    def _map_action(self, action: Any) -> float:
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.size != 1:
+            raise ValueError(f"action must have shape (1,), got shape {np.shape(action)}")
+        a0 = float(a[0])
+        if not math.isfinite(a0):
+            raise ValueError(f"action must be finite, got {action!r}")
+        a0 = min(1.0, max(-1.0, a0))
+        span = self.feed_max - self.feed_min
+        if self.action_mode == "absolute":
+            return self.feed_min + 0.5 * (a0 + 1.0) * span
+        return min(self.feed_max, max(self.feed_min, self._feed + a0 * self.max_feed_change * span))
+
+    def step(self, action):
+        if not self._ready:
+            raise RuntimeError("call reset() before step()")
+        if self._done:
+            raise RuntimeError("episode is over: call reset()")
+        feed = self._map_action(action)
+        self._feed = feed
+        sim = self._sim
+        s0 = min(sim.s_mm, self.length_mm)
+        t0 = sim.time_s
+        st = sim._fresh_stats()
+        rec = self._rec
+        status, steps, pos = sim.advance(self._n_interval, np.array([feed * 1e-3]), stats=st, record=rec)
+        self._accumulate(st)
+        s1 = min(sim.s_mm, self.length_mm)
+        dt = st[K.ST_TIME]
+        adm = self.admissible_um * 1e-6
+        peak = st[K.ST_MAX_ABS]
+        mean_abs = st[K.ST_INT_ABS] / dt if dt > 0 else 0.0
+        viol = st[K.ST_TIME_OVER] / dt if dt > 0 else 0.0
+        fy = st[K.ST_INT_FY] / dt if dt > 0 else 0.0
+        lst = self._last
+        lst["peak"], lst["mean"], lst["viol"], lst["fy"] = peak / adm, mean_abs / adm, viol, fy
+        lst["signed"] = (st[K.ST_INT_DY] / dt / adm) if dt > 0 else 0.0
+        if pos > 0:                              # a full interval was recorded: sensor means
+            r = rec[0]
+            for j in range(4):
+                ra = K.R_JOINT0 + j * K.R_JSTRIDE
+                lst["motor"][j] = r[ra + K.RJ_MOTOR_ERR]
+                lst["link"][j] = r[ra + K.RJ_LINK_ERR] if self.drive == "dual" else 0.0
+                lst["torque"][j] = r[ra + K.RJ_TAU_M] / self._rated[j]
+        overload = st[K.ST_MAX_TORQ] > 1.0
+        gross = overload or peak > self.overload_factor * adm
+        finished = status == K.STATUS_END or sim.s_mm >= self.length_mm
+        term_overload = self.terminate_on_overload and gross and not finished
+        terminated = bool(finished or term_overload)
+
+        # reward
+        w, L = self.w, self.length_mm
+        dv = float(np.interp(s1, self._cum_x, self._cum_v) - np.interp(s0, self._cum_x, self._cum_v))
+        frac_v = dv / self._area_total if self._area_total > 0 else (s1 - s0) / L
+        terms = {
+            "reward_mrr": w["w_mrr"] * frac_v,
+            "reward_time": -w["w_time"] * dt * self.feed_max / L,
+            "reward_violation": -w["w_violation"] * viol,
+            "reward_excess": -w["w_excess"] * max(0.0, peak / adm - 1.0),
+            "reward_overload": -w["w_overload"] if term_overload else 0.0,
+        }
+        reward = float(sum(terms.values()))
+        cost_overload = 1.0 if overload else 0.0
+        depth_tool = float(np.interp(sim.s_mm, self._wp_x, self._wp_h))
+        info = {
+            "deviation_um": peak * 1e6, "deviation_mean_um": mean_abs * 1e6,
+            "feed_mm_s": feed, "feed_actual_mm_s": (st[K.ST_INT_S] / dt * 1e3) if dt > 0 else 0.0,
+            "mrr_mm3_s": (self.base_params.process.width_m * 1e3 * dv / dt) if dt > 0 else 0.0,
+            "x_mm": sim.s_mm, "depth_mm": depth_tool, "time_s": sim.time_s, "force_y_n": fy,
+            "cost": viol + cost_overload, "cost_deviation": viol, "cost_overload": cost_overload,
+            "interval_s": dt, **terms,
+        }
+        if terminated:
+            self._done = True
+            es = self._episode_stats
+            T = es[K.ST_TIME]
+            d = es[K.ST_INT_ABS] / T
+            info.update(
+                is_success=bool(finished and es[K.ST_TIME_OVER] == 0.0 and not term_overload),
+                cycle_time_s=sim.time_s, violation_time_s=float(es[K.ST_TIME_OVER]),
+                d_um=float(d * 1e6), dd_max_um=float((es[K.ST_MAX_ABS] - d) * 1e6),
+                peak_deviation_um=float(es[K.ST_MAX_ABS] * 1e6),
+                terminated_by="overload" if term_overload else "pass_end")
+        h = self._history
+        h["x_mm"].append(sim.s_mm)
+        h["feed_mm_s"].append(feed)
+        h["dev_um"].append(peak * 1e6)
+        h["depth_mm"].append(depth_tool)
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), reward, terminated, False, info
+
+    def _accumulate(self, st: np.ndarray) -> None:
+        es = self._episode_stats
+        for i in (K.ST_INT_ABS, K.ST_INT_FY, K.ST_TIME, K.ST_TIME_OVER, K.ST_INT_DEPTH, K.ST_INT_S,
+                  K.ST_INT_DY, K.ST_INT_FX):
+            es[i] += st[i]
+        for i in (K.ST_MAX_ABS, K.ST_MAX_FY, K.ST_MAX_TORQ, K.ST_MAX_DY):
+            es[i] = max(es[i], st[i])
+        es[K.ST_MIN_DY] = min(es[K.ST_MIN_DY], st[K.ST_MIN_DY])
+
+    def _obs(self) -> np.ndarray:
+        sim = self._sim
+        s = sim.s_mm
+        lst = self._last
+        depth = np.interp(s + self._preview_off, self._wp_x, self._wp_h)
+        parts = [self._feed / self.feed_max, sim.state[K.S_V] * 1e3 / self.feed_max,
+                 min(s / self.length_mm, 1.0)]
+        if self.observation_mode == "privileged":
+            tail = [lst["peak"], lst["mean"], lst["signed"], lst["viol"], lst["fy"] / _FORCE_SCALE_N]
+        else:
+            tail = list(_slog(lst["motor"], _SLOG_X0_RAD)) + list(_slog(lst["link"], _SLOG_X0_RAD)) \
+                + list(lst["torque"])
+            if self.force_sensor:
+                tail.append(lst["fy"] / _FORCE_SCALE_N)
+        reach = self._sim.tables.reach
+        k = min(int(s / (self._sim.tables.ds * 1e3)), len(reach) - 1)
+        obs = np.concatenate([parts, depth, tail, [reach[k]]])
+        obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+        return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        import matplotlib
+        if self.render_mode == "rgb_array" or self._fig is None and matplotlib.get_backend().lower() == "agg":
+            from matplotlib.figure import Figure
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+            if self._fig is None:
+                self._fig = Figure(figsize=(6.4, 4.8), dpi=80)
+                FigureCanvasAgg(self._fig)
+        else:
+            import matplotlib.pyplot as plt
+            if self._fig is None:
+                self._fig = plt.figure(figsize=(6.4, 4.8), dpi=80)
+        fig = self._fig
+        fig.clear()
+        ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True)
+        h = self._history or {"x_mm": [0.0], "feed_mm_s": [0.0], "dev_um": [np.nan], "depth_mm": [0.0]}
+        x = np.asarray(h["x_mm"])
+        ax1.step(x, h["feed_mm_s"], where="pre", color="C0")
+        ax1.set_ylabel("S (mm/s)")
+        ax1.set_ylim(0, self.feed_max * 1.05)
+        ax2.plot(x, h["dev_um"], color="C3")
+        ax2.axhspan(0, self.admissible_um, color="C2", alpha=0.15, label="admissible")
+        ax2.axhline(self.admissible_um, color="C2", lw=1)
+        ax2.set_ylabel("|δ_T| peak (µm)")
+        ax2.legend(loc="upper right", fontsize=7)
+        ax3.plot(x, h["depth_mm"], color="C1")
+        ax3.set_ylabel("depth (mm)")
+        ax3.set_xlabel("x (mm)")
+        ax3.set_xlim(0, self.length_mm)
+        fig.suptitle(f"millenv {self.drive} drive")
+        fig.canvas.draw()
+        if self.render_mode == "rgb_array":
+            buf = np.asarray(fig.canvas.buffer_rgba())
+            return np.ascontiguousarray(buf[..., :3])
+        import matplotlib.pyplot as plt
+        plt.pause(1e-3)
+        return None
+
+    def close(self):
+        if self._fig is not None and self.render_mode == "human":
+            import matplotlib.pyplot as plt
+            plt.close(self._fig)
+        self._fig = None
+        super().close()
+
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict:
+        d = self.__dict__.copy()
+        d["_fig"] = None                 # figures are not picklable (and are re-created)
+        return d
