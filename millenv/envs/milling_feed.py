@@ -445,6 +445,7 @@ class MillingFeedEnv(gym.Env):
         self._n_interval = max(1, int(round(self.control_interval_s / sim.dt)))
         sim.rec_n = self._n_interval          # one record row (interval means) per step
         self._rec = np.zeros((1, K.REC_SIZE))
+        self._feed_tab = np.zeros(1)
         self._rated = np.array([jp.motor.rated_torque_nm for jp in params.joints])
         self._gear_n = sim.dp[:, K.D_N].copy()
 
@@ -454,6 +455,7 @@ class MillingFeedEnv(gym.Env):
         cum = np.concatenate([[0.0], np.cumsum(0.5 * (h[1:] + h[:-1]) * np.diff(xs))])
         self._wp_x, self._wp_h = wp.x_mm, wp.depth_mm
         self._cum_x, self._cum_v = xs, cum
+        self._cum_dx = xs[1] - xs[0]
         self._area_total = float(cum[-1])
         self._preview_off = self.preview_spacing_mm * np.arange(0, self.preview_points + 1)
 
@@ -527,7 +529,8 @@ class MillingFeedEnv(gym.Env):
         t0 = sim.time_s
         st = sim._fresh_stats()
         rec = self._rec
-        status, steps, pos = sim.advance(self._n_interval, np.array([feed * 1e-3]), stats=st, record=rec)
+        self._feed_tab[0] = feed * 1e-3
+        status, steps, pos = sim.advance(self._n_interval, self._feed_tab, stats=st, record=rec)
         self._accumulate(st)
         s1 = min(sim.s_mm, self.length_mm)
         dt = st[K.ST_TIME]
@@ -554,7 +557,7 @@ class MillingFeedEnv(gym.Env):
 
         # reward
         w, L = self.w, self.length_mm
-        dv = float(np.interp(s1, self._cum_x, self._cum_v) - np.interp(s0, self._cum_x, self._cum_v))
+        dv = self._cum_at(s1) - self._cum_at(s0)
         frac_v = dv / self._area_total if self._area_total > 0 else (s1 - s0) / L
         terms = {
             "reward_mrr": w["w_mrr"] * frac_v,
@@ -565,7 +568,8 @@ class MillingFeedEnv(gym.Env):
         }
         reward = float(sum(terms.values()))
         cost_overload = 1.0 if overload else 0.0
-        depth_tool = float(np.interp(sim.s_mm, self._wp_x, self._wp_h))
+        obs = self._obs()
+        depth_tool = self._depth_tool
         info = {
             "deviation_um": peak * 1e6, "deviation_mean_um": mean_abs * 1e6,
             "feed_mm_s": feed, "feed_actual_mm_s": (st[K.ST_INT_S] / dt * 1e3) if dt > 0 else 0.0,
@@ -592,7 +596,17 @@ class MillingFeedEnv(gym.Env):
         h["depth_mm"].append(depth_tool)
         if self.render_mode == "human":
             self.render()
-        return self._obs(), reward, terminated, False, info
+        return obs, reward, terminated, False, info
+
+    def _cum_at(self, x: float) -> float:
+        """Nominal stock area removed from 0 to x (mm^2 per mm of width), linear on the grid."""
+        u = x / self._cum_dx
+        k = int(u)
+        cv = self._cum_v
+        if k >= len(cv) - 1:
+            return float(cv[-1])
+        f = u - k
+        return float(cv[k] * (1.0 - f) + cv[k + 1] * f)
 
     def _accumulate(self, st: np.ndarray) -> None:
         es = self._episode_stats
@@ -608,6 +622,7 @@ class MillingFeedEnv(gym.Env):
         s = sim.s_mm
         lst = self._last
         depth = np.interp(s + self._preview_off, self._wp_x, self._wp_h)
+        self._depth_tool = float(depth[0])
         parts = [self._feed / self.feed_max, sim.state[K.S_V] * 1e3 / self.feed_max,
                  min(s / self.length_mm, 1.0)]
         if self.observation_mode == "privileged":
@@ -620,7 +635,8 @@ class MillingFeedEnv(gym.Env):
         reach = self._sim.tables.reach
         k = min(int(s / (self._sim.tables.ds * 1e3)), len(reach) - 1)
         obs = np.concatenate([parts, depth, tail, [reach[k]]])
-        obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+        if not np.isfinite(obs).all():    # defensive: never hand out NaN/inf
+            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
         return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
 
     # ------------------------------------------------------------------ rendering

@@ -1,0 +1,117 @@
+"""Benchmark of the Gymnasium environment and validation of its fast fidelity.
+
+Run ``python -m eval.bench_env`` (``--seconds`` per case, ``--no-validate`` to skip the
+fidelity check).  Prints:
+
+1. env steps per second on one core with a random policy, through ``gymnasium.make`` (so the
+   TimeLimit/OrderEnforcing/PassiveEnvChecker wrappers are included), for both drives and both
+   fidelities, on the default 200 mm flat pass with resets at the end of each pass;
+2. the paper's indicator d (eq. 10) at ``fidelity="fast"`` against ``"reference"`` over the
+   paper's grid (S = 2, 4.5, 7 mm/s; h0 = 0.5, 1, 1.5 mm; both drives; flat 200 mm passes)
+   and over the step / ramp / random workpieces through the environment (fixed feed), with the
+   worst relative error (acceptance: 5 %), plus a 50 mm pass under a seeded random feed
+   sequence (feed steps every 50 ms: acceleration transients).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import millenv
+from millenv.envs.milling_feed import MillingFeedEnv
+
+
+def bench(drive: str, fidelity: str, seconds: float, seed: int = 0) -> float:
+    env = gym.make("millenv/RoboticMilling-v0", drive=drive, fidelity=fidelity)
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    for _ in range(50):                       # warm-up (JIT, caches)
+        _, _, te, tr, _ = env.step(env.action_space.sample())
+        if te or tr:
+            env.reset()
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        _, _, te, tr, _ = env.step(env.action_space.sample())
+        n += 1
+        if te or tr:
+            env.reset()
+    return n / (time.perf_counter() - t0)
+
+
+def env_d(drive: str, fidelity: str, workpiece: str, feed: float, seed: int) -> float:
+    env = MillingFeedEnv(drive, fidelity=fidelity, workpiece=workpiece, initial_feed_mm_s=feed,
+                         feed_min_mm_s=feed - 1.0, feed_max_mm_s=feed + 1.0)
+    env.reset(seed=seed)
+    a = np.array([0.0], np.float32)
+    while True:
+        _, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            return info["d_um"]
+
+
+def env_d_random_actions(drive: str, fidelity: str, seed: int) -> float:
+    """d over a pass driven by a seeded random feed sequence (feed changes, accel. transients)."""
+    env = MillingFeedEnv(drive, fidelity=fidelity, length_mm=50.0)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    while True:
+        _, _, term, trunc, info = env.step(rng.uniform(-1, 1, 1).astype(np.float32))
+        if term or trunc:
+            return info["d_um"]
+
+
+def validate() -> float:
+    fast = MillingFeedEnv(fidelity="fast").base_params
+    ref = MillingFeedEnv(fidelity="reference").base_params
+    print(f"\nfidelity validation: d (um), fast (dt = {fast.sim.dt_s:g} s) vs reference "
+          f"(dt = {ref.sim.dt_s:g} s)")
+    print(f"{'drive':12s} {'scenario':22s} {'d_ref':>10s} {'d_fast':>10s} {'rel.err':>9s}")
+    worst = 0.0
+    rows = []
+    for drive in ("traditional", "dual"):
+        for S in (2.0, 4.5, 7.0):
+            for h0 in (0.5, 1.0, 1.5):
+                a = millenv.simulate_pass(drive, S, h0, params=ref, record=False).d_um
+                b = millenv.simulate_pass(drive, S, h0, params=fast, record=False).d_um
+                rows.append((drive, f"flat S={S:g} h0={h0:g}", a, b))
+        for wp, S in (("step", 3.0), ("ramp", 3.0), ("random", 3.0)):
+            a = env_d(drive, "reference", wp, S, seed=1)
+            b = env_d(drive, "fast", wp, S, seed=1)
+            rows.append((drive, f"{wp} S={S:g} h0=0.5", a, b))
+        rows.append((drive, "random feeds, 50 mm", env_d_random_actions(drive, "reference", 3),
+                     env_d_random_actions(drive, "fast", 3)))
+    for drive, name, a, b in rows:
+        e = b / a - 1.0
+        worst = max(worst, abs(e))
+        print(f"{drive:12s} {name:22s} {a:10.4g} {b:10.4g} {e * 100:+8.2f}%")
+    print(f"worst |relative error| of d: {worst * 100:.2f} % (acceptance 5 %)")
+    return worst
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=3.0, help="timing per case (s)")
+    ap.add_argument("--no-validate", action="store_true", help="skip the fidelity validation")
+    args = ap.parse_args(argv)
+    try:
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})   # one core
+    except (AttributeError, OSError):
+        pass
+    print("env steps/s, random policy, one core, gymnasium.make('millenv/RoboticMilling-v0'), "
+          "50 ms control interval, 200 mm flat pass")
+    for fidelity in ("fast", "reference"):
+        for drive in ("traditional", "dual"):
+            sps = bench(drive, fidelity, args.seconds)
+            print(f"  fidelity={fidelity:9s} drive={drive:11s} {sps:8.0f} steps/s "
+                  f"({'meets' if sps >= 5000 else 'below'} the 5000 goal)")
+    if not args.no_validate:
+        validate()
+
+
+if __name__ == "__main__":
+    main()
