@@ -65,6 +65,14 @@ def test_sb3_check_env(env_id):
         check_env(env, warn=True)
 
 
+def test_gymnasium_check_env_with_render():
+    from gymnasium.utils.env_checker import check_env
+    env = gym.make("millenv/RoboticMilling-v0", render_mode="rgb_array", **SHORT)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+
+
 def test_check_env_relative_random_dr():
     from gymnasium.utils.env_checker import check_env
     env = MillingFeedEnv("traditional", action_mode="relative", workpiece="random",
@@ -132,6 +140,18 @@ def test_make_vec_sync():
         obs, r, term, trunc, info = venv.step(np.zeros((2, 1), np.float32))
     assert obs.shape[0] == 2 and np.all(np.isfinite(r))
     venv.close()
+
+
+def test_make_vec_async():
+    venv = gym.make_vec("millenv:millenv/RoboticMilling-DualMotor-v0", num_envs=2,
+                        vectorization_mode="async", length_mm=2.0)
+    try:
+        obs, _ = venv.reset(seed=0)
+        for _ in range(3):
+            obs, r, term, trunc, info = venv.step(np.zeros((2, 1), np.float32))
+        assert obs.shape[0] == 2 and np.all(np.isfinite(r))
+    finally:
+        venv.close()
 
 
 def test_dummy_vec_env():

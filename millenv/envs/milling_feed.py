@@ -97,7 +97,9 @@ class MillingFeedEnv(gym.Env):
       rate limit: ``S <- clip(S + a * max_feed_change * (S_max - S_min), S_min, S_max)``.
 
     The commanded S is further limited inside the simulator by the CNC path-acceleration limit
-    (``cell.max_path_accel_m_s2``, 0.5 m/s^2).  Non-finite actions raise ``ValueError``;
+    (``cell.max_path_accel_m_s2``, 0.5 m/s^2).  A feed change excites an acceleration
+    transient of the tool deviation (on the dual drive tens of um for a 2 -> 7 mm/s step, over
+    ~0.2 s), which the rate-limited relative mode tempers.  Non-finite actions raise ``ValueError``;
     finite actions outside [-1, 1] are clipped to [-1, 1].
 
     ## Observation Space
