@@ -246,70 +246,68 @@ class PassSimulator:
         st[K.S_S] = s0
         st[K.S_V] = v0
         qref, qdref = t.q[k], t.dq_ds[k] * v0
-        depth0 = float(np.interp(s0 * 1e3, self.workpiece.x_mm, self.workpiece.depth_mm))
         dp = self.dp
         N, C, B = dp[:, K.D_N], dp[:, K.D_C], dp[:, K.D_B]
+        kv, tiv, kpp = dp[:, K.D_KV], dp[:, K.D_TIV], dp[:, K.D_KPP]
         dual = self.drive == "dual"
-        dq = np.zeros(4)
         steady = self.start == "steady"
-        for _ in range(60):   # fixed point: force depends on depth, depth on deviation
-            dy = float(t.jac[k, 1] @ dq)
-            feedback = self.fp[K.F_FEEDBACK] > 0.5 and int(self.fp[K.F_MODEL]) <= K.MODEL_MECHANISTIC
-            depth = max(depth0 + (dy * 1e3 if feedback else 0.0), 0.0)
-            f = self._nominal_force(depth, v0 * 1e3) if (steady and (v0 > 0 or self.fp[K.F_MODEL] >= 2)) \
-                else np.zeros(3)
-            tau = self._static_torque(k, f, dq, v0)
+        loaded = steady and (v0 > 0 or self.fp[K.F_MODEL] >= K.MODEL_EXT_SINE)
+        feedback = self.fp[K.F_FEEDBACK] > 0.5 and int(self.fp[K.F_MODEL]) <= K.MODEL_MECHANISTIC
+        ka, kb = max(k - 1, 0), min(k + 1, len(t.s) - 1)
+
+        def load(kk: int, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Force and required link torque at node kk with link offset dq."""
+            dk = float(np.interp(t.s[kk] * 1e3, self.workpiece.x_mm, self.workpiece.depth_mm))
+            if feedback:
+                dk = max(dk + float(t.jac[kk, 1] @ dq) * 1e3, 0.0)
+            f = self._nominal_force(dk, v0 * 1e3) if loaded else np.zeros(3)
+            return f, self._static_torque(kk, f, dq, v0)
+
+        # Fixed point: the force depends on the depth, the depth on the deviation, and the
+        # deviation on the torque and on its rate along the path (reach, gravity and the
+        # depth profile change): the loops start in their steady ramp state, not with zero lag.
+        dq = np.zeros(4)
+        for _ in range(60):
+            f, tau = load(k, dq)
+            tau_rate = np.zeros(4)
+            if loaded and v0 > 0:
+                tau_rate = (load(kb, dq)[1] - load(ka, dq)[1]) / (t.s[kb] - t.s[ka]) * v0
+            rate_c = tau_rate / C                        # gear wind-up rate, rad/s
+            eps = tau_rate * tiv / (N * kv)              # PI velocity error under a torque ramp
             if dual:
-                new_dq = np.zeros(4)
+                e_in = (eps + N * rate_c) / kpp          # inner position error, motor rad
+                lag = dp[:, K.D_TPC] * rate_c            # type-1 link loop behind a ramp: T dtau/dt / C
+                new_dq = -lag
             else:
-                defl = tau / C + B * np.sign(tau)
-                new_dq = -defl
-            if np.max(np.abs(new_dq - dq)) < 1e-13:
-                dq = new_dq
-                break
+                e_in = eps / kpp
+                new_dq = -(tau / C + B * np.sign(tau)) - e_in / N
+            done = np.max(np.abs(new_dq - dq)) < 1e-15
             dq = new_dq
+            if done:
+                break
+        f, tau = load(k, dq)
         self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = f
-        tau = self._static_torque(k, f, dq, v0)
-        # Rate of the load torque along the path (reach and gravity change, depth profile):
-        # the loops start in their steady ramp state, not with zero lag.
-        tau_rate = np.zeros(4)
-        if steady and v0 > 0:
-            ka, kb = max(k - 1, 0), min(k + 1, len(t.s) - 1)
-            def tau_at(kk: int) -> np.ndarray:
-                dk = float(np.interp(t.s[kk] * 1e3, self.workpiece.x_mm, self.workpiece.depth_mm))
-                dk = max(dk + (float(t.jac[k, 1] @ dq) * 1e3 if feedback else 0.0), 0.0)
-                return self._static_torque(kk, self._nominal_force(dk, v0 * 1e3), dq, v0)
-            tau_rate = (tau_at(kb) - tau_at(ka)) / (t.s[kb] - t.s[ka]) * v0
         for j in range(4):
             b = K.S_JOINT0 + j * K.S_JSTRIDE
-            kv, tiv, kpp = dp[j, K.D_KV], dp[j, K.D_TIV], dp[j, K.D_KPP]
-            rate_c = tau_rate[j] / C[j]                      # gear wind-up rate, rad/s
-            eps = tau_rate[j] * tiv / (N[j] * kv)            # PI velocity error under a torque ramp
-            e_in = (eps + N[j] * rate_c) / kpp if dual else eps / kpp   # inner position error
+            q_j = qref[j] + dq[j]
+            st[b + K.J_Q] = q_j
+            st[b + K.J_QD] = qdref[j] + (0.0 if dual else -rate_c[j])
             if dual:
-                pre = dp[j, K.D_PRE]
-                tgl = -pre
+                tgl = -dp[j, K.D_PRE]
                 defl_l = tgl / C[j] + B[j] * np.sign(tgl)
                 tgp = tau[j] - tgl
                 defl_p = tgp / C[j] + B[j] * np.sign(tgp)
-                lag = dp[j, K.D_TPC] * rate_c                # type-1 loop behind a ramp: T * dtau/dt / C
-                q_j = qref[j] - lag
                 st[b + K.J_THP] = N[j] * (q_j + defl_p)
-                st[b + K.J_U] = defl_p - lag + e_in / N[j]
+                st[b + K.J_U] = defl_p + dq[j] + e_in[j] / N[j]
                 st[b + K.J_THL] = N[j] * (q_j + defl_l)
                 st[b + K.J_OML] = N[j] * qdref[j]
-                st[b + K.J_OMP] = N[j] * (qdref[j] + rate_c)
-                qd_j = qdref[j]
+                st[b + K.J_OMP] = N[j] * (qdref[j] + rate_c[j])
             else:
                 tgp = tau[j]
-                st[b + K.J_THP] = N[j] * qref[j] - e_in
-                q_j = qref[j] + dq[j] - e_in / N[j]
+                st[b + K.J_THP] = N[j] * qref[j] - e_in[j]
                 st[b + K.J_OMP] = N[j] * qdref[j]
-                qd_j = qdref[j] - rate_c
-            st[b + K.J_Q] = q_j
-            st[b + K.J_QD] = qd_j
             tau_m = tgp / N[j] + dp[j, K.D_BM] * st[b + K.J_OMP]
-            st[b + K.J_IV] = tiv * (tau_m / kv - eps)
+            st[b + K.J_IV] = tiv[j] * (tau_m / kv[j] - eps[j])
         self.state = st
         self.stats = self._fresh_stats()
 

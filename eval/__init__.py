@@ -1,0 +1,1 @@
+"""Evaluation, calibration, reproduction and benchmark CLIs."""

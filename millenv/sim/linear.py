@@ -1,0 +1,137 @@
+"""The paper's linearised model of the system "technological robot - milling process".
+
+With the link error ``delta = q_ref - q`` the drives, the manipulator and the technological
+spring give (eqs. 4-5)::
+
+    C_Eq(q, p) delta = -M_F ,
+    C_Eq(q, p) = H(p) - L(q) + [I + (C + chi p) Phi W_EI]^-1 (C + chi p) [I + W_PC Phi]  (+ K_load)
+
+where, per joint and in link-side units (``J' = J_m N^2``, ``K_v' = K_v N^2``)::
+
+    A(p)   = K_v' (1 + 1/(T_i p))                      velocity PI
+    D(p)   = J' p^2 + b' p + A(p) (p + K_p)            motor + cascade loop
+    Phi    = A K_p / D,   W_EI = 1 / (A K_p)           so that Phi W_EI = 1/D
+    W_PC   = 0                                         traditional
+    W_PC   = 1/(T p) + K_imp p / K_p                   dual: integral link loop (eq. 9) plus the
+                                                       corrective link-velocity (impedance) loop
+    K_load = (C + chi p)(J' p^2 + b' p) / (J' p^2 + (b' + K_dL') p + C + chi p)
+                                                       dual only: the torque-controlled loader
+                                                       seen from the link (0 at p = 0)
+
+``H(p) = M p^2 + B_M p + C_M`` from Pinocchio (eq. 6); ``L = J^T K_t J`` with the
+technological spring ``K_t = dF_Y/d delta_Y`` of the force law (eq. 2: ``n2 F / h``).
+The same parameter arrays feed the time-domain kernel, so the two models share every number.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from ..params import MillingParams, preset
+from . import kernel as K
+from .cutting import empirical_mean_force
+from .drives import check_drive, drive_array
+from .robot import Robot
+
+
+class LinearModel:
+    """Linearised dynamics at one point of the path.
+
+    Parameters
+    ----------
+    drive : {"traditional", "dual"}
+    params : MillingParams, optional
+    x_mm : float
+        Path position (0 = start, reach = reach_mid + 100 mm).
+    depth_mm, feed_mm_s : float, optional
+        Operating point of the technological spring; omitted: no spring (L = 0).
+    """
+
+    def __init__(self, drive: str, params: MillingParams | None = None, *, x_mm: float = 100.0,
+                 depth_mm: float | None = None, feed_mm_s: float | None = None):
+        self.drive = check_drive(drive)
+        self.params = preset("paper") if params is None else params
+        robot = Robot(self.params)
+        cell = self.params.cell
+        reach = cell.reach_mid_m + cell.path_length_m / 2 - x_mm * 1e-3
+        self.reach_m = reach
+        q = robot.ik(robot.tool_position(reach))
+        self.q = q
+        v = np.zeros(4)
+        if feed_mm_s:
+            h = 1e-6
+            dq = (robot.ik(robot.tool_position(reach - h)) - robot.ik(robot.tool_position(reach + h))) / (2 * h)
+            v = dq * feed_mm_s * 1e-3
+        self.M = robot.mass_matrix(q)
+        dtau_dq, dtau_dv, _ = pin.computeRNEADerivatives(robot.model, robot.data, q, v, np.zeros(4))
+        self.C_M = np.array(dtau_dq)
+        self.B_M = np.array(dtau_dv)
+        self.J = robot.jacobian(q)
+        self.k_t = 0.0
+        if depth_mm is not None and feed_mm_s is not None:
+            f = empirical_mean_force(depth_mm, feed_mm_s, self.params)
+            self.k_t = self.params.process.empirical.n2 * f / (depth_mm * 1e-3)
+        self.L = self.k_t * np.outer(self.J[1], self.J[1])
+        self.dp = drive_array(self.params, self.drive, self.M, np.ones(4))
+
+    # ------------------------------------------------------------------ drive transfer functions
+    def _parts(self, p: complex):
+        dp = self.dp
+        N = dp[:, K.D_N]
+        Jp = dp[:, K.D_JM] * N**2
+        bp = dp[:, K.D_BM] * N**2
+        A = dp[:, K.D_KV] * N**2 * (1 + 1 / (dp[:, K.D_TIV] * p))
+        Kp = dp[:, K.D_KPP]
+        D = Jp * p**2 + bp * p + A * (p + Kp)
+        Phi = A * Kp / D
+        W_EI = 1 / (A * Kp)
+        Cc = dp[:, K.D_C] + dp[:, K.D_CHI] * p
+        if self.drive == "dual":
+            W_PC = 1 / (dp[:, K.D_TPC] * p) + dp[:, K.D_KIMP] * p / Kp
+            KdL = dp[:, K.D_KDL] * N**2
+            K_load = Cc * (Jp * p**2 + bp * p) / (Jp * p**2 + (bp + KdL) * p + Cc)
+        else:
+            W_PC = np.zeros(4)
+            K_load = np.zeros(4)
+        return Phi, W_EI, Cc, W_PC, K_load
+
+    def H(self, p: complex) -> np.ndarray:
+        """Operator matrix of the manipulator (eq. 6)."""
+        return self.M * p**2 + self.B_M * p + self.C_M
+
+    def c_eq(self, omega: float) -> np.ndarray:
+        """Equivalent dynamic stiffness C_Eq(q, j omega) (eq. 5), N m/rad, 4x4 complex."""
+        p = 1j * omega
+        Phi, W_EI, Cc, W_PC, K_load = self._parts(p)
+        k_drv = Cc * (1 + W_PC * Phi) / (1 + Cc * Phi * W_EI) + K_load
+        return self.H(p) - self.L + np.diag(k_drv)
+
+    def q_matrix(self, omega: float) -> np.ndarray:
+        """Reference-influence stiffness Q(q, j omega) (eq. 7), with L(q, p) = L_q here."""
+        p = 1j * omega
+        Phi, W_EI, Cc, _, _ = self._parts(p)
+        return self.H(p) - self.L + self.L + np.diag(Cc / (1 + Cc * Phi * W_EI))
+
+    def static_stiffness(self) -> np.ndarray:
+        """C_Eq(q, 0) of eq. (8): ``C [E + W_PC(0)] + C_M - L_q``; inf on the diagonal where an
+        integral link loop makes the static stiffness unbounded (dual drive)."""
+        C = np.diag(self.dp[:, K.D_C])
+        base = C + self.C_M - self.L
+        if self.drive == "dual":
+            return base + np.diag(np.full(4, np.inf))
+        return base
+
+    def compliance_y(self, omega: float) -> complex:
+        """delta_Y / F_Y at the tool, m/N (omega in rad/s; omega = 0 allowed)."""
+        jy = self.J[1]
+        if omega == 0.0:
+            if self.drive == "dual":
+                return 0.0
+            return complex(jy @ np.linalg.solve(self.static_stiffness(), jy))
+        return complex(jy @ np.linalg.solve(self.c_eq(omega), jy))
+
+    def stiffness_y(self, omega: float) -> float:
+        """Dynamic stiffness |F_Y / delta_Y| along Y, N/m."""
+        c = abs(self.compliance_y(omega))
+        return np.inf if c == 0 else 1.0 / c
