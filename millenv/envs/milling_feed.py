@@ -430,18 +430,9 @@ class MillingFeedEnv(gym.Env):
     def _build_sim(self, params: MillingParams, wp: Workpiece) -> None:
         if self._sim is not None and self._sim.workpiece is wp and self._sim_key == params:
             return
-        # The simulator caches its tooth-passing ripple table on the whole ProcessParams, so a
-        # randomised k_f would recompute it (~1 s) every episode although the table is pure
-        # geometry.  Build with the base k_f and set the randomised one afterwards (both the
-        # kernel's force array and the params the equilibrium start uses).
-        k_f = params.process.empirical.k_f
-        k_f0 = self.base_params.process.empirical.k_f
-        build = params if k_f == k_f0 else P.replace(params, {"process.empirical.k_f": k_f0})
-        self._sim = PassSimulator(self.drive, wp, build, length_mm=self.length_mm,
+        # The ripple table is cached on geometry only, so a randomised k_f costs no rebuild.
+        self._sim = PassSimulator(self.drive, wp, params, length_mm=self.length_mm,
                                   admissible_deviation_um=self.admissible_um)
-        if build is not params:
-            self._sim.params = params
-            self._sim.fp[K.F_KF] = k_f
         self._sim_key = params
         sim = self._sim
         self._n_interval = max(1, int(round(self.control_interval_s / sim.dt)))

@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from ..params import MillingParams, preset
+from ..params import replace as replace_params
 from . import kernel as K
 from .cutting import empirical_mean_force, force_array, ripple_table
 from .drives import check_drive, drive_array
@@ -52,10 +53,17 @@ def _robot_and_tables(robot_params, cell_params, length_m: float, ds: float) -> 
     return robot, path_tables(robot, length_m, ds)
 
 
-@functools.lru_cache(maxsize=8)
-def _ripple(cutter, process, sim) -> np.ndarray:
-    p = preset("paper")
-    p = MillingParams(p.name, p.robot, p.joints, cutter, process, p.cell, p.effects, sim)
+def _ripple(p: MillingParams) -> np.ndarray:
+    """The chip-area ripple table depends on geometry and step only (not on force coefficients)."""
+    pr = p.process
+    return _ripple_cached(p.cutter, pr.width_m, pr.up_milling, pr.axial_slices, p.sim.dt_s)
+
+
+@functools.lru_cache(maxsize=16)
+def _ripple_cached(cutter, width_m: float, up_milling: bool, axial_slices: int, dt_s: float) -> np.ndarray:
+    p = replace_params(preset("paper"), {"cutter": cutter, "process.width_m": width_m,
+                                         "process.up_milling": up_milling,
+                                         "process.axial_slices": axial_slices, "sim.dt_s": dt_s})
     return ripple_table(p)
 
 
@@ -179,7 +187,7 @@ class PassSimulator:
         self.fp = force_array(p, force_model)
         if external_force is not None:
             self._set_external(external_force)
-        self.rip = _ripple(p.cutter, p.process, p.sim)
+        self.rip = _ripple(p)
         self.rip_dh = 5e-5
         self.wp_ds = 1e-4
         self.wp_tab = workpiece.table(self.wp_ds, self.length_mm * 1e-3)
