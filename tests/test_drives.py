@@ -70,11 +70,12 @@ def test_backlash_lost_motion_traditional_equals_play_times_reach():
 def test_backlash_no_lost_motion_dual_preloaded():
     f = 40.0
     p = params.replace(P, {"sim.record_dt_s": 1e-3})
-    r = simulate_fixed_pose("dual", (0.0, f, 0.0), waveform="square", frequency_hz=0.5,
-                            duration_s=4.0, x_mm=X_MM, params=p)
+    # 2 s per half-period: the integral link loop settles (~20 T) after each reversal
+    r = simulate_fixed_pose("dual", (0.0, f, 0.0), waveform="square", frequency_hz=0.25,
+                            duration_s=8.0, x_mm=X_MM, params=p)
     t, y = r.time_s, r.deviation_um * 1e-6
-    plus = y[(t > 2.5) & (t < 3.0)].mean()
-    minus = y[(t > 3.5) & (t < 4.0)].mean()
+    plus = y[(t > 5.5) & (t < 6.0)].mean()       # F = +f during [4, 6) s
+    minus = y[(t > 7.5) & (t < 8.0)].mean()      # F = -f during [6, 8) s
     play = P.joints[0].gear.backlash_rad * REACH
     assert abs(plus - minus) < 1e-3 * play
     # the loader keeps the primary gear on one flank: its torque never changes sign
