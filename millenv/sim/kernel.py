@@ -122,22 +122,41 @@ def mechanistic_force(phi: float, ae: float, fz: float, fp: np.ndarray) -> tuple
         st, ex = math.pi - phi_e, math.pi
     dz = width / nsl
     pitch = 2.0 * math.pi / teeth
+    dlag = dz * tanb / R                 # helix lag between adjacent slices
+    cd = math.cos(dlag)
+    sd = math.sin(dlag)
+    two_pi = 2.0 * math.pi
     fx = 0.0
     fy = 0.0
     fa = 0.0
-    for k in range(nsl):
-        lag = (k + 0.5) * dz * tanb / R
-        for j in range(teeth):
-            p = (phi + j * pitch - lag) % (2.0 * math.pi)
-            if st <= p <= ex:
-                s = math.sin(p)
-                co = math.cos(p)
+    for j in range(teeth):
+        base = (phi + j * pitch - 0.5 * dlag) % two_pi     # angle of slice 0; slice k: base - k dlag
+        for wrap in range(2):                              # the flute may wrap below 0
+            b = base + wrap * two_pi
+            if dlag > 0.0:
+                k0 = int(math.ceil((b - ex) / dlag - 1e-12))
+                k1 = int(math.floor((b - st) / dlag + 1e-12))
+            elif wrap == 0 and st <= b <= ex:      # straight flutes: all slices together
+                k0, k1 = 0, nsl - 1
+            else:
+                continue
+            if k0 < 0:
+                k0 = 0
+            if k1 > nsl - 1:
+                k1 = nsl - 1
+            if k0 > k1:
+                continue
+            p = b - k0 * dlag
+            s = math.sin(p)
+            co = math.cos(p)
+            for k in range(k0, k1 + 1):
                 h = fz * s
                 ft = (fp[F_KTC] * h + fp[F_KTE]) * dz
                 fr = (fp[F_KRC] * h + fp[F_KRE]) * dz
                 fx += -ft * co - fr * s
                 fy += ft * s - fr * co
                 fa += (fp[F_KAC] * h + fp[F_KAE]) * dz
+                s, co = s * cd - co * sd, co * cd + s * sd   # next slice lags by dlag
     if up < 0:
         fy = -fy   # down-milling engages on the other side: mirror so + stays "into the wall"
     return fx, fy, fa
@@ -167,6 +186,9 @@ def run(st, n_steps, dt, dp, fp, eff,
     n_feed = feed_tab.shape[0]
     n_rh = rip_tab.shape[0]
     max_rec = out.shape[0]
+    k_b = fp[F_SIGN] * fp[F_KF] * fp[F_BMM] ** fp[F_N1]
+    v_pow_at = -1.0
+    v_pow = 0.0
 
     q = np.empty(4)
     qd = np.empty(4)
@@ -213,7 +235,10 @@ def run(st, n_steps, dt, dp, fp, eff,
         st[S_V] = v
         st[S_S] = s
         st[S_T] += dt
-        st[S_PHI] = (st[S_PHI] + omega * dt) % (2.0 * math.pi)
+        phi = st[S_PHI] + omega * dt
+        if phi >= 2.0 * math.pi:
+            phi -= 2.0 * math.pi
+        st[S_PHI] = phi
 
         un = s / node_ds
         kn = int(un)
@@ -271,8 +296,10 @@ def run(st, n_steps, dt, dp, fp, eff,
                 depth = 0.0
             if model == MODEL_EMPIRICAL:
                 if v > 0.0 and depth > 0.0:
-                    fmean = fp[F_SIGN] * fp[F_KF] * fp[F_BMM] ** fp[F_N1] * (depth * 1e3) ** fp[F_N2] \
-                        * (v * 1e3) ** fp[F_N3]
+                    if v != v_pow_at:          # the feed is constant most of the time
+                        v_pow_at = v
+                        v_pow = (v * 1e3) ** fp[F_N3]
+                    fmean = k_b * (depth * 1e3) ** fp[F_N2] * v_pow
                     # tooth-passing shape: instantaneous chip area / its mean (bilinear table)
                     uh = depth / rip_dh
                     kh = int(uh)
@@ -281,7 +308,8 @@ def run(st, n_steps, dt, dp, fp, eff,
                         fh = 1.0
                     else:
                         fh = uh - kh
-                    up_ = (st[S_PHI] % pitch) / pitch * rip_np
+                    up_ = phi / pitch
+                    up_ = (up_ - math.floor(up_)) * rip_np
                     kp = int(up_)
                     fpp = up_ - kp
                     kp1 = kp + 1

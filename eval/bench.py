@@ -1,0 +1,56 @@
+"""Simulator speed: real-time factor per drive at the converged step.
+
+``python -m eval.bench [--seconds S]`` runs full 200 mm passes at the paper's high corner
+(S = 7 mm/s, h0 = 1.5 mm) on one core after compilation and prints, for each drive and force
+model, the real-time factor (machine seconds simulated per wall second), ns per step and the
+wall time of the paper's 36-pass sweep estimated from it.  Goal >= 300x; the issue's floor is 100x.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+from millenv import params, simulate_pass
+
+from . import paper
+
+
+def rtf(drive: str, force_model: str = "empirical", min_seconds: float = 2.0) -> tuple[float, float]:
+    simulate_pass(drive, 7.0, 1.5, length_mm=2.0, record=False, force_model=force_model)   # compile/caches
+    sim_t = wall = 0.0
+    steps = 0
+    while wall < min_seconds:
+        t0 = time.perf_counter()
+        r = simulate_pass(drive, 7.0, 1.5, record=False, force_model=force_model)
+        wall += time.perf_counter() - t0
+        sim_t += r.duration_s
+        steps += r.steps
+    return sim_t / wall, wall / steps * 1e9
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=2.0, help="minimum wall time per case")
+    a = ap.parse_args(argv)
+    if not a.seconds > 0:
+        ap.error("--seconds must be > 0")
+    try:
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    except (AttributeError, OSError):
+        pass
+    dt = params.preset().sim.dt_s
+    sweep_machine_s = sum(200.0 / s for s in paper.FEEDS_MM_S) * len(paper.DEPTHS_MM) * 2
+    print(f"one core, dt = {dt:g} s (converged step), full 200 mm pass at S = 7 mm/s, h0 = 1.5 mm")
+    for model in ("empirical", "mechanistic"):
+        for drive in ("traditional", "dual"):
+            f, ns = rtf(drive, model, a.seconds)
+            verdict = "meets the 300x goal" if f >= 300 else ("above the 100x floor" if f >= 100 else "BELOW the 100x floor")
+            print(f"  {model:11s} {drive:11s} real-time factor {f:7.0f}x  ({ns:5.0f} ns/step; {verdict}); "
+                  f"36-pass sweep ({sweep_machine_s:.0f} machine-s) ~ {sweep_machine_s / f:5.1f} s on one core")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
