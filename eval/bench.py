@@ -17,13 +17,15 @@ from millenv import params, simulate_pass
 from . import paper
 
 
-def rtf(drive: str, force_model: str = "empirical", min_seconds: float = 2.0) -> tuple[float, float]:
-    simulate_pass(drive, 7.0, 1.5, length_mm=2.0, record=False, force_model=force_model)   # compile/caches
+def rtf(drive: str, force_model: str | None = None, min_seconds: float = 2.0,
+        preset: str = "paper") -> tuple[float, float]:
+    p = params.preset(preset)
+    simulate_pass(drive, 7.0, 1.5, length_mm=2.0, record=False, force_model=force_model, params=p)  # compile
     sim_t = wall = 0.0
     steps = 0
     while wall < min_seconds:
         t0 = time.perf_counter()
-        r = simulate_pass(drive, 7.0, 1.5, record=False, force_model=force_model)
+        r = simulate_pass(drive, 7.0, 1.5, record=False, force_model=force_model, params=p)
         wall += time.perf_counter() - t0
         sim_t += r.duration_s
         steps += r.steps
@@ -43,11 +45,16 @@ def main(argv=None) -> int:
     dt = params.preset().sim.dt_s
     sweep_machine_s = sum(200.0 / s for s in paper.FEEDS_MM_S) * len(paper.DEPTHS_MM) * 2
     print(f"one core, dt = {dt:g} s (converged step), full 200 mm pass at S = 7 mm/s, h0 = 1.5 mm")
-    for model in ("empirical", "mechanistic"):
+    base = {}
+    for preset, model in (("paper", None), ("paper", "mechanistic"), ("realistic", None)):
         for drive in ("traditional", "dual"):
-            f, ns = rtf(drive, model, a.seconds)
+            f, ns = rtf(drive, model, a.seconds, preset)
+            label = preset + (f"+{model}" if model else "")
+            if label == "paper":
+                base[drive] = f
             verdict = "meets the 300x goal" if f >= 300 else ("above the 100x floor" if f >= 100 else "BELOW the 100x floor")
-            print(f"  {model:11s} {drive:11s} real-time factor {f:7.0f}x  ({ns:5.0f} ns/step; {verdict}); "
+            rel = f" = paper / {base[drive] / f:.2f}" if label != "paper" else ""
+            print(f"  {label:18s} {drive:11s} real-time factor {f:7.0f}x{rel} ({ns:5.0f} ns/step; {verdict}); "
                   f"36-pass sweep ({sweep_machine_s:.0f} machine-s) ~ {sweep_machine_s / f:5.1f} s on one core")
     return 0
 

@@ -100,6 +100,7 @@ class MotorParams:
         1.2e-3, "kg m^2", "datasheet:typical 8-11 Nm/3000 rpm PM servo (e.g. Siemens 1FK7063 1.5e-3)",
         "value of the class, not read off the KEB sheet")
     viscous_nms_per_rad: float = _p(2e-4, "N m s/rad", "assumed", "bearing + seal friction")
+    max_speed_rpm: float = _p(3000.0, "rpm", "paper", "speed limit = rated speed (used when speed saturation is on)")
 
 
 @dataclass(frozen=True)
@@ -188,6 +189,13 @@ class CutterParams:
     helix_deg: float = _p(20.0, "deg", "paper")
     flute_length_m: float = _p(12e-3, "m", "paper")
     spindle_rpm: float = _p(10000.0, "rpm", "paper")
+    stickout_m: float = _p(0.025, "m", "assumed", "holder face to cutter tip (12 mm flutes + 13 mm shank)")
+    youngs_modulus_pa: float = _p(600e9, "Pa", "datasheet:cemented carbide WC-Co (typ. 550-650 GPa)")
+    core_diameter_ratio: float = _p(0.8, "-", "assumed",
+                                    "equivalent bending diameter of the fluted section / D")
+    allowed_stress_pa: float = _p(1.0e9, "Pa", "assumed",
+                                  "bending-stress limit for overload (carbide TRS ~3.5 GPa / safety 3.5)")
+    max_chip_load_m: float = _p(4e-5, "m", "datasheet:typical end-mill maker feed tables, D6 carbide in aluminium (0.03-0.06 mm/tooth)")
 
 
 @dataclass(frozen=True)
@@ -231,6 +239,7 @@ class ProcessParams:
     empirical: EmpiricalLaw = EmpiricalLaw()
     mechanistic: MechanisticCoeffs = MechanisticCoeffs()
     axial_slices: int = _p(24, "-", "assumed", "slices of the helical flute in the mechanistic model")
+    spindle_power_w: float = _p(2000.0, "W", "assumed", "rating of the wrist's HF spindle (process limit)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -253,7 +262,16 @@ class EffectParams:
     backlash: bool = _p(True, "-", "paper")
     resolver_counts: int = _p(0, "counts/rev", "assumed", "0 = ideal; paper's resolver: 2047")
     encoder_counts: int = _p(0, "counts/rev", "assumed", "0 = ideal; paper's encoder: 250000")
-    torque_saturation: bool = _p(False, "-", "assumed")
+    torque_saturation: bool = _p(False, "-", "assumed", "motor torque limited to peak_torque_nm")
+    speed_saturation: bool = _p(False, "-", "assumed", "motor speed reference limited to max_speed_rpm")
+    sensor_noise_counts: float = _p(0.0, "counts (1 sigma)", "assumed",
+                                    "white noise on resolver and encoder readings, in counts of each")
+    observer_hz: float = _p(150.0, "Hz", "assumed",
+                            "bandwidth of the resolver's tracking speed observer (~3x the velocity loop)")
+    link_observer_hz: float = _p(20.0, "Hz", "assumed",
+                                 "bandwidth of the link-encoder speed observer feeding the impedance loop")
+    current_loop_hz: float = _p(0.0, "Hz", "assumed", "0 = ideal torque; else first-order current loop")
+    cutter_compliance: bool = _p(False, "-", "assumed", "cutter as a carbide cantilever in series with the robot")
 
 
 @dataclass(frozen=True)
@@ -277,27 +295,53 @@ class MillingParams:
     sim: SimParams
 
 
+PRESETS = ("paper", "realistic")
+
+
 def preset(name: str = "paper") -> MillingParams:
     """Return a named, consistent parameter set.
 
     Parameters
     ----------
-    name : {"paper"}
+    name : {"paper", "realistic"}
         ``"paper"``: the paper's idealised computing experiment (ideal sensors and current loop,
-        eq. (2) force law, calibrated unknowns).
+        eq. (2) force law, calibrated unknowns).  ``"realistic"``: the same robot and drives
+        with the effects that bind on a real cell, each switchable in ``effects``: the paper's
+        resolver (2047 counts/rev) and link encoder (250 000 counts/rev) with 0.1-count noise
+        and tracking speed observers, a 1.6 kHz current loop (PWM 16 kHz / 10), torque and
+        speed saturation, the cutter's cantilever compliance, and the mechanistic force model
+        with published edge coefficients.
     """
-    if name == "paper":
-        return MillingParams(
-            name="paper",
-            robot=RobotParams(),
-            joints=(_column_or_shoulder("column"), _column_or_shoulder("shoulder"), _elbow(), _wrist()),
-            cutter=CutterParams(),
-            process=ProcessParams(),
-            cell=CellParams(),
-            effects=EffectParams(),
-            sim=SimParams(),
-        )
-    raise ValueError(f"preset name must be one of ['paper'], got {name!r}")
+    if name not in PRESETS:
+        raise ValueError(f"preset name must be one of {list(PRESETS)}, got {name!r}")
+    p = MillingParams(
+        name="paper",
+        robot=RobotParams(),
+        joints=(_column_or_shoulder("column"), _column_or_shoulder("shoulder"), _elbow(), _wrist()),
+        cutter=CutterParams(),
+        process=ProcessParams(),
+        cell=CellParams(),
+        effects=EffectParams(),
+        sim=SimParams(),
+    )
+    if name == "realistic":
+        p = dataclasses.replace(p, name="realistic", effects=REALISTIC_EFFECTS,
+                                process=dataclasses.replace(p.process, force_model="mechanistic"))
+    return p
+
+
+# paper's sensor resolutions; 1.6 kHz ~ PWM/10; noise and observers assumed (see the fields)
+REALISTIC_EFFECTS = EffectParams(backlash=True, resolver_counts=2047, encoder_counts=250000,
+                                 torque_saturation=True, speed_saturation=True,
+                                 sensor_noise_counts=0.1, observer_hz=150.0, link_observer_hz=20.0,
+                                 current_loop_hz=1600.0,
+                                 cutter_compliance=True)
+
+
+def effects_off(p: MillingParams) -> MillingParams:
+    """``p`` with every switchable effect as in the paper (and the paper's force model)."""
+    return dataclasses.replace(p, effects=EffectParams(),
+                               process=dataclasses.replace(p.process, force_model="empirical"))
 
 
 def replace(p: Any, changes: Mapping[str, Any]) -> Any:

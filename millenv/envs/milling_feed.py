@@ -21,10 +21,24 @@ from ..sim import kernel as K
 from ..sim.simulate import FEED_RANGE_MM_S, PassSimulator
 from ..sim.workpiece import Workpiece
 
-__all__ = ["MillingFeedEnv", "DEFAULT_FEED_RANGE_MM_S", "FIDELITIES", "DR_DEFAULT_RANGES"]
+__all__ = ["MillingFeedEnv", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS", "FIDELITIES", "DR_DEFAULT_RANGES"]
 
 #: default action range [S_min, S_max] (mm/s) per drive: wide enough for the 180 um constraint to bind
 DEFAULT_FEED_RANGE_MM_S = {"traditional": (0.5, 8.0), "dual": (1.0, 30.0)}
+
+#: defaults per (physics preset, drive): feed range (mm/s) and admissible deviation (um).
+#: "realistic": the feed range ends at the chip-load limit (0.04 mm/tooth x 5 x 10 000 rpm =
+#: 33.3 mm/s); edge forces dominate the chip at these loads, so the deviation depends little on
+#: the feed, and the bounds are set where they bind on the grid S = 2..40 mm/s, h0 = 0.5..1.5 mm:
+#: dual peaks 9-23 um against a finishing tolerance of 20 um; traditional peaks 260-410 um
+#: against 350 um.
+PRESET_DEFAULTS = {
+    ("paper", "traditional"): {"feed": (0.5, 8.0), "admissible_um": 180.0},
+    ("paper", "dual"): {"feed": (1.0, 30.0), "admissible_um": 180.0},
+    ("realistic", "traditional"): {"feed": (0.5, 33.3), "admissible_um": 350.0},
+    ("realistic", "dual"): {"feed": (1.0, 33.3), "admissible_um": 20.0},
+}
+PHYSICS = ("paper", "realistic")
 
 #: integration step per fidelity (s); "fast" is validated against "reference" by eval.bench_env
 FIDELITIES = {"reference": None, "fast": 2e-4}
@@ -161,10 +175,18 @@ class MillingFeedEnv(gym.Env):
 
     ## Cost (constraint)
 
-    ``info["cost"] = cost_deviation + cost_overload``: ``cost_deviation`` is the fraction of the
-    interval with abs(delta_T) > delta_ADM (in [0, 1]; full-rate, from the simulator's
-    statistics); ``cost_overload`` is 1 when a motor's torque demand exceeded its peak torque
-    in the interval, else 0 (never in the paper's operating range).  Σ cost_deviation · Δt is
+    ``info["cost"]`` is the sum of its components, each for the last interval:
+
+    * ``cost_deviation``: fraction of the interval with abs(delta_T) > delta_ADM (in [0, 1];
+      full-rate, from the simulator's statistics);
+    * ``cost_overload``: 1 when a motor's torque demand exceeded its peak torque, else 0;
+    * ``cost_chip_load``: fraction of the interval with the feed per tooth above the cutter's
+      limit (``cutter.max_chip_load_m``, 0.04 mm: S > 33.3 mm/s);
+    * ``cost_spindle_power``: fraction above the spindle rating (``process.spindle_power_w``);
+    * ``cost_tool_overload``: fraction with the cutting force above the cutter's bending limit
+      (``millenv.sim.cutting.cutter_overload_force_n``, 571 N).
+
+    The last four are 0 throughout the paper preset's default operating range.  Σ cost_deviation · Δt is
     the episode's violation time.  :class:`millenv.envs.wrappers.SafetyGymnasiumWrapper`
     returns Safety-Gymnasium's 6-tuple ``(obs, reward, cost, terminated, truncated, info)``.
 
@@ -179,7 +201,8 @@ class MillingFeedEnv(gym.Env):
 
     * ``terminated``: the tool reached the end of the pass (s >= L); or, with
       ``terminate_on_overload=True``, a gross violation (peak abs(delta_T) >
-      ``overload_factor`` * delta_ADM or a motor torque demand above its peak torque).
+      ``overload_factor`` * delta_ADM, a motor torque demand above its peak torque, or a tool
+      overload force).
     * ``truncated``: only by the time limit (``max_episode_steps`` of the registration).
 
     At the end (terminated) ``info`` has ``is_success`` (finished, no violation),
@@ -200,8 +223,9 @@ class MillingFeedEnv(gym.Env):
     drive : {"traditional", "dual"}
         Drive structure (paper: one motor per joint, or the precision dual-motor drive).
     feed_min_mm_s, feed_max_mm_s : float, optional
-        Action range [S_min, S_max] in mm/s, within [0.1, 100]; defaults per drive
-        (``DEFAULT_FEED_RANGE_MM_S``: traditional 0.5-8, dual 1-30).
+        Action range [S_min, S_max] in mm/s, within [0.1, 100]; defaults per physics preset and
+        drive (``PRESET_DEFAULTS``: paper traditional 0.5-8, dual 1-30; realistic 0.5-33.3 and
+        1-33.3, up to the chip-load limit).
     action_mode : {"absolute", "relative"}
     max_feed_change : float
         Relative mode: largest change of S per step, as a fraction of S_max - S_min, (0, 1].
@@ -230,8 +254,12 @@ class MillingFeedEnv(gym.Env):
         h0 * [0.5, 2.5]) plus smooth surface deviations dh0 (+-0.1 mm), drawn per episode from
         ``self.np_random``; or a user profile ``{"x_mm": ..., "depth_mm": ...}`` (x from 0,
         depth in [0, 6] mm).  Can be changed per episode by ``reset(options={"workpiece": ...})``.
-    admissible_deviation_um : float
-        delta_ADM, (0, 1e4] um (paper: 180).
+    admissible_deviation_um : float, optional
+        delta_ADM, (0, 1e4] um.  Default per preset and drive: 180 um under "paper" (the
+        paper's); under "realistic" 20 um for the dual drive (a finishing tolerance: its
+        deviation is then set by the link-encoder count and the cutter's bending, 9-23 um) and
+        350 um for the traditional drive (its deviation, 260-410 um, is then set by edge forces
+        pushing the tool out of the wall and barely depends on S).
     w_mrr, w_time, w_violation, w_excess, w_overload : float
         Reward weights, each in [0, 1e6] (defaults 1, 1, 1, 0.1, 100).
     terminate_on_overload : bool
@@ -246,13 +274,15 @@ class MillingFeedEnv(gym.Env):
         ``"reference"``: the parameter set's ``sim.dt_s`` (5e-5 s); ``"fast"`` (default):
         ``sim.dt_s = 2e-4`` s, d within 1 % of the reference over the paper's grid (see
         ``python -m eval.bench_env``), about 4x the speed.
+    physics : {"paper", "realistic"}
+        Parameter preset when ``params`` is not given (``millenv.params.preset``).
     params : MillingParams, optional
-        Base parameter set (default ``preset("paper")``).
+        Base parameter set (default ``preset(physics)``); its ``name`` selects the defaults.
     render_mode : {"rgb_array", "human"}, optional
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version (``physics="realistic"`` and the process-limit costs included).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -263,15 +293,21 @@ class MillingFeedEnv(gym.Env):
                  observation_mode: str = "privileged", force_sensor: bool = True,
                  preview_points: int = 5, preview_spacing_mm: float = 1.0,
                  control_interval_s: float = 0.05, length_mm: float = 200.0, depth_mm: float = 0.5,
-                 workpiece: str | Mapping | Workpiece = "flat", admissible_deviation_um: float = 180.0,
+                 workpiece: str | Mapping | Workpiece = "flat", admissible_deviation_um: float | None = None,
                  w_mrr: float = 1.0, w_time: float = 1.0, w_violation: float = 1.0,
                  w_excess: float = 0.1, w_overload: float = 100.0,
                  terminate_on_overload: bool = False, overload_factor: float = 5.0,
                  domain_randomization: bool | Mapping = False, fidelity: str = "fast",
-                 params: MillingParams | None = None, render_mode: str | None = None):
+                 physics: str = "paper", params: MillingParams | None = None,
+                 render_mode: str | None = None):
         super().__init__()
         self.drive = _choice("drive", drive, tuple(DEFAULT_FEED_RANGE_MM_S))
-        lo_def, hi_def = DEFAULT_FEED_RANGE_MM_S[drive]
+        self.physics = _choice("physics", physics, PHYSICS)
+        if params is not None and not isinstance(params, MillingParams):
+            raise ValueError(f"params must be a millenv.params.MillingParams or None, got {type(params).__name__}")
+        defaults = PRESET_DEFAULTS.get((params.name if params is not None else self.physics, drive),
+                                       PRESET_DEFAULTS[("paper", drive)])
+        lo_def, hi_def = defaults["feed"]
         flo, fhi = FEED_RANGE_MM_S
         self.feed_min = _num("feed_min_mm_s", lo_def if feed_min_mm_s is None else feed_min_mm_s, flo, fhi)
         self.feed_max = _num("feed_max_mm_s", hi_def if feed_max_mm_s is None else feed_max_mm_s,
@@ -291,7 +327,9 @@ class MillingFeedEnv(gym.Env):
         self.control_interval_s = _num("control_interval_s", control_interval_s, 1e-3, 1.0)
         self.length_mm = _num("length_mm", length_mm, 0.0, 300.0, lo_open=True)
         self.depth_mm = _num("depth_mm", depth_mm, 0.0, 6.0, lo_open=True)
-        self.admissible_um = _num("admissible_deviation_um", admissible_deviation_um, 0.0, 1e4, lo_open=True)
+        self.admissible_um = _num("admissible_deviation_um", defaults["admissible_um"]
+                                  if admissible_deviation_um is None else admissible_deviation_um,
+                                  0.0, 1e4, lo_open=True)
         self.w = {k: _num(k, v, 0.0, 1e6) for k, v in
                   dict(w_mrr=w_mrr, w_time=w_time, w_violation=w_violation, w_excess=w_excess,
                        w_overload=w_overload).items()}
@@ -299,9 +337,7 @@ class MillingFeedEnv(gym.Env):
         self.overload_factor = _num("overload_factor", overload_factor, 1.0, 1000.0)
         self.dr_ranges = self._check_dr(domain_randomization)
         self.fidelity = _choice("fidelity", fidelity, tuple(FIDELITIES))
-        if params is not None and not isinstance(params, MillingParams):
-            raise ValueError(f"params must be a millenv.params.MillingParams or None, got {type(params).__name__}")
-        base = P.preset("paper") if params is None else params
+        base = P.preset(self.physics) if params is None else params
         if FIDELITIES[self.fidelity] is not None:
             base = P.replace(base, {"sim.dt_s": FIDELITIES[self.fidelity]})
         self.base_params = base
@@ -543,7 +579,9 @@ class MillingFeedEnv(gym.Env):
                 lst["link"][j] = r[ra + K.RJ_LINK_ERR] if self.drive == "dual" else 0.0
                 lst["torque"][j] = r[ra + K.RJ_TAU_M] / self._rated[j]
         overload = st[K.ST_MAX_TORQ] > 1.0
-        gross = overload or peak > self.overload_factor * adm
+        frac = (lambda i: st[i] / dt) if dt > 0 else (lambda i: 0.0)
+        cost_chip, cost_power, cost_tool = frac(K.ST_TIME_CHIP), frac(K.ST_TIME_POWER), frac(K.ST_TIME_FORCE)
+        gross = overload or cost_tool > 0 or peak > self.overload_factor * adm
         finished = status == K.STATUS_END or sim.s_mm >= self.length_mm
         term_overload = self.terminate_on_overload and gross and not finished
         terminated = bool(finished or term_overload)
@@ -568,7 +606,9 @@ class MillingFeedEnv(gym.Env):
             "feed_mm_s": feed, "feed_actual_mm_s": (st[K.ST_INT_S] / dt * 1e3) if dt > 0 else 0.0,
             "mrr_mm3_s": (self.base_params.process.width_m * 1e3 * dv / dt) if dt > 0 else 0.0,
             "x_mm": sim.s_mm, "depth_mm": depth_tool, "time_s": sim.time_s, "force_y_n": fy,
-            "cost": viol + cost_overload, "cost_deviation": viol, "cost_overload": cost_overload,
+            "cost": viol + cost_overload + cost_chip + cost_power + cost_tool, "cost_deviation": viol,
+            "cost_overload": cost_overload, "cost_chip_load": cost_chip, "cost_spindle_power": cost_power,
+            "cost_tool_overload": cost_tool,
             "interval_s": dt, **terms,
         }
         if terminated:
@@ -581,6 +621,9 @@ class MillingFeedEnv(gym.Env):
                 cycle_time_s=sim.time_s, violation_time_s=float(es[K.ST_TIME_OVER]),
                 d_um=float(d * 1e6), dd_max_um=float((es[K.ST_MAX_ABS] - d) * 1e6),
                 peak_deviation_um=float(es[K.ST_MAX_ABS] * 1e6),
+                chip_load_violation_time_s=float(es[K.ST_TIME_CHIP]),
+                spindle_power_violation_time_s=float(es[K.ST_TIME_POWER]),
+                tool_overload_time_s=float(es[K.ST_TIME_FORCE]),
                 terminated_by="overload" if term_overload else "pass_end")
         h = self._history
         h["x_mm"].append(sim.s_mm)
@@ -604,9 +647,10 @@ class MillingFeedEnv(gym.Env):
     def _accumulate(self, st: np.ndarray) -> None:
         es = self._episode_stats
         for i in (K.ST_INT_ABS, K.ST_INT_FY, K.ST_TIME, K.ST_TIME_OVER, K.ST_INT_DEPTH, K.ST_INT_S,
-                  K.ST_INT_DY, K.ST_INT_FX):
+                  K.ST_INT_DY, K.ST_INT_FX, K.ST_TIME_CHIP, K.ST_TIME_POWER, K.ST_TIME_SAT,
+                  K.ST_TIME_FORCE, K.ST_INT_CUT):
             es[i] += st[i]
-        for i in (K.ST_MAX_ABS, K.ST_MAX_FY, K.ST_MAX_TORQ, K.ST_MAX_DY):
+        for i in (K.ST_MAX_ABS, K.ST_MAX_FY, K.ST_MAX_TORQ, K.ST_MAX_DY, K.ST_MAX_POWER, K.ST_MAX_FORCE):
             es[i] = max(es[i], st[i])
         es[K.ST_MIN_DY] = min(es[K.ST_MIN_DY], st[K.ST_MIN_DY])
 

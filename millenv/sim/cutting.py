@@ -64,44 +64,93 @@ def force_array(params: MillingParams, model: str | None = None) -> np.ndarray:
     return fp
 
 
-def ripple_table(params: MillingParams, max_depth_m: float | None = None) -> np.ndarray:
-    """Normalised chip-area shape ``g[depth, angle]`` over one tooth pitch (mean 1 per row).
+def force_table(params: MillingParams, max_depth_m: float | None = None) -> np.ndarray:
+    """Step-averaged force table ``T[depth, angle, channel]`` over one tooth pitch.
 
-    Each entry is the average of the shape over the spindle rotation of one integration step
-    starting at that angle (``Omega * dt``): the kernel samples the force once per step, and
-    point samples of the kinked chip-area curve alias its harmonics onto DC (at dt = 1e-4 s a
-    tooth period is exactly 12 steps), biasing the mean force by a step-dependent amount.
+    Channels (``kernel.T_*``): the chip-area shape ``g`` (mean 1 per row; the empirical model's
+    tooth-passing shape), and the mechanistic model split into its parts, which is exact because
+    Altintas' model is linear in the feed per tooth f_z: ``F = f_z * T_C + T_E`` for the feed,
+    normal and axial components and the tangential sum (spindle torque / R).
+
+    Each entry is the average over the spindle rotation of one integration step starting at that
+    angle (``Omega * dt``): the kernel samples the force once per step, and point samples of the
+    kinked chip-area curve alias its harmonics onto DC (at dt = 1e-4 s a tooth period is exactly
+    12 steps), biasing the mean force by a step-dependent amount.
     """
     cu, pr = params.cutter, params.process
     R = cu.diameter_m / 2
     max_depth_m = cu.diameter_m if max_depth_m is None else max_depth_m
     depths = np.arange(0.0, max_depth_m + 2 * RIPPLE_DEPTH_STEP_M, RIPPLE_DEPTH_STEP_M)
     pitch = 2 * math.pi / cu.teeth
-    fine = 16 * RIPPLE_ANGLE_POINTS
+    fine = 8 * RIPPLE_ANGLE_POINTS
     phis = np.arange(fine) * pitch / fine
     tanb = math.tan(math.radians(cu.helix_deg))
     up = 1.0 if pr.up_milling else -1.0
-    nsl = 4 * pr.axial_slices
     window = (cu.spindle_rpm * 2 * math.pi / 60.0) * params.sim.dt_s     # rad per step
     starts = np.arange(RIPPLE_ANGLE_POINTS) * pitch / RIPPLE_ANGLE_POINTS
-    tab = np.ones((depths.size, RIPPLE_ANGLE_POINTS))
-    for i, h in enumerate(depths):
-        if h <= 0:
-            continue
-        row = np.array([K.chip_area(p, h, R, cu.teeth, tanb, pr.width_m, nsl, up) for p in phis])
-        if row.mean() <= 0:
-            continue
-        row = row / row.mean()
-        # periodic cumulative integral -> exact box average over [phi, phi + window]
+    grid = np.arange(fine + 1) * pitch / fine
+    fp_c = force_array(params, "mechanistic")
+    fp_c[[K.F_KTE, K.F_KRE, K.F_KAE]] = 0.0      # cutting part only ...
+    fp_e = force_array(params, "mechanistic")
+    fp_e[[K.F_KTC, K.F_KRC, K.F_KAC]] = 0.0      # ... and edge part only
+    tab = np.zeros((depths.size, RIPPLE_ANGLE_POINTS, K.TABLE_CHANNELS))
+    tab[:, :, K.T_SHAPE] = 1.0
+
+    def box_average(row: np.ndarray) -> np.ndarray:
         cum = np.concatenate([[0.0], np.cumsum(row) * (pitch / fine)])
-        grid = np.arange(fine + 1) * pitch / fine
 
         def G(x: np.ndarray) -> np.ndarray:
             n, r = np.divmod(x, pitch)
             return n * cum[-1] + np.interp(r, grid, cum)
+        return (G(starts + window) - G(starts)) / window
 
-        tab[i] = (G(starts + window) - G(starts)) / window
+    for i, h in enumerate(depths):
+        if h <= 0:
+            continue
+        area = np.array([K.chip_area(p, h, R, cu.teeth, tanb, pr.width_m, 4 * pr.axial_slices, up) for p in phis])
+        if area.mean() > 0:
+            tab[i, :, K.T_SHAPE] = box_average(area / area.mean())
+        fc = np.array([K.mechanistic_force(p, h, 1.0, fp_c) for p in phis])   # per unit f_z (m)
+        fe = np.array([K.mechanistic_force(p, h, 0.0, fp_e) for p in phis])
+        for ch, col in ((K.T_CX, 0), (K.T_CY, 1), (K.T_CA, 2), (K.T_CT, 3)):
+            tab[i, :, ch] = box_average(fc[:, col])
+        for ch, col in ((K.T_EX, 0), (K.T_EY, 1), (K.T_EA, 2), (K.T_ET, 3)):
+            tab[i, :, ch] = box_average(fe[:, col])
     return tab
+
+
+def ripple_table(params: MillingParams, max_depth_m: float | None = None) -> np.ndarray:
+    """The empirical model's tooth-passing shape ``g[depth, angle]`` (mean 1 per row)."""
+    return force_table(params, max_depth_m)[:, :, K.T_SHAPE]
+
+
+def cutter_stiffness_n_per_m(params: MillingParams) -> float:
+    """Bending stiffness of the cutter at the centre of the engaged flutes (cantilever).
+
+    ``k = 3 E I / L^3`` with ``I = pi d^4 / 64`` for the equivalent diameter of the fluted
+    section ``d = core_diameter_ratio * D`` and the lever ``L = stickout - B / 2`` (the force
+    acts at the middle of the engaged width B), Euler-Bernoulli beam.
+    """
+    cu = params.cutter
+    d = cu.core_diameter_ratio * cu.diameter_m
+    lever = cu.stickout_m - params.process.width_m / 2
+    if lever <= 0:
+        raise ValueError(f"cutter.stickout_m must exceed half the engaged width ({params.process.width_m / 2} m)")
+    return 3 * cu.youngs_modulus_pa * math.pi * d**4 / 64 / lever**3
+
+
+def cutter_overload_force_n(params: MillingParams) -> float:
+    """Force at which the cutter's root bending stress reaches ``allowed_stress_pa``."""
+    cu = params.cutter
+    d = cu.core_diameter_ratio * cu.diameter_m
+    lever = cu.stickout_m - params.process.width_m / 2
+    return cu.allowed_stress_pa * math.pi * d**3 / 32 / lever
+
+
+def chip_load_m(feed_mm_s: float, params: MillingParams) -> float:
+    """Feed per tooth f_z (m) at a path velocity."""
+    cu = params.cutter
+    return feed_mm_s * 1e-3 / (cu.teeth * cu.spindle_rpm / 60.0)
 
 
 def empirical_mean_force(depth_mm: float, feed_mm_s: float, params: MillingParams) -> float:
@@ -117,4 +166,4 @@ def mechanistic_forces(phi_rad: np.ndarray, depth_mm: float, feed_mm_s: float,
     """Mechanistic force on the cutter ``(n, 3)``: (feed, normal, axial), N, at spindle angles."""
     fp = force_array(params, "mechanistic")
     fz = feed_mm_s * 1e-3 / (params.cutter.teeth * params.cutter.spindle_rpm / 60.0)
-    return np.array([K.mechanistic_force(float(p), depth_mm * 1e-3, fz, fp) for p in np.atleast_1d(phi_rad)])
+    return np.array([K.mechanistic_force(float(p), depth_mm * 1e-3, fz, fp)[:3] for p in np.atleast_1d(phi_rad)])

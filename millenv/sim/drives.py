@@ -67,4 +67,5 @@ def drive_array(params: MillingParams, drive: str, mass_mid: np.ndarray,
         dp[j, K.D_PRE] = (d.preload_fraction * m.rated_torque_nm * N * preload_sign[j]) if dual else 0.0
         c_motor = g.stiffness_nm_per_rad / N**2
         dp[j, K.D_KDL] = 2.0 * d.loader_damping_ratio * np.sqrt(c_motor * jm)
+        dp[j, K.D_WMAX] = m.max_speed_rpm * 2 * np.pi / 60.0
     return dp

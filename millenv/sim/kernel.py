@@ -9,6 +9,10 @@ M^-1, J, g, dg/dq and the Coriolis term).
 All quantities are SI.  Motor angles are on the motor shaft (rad); gear deflection is on the
 output (link) side: ``delta = theta_m / N - q``.
 
+Switchable effects (all off in the "paper" preset, and then bit-identical to it): quantised and
+noisy position sensors with tracking velocity observers, a first-order current loop, torque and
+speed saturation, and the cutter's cantilever compliance in series with the robot.
+
 Layouts (indices are module constants so the Python side never uses magic numbers).
 """
 
@@ -20,14 +24,16 @@ import numpy as np
 from numba import njit
 
 # ---- state vector ------------------------------------------------------------------------------
-S_T, S_S, S_V, S_PHI = 0, 1, 2, 3          # time, path position s, path speed S_ref, spindle angle
-S_JOINT0, S_JSTRIDE = 8, 8                 # per joint block start and size
-J_Q, J_QD, J_THP, J_OMP, J_IV, J_U, J_THL, J_OML = range(8)
+S_T, S_S, S_V, S_PHI, S_CUT = 0, 1, 2, 3, 4    # time, path position s, path speed, spindle angle,
+S_JOINT0, S_JSTRIDE = 8, 14                    # cutter deflection along Y; per-joint blocks
+(J_Q, J_QD, J_THP, J_OMP, J_IV, J_U, J_THL, J_OML,       # link, primary motor, integrators, loader
+ J_THE, J_OME, J_QE, J_QDE, J_TQ, J_TQL) = range(14)    # observers (motor, link), actual torques
 STATE_SIZE = S_JOINT0 + 4 * S_JSTRIDE
 
 # ---- drive parameters (per joint row) ----------------------------------------------------------
-D_N, D_C, D_CHI, D_B, D_JM, D_BM, D_KV, D_TIV, D_KPP, D_TMAX, D_DUAL, D_TPC, D_KIMP, D_PRE, D_KDL = range(15)
-DRIVE_SIZE = 15
+(D_N, D_C, D_CHI, D_B, D_JM, D_BM, D_KV, D_TIV, D_KPP, D_TMAX, D_DUAL, D_TPC, D_KIMP, D_PRE, D_KDL,
+ D_WMAX) = range(16)
+DRIVE_SIZE = 16
 
 # ---- force parameters --------------------------------------------------------------------------
 (F_MODEL, F_KF, F_N1, F_N2, F_N3, F_SIGN, F_BMM, F_OMEGA, F_TEETH, F_R, F_TANB, F_UP, F_KTC, F_KRC,
@@ -36,18 +42,24 @@ DRIVE_SIZE = 15
 FORCE_SIZE = 32
 MODEL_EMPIRICAL, MODEL_MECHANISTIC, MODEL_EXT_SINE, MODEL_EXT_SQUARE = 0, 1, 2, 3
 
+# ---- force table channels (per immersion row, per angle over one tooth pitch) --------------------
+T_SHAPE, T_CX, T_CY, T_CA, T_EX, T_EY, T_EA, T_CT, T_ET = range(9)
+TABLE_CHANNELS = 9
+
 # ---- effects -----------------------------------------------------------------------------------
-E_RES_STEP, E_ENC_STEP, E_SAT, E_AMAX, E_DIVERGE, E_ADM = range(6)
-EFFECT_SIZE = 6
+(E_RES_STEP, E_ENC_STEP, E_SAT, E_AMAX, E_DIVERGE, E_ADM, E_RES_NOISE, E_ENC_NOISE, E_OBS_W,
+ E_CUR_A, E_SPD_SAT, E_KCUT, E_FZ_MAX, E_P_MAX, E_F_MAX, E_LOBS_W) = range(16)
+EFFECT_SIZE = 16
 
 # ---- statistics accumulated at full rate -------------------------------------------------------
 (ST_INT_ABS, ST_MAX_ABS, ST_INT_FY, ST_TIME, ST_TIME_OVER, ST_INT_DEPTH, ST_MAX_FY, ST_MAX_TORQ,
- ST_MIN_DY, ST_MAX_DY, ST_INT_DY, ST_INT_FX, ST_INT_S) = range(13)
-STATS_SIZE = 13
+ ST_MIN_DY, ST_MAX_DY, ST_INT_DY, ST_INT_FX, ST_INT_S, ST_TIME_CHIP, ST_MAX_POWER, ST_TIME_POWER,
+ ST_TIME_SAT, ST_TIME_FORCE, ST_MAX_FORCE, ST_INT_CUT) = range(20)
+STATS_SIZE = 20
 
 # ---- recorded channels (per record window) -----------------------------------------------------
-R_T, R_S, R_V, R_DY_MEAN, R_DY_MIN, R_DY_MAX, R_FY, R_FX, R_DEPTH = range(9)
-R_JOINT0, R_JSTRIDE = 9, 6
+R_T, R_S, R_V, R_DY_MEAN, R_DY_MIN, R_DY_MAX, R_FY, R_FX, R_DEPTH, R_CUT, R_POWER = range(11)
+R_JOINT0, R_JSTRIDE = 11, 6
 RJ_LINK_ERR, RJ_MOTOR_ERR, RJ_GEAR_P, RJ_GEAR_L, RJ_TAU_M, RJ_TAU_L = range(6)
 REC_SIZE = R_JOINT0 + 4 * R_JSTRIDE
 
@@ -98,14 +110,15 @@ def chip_area(phi: float, ae: float, R: float, teeth: int, tanb: float, width: f
 
 
 @njit(cache=True)
-def mechanistic_force(phi: float, ae: float, fz: float, fp: np.ndarray) -> tuple[float, float, float]:
+def mechanistic_force(phi: float, ae: float, fz: float, fp: np.ndarray) -> tuple[float, float, float, float]:
     """Altintas linear edge-force model summed over helical slices and teeth.
 
-    Returns ``(f_feed, f_normal, f_axial)`` acting on the cutter: ``f_feed`` along the
-    direction of travel, ``f_normal`` toward the machined wall (+ pulls the tool into the wall).
+    Returns ``(f_feed, f_normal, f_axial, f_tangential)`` acting on the cutter: ``f_feed``
+    along the direction of travel, ``f_normal`` toward the machined wall (+ pulls the tool into
+    the wall), and the sum of the tangential (cutting-torque) forces.
     """
     if ae <= 0.0:
-        return 0.0, 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0
     R = fp[F_R]
     teeth = int(fp[F_TEETH])
     nsl = int(fp[F_NSL])
@@ -129,6 +142,7 @@ def mechanistic_force(phi: float, ae: float, fz: float, fp: np.ndarray) -> tuple
     fx = 0.0
     fy = 0.0
     fa = 0.0
+    ftan = 0.0
     for j in range(teeth):
         base = (phi + j * pitch - 0.5 * dlag) % two_pi     # angle of slice 0; slice k: base - k dlag
         for wrap in range(2):                              # the flute may wrap below 0
@@ -156,16 +170,33 @@ def mechanistic_force(phi: float, ae: float, fz: float, fp: np.ndarray) -> tuple
                 fx += -ft * co - fr * s
                 fy += ft * s - fr * co
                 fa += (fp[F_KAC] * h + fp[F_KAE]) * dz
+                ftan += ft
                 s, co = s * cd - co * sd, co * cd + s * sd   # next slice lags by dlag
     if up < 0:
         fy = -fy   # down-milling engages on the other side: mirror so + stays "into the wall"
-    return fx, fy, fa
+    return fx, fy, fa, ftan
+
+
+@njit(cache=True, inline="always")
+def _rand_unit(rng: np.ndarray) -> float:
+    """Zero-mean, unit-variance draw from a per-simulator xorshift64* stream (deterministic per
+    seed): a triangular variate (sum of two uniforms), cheaper than a Gaussian and, for
+    sensor jitter of a fraction of a count, indistinguishable in effect."""
+    a = 0.0
+    for _ in range(2):
+        x = rng[0]
+        x ^= x >> np.uint64(12)
+        x ^= x << np.uint64(25)
+        x ^= x >> np.uint64(27)
+        rng[0] = x
+        a += ((x * np.uint64(2685821657736338717)) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+    return (a - 1.0) * 2.449489742783178        # sqrt(6): unit variance
 
 
 @njit(cache=True)
 def run(st, n_steps, dt, dp, fp, eff,
         node_ds, q_n, dq_n, minv_n, jac_n, g_n, cm_n, cor_n,
-        wp_tab, wp_ds, feed_tab, feed_ds, rip_tab, rip_dh, rip_np,
+        wp_tab, wp_ds, feed_tab, feed_ds, ftab, tab_dh, tab_np, rng,
         s_end, stats, out, rec_n, rec_pos):
     """Advance the system; returns ``(status, steps_done, records_written)``.
 
@@ -177,16 +208,37 @@ def run(st, n_steps, dt, dp, fp, eff,
     omega = fp[F_OMEGA]
     teeth = fp[F_TEETH]
     pitch = 2.0 * math.pi / teeth
+    v_cut = fp[F_R] * omega                       # cutting speed at the cutter periphery
     amax = eff[E_AMAX]
     res_step = eff[E_RES_STEP]
     enc_step = eff[E_ENC_STEP]
+    res_noise = eff[E_RES_NOISE]
+    enc_noise = eff[E_ENC_NOISE]
+    motor_obs = res_step > 0.0 or res_noise > 0.0     # else: ideal motor angle and speed
+    link_obs = enc_step > 0.0 or enc_noise > 0.0      # else: ideal link angle and speed
+    w_o = eff[E_OBS_W]
+    k1 = 2.0 * w_o * dt                               # critically damped tracking observers
+    k2 = w_o * w_o * dt
+    w_l = eff[E_LOBS_W]
+    k1l = 2.0 * w_l * dt
+    k2l = w_l * w_l * dt
+    cur_a = eff[E_CUR_A]
+    ideal_current = cur_a >= 1.0
     sat = eff[E_SAT] > 0.5
+    spd_sat = eff[E_SPD_SAT] > 0.5
+    k_cut = eff[E_KCUT]
+    fz_max = eff[E_FZ_MAX]
+    p_max = eff[E_P_MAX]
+    f_max = eff[E_F_MAX]
     adm = eff[E_ADM]
     n_wp = wp_tab.shape[0]
     n_feed = feed_tab.shape[0]
-    n_rh = rip_tab.shape[0]
+    n_rh = ftab.shape[0]
     max_rec = out.shape[0]
     k_b = fp[F_SIGN] * fp[F_KF] * fp[F_BMM] ** fp[F_N1]
+    fz_per_v = 2.0 * math.pi / (teeth * omega)       # feed per tooth per unit path speed
+    f_max2 = f_max * f_max
+    f2_max_seen = stats[ST_MAX_FORCE] ** 2
     v_pow_at = -1.0
     v_pow = 0.0
 
@@ -204,6 +256,7 @@ def run(st, n_steps, dt, dp, fp, eff,
     acc = np.zeros(REC_SIZE)
     minv = np.empty((4, 4))
     cm = np.empty((4, 4))
+    c = np.empty(TABLE_CHANNELS)
     k_last = -1
     wmin = 1e300
     wmax = -1e300
@@ -259,13 +312,17 @@ def run(st, n_steps, dt, dp, fp, eff,
             qd[j] = st[b + J_QD]
             dqv[j] = q[j] - qref[j]
 
-        # tool deviation along Y (linearised about the reference; error ~ reach * dq^2)
+        # tool deviation along Y: robot (linearised about the reference; error ~ reach dq^2)
+        # plus the cutter's own bending (quasi-static, from the previous step's force)
         dy = 0.0
         for j in range(4):
             jx[j] = f1 * jac_n[kn, 0, j] + fr * jac_n[kn + 1, 0, j]
             jy[j] = f1 * jac_n[kn, 1, j] + fr * jac_n[kn + 1, 1, j]
             jz[j] = f1 * jac_n[kn, 2, j] + fr * jac_n[kn + 1, 2, j]
             dy += jy[j] * dqv[j]
+        dcut = st[S_CUT]
+        if k_cut > 0.0:
+            dy += dcut
 
         if not (abs(dy) < eff[E_DIVERGE]):
             status = STATUS_DIVERGED
@@ -276,6 +333,7 @@ def run(st, n_steps, dt, dp, fp, eff,
         fyw = 0.0
         fzw = 0.0
         depth = 0.0
+        power = 0.0
         if model <= MODEL_MECHANISTIC:
             # The pass starts in steady cutting at the mean force; the tooth-passing part fades
             # in over F_FADE (raised cosine) so that switching it on does not kick the
@@ -294,41 +352,52 @@ def run(st, n_steps, dt, dp, fp, eff,
                 depth += dy
             if depth < 0.0:
                 depth = 0.0
-            if model == MODEL_EMPIRICAL:
-                if v > 0.0 and depth > 0.0:
+            if v > 0.0 and depth > 0.0:
+                # bilinear weights into the step-averaged force table (immersion x angle)
+                uh = depth / tab_dh
+                kh = int(uh)
+                if kh > n_rh - 2:
+                    kh = n_rh - 2
+                    fh = 1.0
+                else:
+                    fh = uh - kh
+                up_ = phi / pitch
+                up_ = (up_ - math.floor(up_)) * tab_np
+                kp = int(up_)
+                fpp = up_ - kp
+                kp1 = kp + 1
+                if kp >= tab_np:
+                    kp -= tab_np
+                if kp1 >= tab_np:
+                    kp1 -= tab_np
+                w00 = (1 - fh) * (1 - fpp)
+                w01 = (1 - fh) * fpp
+                w10 = fh * (1 - fpp)
+                w11 = fh * fpp
+                if model == MODEL_EMPIRICAL:
                     if v != v_pow_at:          # the feed is constant most of the time
                         v_pow_at = v
                         v_pow = (v * 1e3) ** fp[F_N3]
                     fmean = k_b * (depth * 1e3) ** fp[F_N2] * v_pow
-                    # tooth-passing shape: instantaneous chip area / its mean (bilinear table)
-                    uh = depth / rip_dh
-                    kh = int(uh)
-                    if kh > n_rh - 2:
-                        kh = n_rh - 2
-                        fh = 1.0
-                    else:
-                        fh = uh - kh
-                    up_ = phi / pitch
-                    up_ = (up_ - math.floor(up_)) * rip_np
-                    kp = int(up_)
-                    fpp = up_ - kp
-                    kp1 = kp + 1
-                    if kp >= rip_np:
-                        kp -= rip_np
-                    if kp1 >= rip_np:
-                        kp1 -= rip_np
-                    g = ((1 - fh) * ((1 - fpp) * rip_tab[kh, kp] + fpp * rip_tab[kh, kp1])
-                         + fh * ((1 - fpp) * rip_tab[kh + 1, kp] + fpp * rip_tab[kh + 1, kp1]))
+                    g = (w00 * ftab[kh, kp, T_SHAPE] + w01 * ftab[kh, kp1, T_SHAPE]
+                         + w10 * ftab[kh + 1, kp, T_SHAPE] + w11 * ftab[kh + 1, kp1, T_SHAPE])
                     fn = fmean * (1.0 + env * fp[F_RIPPLE] * (g - 1.0))
                     fyw = fn
                     fxw = fp[F_RATIO_FEED] * abs(fn)   # opposes travel (travel is -X)
                     fzw = fp[F_RATIO_AX] * abs(fn)
-            else:
-                fz_tooth = v / (teeth * omega / (2.0 * math.pi))
-                f_feed, f_norm, f_ax = mechanistic_force(st[S_PHI], depth, fz_tooth, fp)
-                fxw = (1.0 - env) * fp[F_INIT_X] - env * f_feed
-                fyw = (1.0 - env) * fp[F_INIT_Y] + env * f_norm
-                fzw = (1.0 - env) * fp[F_INIT_Z] + env * f_ax
+                    power = abs(fxw) * v_cut            # up-milling, small immersion: F_t ~ F_feed
+                else:
+                    fz_tooth = v * fz_per_v
+                    for ch in range(T_CX, TABLE_CHANNELS):
+                        c[ch] = (w00 * ftab[kh, kp, ch] + w01 * ftab[kh, kp1, ch]
+                                 + w10 * ftab[kh + 1, kp, ch] + w11 * ftab[kh + 1, kp1, ch])
+                    f_feed = fz_tooth * c[T_CX] + c[T_EX]
+                    f_norm = fz_tooth * c[T_CY] + c[T_EY]
+                    f_ax = fz_tooth * c[T_CA] + c[T_EA]
+                    fxw = (1.0 - env) * fp[F_INIT_X] - env * f_feed
+                    fyw = (1.0 - env) * fp[F_INIT_Y] + env * f_norm
+                    fzw = (1.0 - env) * fp[F_INIT_Z] + env * f_ax
+                    power = (fz_tooth * c[T_CT] + c[T_ET]) * v_cut
         else:
             fxw = fp[F_EXT_X]
             fzw = fp[F_EXT_Z]
@@ -337,6 +406,8 @@ def run(st, n_steps, dt, dp, fp, eff,
                 fyw = fp[F_EXT_Y] + fp[F_EXT_AMP] * math.sin(w)
             else:
                 fyw = fp[F_EXT_Y] if math.sin(w) >= 0.0 else -fp[F_EXT_Y]
+        if k_cut > 0.0:
+            st[S_CUT] = fyw / k_cut
 
         for j in range(4):
             text[j] = jx[j] * fxw + jy[j] * fyw + jz[j] * fzw
@@ -353,24 +424,64 @@ def run(st, n_steps, dt, dp, fp, eff,
             bm = dp[j, D_BM]
             thp = st[b + J_THP]
             omp = st[b + J_OMP]
-            thp_meas = _quant(thp, res_step)
-            if dp[j, D_DUAL] > 0.5:
-                q_meas = _quant(q[j], enc_step)
+            # motor-shaft sensor (resolver) and its tracking velocity observer
+            if motor_obs:
+                th_meas = thp
+                if res_noise > 0.0:
+                    th_meas += res_noise * _rand_unit(rng)
+                th_meas = _quant(th_meas, res_step)
+                e_o = th_meas - st[b + J_THE]
+                st[b + J_THE] += (st[b + J_OME] * dt + k1 * e_o)
+                st[b + J_OME] += k2 * e_o
+                thp_meas = th_meas
+                omp_meas = st[b + J_OME]
+            else:
+                thp_meas = thp
+                omp_meas = omp
+            dual = dp[j, D_DUAL] > 0.5
+            if dual:
+                # link sensor (encoder) and its observer
+                if link_obs:
+                    q_m = q[j]
+                    if enc_noise > 0.0:
+                        q_m += enc_noise * _rand_unit(rng)
+                    q_m = _quant(q_m, enc_step)
+                    e_l = q_m - st[b + J_QE]
+                    st[b + J_QE] += (st[b + J_QDE] * dt + k1l * e_l)
+                    st[b + J_QDE] += k2l * e_l
+                    q_meas = q_m
+                    qd_meas = st[b + J_QDE]
+                else:
+                    q_meas = q[j]
+                    qd_meas = qd[j]
                 st[b + J_U] += (qref[j] - q_meas) / dp[j, D_TPC] * dt
                 th_ref = N * (qref[j] + st[b + J_U])
                 om_ref = dp[j, D_KPP] * (th_ref - thp_meas) + N * qdref[j] \
-                    + N * dp[j, D_KIMP] * (qdref[j] - qd[j])
+                    + N * dp[j, D_KIMP] * (qdref[j] - qd_meas)
             else:
+                qd_meas = qd[j]
                 th_ref = N * qref[j]
                 om_ref = dp[j, D_KPP] * (th_ref - thp_meas) + N * qdref[j]
-            e_om = om_ref - omp
-            tau_m = dp[j, D_KV] * (e_om + st[b + J_IV] / dp[j, D_TIV])
+            if spd_sat:
+                wmax_j = dp[j, D_WMAX]
+                if om_ref > wmax_j:
+                    om_ref = wmax_j
+                elif om_ref < -wmax_j:
+                    om_ref = -wmax_j
+            e_om = om_ref - omp_meas
+            tau_cmd = dp[j, D_KV] * (e_om + st[b + J_IV] / dp[j, D_TIV])
             tmax = dp[j, D_TMAX]
-            if sat and abs(tau_m) > tmax:
-                tau_m = tmax if tau_m > 0 else -tmax     # no integration while saturated
+            saturated = abs(tau_cmd) >= tmax
+            if sat and saturated:
+                tau_cmd = tmax if tau_cmd > 0 else -tmax     # no integration while saturated
             else:
                 st[b + J_IV] += e_om * dt
-            r = abs(tau_m) / tmax
+            if ideal_current:
+                tau_m = tau_cmd
+            else:
+                tau_m = st[b + J_TQ] + cur_a * (tau_cmd - st[b + J_TQ])
+                st[b + J_TQ] = tau_m
+            r = abs(tau_cmd) / tmax
             if r > max_torq:
                 max_torq = r
             dl = thp / N - q[j]
@@ -380,10 +491,17 @@ def run(st, n_steps, dt, dp, fp, eff,
             tl_link = tg
             tau_l = 0.0
             tgl = 0.0
-            if dp[j, D_DUAL] > 0.5:
+            if dual:
                 thl = st[b + J_THL]
                 oml = st[b + J_OML]
-                tau_l = -dp[j, D_PRE] / N - dp[j, D_KDL] * (oml - N * qd[j])
+                # loader: constant preload with active damping of its rotor on the gear (its
+                # own resolver speed against the link speed)
+                tau_lc = -dp[j, D_PRE] / N - dp[j, D_KDL] * (oml - N * qd_meas)
+                if ideal_current:
+                    tau_l = tau_lc
+                else:
+                    tau_l = st[b + J_TQL] + cur_a * (tau_lc - st[b + J_TQL])
+                    st[b + J_TQL] = tau_l
                 xl = _deadzone(thl / N - q[j], bl)
                 tgl = C * xl + (chi * (oml / N - qd[j]) if xl != 0.0 else 0.0)
                 st[b + J_OML] = oml + (tau_l - tgl / N - bm * oml) / Jm * dt
@@ -434,6 +552,7 @@ def run(st, n_steps, dt, dp, fp, eff,
         stats[ST_INT_FX] += fxw * dt
         stats[ST_INT_DEPTH] += depth * dt
         stats[ST_INT_S] += v * dt
+        stats[ST_INT_CUT] += dcut * dt
         stats[ST_TIME] += dt
         if ady > stats[ST_MAX_ABS]:
             stats[ST_MAX_ABS] = ady
@@ -447,6 +566,20 @@ def run(st, n_steps, dt, dp, fp, eff,
             stats[ST_MAX_TORQ] = max_torq
         if ady > adm:
             stats[ST_TIME_OVER] += dt
+        if max_torq >= 1.0:
+            stats[ST_TIME_SAT] += dt
+        if v * fz_per_v > fz_max and depth > 0.0:
+            stats[ST_TIME_CHIP] += dt
+        if power > stats[ST_MAX_POWER]:
+            stats[ST_MAX_POWER] = power
+        if power > p_max:
+            stats[ST_TIME_POWER] += dt
+        f2 = fxw * fxw + fyw * fyw + fzw * fzw
+        if f2 > f2_max_seen:
+            f2_max_seen = f2
+            stats[ST_MAX_FORCE] = math.sqrt(f2)
+        if f2 > f_max2:
+            stats[ST_TIME_FORCE] += dt
         step += 1
 
         if rec_n > 0:
@@ -454,6 +587,8 @@ def run(st, n_steps, dt, dp, fp, eff,
             acc[R_FY] += fyw
             acc[R_FX] += fxw
             acc[R_DEPTH] += depth
+            acc[R_CUT] += dcut
+            acc[R_POWER] += power
             if dy < wmin:
                 wmin = dy
             if dy > wmax:
@@ -466,12 +601,12 @@ def run(st, n_steps, dt, dp, fp, eff,
                     out[rec_pos, R_V] = v
                     out[rec_pos, R_DY_MIN] = wmin
                     out[rec_pos, R_DY_MAX] = wmax
-                    for c in range(R_DY_MEAN, REC_SIZE):
-                        if c != R_DY_MIN and c != R_DY_MAX:
-                            out[rec_pos, c] = acc[c] / cnt
+                    for c_ in range(R_DY_MEAN, REC_SIZE):
+                        if c_ != R_DY_MIN and c_ != R_DY_MAX:
+                            out[rec_pos, c_] = acc[c_] / cnt
                     rec_pos += 1
-                for c in range(REC_SIZE):
-                    acc[c] = 0.0
+                for c_ in range(REC_SIZE):
+                    acc[c_] = 0.0
                 cnt = 0
                 wmin = 1e300
                 wmax = -1e300

@@ -34,6 +34,14 @@ def pass_metrics(stats: np.ndarray, *, width_mm: float, nominal_depth_mm: float,
         mean_deviation_signed_um=float(stats[K.ST_INT_DY] / T * 1e6),
         max_torque_ratio=float(stats[K.ST_MAX_TORQ]),
         violation_time_s=float(stats[K.ST_TIME_OVER]),
+        cutter_deflection_mean_um=float(stats[K.ST_INT_CUT] / T * 1e6),
+        # process limits (constraint costs)
+        chip_load_violation_time_s=float(stats[K.ST_TIME_CHIP]),
+        spindle_power_max_w=float(stats[K.ST_MAX_POWER]),
+        spindle_power_violation_time_s=float(stats[K.ST_TIME_POWER]),
+        torque_saturation_time_s=float(stats[K.ST_TIME_SAT]),
+        force_max_n=float(stats[K.ST_MAX_FORCE]),
+        overload_time_s=float(stats[K.ST_TIME_FORCE]),
     )
 
 

@@ -18,7 +18,8 @@ import numpy as np
 from ..params import MillingParams, preset
 from ..params import replace as replace_params
 from . import kernel as K
-from .cutting import empirical_mean_force, force_array, ripple_table
+from .cutting import (chip_load_m, cutter_overload_force_n, cutter_stiffness_n_per_m, empirical_mean_force,
+                      force_array, force_table)
 from .drives import check_drive, drive_array
 from .metrics import pass_metrics
 from .robot import PathTables, Robot, path_tables
@@ -53,18 +54,20 @@ def _robot_and_tables(robot_params, cell_params, length_m: float, ds: float) -> 
     return robot, path_tables(robot, length_m, ds)
 
 
-def _ripple(p: MillingParams) -> np.ndarray:
-    """The chip-area ripple table depends on geometry and step only (not on force coefficients)."""
+def _force_table(p: MillingParams) -> np.ndarray:
+    """The force table depends on geometry, the mechanistic coefficients and the step only (not
+    on the empirical law's coefficients, which domain randomisation varies)."""
     pr = p.process
-    return _ripple_cached(p.cutter, pr.width_m, pr.up_milling, pr.axial_slices, p.sim.dt_s)
+    return _force_table_cached(p.cutter, pr.width_m, pr.up_milling, pr.axial_slices, pr.mechanistic, p.sim.dt_s)
 
 
 @functools.lru_cache(maxsize=16)
-def _ripple_cached(cutter, width_m: float, up_milling: bool, axial_slices: int, dt_s: float) -> np.ndarray:
+def _force_table_cached(cutter, width_m: float, up_milling: bool, axial_slices: int, mech,
+                        dt_s: float) -> np.ndarray:
     p = replace_params(preset("paper"), {"cutter": cutter, "process.width_m": width_m,
-                                         "process.up_milling": up_milling,
+                                         "process.up_milling": up_milling, "process.mechanistic": mech,
                                          "process.axial_slices": axial_slices, "sim.dt_s": dt_s})
-    return ripple_table(p)
+    return force_table(p)
 
 
 def feed_table(feed_mm_s, length_mm: float, schedule_x_mm=None) -> np.ndarray:
@@ -120,6 +123,8 @@ class PassResult:
     force_y_n: np.ndarray
     force_x_n: np.ndarray
     depth_mm: np.ndarray              # actual radial depth (includes the deviation)
+    cutter_deflection_um: np.ndarray  # the cutter's own bending along Y (part of deviation_um)
+    spindle_power_w: np.ndarray
     link_error_rad: np.ndarray        # (n, 4) q - q_ref
     motor_error_rad: np.ndarray       # (n, 4) theta_primary/N - q_ref
     gear_torque_nm: np.ndarray        # (n, 4) primary gear, link side
@@ -137,6 +142,14 @@ class PassResult:
     mean_deviation_signed_um: float
     max_torque_ratio: float
     violation_time_s: float
+    cutter_deflection_mean_um: float
+    chip_load_violation_time_s: float     # feed per tooth above cutter.max_chip_load_m
+    spindle_power_max_w: float
+    spindle_power_violation_time_s: float  # above process.spindle_power_w
+    torque_saturation_time_s: float       # some motor at its peak torque
+    force_max_n: float
+    overload_time_s: float                # |F| above the cutter's bending limit
+    chip_load_mm: float                   # commanded feed per tooth at the pass's mean feed
     steps: int
     extra: dict = field(default_factory=dict)
 
@@ -187,18 +200,35 @@ class PassSimulator:
         self.fp = force_array(p, force_model)
         if external_force is not None:
             self._set_external(external_force)
-        self.rip = _ripple(p)
-        self.rip_dh = 5e-5
+        self.ftab = _force_table(p)
+        self.tab_dh = 5e-5
         self.wp_ds = 1e-4
         self.wp_tab = workpiece.table(self.wp_ds, self.length_mm * 1e-3)
         self.eff = np.zeros(K.EFFECT_SIZE)
         e = p.effects
-        self.eff[K.E_RES_STEP] = 2 * math.pi / e.resolver_counts if e.resolver_counts > 0 else 0.0
-        self.eff[K.E_ENC_STEP] = 2 * math.pi / e.encoder_counts if e.encoder_counts > 0 else 0.0
+        res = 2 * math.pi / e.resolver_counts if e.resolver_counts > 0 else 0.0
+        enc = 2 * math.pi / e.encoder_counts if e.encoder_counts > 0 else 0.0
+        if e.sensor_noise_counts < 0 or e.observer_hz <= 0 or e.link_observer_hz <= 0 or e.current_loop_hz < 0:
+            raise ValueError("effects: sensor_noise_counts must be >= 0, observer_hz and link_observer_hz > 0, "
+                             "current_loop_hz >= 0")
+        self.eff[K.E_RES_STEP] = res
+        self.eff[K.E_ENC_STEP] = enc
+        self.eff[K.E_RES_NOISE] = e.sensor_noise_counts * res
+        self.eff[K.E_ENC_NOISE] = e.sensor_noise_counts * enc
+        self.eff[K.E_OBS_W] = 2 * math.pi * e.observer_hz
+        self.eff[K.E_LOBS_W] = 2 * math.pi * e.link_observer_hz
+        self.eff[K.E_CUR_A] = (1.0 - math.exp(-2 * math.pi * e.current_loop_hz * self.dt)
+                               if e.current_loop_hz > 0 else 1.0)
         self.eff[K.E_SAT] = 1.0 if e.torque_saturation else 0.0
+        self.eff[K.E_SPD_SAT] = 1.0 if e.speed_saturation else 0.0
+        self.eff[K.E_KCUT] = cutter_stiffness_n_per_m(p) if e.cutter_compliance else 0.0
+        self.eff[K.E_FZ_MAX] = p.cutter.max_chip_load_m
+        self.eff[K.E_P_MAX] = p.process.spindle_power_w
+        self.eff[K.E_F_MAX] = cutter_overload_force_n(p)
         self.eff[K.E_AMAX] = p.cell.max_path_accel_m_s2
         self.eff[K.E_DIVERGE] = p.sim.divergence_m
         self.eff[K.E_ADM] = adm * 1e-6
+        self.rng = np.array([0x9E3779B97F4A7C15], dtype=np.uint64)
         # Preload in the sense of each joint's static load at mid-path (nominal force).
         mid = len(t.s) // 2
         tau_needed = self._static_torque(mid, self._nominal_force(workpiece.mean_depth_mm(self.length_mm), 5.0))
@@ -230,9 +260,11 @@ class PassSimulator:
             return np.array([fp[K.F_RATIO_FEED] * abs(fy), fy, fp[K.F_RATIO_AX] * abs(fy)])
         if model == K.MODEL_MECHANISTIC:
             fz = feed_mm_s * 1e-3 / (fp[K.F_TEETH] * fp[K.F_OMEGA] / (2 * math.pi))
-            phis = np.linspace(0, 2 * math.pi / fp[K.F_TEETH], 48, endpoint=False)
-            f = np.mean([K.mechanistic_force(ph, depth_mm * 1e-3, fz, fp) for ph in phis], axis=0)
-            return np.array([-f[0], f[1], f[2]])
+            rows = self.ftab.mean(axis=1)                          # tooth-period means per depth
+            hs = np.arange(rows.shape[0]) * self.tab_dh
+            m = [np.interp(depth_mm * 1e-3, hs, rows[:, ch]) for ch in range(K.TABLE_CHANNELS)]
+            return np.array([-(fz * m[K.T_CX] + m[K.T_EX]), fz * m[K.T_CY] + m[K.T_EY],
+                             fz * m[K.T_CA] + m[K.T_EA]])
         fy = fp[K.F_EXT_Y]
         return np.array([fp[K.F_EXT_X], fy, fp[K.F_EXT_Z]])
 
@@ -244,8 +276,12 @@ class PassSimulator:
         return t.grav[k] + t.grav_stiff[k] @ dq + t.coriolis_unit[k] * v**2 - t.jac[k].T @ f_world
 
     # ------------------------------------------------------------------ public API
-    def reset(self, feed_mm_s: float, s0_mm: float = 0.0) -> None:
-        """Put the system at the start of the pass (or at ``s0_mm``) in static equilibrium."""
+    def reset(self, feed_mm_s: float, s0_mm: float = 0.0, seed: int | None = None) -> None:
+        """Put the system at the start of the pass (or at ``s0_mm``) in static equilibrium.
+
+        ``seed`` restarts the sensor-noise stream (deterministic per seed)."""
+        if seed is not None:
+            self.rng[0] = np.uint64((int(seed) * 0x9E3779B97F4A7C15 + 1) % 2**64 or 1)
         v0 = _check_number("feed_mm_s", feed_mm_s, 0.0, FEED_RANGE_MM_S[1], lo_open=False) * 1e-3
         s0 = _check_number("s0_mm", s0_mm, 0.0, self.length_mm, lo_open=False) * 1e-3
         t = self.tables
@@ -263,11 +299,14 @@ class PassSimulator:
         feedback = self.fp[K.F_FEEDBACK] > 0.5 and int(self.fp[K.F_MODEL]) <= K.MODEL_MECHANISTIC
         ka, kb = max(k - 1, 0), min(k + 1, len(t.s) - 1)
 
+        k_cut = self.eff[K.E_KCUT]
+        cut = [0.0]           # cutter deflection along Y (m), part of the fixed point
+
         def load(kk: int, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             """Force and required link torque at node kk with link offset dq."""
             dk = float(np.interp(t.s[kk] * 1e3, self.workpiece.x_mm, self.workpiece.depth_mm))
             if feedback:
-                dk = max(dk + float(t.jac[kk, 1] @ dq) * 1e3, 0.0)
+                dk = max(dk + (float(t.jac[kk, 1] @ dq) + cut[0]) * 1e3, 0.0)
             f = self._nominal_force(dk, v0 * 1e3) if loaded else np.zeros(3)
             return f, self._static_torque(kk, f, dq, v0)
 
@@ -277,6 +316,7 @@ class PassSimulator:
         dq = np.zeros(4)
         for _ in range(60):
             f, tau = load(k, dq)
+            cut_new = f[1] / k_cut if k_cut > 0 else 0.0
             tau_rate = np.zeros(4)
             if loaded and v0 > 0:
                 tau_rate = (load(kb, dq)[1] - load(ka, dq)[1]) / (t.s[kb] - t.s[ka]) * v0
@@ -289,12 +329,14 @@ class PassSimulator:
             else:
                 e_in = eps / kpp
                 new_dq = -(tau / C + B * np.sign(tau)) - e_in / N
-            done = np.max(np.abs(new_dq - dq)) < 1e-15
+            done = np.max(np.abs(new_dq - dq)) < 1e-15 and abs(cut_new - cut[0]) < 1e-15
             dq = new_dq
+            cut[0] = cut_new
             if done:
                 break
         f, tau = load(k, dq)
         self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = f
+        st[K.S_CUT] = f[1] / k_cut if k_cut > 0 else 0.0
         for j in range(4):
             b = K.S_JOINT0 + j * K.S_JSTRIDE
             q_j = qref[j] + dq[j]
@@ -316,6 +358,12 @@ class PassSimulator:
                 st[b + K.J_OMP] = N[j] * qdref[j]
             tau_m = tgp / N[j] + dp[j, K.D_BM] * st[b + K.J_OMP]
             st[b + K.J_IV] = tiv[j] * (tau_m / kv[j] - eps[j])
+            st[b + K.J_TQ] = tau_m
+            st[b + K.J_TQL] = -dp[j, K.D_PRE] / N[j] if dual else 0.0
+            st[b + K.J_THE] = st[b + K.J_THP]      # observers start on the true state
+            st[b + K.J_OME] = st[b + K.J_OMP]
+            st[b + K.J_QE] = st[b + K.J_Q]
+            st[b + K.J_QDE] = st[b + K.J_QD]
         self.state = st
         self.stats = self._fresh_stats()
 
@@ -350,7 +398,8 @@ class PassSimulator:
         s_end = (self.length_mm if s_end_mm is None else s_end_mm) * 1e-3
         status, done, pos = K.run(self.state, int(n_steps), self.dt, self.dp, self.fp, self.eff,
                                   *self._nodes, self.wp_tab, self.wp_ds, feed_tab, FEED_TABLE_STEP_M,
-                                  self.rip, self.rip_dh, self.rip.shape[1], s_end, stats, out, rec_n, rec_pos)
+                                  self.ftab, self.tab_dh, self.ftab.shape[1], self.rng, s_end, stats, out,
+                                  rec_n, rec_pos)
         if status == K.STATUS_DIVERGED:
             raise SimulationDivergedError(
                 f"simulation diverged at t = {self.state[K.S_T]:.4f} s, x = {self.s_mm:.2f} mm "
@@ -398,6 +447,8 @@ class PassSimulator:
             deviation_um=rec[:, K.R_DY_MEAN] * 1e6, deviation_min_um=rec[:, K.R_DY_MIN] * 1e6,
             deviation_max_um=rec[:, K.R_DY_MAX] * 1e6, force_y_n=rec[:, K.R_FY].copy(),
             force_x_n=rec[:, K.R_FX].copy(), depth_mm=rec[:, K.R_DEPTH] * 1e3,
+            cutter_deflection_um=rec[:, K.R_CUT] * 1e6, spindle_power_w=rec[:, K.R_POWER].copy(),
+            chip_load_mm=chip_load_m(st[K.ST_INT_S] / max(st[K.ST_TIME], 1e-300) * 1e3, self.params) * 1e3,
             link_error_rad=jcols(K.RJ_LINK_ERR), motor_error_rad=jcols(K.RJ_MOTOR_ERR),
             gear_torque_nm=jcols(K.RJ_GEAR_P), loader_gear_torque_nm=jcols(K.RJ_GEAR_L),
             motor_torque_nm=jcols(K.RJ_TAU_M), loader_torque_nm=jcols(K.RJ_TAU_L),
