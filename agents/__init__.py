@@ -1,0 +1,29 @@
+"""Feed-control policies for millenv: baselines and learned policies behind one interface.
+
+Every policy has SB3's ``predict(obs, state=None, episode_start=None, deterministic=True) ->
+(action, state)``:
+
+* :class:`FixedFeed` (+ :func:`best_fixed_feed`): the paper's constant feed;
+* :class:`AdaptiveFeedPI` (+ :func:`force_reference`): CNC-style adaptive feed control of the
+  cutting force;
+* :class:`Oracle` (+ :func:`oracle_schedule`): offline S(x) with full knowledge of workpiece
+  and model, refined by simulation (the upper bound);
+* :func:`load_policy`: a trained PPO/SAC model with its observation normalisation.
+
+:func:`run_episode` runs any of them through an env and returns the pass metrics.
+"""
+
+from .adaptive import AdaptiveFeedPI, force_reference
+from .base import EpisodeResult, FeedEnvSpec, FeedPolicy, run_episode
+from .fixed import FixedFeed, FixedFeedSearch, best_fixed_feed
+from .oracle import Oracle, ScheduleFeed, oracle_schedule
+from .sb3 import SB3Policy, load_policy
+
+__all__ = ["AdaptiveFeedPI", "force_reference", "EpisodeResult", "FeedEnvSpec", "FeedPolicy",
+           "run_episode", "FixedFeed", "FixedFeedSearch", "best_fixed_feed", "Oracle", "ScheduleFeed",
+           "oracle_schedule", "SB3Policy", "load_policy", "POLICIES_DIR"]
+
+from pathlib import Path as _Path
+
+#: directory of the shipped policies
+POLICIES_DIR = _Path(__file__).with_name("policies")

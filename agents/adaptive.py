@@ -1,0 +1,273 @@
+"""Classical adaptive feed control (AFC) of the kind CNCs ship: Heidenhain AFC, Siemens
+adaptive control, Caron TMAC.
+
+The controller regulates a measured load (here the cutting force F_Y, interval mean, from the
+observation: the privileged ``force_y`` or a wrist force sensor in the sensors mode) to a
+reference F_ref by a feed override, within override limits FMIN/FMAX of the programmed feed.
+
+Choice of the reference (why the deviation stays admissible)
+-------------------------------------------------------------
+The tool deviation of the robot is, to a good approximation, affine in the cutting force at a
+given pose: ``|delta_T| ~ delta_0(x) + c(x) F`` (delta_0: gravity and play; c: the compliance
+at the tool), whatever depth and feed produce that force.  The compliance and ``delta_0`` are
+largest where the reach is largest, at the start of the pass.  :func:`force_reference`
+therefore makes short calibration cuts at the start of a flat reference workpiece, bisecting
+their feed until the peak deviation is ``delta_ADM (1 - margin)``, and takes their mean force
+as F_ref: regulating F to F_ref keeps the deviation admissible everywhere along the pass
+(conservatively past the start, where the reach and the compliance are smaller), for any depth.  ``teach_in=True``
+instead sets F_ref from the first ``teach_in_mm`` of the actual part cut at the programmed feed
+(the CNC's teach-in cut), scaled by ``teach_in_factor``: it is admissible when the programmed
+feed is (e.g. the best fixed feed of the part).
+
+Control law
+-----------
+In logarithms the load is linear in the feed, ``ln F = n3 ln S + ln(k B h^n2)`` (paper eq. 2,
+n3 ~ 0.8), so an incremental PI on ``u = ln S`` with ``e = ln(F_ref / F)`` has a loop gain
+independent of depth: ``u <- u + kp (e - e_prev) + ki e``, clipped to the override limits (which
+is also the anti-windup).  Feed increases are rate-limited (``max_rise_per_step``), decreases
+are not.  Overload reaction: if F > ``overload_ratio * F_ref`` the override drops at once
+(``overload_action="fmin"``: to FMIN; ``"hold"``: to the env's S_min, the nearest the env has to
+a feed hold) for ``hold_s`` seconds, then the PI resumes from there.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from ._sim import kwargs_key, model_env
+from .base import FeedEnvSpec, FeedPolicy, run_episode
+from .fixed import FixedFeed
+
+__all__ = ["AdaptiveFeedPI", "force_reference"]
+
+_FREF_CACHE: dict[tuple, dict] = {}
+
+
+def force_reference(env_kwargs: Mapping | None = None, *, depth_mm: float = 0.5, margin: float = 0.02,
+                    calib_mm: float = 5.0, tol_mm_s: float = 0.01, full_output: bool = False) -> float | dict:
+    """Force reference F_ref (N) that keeps |delta_T| <= delta_ADM (1 - margin) at the pass's
+    largest reach (its start), found with calibration cuts (see the module docstring).
+
+    Calibration: cuts of ``calib_mm`` at the start of a flat workpiece of ``depth_mm``, each
+    at a constant feed from a steady start (no feed-change transient); the feed is bisected
+    until the cut's peak |delta_T| meets the target, and F_ref is that cut's mean force.  If
+    even S_max stays below the target (dual drive), F_ref is extrapolated from the cuts at
+    S_min and S_max with the affine law ``delta_0 + c F``.
+
+    Parameters
+    ----------
+    env_kwargs : dict, optional
+        Env kwargs (drive, ...); the workpiece is replaced by a flat one of ``depth_mm``.
+    depth_mm : float
+        Depth of the flat calibration workpiece (mm).
+    margin : float
+        Relative margin on delta_ADM, [0, 1).
+    calib_mm : float
+        Length of each calibration cut (mm), from the start of the pass.
+    tol_mm_s : float
+        Bisection tolerance on the calibration feed.
+    full_output : bool
+        Return ``{"force_ref_n", "feed_mm_s", "target_um", "cuts"}``.
+    """
+    if not 0.0 <= margin < 1.0:
+        raise ValueError(f"margin must lie in [0, 1), got {margin!r}")
+    if not calib_mm > 0:
+        raise ValueError(f"calib_mm must be > 0, got {calib_mm!r}")
+    kw = dict(env_kwargs or {})
+    kw["depth_mm"] = float(depth_mm)
+    kw.pop("initial_feed_mm_s", None)
+    key = (kwargs_key(kw), float(margin), float(calib_mm), float(tol_mm_s))
+    if key not in _FREF_CACHE:
+        cuts: dict[float, tuple[float, float]] = {}
+
+        def cut(s: float) -> tuple[float, float]:
+            """(mean |F_Y|, peak |delta_T|) of a calibration cut at feed s."""
+            if s not in cuts:
+                env = model_env({**kw, "initial_feed_mm_s": s}, "flat")
+                forces: list[float] = []
+
+                def stop(info: dict) -> bool:
+                    forces.append(abs(float(info["force_y_n"])))
+                    return float(info["x_mm"]) >= calib_mm
+
+                r = run_episode(env, FixedFeed(FeedEnvSpec.from_env(env), s), stop=stop)
+                env.close()
+                cuts[s] = (float(np.mean(forces)), float(np.max(r.deviation_um)))
+            return cuts[s]
+
+        probe = model_env(kw, "flat")
+        spec = FeedEnvSpec.from_env(probe)
+        probe.close()
+        target = spec.admissible_um * (1.0 - margin)
+        lo, hi = spec.feed_min_mm_s, spec.feed_max_mm_s
+        f_hi, d_hi = cut(hi)
+        if d_hi <= target:
+            f_lo, d_lo = cut(lo)
+            c = (d_hi - d_lo) / (f_hi - f_lo) if f_hi > f_lo else 0.0
+            fref, s_ref = (f_hi + (target - d_hi) / c if c > 0 else math.inf), hi
+        elif cut(lo)[1] > target:
+            fref, s_ref = cut(lo)[0], lo      # nothing admissible: hold the lowest load
+        else:
+            while hi - lo > tol_mm_s:
+                mid = 0.5 * (lo + hi)
+                if cut(mid)[1] <= target:
+                    lo = mid
+                else:
+                    hi = mid
+            fref, s_ref = cut(lo)[0], lo
+        _FREF_CACHE[key] = {"force_ref_n": float(fref), "feed_mm_s": float(s_ref), "target_um": target,
+                            "cuts": {float(k): v for k, v in sorted(cuts.items())}}
+    out = _FREF_CACHE[key]
+    return dict(out) if full_output else out["force_ref_n"]
+
+
+class AdaptiveFeedPI(FeedPolicy):
+    """CNC-style adaptive feed control: PI on the feed override regulating the cutting force.
+
+    Parameters
+    ----------
+    spec : FeedEnvSpec or gymnasium.Env
+    force_ref_n : float, optional
+        Load reference F_ref (N).  Default: :func:`force_reference` of ``env_kwargs``.
+    env_kwargs : dict, optional
+        Used to compute the default reference (drive, feed range, admissible deviation).
+    programmed_feed_mm_s : float, optional
+        The NC program's feed (override 100 %, the teach-in feed); default: the geometric mean
+        of the env's action range.  Without teach-in the controller starts from the env's
+        current feed and ramps (at most ``max_rise_per_step``) toward the load reference.
+    fmin, fmax : float, optional
+        Override limits as fractions of the programmed feed; default: the env's action range.
+    kp, ki : float
+        PI gains on ``ln S`` per control interval (loop gain n3 ~ 0.8: ki = 0.5 settles in a
+        few intervals).
+    max_rise_per_step : float
+        Largest relative feed increase per interval (e.g. 0.05 = +5 %).
+    overload_ratio : float
+        Overload threshold F / F_ref (> 1).
+    overload_action : {"fmin", "hold"}
+    hold_s : float
+        Duration of the overload reaction (s).
+    teach_in : bool
+        Set F_ref from the first ``teach_in_mm`` of the part cut at the programmed feed.
+    teach_in_mm : float
+    teach_in_factor : float
+        F_ref = factor * mean teach-in force.
+    ref_margin : float
+        Margin for the default reference (see :func:`force_reference`).
+    """
+
+    name = "AdaptiveFeedPI"
+
+    def __init__(self, spec: FeedEnvSpec | Any, force_ref_n: float | None = None, *,
+                 env_kwargs: Mapping | None = None, programmed_feed_mm_s: float | None = None,
+                 fmin: float | None = None, fmax: float | None = None, kp: float = 0.3,
+                 ki: float = 0.5, max_rise_per_step: float = 0.05, overload_ratio: float = 1.3,
+                 overload_action: str = "fmin", hold_s: float = 0.25, teach_in: bool = False,
+                 teach_in_mm: float = 3.0, teach_in_factor: float = 1.0, ref_margin: float = 0.02):
+        super().__init__(spec)
+        sp = self.spec
+        try:
+            self._i_force = sp.index("force_y")
+        except ValueError:
+            raise ValueError("AdaptiveFeedPI needs a force measurement: use observation_mode="
+                             "'privileged' or 'sensors' with force_sensor=True") from None
+        self._i_feed = sp.index("feed_cmd")
+        lo, hi = sp.feed_min_mm_s, sp.feed_max_mm_s
+        self.programmed = float(programmed_feed_mm_s) if programmed_feed_mm_s else math.sqrt(lo * hi)
+        if not self.programmed > 0:
+            raise ValueError(f"programmed_feed_mm_s must be > 0, got {programmed_feed_mm_s!r}")
+        self.s_lo = max(lo, self.programmed * fmin) if fmin is not None else lo
+        self.s_hi = min(hi, self.programmed * fmax) if fmax is not None else hi
+        if not self.s_lo < self.s_hi:
+            raise ValueError(f"override limits give an empty feed range [{self.s_lo}, {self.s_hi}] mm/s")
+        if overload_action not in ("fmin", "hold"):
+            raise ValueError(f"overload_action must be 'fmin' or 'hold', got {overload_action!r}")
+        if not overload_ratio > 1.0:
+            raise ValueError(f"overload_ratio must be > 1, got {overload_ratio!r}")
+        for nm, v in (("kp", kp), ("ki", ki), ("max_rise_per_step", max_rise_per_step),
+                      ("hold_s", hold_s), ("teach_in_mm", teach_in_mm), ("teach_in_factor", teach_in_factor)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{nm} must be a finite number >= 0, got {v!r}")
+        self.kp, self.ki = float(kp), float(ki)
+        self.max_rise = float(max_rise_per_step)
+        self.overload_ratio = float(overload_ratio)
+        self.overload_action = overload_action
+        self.hold_steps = int(round(hold_s / sp.control_interval_s))
+        self.teach_in = bool(teach_in)
+        self.teach_in_mm = float(teach_in_mm)
+        self.teach_in_factor = float(teach_in_factor)
+        if force_ref_n is None and not teach_in:
+            kw = dict(env_kwargs or {})
+            kw.setdefault("drive", sp.drive)
+            kw.setdefault("admissible_deviation_um", sp.admissible_um)
+            kw.setdefault("feed_min_mm_s", lo)
+            kw.setdefault("feed_max_mm_s", hi)
+            kw.setdefault("control_interval_s", sp.control_interval_s)
+            force_ref_n = force_reference(kw, margin=ref_margin)
+        self.force_ref_configured = None if force_ref_n is None else float(force_ref_n)
+        if self.force_ref_configured is not None and not self.force_ref_configured > 0:
+            raise ValueError(f"force_ref_n must be > 0, got {force_ref_n!r}")
+        self._st: dict[int, dict] = {}
+
+    def reset(self, row: int | None = None) -> None:
+        if row is None:
+            self._st.clear()
+        else:
+            self._st.pop(row, None)
+
+    def _state(self, row: int) -> dict:
+        if row not in self._st:
+            self._st[row] = {"u": math.log(self.programmed), "e": 0.0, "hold": 0, "fref": self.force_ref_configured,
+                             "teach": [], "started": False}
+        return self._st[row]
+
+    @property
+    def force_ref_n(self) -> float | None:
+        """The reference in use (of env row 0 after a teach-in)."""
+        st = self._st.get(0)
+        return st["fref"] if st is not None else self.force_ref_configured
+
+    def feed(self, obs: np.ndarray, row: int = 0) -> float:
+        st = self._state(row)
+        x = float(obs[self._i_progress]) * self.spec.length_mm
+        force = abs(float(obs[self._i_force])) * 100.0
+        if not st["started"]:            # first call: no interval measured yet
+            st["started"] = True
+            if self.teach_in and st["fref"] is None:     # teach-in cut at the programmed feed
+                st["u"] = math.log(min(self.s_hi, max(self.s_lo, self.programmed)))
+            else:                        # start from the current feed, the PI ramps it up
+                s0 = float(obs[self._i_feed]) * self.spec.feed_max_mm_s
+                st["u"] = math.log(min(self.s_hi, max(self.s_lo, s0)))
+            return math.exp(st["u"])
+        if st["fref"] is None:           # teach-in cut at the programmed feed
+            st["teach"].append(force)
+            if x < self.teach_in_mm:
+                return math.exp(st["u"])
+            n = len(st["teach"])
+            st["fref"] = self.teach_in_factor * float(np.mean(st["teach"][n // 2:]))
+        fref = st["fref"]
+        if not math.isfinite(fref):
+            return self.s_hi
+        lo_u, hi_u = math.log(self.s_lo), math.log(self.s_hi)
+        if force > self.overload_ratio * fref:
+            st["hold"] = self.hold_steps
+            target = self.s_lo if self.overload_action == "fmin" else self.spec.feed_min_mm_s
+            st["u"] = min(st["u"], math.log(max(target, self.spec.feed_min_mm_s)))
+            st["e"] = 0.0
+            return math.exp(st["u"])
+        if st["hold"] > 0:
+            st["hold"] -= 1
+            return math.exp(st["u"])
+        e = math.log(fref / max(force, 1e-6))
+        du = self.kp * (e - st["e"]) + self.ki * e
+        du = min(du, math.log1p(self.max_rise))
+        st["e"] = e
+        st["u"] = min(hi_u, max(lo_u, st["u"] + du))
+        return math.exp(st["u"])
+
+    def __repr__(self) -> str:
+        ref = self.force_ref_configured
+        return f"AdaptiveFeedPI(F_ref={'teach-in' if ref is None else f'{ref:.1f} N'})"

@@ -1,0 +1,211 @@
+"""Oracle: an offline feed schedule S(x) computed with full knowledge of the workpiece and model.
+
+The schedule is piecewise linear over knots along the path (every ``knot_spacing_mm``, denser
+at the start where a feed ramp from S_min excites the largest transients, plus the workpiece's
+own breakpoints).  It is executed through the environment as the policy: at each step the
+commanded feed is the schedule's minimum over the path the tool will travel in the next
+interval plus ``lookahead_mm`` (so a feed drop is in place before a depth rise).
+
+Refinement by simulation: the same closed loop (the nominal env, same control interval,
+acceleration limit and start) is rolled out, the peak interval |delta_T| is attributed to the
+knot whose span contains the tool, and every knot's feed is bisected in parallel between a
+feasible and an infeasible bound (``iterations`` rollouts), the target being
+``delta_ADM (1 - margin)`` with no violation time.  A final verification lowers the knots of
+any region that still exceeds it (transients coupled between neighbours), up to
+``verify_rounds`` more rollouts.  The cost is bounded by ``iterations + verify_rounds + 1``
+passes per workpiece, and schedules are cached per (env kwargs, workpiece, settings), in memory
+and optionally in ``cache_dir`` (JSON).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ._sim import kwargs_key, model_env, workpiece_dict, workpiece_key
+from .base import FeedEnvSpec, FeedPolicy, run_episode
+
+__all__ = ["Oracle", "ScheduleFeed", "oracle_schedule"]
+
+
+class ScheduleFeed(FeedPolicy):
+    """Execute a feed schedule S(x) (piecewise linear over ``x_knots``) through the env.
+
+    Parameters
+    ----------
+    spec : FeedEnvSpec or gymnasium.Env
+    x_knots, feed_knots : array
+        Schedule knots (mm, mm/s); x strictly increasing.
+    lookahead_mm : float
+        The command is the schedule's minimum over ``[x, x + S dt + lookahead_mm]``.
+    """
+
+    name = "Schedule"
+
+    def __init__(self, spec: FeedEnvSpec | Any, x_knots: np.ndarray, feed_knots: np.ndarray,
+                 lookahead_mm: float = 0.5):
+        super().__init__(spec)
+        self.x_knots = np.asarray(x_knots, float)
+        self.feed_knots = np.asarray(feed_knots, float)
+        if self.x_knots.shape != self.feed_knots.shape or self.x_knots.ndim != 1 or self.x_knots.size < 2 \
+                or np.any(np.diff(self.x_knots) <= 0):
+            raise ValueError("x_knots and feed_knots must be 1-D arrays of equal length >= 2 with x increasing")
+        self.lookahead_mm = float(lookahead_mm)
+        self._i_feed = self.spec.index("feed_cmd")
+
+    def feed(self, obs: np.ndarray, row: int = 0) -> float:
+        x = float(obs[self._i_progress]) * self.spec.length_mm
+        s_now = float(obs[self._i_feed]) * self.spec.feed_max_mm_s
+        x1 = x + max(s_now, 0.0) * self.spec.control_interval_s + self.lookahead_mm
+        inside = (self.x_knots > x) & (self.x_knots < x1)
+        vals = np.interp([x, x1], self.x_knots, self.feed_knots)
+        return float(min(vals.min(), self.feed_knots[inside].min() if inside.any() else np.inf))
+
+
+_CACHE: dict[tuple, dict] = {}
+
+
+def _knots(length_mm: float, spacing: float, wp: Any) -> np.ndarray:
+    L = float(length_mm)
+    start = np.array([0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0])
+    xs = [start[start < min(L, spacing * 2)], np.arange(0.0, L + 1e-9, spacing), [L]]
+    if isinstance(wp, dict) and len(wp["x_mm"]) <= 50:      # breakpoints of a simple profile
+        bx = np.asarray(wp["x_mm"], float)
+        bx = bx[(bx > 0) & (bx < L)]
+        xs += [bx, np.clip(bx - 0.5, 0, L), np.clip(bx + 0.5, 0, L)]
+    x = np.unique(np.round(np.concatenate(xs), 6))
+    return x[(x >= 0) & (x <= L)]
+
+
+def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *, margin: float = 0.005,
+                    knot_spacing_mm: float = 2.5, iterations: int = 11, verify_rounds: int = 6,
+                    lookahead_mm: float = 0.5, seed: int = 0, cache_dir: str | os.PathLike | None = None,
+                    verbose: bool = False) -> dict:
+    """Compute (or fetch from the cache) the oracle's schedule; see the module docstring.
+
+    Returns
+    -------
+    dict
+        ``x_mm``, ``feed_mm_s`` (knots), ``peak_deviation_um``, ``violation_time_s``,
+        ``cycle_time_s``, ``mrr_mm3_s`` (of the verified rollout), ``simulations``.
+    """
+    if not 0.0 <= margin < 1.0:
+        raise ValueError(f"margin must lie in [0, 1), got {margin!r}")
+    if not knot_spacing_mm > 0:
+        raise ValueError(f"knot_spacing_mm must be > 0, got {knot_spacing_mm!r}")
+    if int(iterations) < 1 or int(verify_rounds) < 0:
+        raise ValueError("iterations must be >= 1 and verify_rounds >= 0")
+    kw = dict(env_kwargs or {})
+    wp = workpiece if workpiece is not None else kw.get("workpiece", "flat")
+    key = (kwargs_key(kw), workpiece_key(wp), float(margin), float(knot_spacing_mm), int(iterations),
+           int(verify_rounds), float(lookahead_mm), seed if wp == "random" else 0)
+    if key in _CACHE:
+        return _CACHE[key]
+    path = None
+    if cache_dir is not None:
+        import hashlib
+        path = Path(cache_dir) / f"oracle_{hashlib.sha1(repr(key).encode()).hexdigest()[:16]}.json"
+        if path.is_file():
+            res = json.loads(path.read_text())
+            res = {k: (np.asarray(v) if isinstance(v, list) else v) for k, v in res.items()}
+            _CACHE[key] = res
+            return res
+
+    env = model_env(kw, wp)
+    spec = FeedEnvSpec.from_env(env)
+    target = spec.admissible_um * (1.0 - margin)
+    xk = _knots(spec.length_mm, knot_spacing_mm, workpiece_dict(wp))
+    edges = np.concatenate([[-np.inf], 0.5 * (xk[1:] + xk[:-1]), [np.inf]])
+    n_sim = 0
+
+    def rollout(feeds: np.ndarray):
+        nonlocal n_sim
+        n_sim += 1
+        r = run_episode(env, ScheduleFeed(spec, xk, feeds, lookahead_mm), seed=seed, on_diverge="stop")
+        # per-step peak attributed to the knot region containing the tool during the step
+        x_prev = np.concatenate([[0.0], r.x_mm[:-1]])
+        region_max = np.zeros(len(xk))
+        k0 = np.searchsorted(edges, x_prev, side="right") - 1
+        k1 = np.searchsorted(edges, r.x_mm, side="right") - 1
+        for a, b, d in zip(k0, k1, r.deviation_um):
+            sl = slice(max(a, 0), min(b, len(xk) - 1) + 1)
+            region_max[sl] = np.maximum(region_max[sl], d)
+        if not r.finished:        # diverged: the regions from the last position on are infeasible
+            x_last = r.x_mm[-1] if len(r.x_mm) else 0.0
+            region_max[np.searchsorted(edges, x_last, side="right") - 1:] = np.inf
+        return r, region_max
+
+    lo_s, hi_s = spec.feed_min_mm_s, spec.feed_max_mm_s
+    r, reg = rollout(np.full(len(xk), hi_s))
+    if r.finished and r.violation_time_s == 0.0 and r.peak_deviation_um <= target:
+        feeds = np.full(len(xk), hi_s)
+    else:
+        lo = np.full(len(xk), lo_s)
+        hi = np.full(len(xk), hi_s)
+        for it in range(int(iterations)):
+            mid = np.sqrt(lo * hi)
+            r, reg = rollout(mid)
+            ok = reg <= target
+            lo = np.where(ok, mid, lo)
+            hi = np.where(ok, hi, mid)
+            if verbose:
+                print(f"oracle it {it}: peak {r.peak_deviation_um:.1f} um, {np.mean(ok):.0%} knots ok")
+        feeds = lo
+        for _ in range(int(verify_rounds)):
+            r, reg = rollout(feeds)
+            bad = reg > target
+            if not bad.any() and r.violation_time_s == 0.0 and r.finished:
+                break
+            bad = bad | np.roll(bad, 1) | np.roll(bad, -1)
+            feeds = np.where(bad, np.maximum(lo_s, feeds * 0.97), feeds)
+        else:
+            r, reg = rollout(feeds)
+    env.close()
+    res = {"x_mm": xk, "feed_mm_s": feeds, "peak_deviation_um": float(r.peak_deviation_um),
+           "violation_time_s": float(r.violation_time_s), "cycle_time_s": float(r.cycle_time_s),
+           "mrr_mm3_s": float(r.mrr_mm3_s), "simulations": n_sim, "lookahead_mm": float(lookahead_mm)}
+    _CACHE[key] = res
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in res.items()}))
+        os.replace(tmp, path)
+    return res
+
+
+class Oracle(ScheduleFeed):
+    """Upper-bound baseline: the refined offline schedule for one known workpiece.
+
+    Parameters
+    ----------
+    env_kwargs : dict
+        Kwargs of the env the oracle will act in (drive, feed range, length...); domain
+        randomisation must be off (the oracle knows the nominal model).
+    workpiece : str, dict or Workpiece, optional
+        The workpiece (overrides ``env_kwargs["workpiece"]``).  For ``"random"`` pass the drawn
+        profile as a dict, or the oracle plans for the profile drawn with ``seed``.
+    margin, knot_spacing_mm, iterations, verify_rounds, lookahead_mm, seed, cache_dir
+        See :func:`oracle_schedule`.
+    """
+
+    name = "Oracle"
+
+    def __init__(self, env_kwargs: Mapping | None = None, workpiece: Any = None, *, margin: float = 0.005,
+                 knot_spacing_mm: float = 2.5, iterations: int = 11, verify_rounds: int = 6,
+                 lookahead_mm: float = 0.5, seed: int = 0, cache_dir: str | os.PathLike | None = None):
+        kw = dict(env_kwargs or {})
+        self.schedule = oracle_schedule(kw, workpiece, margin=margin, knot_spacing_mm=knot_spacing_mm,
+                                        iterations=iterations, verify_rounds=verify_rounds,
+                                        lookahead_mm=lookahead_mm, seed=seed, cache_dir=cache_dir)
+        env = model_env(kw, workpiece)
+        spec = FeedEnvSpec.from_env(env)
+        env.close()
+        super().__init__(spec, self.schedule["x_mm"], self.schedule["feed_mm_s"], lookahead_mm)
+
+    def __repr__(self) -> str:
+        f = self.feed_knots
+        return f"Oracle(S {f.min():.2f}..{f.max():.2f} mm/s, {len(f)} knots)"

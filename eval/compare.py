@@ -1,0 +1,475 @@
+"""Compare feed-control policies on a scenario suite: learned policies against every baseline.
+
+``python -m eval.compare --out DIR [--model PATH ...] [--quick]``
+
+For each drive (traditional, dual) and scenario (flat at h0 = 0.5, 1.0, 1.5 mm; step h0 -> 2 h0
+at L/2; ramp h0 -> 3 h0; random profiles x ``--seeds``), every policy mills one pass through
+``gymnasium.make(env_id)`` (privileged observation, absolute action, the env's defaults):
+
+* ``Oracle``: offline S(x) refined by simulation with full knowledge (:class:`agents.Oracle`);
+* ``FixedFeed``: the largest admissible constant feed for that workpiece, started in
+  equilibrium at that feed (the paper's experiment; ``--fixed-start env`` starts it from the
+  env's S_min like the other policies, where the start transient limits it);
+* ``AdaptiveFeedPI``: CNC-style adaptive control of the cutting force, reference from a
+  calibration cut (:func:`agents.force_reference`);
+* every ``--model`` (a PPO/SAC zip, with its VecNormalize statistics found beside it), in the
+  env interface it was trained with (action mode, observation mode...: ``eval_env_kwargs`` of
+  ``<model>.json`` or ``env_kwargs`` of the run's ``config.yml``; the physics, workpiece and
+  metrics are the same for all policies).
+
+Outputs (atomic writes): ``DIR/compare.csv`` (one row per pass: ``policy, drive, scenario,
+seed, mrr_mm3_s, cycle_time_s, peak_deviation_um, violation_time_s, is_success`` and more),
+``DIR/compare.md`` (aggregated per policy and drive with the ratio to the Oracle, per-scenario
+MRR, and the issue's targets checked for every learned policy), and ``DIR/plots/`` (S(x) and
+delta_T(x) of each policy on each scenario, with the admissible band).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+import os
+import re
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ._io import atomic_write, atomic_write_text
+
+__all__ = ["main", "run_compare", "SCENARIOS", "CSV_COLUMNS", "scenario_workpiece"]
+
+DRIVES = ("traditional", "dual")
+ENV_IDS = {"traditional": "millenv/RoboticMilling-Traditional-v0", "dual": "millenv/RoboticMilling-DualMotor-v0"}
+#: scenario name -> (workpiece kind, h0 in mm)
+SCENARIOS = {"flat_h0.5": ("flat", 0.5), "flat_h1.0": ("flat", 1.0), "flat_h1.5": ("flat", 1.5),
+             "step": ("step", 0.5), "ramp": ("ramp", 0.5), "random": ("random", 0.5)}
+DEPTH_VARYING = ("step", "ramp", "random")
+CSV_COLUMNS = ["policy", "drive", "scenario", "seed", "mrr_mm3_s", "cycle_time_s", "peak_deviation_um",
+               "violation_time_s", "is_success", "violation_fraction", "d_um", "mrr_ratio_oracle",
+               "finished", "diverged", "error", "mean_feed_mm_s", "wall_time_s"]
+BASELINES = ("Oracle", "FixedFeed", "AdaptiveFeedPI")
+
+
+@dataclass
+class ModelSpec:
+    """A learned policy to evaluate: display name, path, drives it applies to."""
+
+    name: str
+    path: Path
+    drives: tuple[str, ...]
+    env_overrides: dict = field(default_factory=dict)
+    policy: Any = field(default=None, repr=False)
+
+
+#: env kwargs that define a policy's interface (not the physics): taken from a model's metadata
+INTERFACE_KWARGS = ("action_mode", "max_feed_change", "observation_mode", "force_sensor", "preview_points",
+                    "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
+
+
+def _metadata(path: Path) -> dict:
+    """A model's metadata: ``<stem>.json`` beside it, else the run's ``config.yml`` (the model's
+    directory or, for a checkpoint, its parent)."""
+    import json
+
+    import yaml
+    for meta in (path.with_suffix(".json"), path.with_name("config.yml"), path.parent.parent / "config.yml"):
+        if meta.is_file():
+            try:
+                d = json.loads(meta.read_text()) if meta.suffix == ".json" else yaml.safe_load(meta.read_text())
+            except Exception:   # noqa: BLE001 - metadata is optional
+                continue
+            if isinstance(d, dict):
+                return d
+    return {}
+
+
+def _env_overrides(meta: dict) -> dict:
+    """The interface env kwargs a model was trained with (``eval_env_kwargs`` or ``env_kwargs``)."""
+    kw = meta.get("eval_env_kwargs") or meta.get("env_kwargs") or {}
+    return {k: v for k, v in kw.items() if k in INTERFACE_KWARGS}
+
+
+def _infer_drives(path: Path, meta: dict) -> tuple[str, ...]:
+    """Drive of a model from its metadata or its name; both drives if unknown."""
+    drive = meta.get("drive") or (meta.get("env_kwargs") or {}).get("drive")
+    env_id = str(meta.get("env", ""))
+    if drive in DRIVES:
+        return (drive,)
+    if "DualMotor" in env_id:
+        return ("dual",)
+    if "Traditional" in env_id:
+        return ("traditional",)
+    text = str(path).lower()
+    if "dual" in text:
+        return ("dual",)
+    if "trad" in text:
+        return ("traditional",)
+    return DRIVES
+
+
+def parse_model(arg: str) -> ModelSpec:
+    """``[NAME=]PATH[@DRIVE[,DRIVE]]`` -> :class:`ModelSpec` (``ValueError`` if malformed)."""
+    name = None
+    m = re.fullmatch(r"(?:([^=@]+)=)?([^@]+)(?:@([a-z,]+))?", arg)
+    if not m:
+        raise ValueError(f"--model must be [NAME=]PATH[@DRIVE], got {arg!r}")
+    name, path_s, drives_s = m.groups()
+    path = Path(path_s)
+    if not path.is_file():
+        raise ValueError(f"--model: file not found: {path}")
+    if path.suffix != ".zip":
+        raise ValueError(f"--model: expected a stable-baselines3 .zip, got {path}")
+    if drives_s:
+        drives = tuple(drives_s.split(","))
+        bad = [d for d in drives if d not in DRIVES]
+        if bad:
+            raise ValueError(f"--model {arg!r}: unknown drive(s) {bad}; allowed: {list(DRIVES)}")
+    meta = _metadata(path)
+    if not drives_s:
+        drives = _infer_drives(path, meta)
+    if name is None:
+        stem = path.stem if path.stem not in ("best_model",) else path.parent.name
+        algo = "SAC" if "sac" in str(path).lower() else "PPO"
+        name = stem if stem.lower().startswith(("ppo", "sac")) else f"{algo}:{stem}"
+    return ModelSpec(name, path, drives, _env_overrides(meta))
+
+
+def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -> tuple[dict, dict]:
+    """Env kwargs and the workpiece (a dict of arrays) of one scenario.
+
+    A ``random`` workpiece is the environment's own random profile drawn at ``reset(seed)``,
+    so every policy (and the Oracle) mills the same one.
+    """
+    from millenv.envs.milling_feed import MillingFeedEnv
+    kind, h0 = SCENARIOS[scenario]
+    kw = {"drive": drive, "length_mm": float(length_mm), "depth_mm": h0}
+    env = MillingFeedEnv(**kw, workpiece=kind)
+    env.reset(seed=int(seed))
+    wp = env.unwrapped._wp           # the drawn (or built) profile
+    env.close()
+    return kw, {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
+
+
+def _validate(out: Any, drives: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int],
+              length_mm: float) -> None:
+    if not out:
+        raise ValueError("--out is required (an output directory)")
+    if Path(out).exists() and not Path(out).is_dir():
+        raise ValueError(f"--out {out} exists and is not a directory")
+    bad = [d for d in drives if d not in DRIVES]
+    if not drives or bad:
+        raise ValueError(f"drives must be a non-empty subset of {list(DRIVES)}, got {list(drives)}")
+    bad = [s for s in scenarios if s not in SCENARIOS]
+    if not scenarios or bad:
+        raise ValueError(f"scenarios must be a non-empty subset of {list(SCENARIOS)}, got {list(scenarios)}")
+    if not seeds or any((not isinstance(s, (int, np.integer))) or s < 0 for s in seeds):
+        raise ValueError(f"seeds must be non-negative integers, got {list(seeds)}")
+    if not (isinstance(length_mm, (int, float)) and math.isfinite(length_mm) and 0 < length_mm <= 300):
+        raise ValueError(f"length_mm must lie in (0, 300], got {length_mm!r}")
+
+
+def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_start: str,
+                    cache_dir: Path | None, env: Any) -> list[tuple[str, Any, dict]]:
+    from agents import AdaptiveFeedPI, FixedFeed, Oracle, best_fixed_feed
+    out = []
+    for b in which:
+        if b == "Oracle":
+            out.append(("Oracle", Oracle(kw, wp, cache_dir=cache_dir), {}))
+        elif b == "FixedFeed":
+            steady = fixed_start == "steady"
+            s = best_fixed_feed(kw, wp, steady_start=steady)
+            p = FixedFeed(env, s, steady_start=steady)
+            out.append(("FixedFeed", p, p.env_overrides))
+        elif b == "AdaptiveFeedPI":
+            out.append(("AdaptiveFeedPI", AdaptiveFeedPI(env, env_kwargs={"drive": drive, "length_mm": kw["length_mm"]}), {}))
+    return out
+
+
+def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: Sequence[str] = DRIVES,
+                scenarios: Sequence[str] = tuple(SCENARIOS), seeds: Sequence[int] = (0, 1, 2),
+                length_mm: float = 200.0, baselines: Sequence[str] = BASELINES,
+                fixed_start: str = "steady", plots: bool = True, progress: bool = True) -> list[dict]:
+    """Evaluate the policies on the suite and write the CSV, the Markdown table and the plots.
+
+    Parameters
+    ----------
+    out : path
+        Output directory (created).
+    models : sequence of str
+        ``[NAME=]PATH[@DRIVE]`` model specs (see :func:`parse_model`).
+    drives, scenarios, seeds
+        The suite; ``seeds`` applies to the ``random`` scenario (the others are deterministic
+        and use seed 0).
+    length_mm : float
+        Pass length (the learned policies were trained on 200 mm).
+    baselines : sequence of str
+        Subset of ``("Oracle", "FixedFeed", "AdaptiveFeedPI")``.
+    fixed_start : {"steady", "env"}
+    plots, progress : bool
+
+    Returns
+    -------
+    list of dict
+        The CSV rows.
+    """
+    import gymnasium as gym
+    from tqdm.auto import tqdm
+
+    import millenv  # noqa: F401
+    from agents import load_policy, run_episode
+
+    drives, scenarios = list(drives), list(scenarios)
+    seeds = [int(s) if isinstance(s, (int, np.integer)) else s for s in seeds]
+    _validate(out, drives, scenarios, seeds, length_mm)
+    bad = [b for b in baselines if b not in BASELINES]
+    if bad:
+        raise ValueError(f"unknown baseline(s) {bad}; allowed: {list(BASELINES)}")
+    if fixed_start not in ("steady", "env"):
+        raise ValueError(f"fixed_start must be 'steady' or 'env', got {fixed_start!r}")
+    specs = [parse_model(m) for m in models]
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names) or set(names) & set(BASELINES):
+        raise ValueError(f"model names must be unique and differ from the baselines: {names}")
+    for s in specs:
+        s.policy = load_policy(s.path, name=s.name)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = out / ".oracle_cache"
+
+    cases = [(d, sc, (sd if sc == "random" else 0)) for d in drives for sc in scenarios
+             for sd in (seeds if sc == "random" else [0])]
+    n_pol = {d: len(baselines) + sum(d in s.drives for s in specs) for d in drives}
+    bar = tqdm(total=sum(n_pol[d] for d, _, _ in cases), disable=not progress, unit="pass", dynamic_ncols=True)
+    rows: list[dict] = []
+    traces: dict[tuple, dict] = {}
+    for drive, sc, seed in cases:
+        kw, wp = scenario_workpiece(sc, drive, seed, length_mm)
+        env_id = ENV_IDS[drive]
+        probe = gym.make(env_id, length_mm=kw["length_mm"], depth_mm=kw["depth_mm"], workpiece=wp)
+        bar.set_description(f"{drive} {sc} seed {seed}: planning baselines")
+        pols = _make_baselines(drive, kw, wp, baselines, fixed_start, cache, probe)
+        probe.close()
+        pols += [(s.name, s.policy, s.env_overrides) for s in specs if drive in s.drives]
+        case_rows = []
+        for name, pol, overrides in pols:
+            bar.set_description(f"{drive} {sc} seed {seed}: {name}")
+            env = gym.make(env_id, length_mm=kw["length_mm"], depth_mm=kw["depth_mm"], workpiece=wp, **overrides)
+            if hasattr(pol, "check_env"):
+                pol.check_env(env)
+            t0 = time.perf_counter()
+            err = ""
+            try:
+                r = run_episode(env, pol, seed=seed, on_diverge="stop")
+                if r.diverged:
+                    err = "simulation diverged"
+                elif not r.finished:
+                    err = "time limit"
+            except Exception as e:  # noqa: BLE001 - one failed pass must not lose the suite
+                err = f"{type(e).__name__}: {e}"
+                r = None
+            env.close()
+            row = {"policy": name, "drive": drive, "scenario": sc, "seed": seed, "error": err,
+                   "wall_time_s": round(time.perf_counter() - t0, 3)}
+            if r is not None:
+                m = r.metrics()
+                row.update({k: m[k] for k in ("mrr_mm3_s", "cycle_time_s", "peak_deviation_um",
+                                              "violation_time_s", "is_success", "violation_fraction",
+                                              "d_um", "finished", "diverged")})
+                row["mean_feed_mm_s"] = float(np.mean(r.feed_mm_s)) if len(r.feed_mm_s) else float("nan")
+                traces[(drive, sc, seed, name)] = {"x": r.x_mm, "S": r.feed_mm_s, "dev": r.deviation_um,
+                                                    "h": r.depth_mm}
+            case_rows.append(row)
+            bar.update(1)
+        o = next((rw for rw in case_rows if rw["policy"] == "Oracle" and rw.get("mrr_mm3_s")), None)
+        for rw in case_rows:
+            rw["mrr_ratio_oracle"] = (rw["mrr_mm3_s"] / o["mrr_mm3_s"]) if o and "mrr_mm3_s" in rw else float("nan")
+        rows += case_rows
+        if plots:
+            _plot_case(out / "plots" / f"{drive}_{sc}_seed{seed}.png", drive, sc, seed, traces,
+                       [p[0] for p in pols], wp)
+    bar.close()
+    _write_csv(out / "compare.csv", rows)
+    atomic_write_text(out / "compare.md", markdown_report(rows, specs, length_mm=length_mm,
+                                                          fixed_start=fixed_start))
+    return rows
+
+
+def _fmt(v: Any) -> Any:
+    if isinstance(v, (bool, np.bool_)):
+        return str(bool(v))
+    if isinstance(v, (float, np.floating)):
+        return "" if math.isnan(v) else f"{float(v):.6g}"
+    return v
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: _fmt(r.get(k, "")) for k in CSV_COLUMNS})
+    atomic_write_text(path, buf.getvalue())
+
+
+def _agg(rows: list[dict]) -> dict:
+    ok = [r for r in rows if "mrr_mm3_s" in r]
+    if not ok:
+        return {"n": len(rows), "failed": len(rows)}
+    T = sum(r["cycle_time_s"] for r in ok)
+    V = sum(r["violation_time_s"] for r in ok)
+    ratios = [r["mrr_ratio_oracle"] for r in ok if not math.isnan(r.get("mrr_ratio_oracle", float("nan")))]
+    return {"n": len(rows), "failed": sum(1 for r in rows if r.get("error")),
+            "mrr": float(np.mean([r["mrr_mm3_s"] for r in ok])),
+            "ratio": float(np.mean(ratios)) if ratios else float("nan"),
+            "cycle": float(np.mean([r["cycle_time_s"] for r in ok])),
+            "viol_s": V / len(ok), "viol_pct": 100.0 * V / T if T > 0 else 0.0,
+            "peak": float(np.max([r["peak_deviation_um"] for r in ok])),
+            "success": float(np.mean([bool(r["is_success"]) for r in ok]))}
+
+
+def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length_mm: float = 200.0,
+                    fixed_start: str = "steady") -> str:
+    """The Markdown summary of :func:`run_compare`'s rows."""
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    drives = list(dict.fromkeys(r["drive"] for r in rows))
+    scen = list(dict.fromkeys(r["scenario"] for r in rows))
+    L = [f"# eval.compare: feed-control policies ({length_mm:g} mm passes)", "",
+         "MRR: removed volume / cycle time.  Ratio: mean over passes of MRR / Oracle's MRR on the "
+         "same workpiece.  Violation %: total time with |delta_T| > delta_ADM over total cycle "
+         "time.  " + ("FixedFeed starts in equilibrium at its feed (the paper's experiment); the "
+                      "others start at the env's S_min." if fixed_start == "steady" else
+                      "All policies start at the env's S_min."), ""]
+    for d in drives:
+        L += [f"## {d} drive", "",
+              "| policy | passes | mean MRR (mm³/s) | MRR / Oracle | mean cycle time (s) | "
+              "violation (s/pass) | violation % of cycle | max peak δ (µm) | success | failed |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+        for p in policies:
+            sel = [r for r in rows if r["drive"] == d and r["policy"] == p]
+            if not sel:
+                continue
+            a = _agg(sel)
+            if "mrr" not in a:
+                L.append(f"| {p} | {a['n']} | – | – | – | – | – | – | – | {a['failed']} |")
+                continue
+            L.append(f"| {p} | {a['n']} | {a['mrr']:.2f} | {a['ratio']:.3f} | {a['cycle']:.1f} | "
+                     f"{a['viol_s']:.3f} | {a['viol_pct']:.3f} | {a['peak']:.1f} | {a['success']:.0%} | {a['failed']} |")
+        L += ["", f"MRR (mm³/s) per scenario ({d}; random: mean over seeds):", "",
+              "| policy | " + " | ".join(scen) + " |", "|---" * (len(scen) + 1) + "|"]
+        for p in policies:
+            cells = []
+            for s in scen:
+                sel = [r for r in rows if r["drive"] == d and r["policy"] == p and r["scenario"] == s and "mrr_mm3_s" in r]
+                if not sel:
+                    cells.append("–")
+                    continue
+                mrr = np.mean([r["mrr_mm3_s"] for r in sel])
+                v = sum(r["violation_time_s"] for r in sel)
+                cells.append(f"{mrr:.2f}" + (f" (viol {v:.2f} s)" if v > 0 else ""))
+            if any(c != "–" for c in cells):
+                L.append(f"| {p} | " + " | ".join(cells) + " |")
+        L.append("")
+    learned = [s.name for s in specs]
+    if learned:
+        L += ["## Targets (issue 5) for the learned policies", ""]
+        for d in drives:
+            base = {b: [r for r in rows if r["drive"] == d and r["policy"] == b] for b in BASELINES}
+            for name in learned:
+                mine = [r for r in rows if r["drive"] == d and r["policy"] == name]
+                if not mine:
+                    continue
+                a = _agg(mine)
+                if "mrr" not in a:
+                    continue
+                L.append(f"**{name}, {d} drive**")
+                L.append("")
+                L.append(f"- MRR / Oracle = {a['ratio']:.3f} (target ≥ 0.95), violation {a['viol_pct']:.3f} % "
+                         f"of cycle time (target ≤ 0.5 %): "
+                         f"{'met' if a['ratio'] >= 0.95 and a['viol_pct'] <= 0.5 else 'NOT met'}")
+                fx = {(r['scenario'], r['seed']): r for r in base["FixedFeed"] if "mrr_mm3_s" in r}
+                ratios = [r["mrr_mm3_s"] / fx[(r["scenario"], r["seed"])]["mrr_mm3_s"] for r in mine
+                          if r["scenario"] in DEPTH_VARYING and "mrr_mm3_s" in r and (r["scenario"], r["seed"]) in fx]
+                if ratios:
+                    L.append(f"- depth-varying workpieces: MRR / best admissible FixedFeed = {np.mean(ratios):.2f} "
+                             f"(min {np.min(ratios):.2f}; target ≥ 1.3): {'met' if np.mean(ratios) >= 1.3 else 'NOT met'}")
+                afc = _agg(base["AdaptiveFeedPI"]) if base["AdaptiveFeedPI"] else {}
+                if "mrr" in afc:
+                    met = a["mrr"] >= afc["mrr"] and a["viol_pct"] <= afc["viol_pct"] + 1e-12
+                    L.append(f"- vs AdaptiveFeedPI: MRR {a['mrr']:.2f} vs {afc['mrr']:.2f} mm³/s, violation "
+                             f"{a['viol_pct']:.3f} % vs {afc['viol_pct']:.3f} %: {'met' if met else 'NOT met'}")
+                L.append("")
+    return "\n".join(L) + "\n"
+
+
+def _plot_case(path: Path, drive: str, sc: str, seed: int, traces: dict, names: list[str], wp: dict) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from millenv.envs.milling_feed import MillingFeedEnv
+    adm = 180.0
+    fig = Figure(figsize=(8, 6.5), dpi=90)
+    FigureCanvasAgg(fig)
+    ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [3, 3, 1.2]})
+    for i, n in enumerate(names):
+        t = traces.get((drive, sc, seed, n))
+        if t is None or len(t["x"]) == 0:
+            continue
+        ax1.plot(t["x"], t["S"], lw=1.0, color=f"C{i}", label=n)
+        ax2.plot(t["x"], t["dev"], lw=0.8, color=f"C{i}", label=n)
+    ax2.axhspan(0, adm, color="C2", alpha=0.12, label=f"admissible (≤ {adm:g} µm)")
+    ax2.axhline(adm, color="C2", lw=1.0)
+    ax1.set_ylabel("S (mm/s)")
+    ax2.set_ylabel("peak |δ_T| per interval (µm)")
+    ax1.legend(fontsize=7, loc="upper left")
+    ax2.legend(fontsize=7, loc="upper right")
+    ax3.plot(wp["x_mm"], wp["depth_mm"], color="k", lw=1.0)
+    ax3.set_ylabel("h (mm)")
+    ax3.set_xlabel("x (mm)")
+    ax1.set_title(f"{drive} drive, {sc}" + (f", seed {seed}" if sc == "random" else ""))
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m eval.compare", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--model", action="append", default=[], metavar="[NAME=]PATH[@DRIVE]",
+                   help="a PPO/SAC model zip (repeatable); drive inferred from metadata or name")
+    p.add_argument("--quick", action="store_true", help="one random seed and 100 mm passes")
+    p.add_argument("--drives", nargs="+", default=list(DRIVES), choices=DRIVES)
+    p.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="seeds of the random scenario")
+    p.add_argument("--length-mm", type=float, default=None, help="pass length (default 200; --quick 100)")
+    p.add_argument("--baselines", nargs="*", default=list(BASELINES), help=f"subset of {list(BASELINES)}")
+    p.add_argument("--fixed-start", choices=("steady", "env"), default="steady")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    import torch
+    torch.set_num_threads(1)
+    seeds = args.seeds[:1] if args.quick else args.seeds
+    length = args.length_mm if args.length_mm is not None else (100.0 if args.quick else 200.0)
+    try:
+        t0 = time.time()
+        rows = run_compare(args.out, args.model, drives=args.drives, scenarios=args.scenarios, seeds=seeds,
+                           length_mm=length, baselines=args.baselines, fixed_start=args.fixed_start,
+                           plots=not args.no_plots, progress=not args.no_progress)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(Path(args.out, "compare.md").read_text())
+    print(f"{len(rows)} passes in {time.time() - t0:.0f} s -> {args.out}/compare.csv, compare.md, plots/")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,425 @@
+"""Train PPO or SAC on a millenv environment, in the shape of RL Baselines3 Zoo.
+
+Example
+-------
+::
+
+    python -m train --algo ppo --env millenv/RoboticMilling-Traditional-v0 -n 2000000 --seed 0 \\
+        -tb logs/tb -f logs --eval-freq 100000 --save-freq 100000
+    python -m train --algo ppo --env millenv/RoboticMilling-Traditional-v0 -f logs --resume
+
+Layout of a run ``{f}/{algo}/{env_slug}_{exp_id}/``: ``{env_slug}.zip`` (final model),
+``vecnormalize.pkl`` (if ``normalize``), ``best_model.zip`` (EvalCallback),
+``checkpoints/rl_model_{N}_steps.zip`` (+ ``rl_model_vecnormalize_{N}_steps.pkl``,
+``rl_model_replay_buffer_{N}_steps.pkl`` for off-policy algorithms), ``evaluations.npz``,
+``config.yml`` (the resolved hyperparameters), ``args.yml`` (the command-line arguments),
+``run.json`` (command, wall times, timesteps, versions).
+
+``--resume`` continues the latest run of the algo/env (or ``--exp-id N``) from its newest
+checkpoint (model with its ``num_timesteps`` and optimiser state, VecNormalize statistics,
+replay buffer) up to ``n_timesteps`` in total, logging into the same TensorBoard run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+__all__ = ["main", "parse_args", "load_hyperparams", "env_slug", "ALGOS"]
+
+ALGOS = ("ppo", "sac")
+HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
+#: keys of the YAML entry that are not constructor arguments of the algorithm
+_META_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "env_wrapper",
+              "eval_env_wrapper", "vec_env", "eval_episodes")
+
+
+# ---------------------------------------------------------------------------------- parsing
+def _kv(s: str) -> tuple[str, Any]:
+    if ":" not in s:
+        raise argparse.ArgumentTypeError(f"expected key:value, got {s!r}")
+    k, v = s.split(":", 1)
+    if not k:
+        raise argparse.ArgumentTypeError(f"empty key in {s!r}")
+    return k, yaml.safe_load(v) if v != "" else ""
+
+
+def _positive_int(s: str) -> int:
+    try:
+        v = int(float(s))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {s!r}") from None
+    if v <= 0 or v != float(s):
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {s!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m train", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--algo", required=True, choices=ALGOS, help="RL algorithm")
+    p.add_argument("--env", default="millenv/RoboticMilling-Traditional-v0", help="Gymnasium env id")
+    p.add_argument("--env-kwargs", type=_kv, nargs="+", default=[], metavar="K:V",
+                   help="env kwargs overriding the YAML's (values parsed as YAML: depth_mm:1.0 drive:dual)")
+    p.add_argument("-params", "--hyperparams", type=_kv, nargs="+", default=[], metavar="K:V",
+                   help="hyperparameters overriding the YAML's (e.g. learning_rate:1e-4 n_envs:2)")
+    p.add_argument("-yaml", "--yaml-file", default=None, help="hyperparameter YAML (default train/hyperparams/{algo}.yml)")
+    p.add_argument("-n", "--n-timesteps", type=_positive_int, default=None,
+                   help="total timesteps (overrides n_timesteps; with --resume: the new total)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("-tb", "--tensorboard-log", default="", help="TensorBoard log dir ('' = none)")
+    p.add_argument("--eval-freq", type=int, default=100_000,
+                   help="evaluate every N timesteps (<= 0: no evaluation)")
+    p.add_argument("--eval-episodes", type=int, default=None, help="episodes per evaluation")
+    p.add_argument("--save-freq", type=int, default=100_000,
+                   help="checkpoint every N timesteps (<= 0: only at the end)")
+    p.add_argument("-f", "--log-folder", default="logs")
+    p.add_argument("--exp-id", type=int, default=None,
+                   help="run id to resume (default: the latest); for a new run: the next free id")
+    p.add_argument("--resume", action="store_true", help="continue the latest run from its last checkpoint")
+    p.add_argument("--n-threads", type=int, default=1, help="torch CPU threads (default 1: the env needs a core)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("-v", "--verbose", type=int, default=0)
+    return p
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    args = build_parser().parse_args(argv)
+    if args.n_threads < 1:
+        raise SystemExit("error: --n-threads must be >= 1")
+    return args
+
+
+def env_slug(env_id: str) -> str:
+    """File-system name of an env id (``millenv/RoboticMilling-v0`` -> ``millenv-RoboticMilling-v0``)."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "-", env_id)
+
+
+# ---------------------------------------------------------------------------------- hyperparams
+def _eval_expr(v: Any) -> Any:
+    """RL Zoo writes ``policy_kwargs: "dict(net_arch=[64, 64])"``; accept those strings."""
+    if isinstance(v, str) and re.match(r"^\s*dict\(", v):
+        import torch.nn as nn
+        return eval(v, {"__builtins__": {}}, {"dict": dict, "nn": nn, "True": True, "False": False})  # noqa: S307
+    return v
+
+
+def load_hyperparams(algo: str, env_id: str, yaml_file: str | os.PathLike | None = None) -> dict:
+    """The YAML entry for ``env_id`` (falling back to ``default``), with ``dict(...)`` strings
+    evaluated.  Raises ``ValueError`` if neither exists."""
+    path = Path(yaml_file) if yaml_file else HYPERPARAMS_DIR / f"{algo}.yml"
+    if not path.is_file():
+        raise ValueError(f"hyperparameter file not found: {path}")
+    with open(path, encoding="utf-8") as f:
+        table = yaml.safe_load(f) or {}
+    if env_id in table:
+        hp = dict(table[env_id])
+    elif "default" in table:
+        hp = dict(table["default"])
+    else:
+        raise ValueError(f"no hyperparameters for {env_id!r} (nor 'default') in {path}; "
+                         f"entries: {sorted(table)}")
+    return {k: _eval_expr(v) for k, v in hp.items()}
+
+
+def _schedule(v: Any) -> Any:
+    """``"lin_3e-4"`` -> linear schedule from 3e-4 to 0 (RL Zoo's convention)."""
+    if isinstance(v, str) and v.startswith("lin_"):
+        v0 = float(v[4:])
+
+        def f(progress_remaining: float) -> float:
+            return progress_remaining * v0
+        return f
+    return float(v) if isinstance(v, str) else v
+
+
+def _resolve_normalize(v: Any) -> dict | None:
+    if v in (None, False):
+        return None
+    if v is True:
+        return {}
+    if isinstance(v, dict):
+        return dict(v)
+    raise ValueError(f"normalize must be a bool or dict(...), got {v!r}")
+
+
+def _resolve_wrappers(spec: Any) -> list[tuple[Callable, dict]]:
+    """``env_wrapper``: a dotted name, a {name: kwargs} mapping or a list of those."""
+    import importlib
+    if spec is None:
+        return []
+    items = spec if isinstance(spec, list) else [spec]
+    out = []
+    for it in items:
+        if isinstance(it, str):
+            name, kw = it, {}
+        elif isinstance(it, dict) and len(it) == 1:
+            name, kw = next(iter(it.items()))
+            kw = dict(kw or {})
+        else:
+            raise ValueError(f"env_wrapper entries must be 'module.Class' or {{'module.Class': kwargs}}, got {it!r}")
+        mod, _, cls = name.rpartition(".")
+        if not mod:
+            raise ValueError(f"env_wrapper {name!r} must be a dotted 'module.Class' name")
+        out.append((getattr(importlib.import_module(mod), cls), kw))
+    return out
+
+
+# ---------------------------------------------------------------------------------- env
+def make_venv(env_id: str, env_kwargs: dict, n_envs: int, seed: int, wrappers: list, *,
+              vec_env: str = "dummy", monitor_dir: str | None = None):
+    """A monitored, wrapped VecEnv of ``n_envs`` copies (``vec_env="subproc"`` runs them in
+    worker processes; keep it to one worker on a shared 2-core machine)."""
+    import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    import millenv  # noqa: F401  (registers the ids)
+
+    def factory(rank: int) -> Callable[[], gym.Env]:
+        def _init() -> gym.Env:
+            import millenv  # noqa: F401,F811  (workers)
+            env = gym.make(env_id, **env_kwargs)
+            env = Monitor(env, None if monitor_dir is None else os.path.join(monitor_dir, str(rank)),
+                          info_keywords=())
+            for w, kw in wrappers:
+                env = w(env, **kw)
+            env.reset(seed=seed + rank)
+            env.action_space.seed(seed + rank)
+            return env
+        return _init
+
+    fns = [factory(i) for i in range(n_envs)]
+    venv = SubprocVecEnv(fns) if vec_env == "subproc" else DummyVecEnv(fns)
+    venv.seed(seed)
+    return venv
+
+
+# ---------------------------------------------------------------------------------- runs
+def _run_dirs(log_folder: str, algo: str, env_id: str) -> list[tuple[int, Path]]:
+    base = Path(log_folder) / algo
+    slug = env_slug(env_id)
+    out = []
+    if base.is_dir():
+        for d in base.iterdir():
+            m = re.fullmatch(re.escape(slug) + r"_(\d+)", d.name)
+            if m and d.is_dir():
+                out.append((int(m.group(1)), d))
+    return sorted(out)
+
+
+def last_checkpoint(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
+    """Newest ``checkpoints/rl_model_{N}_steps.zip`` of a run, or the final model, as (path, N)."""
+    run_dir = Path(run_dir)
+    best: tuple[Path, int] | None = None
+    ck = run_dir / "checkpoints"
+    if ck.is_dir():
+        for f in ck.glob("rl_model_*_steps.zip"):
+            m = re.fullmatch(r"rl_model_(\d+)_steps\.zip", f.name)
+            if m and (best is None or int(m.group(1)) > best[1]):
+                best = (f, int(m.group(1)))
+    return best
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path``, then rename it onto ``path``."""
+    import tempfile
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _dump_yaml(path: Path, obj: Any) -> None:
+    atomic_write_text(path, yaml.safe_dump(_plain(obj), sort_keys=True))
+
+
+def _plain(obj: Any) -> Any:
+    """YAML/JSON-safe copy (numpy scalars, tuples, callables -> plain values / repr)."""
+    import numpy as np
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return repr(obj)
+
+
+# ---------------------------------------------------------------------------------- main
+def train(args: argparse.Namespace) -> Path:
+    """Run (or resume) one training; returns the run directory."""
+    import torch
+    torch.set_num_threads(args.n_threads)
+    os.environ.setdefault("OMP_NUM_THREADS", str(args.n_threads))
+
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from .callbacks import MillingEvalCallback, MillingMetricsCallback, TqdmCallback
+
+    algo_cls = {"ppo": PPO, "sac": SAC}[args.algo]
+    runs = _run_dirs(args.log_folder, args.algo, args.env)
+    if args.resume:
+        cand = [r for r in runs if args.exp_id is None or r[0] == args.exp_id]
+        if not cand:
+            raise SystemExit(f"error: --resume: no run of {args.algo} on {args.env} under {args.log_folder}"
+                             + (f" with --exp-id {args.exp_id}" if args.exp_id is not None else ""))
+        exp_id, run_dir = cand[-1]
+        with open(run_dir / "config.yml", encoding="utf-8") as f:
+            hp = {k: _eval_expr(v) for k, v in (yaml.safe_load(f) or {}).items()}
+        ck = last_checkpoint(run_dir)
+        if ck is None:
+            raise SystemExit(f"error: --resume: {run_dir} has no checkpoint")
+    else:
+        hp = load_hyperparams(args.algo, args.env, args.yaml_file)
+        for k, v in args.hyperparams:
+            hp[k] = _eval_expr(v)
+        env_kwargs = dict(hp.get("env_kwargs") or {})
+        env_kwargs.update(dict(args.env_kwargs))
+        hp["env_kwargs"] = env_kwargs
+        exp_id = args.exp_id if args.exp_id is not None else (runs[-1][0] + 1 if runs else 1)
+        run_dir = Path(args.log_folder) / args.algo / f"{env_slug(args.env)}_{exp_id}"
+        if run_dir.exists() and any(run_dir.iterdir()):
+            raise SystemExit(f"error: {run_dir} exists; use --resume or another --exp-id")
+        ck = None
+    if args.n_timesteps is not None:
+        hp["n_timesteps"] = int(args.n_timesteps)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "checkpoints").mkdir(exist_ok=True)
+    _dump_yaml(run_dir / "config.yml", hp)
+    _dump_yaml(run_dir / ("args_resume.yml" if args.resume else "args.yml"), vars(args))
+
+    n_envs = int(hp.get("n_envs", 1))
+    total = int(float(hp.get("n_timesteps", 1e6)))
+    env_kwargs = dict(hp.get("env_kwargs") or {})
+    wrappers = _resolve_wrappers(hp.get("env_wrapper"))
+    eval_wrappers = _resolve_wrappers(hp.get("eval_env_wrapper", hp.get("env_wrapper")))
+    norm = _resolve_normalize(hp.get("normalize"))
+    vec_kind = hp.get("vec_env", "dummy")
+    if vec_kind not in ("dummy", "subproc"):
+        raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_kind!r}")
+    seed = args.seed + (1000 * (ck[1] // 1000 + 1) if ck else 0)   # fresh episodes after a resume
+    venv = make_venv(args.env, env_kwargs, n_envs, seed, wrappers, vec_env=vec_kind)
+    ck_vn = None
+    if ck is not None:
+        ck_vn = ck[0].with_name(f"rl_model_vecnormalize_{ck[1]}_steps.pkl")
+    if norm is not None:
+        if ck_vn is not None and ck_vn.is_file():
+            venv = VecNormalize.load(str(ck_vn), venv)
+            venv.training = True
+        elif ck is not None:
+            raise SystemExit(f"error: --resume: {ck_vn} (VecNormalize statistics) is missing")
+        else:
+            norm_kw = {"gamma": float(hp.get("gamma", 0.99)), **norm}
+            venv = VecNormalize(venv, **norm_kw)
+
+    tb = args.tensorboard_log or None
+    algo_kwargs = {k: v for k, v in hp.items() if k not in _META_KEYS}
+    for key in ("learning_rate", "clip_range"):
+        if key in algo_kwargs:
+            algo_kwargs[key] = _schedule(algo_kwargs[key])
+    for key in ("train_freq",):
+        if isinstance(algo_kwargs.get(key), list):
+            algo_kwargs[key] = tuple(algo_kwargs[key])
+    if ck is not None:
+        model = algo_cls.load(str(ck[0]), env=venv, device=args.device, tensorboard_log=tb)
+        rb = ck[0].with_name(f"rl_model_replay_buffer_{ck[1]}_steps.pkl")
+        if hasattr(model, "replay_buffer") and rb.is_file():
+            model.load_replay_buffer(str(rb))
+        if model.num_timesteps != ck[1]:
+            print(f"warning: checkpoint name says {ck[1]} steps, model has {model.num_timesteps}", file=sys.stderr)
+    else:
+        model = algo_cls(hp.get("policy", "MlpPolicy"), venv, seed=args.seed, device=args.device,
+                         tensorboard_log=tb, verbose=args.verbose, **algo_kwargs)
+    start_steps = int(model.num_timesteps)
+    remaining = total - start_steps
+    slug = env_slug(args.env)
+
+    callbacks: list = [MillingMetricsCallback()]
+    save_freq = args.save_freq if args.save_freq > 0 else total
+    callbacks.append(CheckpointCallback(max(save_freq // n_envs, 1), str(run_dir / "checkpoints"),
+                                        save_replay_buffer=hasattr(model, "replay_buffer"),
+                                        save_vecnormalize=norm is not None))
+    if args.eval_freq > 0:
+        eval_env = make_venv(args.env, env_kwargs, 1, args.seed + 10_000, eval_wrappers)
+        if norm is not None:
+            eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
+                                    **{k: v for k, v in norm.items() if k not in ("norm_reward", "training")})
+        n_eval = args.eval_episodes or int(hp.get("eval_episodes", 4))
+        callbacks.append(MillingEvalCallback(eval_env, n_eval_episodes=n_eval,
+                                             eval_freq=max(args.eval_freq // n_envs, 1),
+                                             best_model_save_path=str(run_dir), log_path=str(run_dir),
+                                             deterministic=True, verbose=args.verbose))
+    if not args.no_progress:
+        callbacks.append(TqdmCallback(total))
+
+    t0 = time.time()
+    meta_path = run_dir / "run.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {"segments": []}
+    meta.update(algo=args.algo, env=args.env, seed=args.seed, n_envs=n_envs, n_timesteps=total,
+                torch_threads=args.n_threads, python=platform.python_version(), run_dir=str(run_dir))
+    seg = {"command": "python -m train " + " ".join(shlex.quote(a) for a in (args._argv or [])),
+           "start_timesteps": start_steps, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    interrupted = False
+    try:
+        if remaining > 0:
+            model.learn(remaining, callback=CallbackList(callbacks), tb_log_name=slug,
+                        reset_num_timesteps=ck is None, progress_bar=False)
+    except KeyboardInterrupt:
+        interrupted = True
+        print("interrupted: saving a checkpoint", file=sys.stderr)
+    finally:
+        n = int(model.num_timesteps)
+        model.save(str(run_dir / "checkpoints" / f"rl_model_{n}_steps.zip"))
+        if norm is not None:
+            model.get_vec_normalize_env().save(str(run_dir / "checkpoints" / f"rl_model_vecnormalize_{n}_steps.pkl"))
+        if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
+            model.save_replay_buffer(str(run_dir / "checkpoints" / f"rl_model_replay_buffer_{n}_steps.pkl"))
+        model.save(str(run_dir / f"{slug}.zip"))
+        if norm is not None:
+            model.get_vec_normalize_env().save(str(run_dir / "vecnormalize.pkl"))
+        seg.update(end_timesteps=n, wall_time_s=round(time.time() - t0, 1), interrupted=interrupted)
+        meta["segments"].append(seg)
+        meta["wall_time_s_total"] = round(sum(s["wall_time_s"] for s in meta["segments"]), 1)
+        meta["num_timesteps"] = n
+        atomic_write_text(meta_path, json.dumps(_plain(meta), indent=2, sort_keys=True) + "\n")
+        venv.close()
+    print(f"saved {run_dir / (slug + '.zip')} at {model.num_timesteps} timesteps "
+          f"({time.time() - t0:.0f} s)")
+    return run_dir
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parse_args(argv)
+    args._argv = argv
+    try:
+        train(args)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0

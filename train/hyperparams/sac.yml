@@ -1,0 +1,47 @@
+# SAC hyperparameters per env id (RL Baselines3 Zoo format); see ppo.yml for the reward weights
+# and the workpiece mixture.  One env, a gradient step every other env step (CPU budget).
+
+millenv/RoboticMilling-Traditional-v0: &traditional
+  n_envs: 1
+  n_timesteps: !!float 3e5
+  policy: MlpPolicy
+  normalize: "dict(norm_obs=True, norm_reward=True)"
+  learning_rate: !!float 3e-4
+  buffer_size: 300000
+  learning_starts: 5000
+  batch_size: 256
+  tau: 0.005
+  gamma: 0.99
+  train_freq: 4
+  gradient_steps: 2
+  ent_coef: auto
+  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-2.0)"
+  env_kwargs:
+    action_mode: relative
+    max_feed_change: 0.02
+    w_mrr: 4.0
+    w_violation: 1.0
+    w_excess: 1.0
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [0.25, 1.45]
+  eval_env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [0.25, 1.45]
+        cycle: true
+  eval_episodes: 4
+
+millenv/RoboticMilling-v0:
+  <<: *traditional
+
+millenv/RoboticMilling-DualMotor-v0:
+  <<: *traditional
+  n_timesteps: !!float 1e5
+  env_kwargs:
+    action_mode: relative
+    max_feed_change: 0.05
+    w_mrr: 4.0
+    w_violation: 1.0
+    w_excess: 1.0
