@@ -39,9 +39,9 @@ FREE = {
     "k_f": (["process.empirical.k_f"], 0.01, 50.0, True, "eq. (2) coefficient, N mm^-(n1+n2) (mm/s)^-n3"),
     "n2": (["process.empirical.n2"], 0.5, 1.5, False, "depth exponent of empirical milling-force laws"),
     "n3": (["process.empirical.n3"], 0.3, 1.2, False, "feed exponent of empirical milling-force laws"),
-    "integral_time_s": (["joints.*.dual.integral_time_s"], 0.01, 1.0, True,
+    "integral_time_s": (["joints.0.dual.integral_time_s"], 0.01, 1.0, True,
                         "T of the integral link-position controller, eq. (9)"),
-    "impedance_gain": (["joints.*.dual.impedance_gain"], 0.05, 3.0, False,
+    "impedance_gain": (["joints.0.dual.impedance_gain"], 0.05, 3.0, False,
                        "corrective link-velocity loop gain"),
 }
 CORNERS = (paper.LOW, paper.HIGH)

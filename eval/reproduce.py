@@ -36,15 +36,38 @@ COLUMNS = ["drive", "feed_mm_s", "depth_mm", "d_um", "dd_max_um", "peak_deviatio
 CORNER_TRACE_POINTS = 4000
 
 
-def _run_one(job: tuple[str, float, float, float, bool]) -> dict:
-    drive, feed, depth, length, trace = job
+# effect groups of the "realistic" preset, each switched on alone on top of "paper"
+EFFECTS = {
+    "sensors": {"effects.resolver_counts": 2047, "effects.encoder_counts": 250000,
+                "effects.sensor_noise_counts": 0.1, "effects.observer_hz": 150.0,
+                "effects.link_observer_hz": 20.0},
+    "current loop": {"effects.current_loop_hz": 1600.0},
+    "saturation": {"effects.torque_saturation": True, "effects.speed_saturation": True},
+    "cutter compliance": {"effects.cutter_compliance": True},
+    "mechanistic forces": {"process.force_model": "mechanistic"},
+}
+
+
+def _config_params(config: str):
+    from millenv import params as P
+    if config == "paper":
+        return P.preset("paper")
+    if config == "realistic":
+        return P.preset("realistic")
+    return P.replace(P.preset("paper"), EFFECTS[config])
+
+
+def _run_one(job: tuple) -> dict:
+    drive, feed, depth, length, trace = job[:5]
+    config = job[5] if len(job) > 5 else "paper"
     import millenv  # noqa: F401  (workers import here: numba cache makes it fast)
     from millenv.sim.simulate import simulate_pass
 
     t0 = time.perf_counter()
-    r = simulate_pass(drive, feed, depth, length_mm=length, record=trace)
+    r = simulate_pass(drive, feed, depth, length_mm=length, record=trace, params=_config_params(config))
     row = {c: getattr(r, c) for c in COLUMNS if hasattr(r, c)}
-    row.update(drive=drive, feed_mm_s=feed, depth_mm=depth, wall_s=time.perf_counter() - t0)
+    row.update(drive=drive, feed_mm_s=feed, depth_mm=depth, wall_s=time.perf_counter() - t0, config=config,
+               cutter_deflection_mean_um=r.cutter_deflection_mean_um)
     if trace:
         step = max(1, len(r.x_mm) // CORNER_TRACE_POINTS)
         row["trace"] = {"x_mm": r.x_mm[::step].tolist(), "mean": r.deviation_um[::step].tolist(),
@@ -82,6 +105,59 @@ def run_grid(feeds, depths, drives, length_mm: float = 200.0, workers: int | Non
     order = {d: i for i, d in enumerate(drives)}
     rows.sort(key=lambda r: (order[r["drive"]], r["depth_mm"], r["feed_mm_s"]))
     return rows
+
+
+def run_realistic(length_mm: float = 200.0, workers: int | None = None, progress: bool = True) -> list[dict]:
+    """The paper's corners under the realistic preset and with each of its effects alone."""
+    configs = ["paper", "realistic", *EFFECTS]
+    jobs = [(d, s, h, length_mm, False, c) for c in configs for d in ("traditional", "dual")
+            for (s, h) in (paper.LOW, paper.HIGH)]
+    jobs.sort(key=lambda j: -j[3] / j[1])
+    workers = workers or os.cpu_count() or 1
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(jobs), desc="realistic-preset passes", unit="pass")
+    rows = []
+    with ProcessPoolExecutor(workers) as pool:
+        for f in as_completed([pool.submit(_run_one, j) for j in jobs]):
+            rows.append(f.result())
+            if bar:
+                bar.update()
+    if bar:
+        bar.close()
+    order = {c: i for i, c in enumerate(configs)}
+    rows.sort(key=lambda r: (r["drive"], order[r["config"]], r["feed_mm_s"]))
+    return rows
+
+
+def realistic_md(rows: list[dict]) -> str:
+    f = io.StringIO()
+    w = f.write
+    w("\n## Under the \"realistic\" preset: how far from the paper, and which effect moves it\n\n")
+    w("Corners of the paper's grid with `preset(\"realistic\")` and with each of its effect groups "
+      "switched on alone on top of `\"paper\"` (sensors: resolver 2047 and link encoder 250 000 "
+      "counts/rev, 0.1-count noise, tracking speed observers; current loop 1.6 kHz; torque and speed "
+      "saturation; the cutter as a carbide cantilever, 6.8e6 N/m; the mechanistic Altintas model with "
+      "published edge coefficients). d in um (ratio to the paper's figure); F_Y in N.\n\n")
+    w("| drive | configuration | d at (2, 0.5) | d at (7, 1.5) | peak at (2, 0.5) | peak at (7, 1.5) | "
+      "F_Y at (2, 0.5) | F_Y at (7, 1.5) |\n|---|---|---|---|---|---|---|---|\n")
+    for drive in ("traditional", "dual"):
+        lo_t, hi_t = paper.TARGETS["d_um"][drive]
+        configs = list(dict.fromkeys(r["config"] for r in rows if r["drive"] == drive))
+        for c in configs:
+            lo = next(r for r in rows if r["drive"] == drive and r["config"] == c and r["feed_mm_s"] == paper.LOW[0])
+            hi = next(r for r in rows if r["drive"] == drive and r["config"] == c and r["feed_mm_s"] == paper.HIGH[0])
+            w(f"| {drive} | {c} | {lo['d_um']:.4g} ({lo['d_um'] / lo_t:.3g}x) | {hi['d_um']:.4g} "
+              f"({hi['d_um'] / hi_t:.3g}x) | {lo['peak_deviation_um']:.4g} | {hi['peak_deviation_um']:.4g} | "
+              f"{lo['force_y_mean_n']:.4g} | {hi['force_y_mean_n']:.4g} |\n")
+    w("\nReading: for the traditional drive the mechanistic forces dominate the change (edge forces "
+      "push the tool out of the wall at the paper's tiny chip loads, 0.002-0.008 mm/tooth, and the "
+      "force barely grows with S); for the dual drive the link-encoder count (one count = 25 urad = "
+      "22 um at the tool; the integral loop rests anywhere within +-half a count) and the cutter's own "
+      "bending (F_Y / 6.8e6 N/m) set the deviation, two to three orders of magnitude above the paper's "
+      "idealised figures.\n")
+    return f.getvalue()
 
 
 def admissible_gain(rows: list[dict], adm_um: float) -> dict:
@@ -196,7 +272,7 @@ def monotone(rows, drive) -> tuple[bool, bool]:
     return in_s, in_h
 
 
-def report_md(rows, wall_s: float, gain_curve) -> str:
+def report_md(rows, wall_s: float, gain_curve, realistic_rows=None) -> str:
     from millenv import params as P
 
     f = io.StringIO()
@@ -270,18 +346,20 @@ def report_md(rows, wall_s: float, gain_curve) -> str:
     w("\nGain against the admissible deviation (fig_gain.png):\n\n| delta_ADM (um) | gain |\n|---|---|\n")
     for a, gg in gain_curve[::4]:
         w(f"| {a:g} | {gg:.2f} |\n" if np.isfinite(gg) else f"| {a:g} | - (no admissible traditional point) |\n")
+    if realistic_rows:
+        w(realistic_md(realistic_rows))
     w("\n## Figures\n\n![Fig. 3](fig3_traditional.png)\n![Fig. 4](fig4_dual.png)\n"
       "![deviation along the pass](fig_deviation_x.png)\n![gain](fig_gain.png)\n")
     return f.getvalue()
 
 
-def write_csv(path, rows):
+def write_csv(path, rows, columns=COLUMNS):
     def w(tmp):
         with open(tmp, "w", newline="") as fh:
-            wr = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
+            wr = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
             wr.writeheader()
             for r in rows:
-                wr.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items() if k in COLUMNS})
+                wr.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items() if k in columns})
     atomic_write(path, w)
 
 
@@ -291,6 +369,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     ap.add_argument("--length-mm", type=float, default=200.0, help="pass length (paper: 200)")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-realistic", action="store_true", help="skip the realistic-preset section")
     a = ap.parse_args(argv)
     if a.workers is not None and a.workers < 1:
         ap.error("--workers must be >= 1")
@@ -307,7 +386,11 @@ def main(argv=None) -> int:
     _fig_d(rows, "dual", out / "fig4_dual.png", "Fig. 4 (reproduced): d vs S, dual-motor precision drives")
     _fig_traces(rows, out / "fig_deviation_x.png")
     curve = _fig_gain(rows, out / "fig_gain.png")
-    atomic_write_text(out / "report.md", report_md(rows, wall, curve))
+    real = None
+    if not a.no_realistic:
+        real = run_realistic(a.length_mm, a.workers, progress=not a.no_progress)
+        write_csv(out / "realistic.csv", real, COLUMNS + ["config", "cutter_deflection_mean_um"])
+    atomic_write_text(out / "report.md", report_md(rows, wall, curve, real))
     print(f"{len(rows)} passes in {wall:.1f} s wall; wrote {out}/fixed_feed.csv, figures and report.md")
     g = admissible_gain(rows, paper.ADMISSIBLE_UM)
     print(f"gain at {paper.ADMISSIBLE_UM:g} um: {g['gain']:.2f} (paper {paper.GAIN:g})")

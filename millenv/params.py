@@ -132,16 +132,31 @@ class ControllerParams:
 
 @dataclass(frozen=True)
 class DualParams:
-    """Dual-motor precision drive: primary + loader (paper section 3)."""
+    """Dual-motor precision drive: primary + loader (paper section 3), arm joints.
+
+    Only the column joint moves the tool normal to the path, so the paper's figures identify
+    the column's loop alone (:class:`ColumnDualParams`); the arm joints' gains are chosen for
+    a stability margin (all closed-loop poles left of -15 1/s with the 1.6 kHz current loop,
+    ``LinearModel.closed_loop_poles``; the column's K_imp of ~3 would make the light wrist
+    unstable)."""
+
+    integral_time_s: float = _p(0.1, "s", "assumed", "T of W_PC = 1/(T p), eq. (9)")
+    impedance_gain: float = _p(0.5, "-", "assumed",
+                               "corrective link-velocity loop gain (rad/s per rad/s), stable with margin")
+    preload_fraction: float = _p(0.3, "-", "assumed",
+                                 "loader preload as a fraction of the motor's rated torque x ratio")
+    loader_damping_ratio: float = _p(0.5, "-", "assumed",
+                                     "active damping of the loader rotor on its gear")
+
+
+@dataclass(frozen=True)
+class ColumnDualParams(DualParams):
+    """The column's dual-drive loop, fitted to the paper's dual-drive figures."""
 
     integral_time_s: float = _p(_cal("integral_time_s", 0.1), "s", CAL,
                                 "T of W_PC = 1/(T p), eq. (9)")
     impedance_gain: float = _p(_cal("impedance_gain", 0.5), "-", CAL,
                                "corrective link-velocity loop gain (rad/s per rad/s)")
-    preload_fraction: float = _p(0.3, "-", "assumed",
-                                 "loader preload as a fraction of the gear's peak motor torque x ratio")
-    loader_damping_ratio: float = _p(0.5, "-", "assumed",
-                                     "active damping of the loader rotor on its gear")
 
 
 @dataclass(frozen=True)
@@ -153,8 +168,12 @@ class JointParams:
     dual: DualParams = DualParams()
 
 
-def _column_or_shoulder(name: str) -> JointParams:
-    return JointParams(name, MotorParams(), GearParams())
+def _column() -> JointParams:
+    return JointParams("column", MotorParams(), GearParams(), dual=ColumnDualParams())
+
+
+def _shoulder() -> JointParams:
+    return JointParams("shoulder", MotorParams(), GearParams())
 
 
 def _elbow() -> JointParams:
@@ -277,6 +296,7 @@ class EffectParams:
 @dataclass(frozen=True)
 class SimParams:
     dt_s: float = _p(5e-5, "s", "assumed", "fixed step; convergence shown in tests (halving: <1 %)")
+    divergence_rad: float = _p(0.2, "rad", "assumed", "any |q - q_ref| beyond this is a numerical or control blow-up")
     record_dt_s: float = _p(2e-3, "s", "assumed", "decimated output window (min/mean/max kept)")
     node_spacing_m: float = _p(1e-3, "m", "assumed",
                                "Pinocchio refresh along the path (M, g, dg/dq, J); M changes 0.2 %/mm")
@@ -317,7 +337,7 @@ def preset(name: str = "paper") -> MillingParams:
     p = MillingParams(
         name="paper",
         robot=RobotParams(),
-        joints=(_column_or_shoulder("column"), _column_or_shoulder("shoulder"), _elbow(), _wrist()),
+        joints=(_column(), _shoulder(), _elbow(), _wrist()),
         cutter=CutterParams(),
         process=ProcessParams(),
         cell=CellParams(),

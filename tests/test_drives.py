@@ -5,6 +5,7 @@ import pytest
 
 from millenv import params
 from millenv.sim.linear import LinearModel
+from millenv import simulate_pass
 from millenv.sim.simulate import simulate_fixed_pose
 
 P = params.preset("paper")
@@ -82,3 +83,29 @@ def test_backlash_no_lost_motion_dual_preloaded():
     gp = r.gear_torque_nm[:, 0]
     assert np.all(gp > 0) or np.all(gp < 0)
     assert np.all(np.abs(r.loader_gear_torque_nm[:, 0] + r.preload_nm[0]) < 0.2 * abs(r.preload_nm[0]))
+
+
+@pytest.mark.parametrize("preset", ["paper", "realistic"])
+@pytest.mark.parametrize("drive", ["traditional", "dual"])
+@pytest.mark.parametrize("x_mm", [0.0, 100.0, 200.0])
+def test_closed_loop_is_stable_along_the_path(preset, drive, x_mm):
+    poles = LinearModel(drive, params.preset(preset), x_mm=x_mm).closed_loop_poles()
+    assert poles.real.max() < -0.5
+
+
+def test_column_impedance_gain_on_every_joint_would_be_unstable():
+    # why the arm joints have their own (assumed) dual gains: the light wrist cannot take the
+    # column's calibrated impedance gain; the coupled linear model shows it, the kernel agrees
+    k = P.joints[0].dual.impedance_gain
+    assert k > 2.0
+    bad = params.replace(P, {"joints.*.dual.impedance_gain": k})
+    assert LinearModel("dual", bad).closed_loop_poles().real.max() > 0
+
+
+@pytest.mark.parametrize("drive", ["traditional", "dual"])
+def test_long_pass_keeps_every_joint_bounded(drive):
+    # 100 s of machine time (the paper's slowest pass): no joint may drift or blow up
+    r = simulate_pass(drive, 2.0, 0.5, params=params.replace(P, {"sim.record_dt_s": 0.05}))
+    assert np.all(np.isfinite(r.link_error_rad))
+    assert np.abs(r.link_error_rad).max() < 1e-2
+    assert r.max_torque_ratio < 1.0

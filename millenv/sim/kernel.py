@@ -48,8 +48,8 @@ TABLE_CHANNELS = 9
 
 # ---- effects -----------------------------------------------------------------------------------
 (E_RES_STEP, E_ENC_STEP, E_SAT, E_AMAX, E_DIVERGE, E_ADM, E_RES_NOISE, E_ENC_NOISE, E_OBS_W,
- E_CUR_A, E_SPD_SAT, E_KCUT, E_FZ_MAX, E_P_MAX, E_F_MAX, E_LOBS_W) = range(16)
-EFFECT_SIZE = 16
+ E_CUR_A, E_SPD_SAT, E_KCUT, E_FZ_MAX, E_P_MAX, E_F_MAX, E_LOBS_W, E_DIVERGE_Q) = range(17)
+EFFECT_SIZE = 17
 
 # ---- statistics accumulated at full rate -------------------------------------------------------
 (ST_INT_ABS, ST_MAX_ABS, ST_INT_FY, ST_TIME, ST_TIME_OVER, ST_INT_DEPTH, ST_MAX_FY, ST_MAX_TORQ,
@@ -324,7 +324,9 @@ def run(st, n_steps, dt, dp, fp, eff,
         if k_cut > 0.0:
             dy += dcut
 
-        if not (abs(dy) < eff[E_DIVERGE]):
+        # blow-up anywhere (a joint that does not move the tool along Y included)
+        if not (abs(dy) < eff[E_DIVERGE]) or not (abs(dqv[0]) + abs(dqv[1]) + abs(dqv[2]) + abs(dqv[3])
+                                                   < eff[E_DIVERGE_Q]):
             status = STATUS_DIVERGED
             break
 

@@ -32,7 +32,7 @@ from ..params import MillingParams, preset
 from . import kernel as K
 from .cutting import empirical_mean_force
 from .drives import check_drive, drive_array
-from .robot import Robot
+from .robot import JOINT_NAMES, Robot
 
 
 class LinearModel:
@@ -135,3 +135,101 @@ class LinearModel:
         """Dynamic stiffness |F_Y / delta_Y| along Y, N/m."""
         c = abs(self.compliance_y(omega))
         return np.inf if c == 0 else 1.0 / c
+
+    # ------------------------------------------------------------------ stability
+    def state_matrix(self, current_loop_hz: float | None = None) -> tuple[np.ndarray, list[str]]:
+        """Closed-loop state matrix ``A`` of the coupled 4-joint system (backlash off).
+
+        States per joint (link-side units): link angle and rate, primary motor angle and rate,
+        velocity-PI integral; dual adds the integral link loop and the loader's angle and rate;
+        a first-order current loop adds the actual torque(s).  ``current_loop_hz`` defaults to
+        ``params.effects.current_loop_hz`` (0 = ideal torque).
+        """
+        fc = self.params.effects.current_loop_hz if current_loop_hz is None else current_loop_hz
+        dual = self.drive == "dual"
+        names = ["q", "qd", "th", "w", "iv"] + (["u", "thl", "wl"] if dual else [])
+        if fc > 0:
+            names += ["tau"] + (["taul"] if dual else [])
+        n1 = len(names)
+        n = 4 * n1
+
+        def ix(j: int, name: str) -> int:
+            return j * n1 + names.index(name)
+
+        A = np.zeros((n, n))
+        dp = self.dp
+        Minv = np.linalg.inv(self.M)
+        Kstat = self.C_M - self.L
+        for j in range(4):
+            N = dp[j, K.D_N]
+            C, chi = dp[j, K.D_C], dp[j, K.D_CHI]
+            Jp, bp = dp[j, K.D_JM] * N**2, dp[j, K.D_BM] * N**2
+            Kv, Tiv, Kpp = dp[j, K.D_KV] * N**2, dp[j, K.D_TIV], dp[j, K.D_KPP]
+            A[ix(j, "q"), ix(j, "qd")] = 1.0
+            A[ix(j, "th"), ix(j, "w")] = 1.0
+            # link torques from the gears, as rows over the state
+            tg = np.zeros(n)
+            tg[ix(j, "th")] += C
+            tg[ix(j, "q")] -= C
+            tg[ix(j, "w")] += chi
+            tg[ix(j, "qd")] -= chi
+            tgl = np.zeros(n)
+            if dual:
+                tgl[ix(j, "thl")] += C
+                tgl[ix(j, "q")] -= C
+                tgl[ix(j, "wl")] += chi
+                tgl[ix(j, "qd")] -= chi
+            # velocity error (link units) and torque command (x N)
+            e = np.zeros(n)
+            e[ix(j, "th")] -= Kpp
+            e[ix(j, "w")] -= 1.0
+            if dual:
+                e[ix(j, "u")] += Kpp
+                e[ix(j, "qd")] -= dp[j, K.D_KIMP]
+            cmd = Kv * e
+            cmd[ix(j, "iv")] += Kv / Tiv
+            A[ix(j, "iv")] = e
+            if fc > 0:
+                wc = 2 * np.pi * fc
+                A[ix(j, "tau")] = wc * cmd
+                A[ix(j, "tau"), ix(j, "tau")] -= wc
+                torque = np.zeros(n)
+                torque[ix(j, "tau")] = 1.0
+            else:
+                torque = cmd
+            row = torque - tg
+            row[ix(j, "w")] -= bp
+            A[ix(j, "w")] = row / Jp
+            if dual:
+                A[ix(j, "u"), ix(j, "q")] = -1.0 / dp[j, K.D_TPC]
+                A[ix(j, "thl"), ix(j, "wl")] = 1.0
+                KdL = dp[j, K.D_KDL] * N**2
+                cmd_l = np.zeros(n)
+                cmd_l[ix(j, "wl")] -= KdL
+                cmd_l[ix(j, "qd")] += KdL
+                if fc > 0:
+                    A[ix(j, "taul")] = wc * cmd_l
+                    A[ix(j, "taul"), ix(j, "taul")] -= wc
+                    torque_l = np.zeros(n)
+                    torque_l[ix(j, "taul")] = 1.0
+                else:
+                    torque_l = cmd_l
+                row_l = torque_l - tgl
+                row_l[ix(j, "wl")] -= bp
+                A[ix(j, "wl")] = row_l / Jp
+            self._tg = getattr(self, "_tg", {})
+            self._tg[j] = tg + tgl
+        # manipulator: qdd = M^-1 (tau_gears - B_M qd - (C_M - L) q)
+        for i in range(4):
+            row = np.zeros(n)
+            for j in range(4):
+                row += Minv[i, j] * self._tg[j]
+                for k in range(4):
+                    row[ix(k, "qd")] -= Minv[i, j] * self.B_M[j, k]
+                    row[ix(k, "q")] -= Minv[i, j] * Kstat[j, k]
+            A[ix(i, "qd")] = row
+        return A, [f"{JOINT_NAMES[j]}.{nm}" for j in range(4) for nm in names]
+
+    def closed_loop_poles(self, current_loop_hz: float | None = None) -> np.ndarray:
+        """Eigenvalues of :meth:`state_matrix` (1/s); all real parts < 0 means stable."""
+        return np.linalg.eigvals(self.state_matrix(current_loop_hz)[0])

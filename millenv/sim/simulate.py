@@ -227,6 +227,7 @@ class PassSimulator:
         self.eff[K.E_F_MAX] = cutter_overload_force_n(p)
         self.eff[K.E_AMAX] = p.cell.max_path_accel_m_s2
         self.eff[K.E_DIVERGE] = p.sim.divergence_m
+        self.eff[K.E_DIVERGE_Q] = p.sim.divergence_rad
         self.eff[K.E_ADM] = adm * 1e-6
         self.rng = np.array([0x9E3779B97F4A7C15], dtype=np.uint64)
         # Preload in the sense of each joint's static load at mid-path (nominal force).
@@ -404,7 +405,9 @@ class PassSimulator:
             raise SimulationDivergedError(
                 f"simulation diverged at t = {self.state[K.S_T]:.4f} s, x = {self.s_mm:.2f} mm "
                 f"({self.drive} drive, dt = {self.dt:g} s): |deviation| exceeded "
-                f"{self.eff[K.E_DIVERGE] * 1e3:g} mm or became non-finite; reduce sim.dt_s or check the gains")
+                f"{self.eff[K.E_DIVERGE] * 1e3:g} mm, a joint error exceeded {self.eff[K.E_DIVERGE_Q]:g} rad, "
+                f"or a value became non-finite; reduce sim.dt_s or check the gains "
+                f"(millenv.sim.linear.LinearModel.closed_loop_poles)")
         return status, done, pos
 
     def run_pass(self, feed_mm_s, *, schedule_x_mm=None, record: bool = True,
