@@ -285,6 +285,8 @@ class EffectParams:
     speed_saturation: bool = _p(False, "-", "assumed", "motor speed reference limited to max_speed_rpm")
     sensor_noise_counts: float = _p(0.0, "counts (1 sigma)", "assumed",
                                     "white noise on resolver and encoder readings, in counts of each")
+    sensor_rate_hz: float = _p(16000.0, "Hz", "paper",
+                               "feedback sampling at the PWM frequency; noise is drawn per sample")
     observer_hz: float = _p(150.0, "Hz", "assumed",
                             "bandwidth of the resolver's tracking speed observer (~3x the velocity loop)")
     link_observer_hz: float = _p(20.0, "Hz", "assumed",

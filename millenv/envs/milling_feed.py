@@ -270,10 +270,12 @@ class MillingFeedEnv(gym.Env):
         (``{"k_f_scale": (lo, hi), ...}``).  Scales: k_f (material), backlash (play), gear
         stiffness; ``reach_offset_m`` adds to ``cell.reach_mid_m`` (rounded to 5 mm so path
         tables are cached).  The drawn values are in ``info["domain"]`` after reset.
-    fidelity : {"fast", "reference"}
-        ``"reference"``: the parameter set's ``sim.dt_s`` (5e-5 s); ``"fast"`` (default):
+    fidelity : {"fast", "reference"}, optional
+        ``"reference"``: the parameter set's ``sim.dt_s`` (5e-5 s); ``"fast"``:
         ``sim.dt_s = 2e-4`` s, d within 1 % of the reference over the paper's grid (see
-        ``python -m eval.bench_env``), about 4x the speed.
+        ``python -m eval.bench_env``), about 4x the speed.  Default: ``"fast"`` for the paper
+        preset, ``"reference"`` for the realistic one (its quantised, noisy sensors sampled at
+        16 kHz make d depend on the step: +5 % at 1e-4 s, +13 % at 2e-4 s on the dual drive).
     physics : {"paper", "realistic"}
         Parameter preset when ``params`` is not given (``millenv.params.preset``).
     params : MillingParams, optional
@@ -297,7 +299,7 @@ class MillingFeedEnv(gym.Env):
                  w_mrr: float = 1.0, w_time: float = 1.0, w_violation: float = 1.0,
                  w_excess: float = 0.1, w_overload: float = 100.0,
                  terminate_on_overload: bool = False, overload_factor: float = 5.0,
-                 domain_randomization: bool | Mapping = False, fidelity: str = "fast",
+                 domain_randomization: bool | Mapping = False, fidelity: str | None = None,
                  physics: str = "paper", params: MillingParams | None = None,
                  render_mode: str | None = None):
         super().__init__()
@@ -336,6 +338,9 @@ class MillingFeedEnv(gym.Env):
         self.terminate_on_overload = _choice("terminate_on_overload", terminate_on_overload, (True, False))
         self.overload_factor = _num("overload_factor", overload_factor, 1.0, 1000.0)
         self.dr_ranges = self._check_dr(domain_randomization)
+        preset_name = params.name if params is not None else self.physics
+        if fidelity is None:        # "fast" is validated for the paper preset only (eval.bench_env)
+            fidelity = "fast" if preset_name == "paper" else "reference"
         self.fidelity = _choice("fidelity", fidelity, tuple(FIDELITIES))
         base = P.preset(self.physics) if params is None else params
         if FIDELITIES[self.fidelity] is not None:

@@ -24,10 +24,11 @@ import numpy as np
 from numba import njit
 
 # ---- state vector ------------------------------------------------------------------------------
-S_T, S_S, S_V, S_PHI, S_CUT = 0, 1, 2, 3, 4    # time, path position s, path speed, spindle angle,
-S_JOINT0, S_JSTRIDE = 8, 14                    # cutter deflection along Y; per-joint blocks
-(J_Q, J_QD, J_THP, J_OMP, J_IV, J_U, J_THL, J_OML,       # link, primary motor, integrators, loader
- J_THE, J_OME, J_QE, J_QDE, J_TQ, J_TQL) = range(14)    # observers (motor, link), actual torques
+S_T, S_S, S_V, S_PHI, S_CUT, S_NEXT = 0, 1, 2, 3, 4, 5   # time, path position s, path speed,
+S_JOINT0, S_JSTRIDE = 8, 16                    # spindle angle, cutter deflection along Y, next
+(J_Q, J_QD, J_THP, J_OMP, J_IV, J_U, J_THL, J_OML,       # sensor sample time; per-joint blocks:
+ J_THE, J_OME, J_QE, J_QDE, J_TQ, J_TQL,                # link, primary motor, integrators, loader,
+ J_NR, J_NE) = range(16)                                # observers, actual torques, held noise
 STATE_SIZE = S_JOINT0 + 4 * S_JSTRIDE
 
 # ---- drive parameters (per joint row) ----------------------------------------------------------
@@ -48,8 +49,8 @@ TABLE_CHANNELS = 9
 
 # ---- effects -----------------------------------------------------------------------------------
 (E_RES_STEP, E_ENC_STEP, E_SAT, E_AMAX, E_DIVERGE, E_ADM, E_RES_NOISE, E_ENC_NOISE, E_OBS_W,
- E_CUR_A, E_SPD_SAT, E_KCUT, E_FZ_MAX, E_P_MAX, E_F_MAX, E_LOBS_W, E_DIVERGE_Q) = range(17)
-EFFECT_SIZE = 17
+ E_CUR_A, E_SPD_SAT, E_KCUT, E_FZ_MAX, E_P_MAX, E_F_MAX, E_LOBS_W, E_DIVERGE_Q, E_SENSOR_DT) = range(18)
+EFFECT_SIZE = 18
 
 # ---- statistics accumulated at full rate -------------------------------------------------------
 (ST_INT_ABS, ST_MAX_ABS, ST_INT_FY, ST_TIME, ST_TIME_OVER, ST_INT_DEPTH, ST_MAX_FY, ST_MAX_TORQ,
@@ -415,6 +416,14 @@ def run(st, n_steps, dt, dp, fp, eff,
             text[j] = jx[j] * fxw + jy[j] * fyw + jz[j] * fzw
 
         # ---------------- drives -------------------------------------------------------------
+        # sensor noise is drawn per sensor sample (drive rate, eff[E_SENSOR_DT]) and held in
+        # between, so its spectrum does not depend on the integration step
+        if (res_noise > 0.0 or enc_noise > 0.0) and st[S_T] >= st[S_NEXT]:
+            st[S_NEXT] += eff[E_SENSOR_DT]
+            for j in range(4):
+                b = S_JOINT0 + j * S_JSTRIDE
+                st[b + J_NR] = res_noise * _rand_unit(rng)
+                st[b + J_NE] = enc_noise * _rand_unit(rng)
         max_torq = 0.0
         for j in range(4):
             b = S_JOINT0 + j * S_JSTRIDE
@@ -428,10 +437,7 @@ def run(st, n_steps, dt, dp, fp, eff,
             omp = st[b + J_OMP]
             # motor-shaft sensor (resolver) and its tracking velocity observer
             if motor_obs:
-                th_meas = thp
-                if res_noise > 0.0:
-                    th_meas += res_noise * _rand_unit(rng)
-                th_meas = _quant(th_meas, res_step)
+                th_meas = _quant(thp + st[b + J_NR], res_step)
                 e_o = th_meas - st[b + J_THE]
                 st[b + J_THE] += (st[b + J_OME] * dt + k1 * e_o)
                 st[b + J_OME] += k2 * e_o
@@ -444,10 +450,7 @@ def run(st, n_steps, dt, dp, fp, eff,
             if dual:
                 # link sensor (encoder) and its observer
                 if link_obs:
-                    q_m = q[j]
-                    if enc_noise > 0.0:
-                        q_m += enc_noise * _rand_unit(rng)
-                    q_m = _quant(q_m, enc_step)
+                    q_m = _quant(q[j] + st[b + J_NE], enc_step)
                     e_l = q_m - st[b + J_QE]
                     st[b + J_QE] += (st[b + J_QDE] * dt + k1l * e_l)
                     st[b + J_QDE] += k2l * e_l

@@ -217,6 +217,7 @@ class PassSimulator:
         self.eff[K.E_ENC_NOISE] = e.sensor_noise_counts * enc
         self.eff[K.E_OBS_W] = 2 * math.pi * e.observer_hz
         self.eff[K.E_LOBS_W] = 2 * math.pi * e.link_observer_hz
+        self.eff[K.E_SENSOR_DT] = 1.0 / _check_number("effects.sensor_rate_hz", e.sensor_rate_hz, 0.0, 1e7)
         self.eff[K.E_CUR_A] = (1.0 - math.exp(-2 * math.pi * e.current_loop_hz * self.dt)
                                if e.current_loop_hz > 0 else 1.0)
         self.eff[K.E_SAT] = 1.0 if e.torque_saturation else 0.0
