@@ -110,3 +110,27 @@ def test_tool_overload_is_flagged():
     p = params.replace(R, {"cutter.allowed_stress_pa": 1e8})        # a weak cutter: 57 N limit
     r = simulate_pass("traditional", 5.0, 1.5, length_mm=2.0, params=p, record=False)
     assert r.overload_time_s == pytest.approx(r.duration_s, rel=0.02)
+
+
+@pytest.mark.parametrize("drive", ["traditional", "dual"])
+def test_realistic_env_passes_the_gymnasium_checker(drive):
+    from gymnasium.utils.env_checker import check_env
+    env = MillingFeedEnv(drive, physics="realistic", length_mm=2.0)
+    assert env.fidelity == "reference" and env.base_params.name == "realistic"
+    check_env(env, skip_render_check=True)
+    lo, hi = env.feed_min, env.feed_max
+    assert hi == pytest.approx(33.3) and lo < hi
+
+
+def test_stiffness_cli_writes_csv_and_png(tmp_path):
+    import csv
+
+    from eval.stiffness import main
+    assert main(["--out", str(tmp_path), "--no-time-domain"]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "stiffness.csv")))
+    assert {r["drive"] for r in rows} == {"traditional", "dual"}
+    f = np.array([float(r["frequency_hz"]) for r in rows if r["drive"] == "dual"])
+    assert f.min() == pytest.approx(0.1) and f.max() == pytest.approx(2000.0)
+    assert (tmp_path / "stiffness.png").stat().st_size > 0
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path), "--x-mm", "500"])
