@@ -514,7 +514,8 @@ class MillingFeedEnv(gym.Env):
         self._set_workpiece_tables(wp)
         sim = self._sim
         self._feed = self.initial_feed
-        sim.reset(self._feed)
+        # the sensor-noise stream (realistic preset) is seeded from np_random: same seed, same episode
+        sim.reset(self._feed, seed=int(self.np_random.integers(2**62)))
         self._episode_stats = sim._fresh_stats()
         self._last = {"peak": 0.0, "mean": 0.0, "signed": 0.0, "viol": 0.0, "fy": 0.0,
                       "motor": np.zeros(4), "link": np.zeros(4), "torque": np.zeros(4)}
