@@ -173,6 +173,13 @@ def admissible_gain(rows: list[dict], adm_um: float) -> dict:
 
 
 # --------------------------------------------------------------------------- figures
+def _save(fig, path) -> None:
+    import matplotlib.pyplot as plt
+
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+    plt.close(fig)
+
+
 def _fig_d(rows, drive, path, title):
     import matplotlib
     matplotlib.use("Agg")
@@ -193,8 +200,7 @@ def _fig_d(rows, drive, path, title):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _fig_traces(rows, path):
@@ -217,8 +223,7 @@ def _fig_traces(rows, path):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _fig_gain(rows, path):
@@ -237,8 +242,7 @@ def _fig_gain(rows, path):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
-    plt.close(fig)
+    _save(fig, path)
     return list(zip(adms.tolist(), gains))
 
 

@@ -84,20 +84,25 @@ def _quant(x: float, step: float) -> float:
     return x
 
 
+@njit(cache=True, inline="always")
+def engagement(ae: float, R: float, up: float) -> tuple[float, float]:
+    """Entry and exit angles of a tooth for radial depth ``ae`` (up- or down-milling)."""
+    c = 1.0 - ae / R
+    if c < -1.0:
+        c = -1.0
+    phi_e = math.acos(c)
+    if up > 0:
+        return 0.0, phi_e
+    return math.pi - phi_e, math.pi
+
+
 @njit(cache=True)
 def chip_area(phi: float, ae: float, R: float, teeth: int, tanb: float, width: float,
               nsl: int, up: float) -> float:
     """Instantaneous uncut-chip cross-section per unit feed per tooth (m), helical cutter."""
     if ae <= 0.0:
         return 0.0
-    c = 1.0 - ae / R
-    if c < -1.0:
-        c = -1.0
-    phi_e = math.acos(c)
-    if up > 0:
-        st, ex = 0.0, phi_e
-    else:
-        st, ex = math.pi - phi_e, math.pi
+    st, ex = engagement(ae, R, up)
     dz = width / nsl
     pitch = 2.0 * math.pi / teeth
     a = 0.0
@@ -126,14 +131,7 @@ def mechanistic_force(phi: float, ae: float, fz: float, fp: np.ndarray) -> tuple
     width = fp[F_BMM] * 1e-3
     tanb = fp[F_TANB]
     up = fp[F_UP]
-    c = 1.0 - ae / R
-    if c < -1.0:
-        c = -1.0
-    phi_e = math.acos(c)
-    if up > 0:
-        st, ex = 0.0, phi_e
-    else:
-        st, ex = math.pi - phi_e, math.pi
+    st, ex = engagement(ae, R, up)
     dz = width / nsl
     pitch = 2.0 * math.pi / teeth
     dlag = dz * tanb / R                 # helix lag between adjacent slices
