@@ -202,6 +202,8 @@ class PassSimulator:
             self._set_external(external_force)
         self.ftab = _force_table(p)
         self.tab_dh = 5e-5
+        self._ftab_means = self.ftab.mean(axis=1)            # tooth-period means per depth row
+        self._ftab_depths = np.arange(self.ftab.shape[0]) * self.tab_dh
         self.wp_ds = 1e-4
         self.wp_tab = workpiece.table(self.wp_ds, self.length_mm * 1e-3)
         self.eff = np.zeros(K.EFFECT_SIZE)
@@ -262,8 +264,7 @@ class PassSimulator:
             return np.array([fp[K.F_RATIO_FEED] * abs(fy), fy, fp[K.F_RATIO_AX] * abs(fy)])
         if model == K.MODEL_MECHANISTIC:
             fz = feed_mm_s * 1e-3 / (fp[K.F_TEETH] * fp[K.F_OMEGA] / (2 * math.pi))
-            rows = self.ftab.mean(axis=1)                          # tooth-period means per depth
-            hs = np.arange(rows.shape[0]) * self.tab_dh
+            rows, hs = self._ftab_means, self._ftab_depths
             m = [np.interp(depth_mm * 1e-3, hs, rows[:, ch]) for ch in range(K.TABLE_CHANNELS)]
             return np.array([-(fz * m[K.T_CX] + m[K.T_EX]), fz * m[K.T_CY] + m[K.T_EY],
                              fz * m[K.T_CA] + m[K.T_EA]])
