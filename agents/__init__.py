@@ -8,7 +8,8 @@ Every policy has SB3's ``predict(obs, state=None, episode_start=None, determinis
   cutting force;
 * :class:`Oracle` (+ :func:`oracle_schedule`): offline S(x) with full knowledge of workpiece
   and model, refined by simulation (the upper bound);
-* :func:`load_policy`: a trained PPO/SAC model with its observation normalisation.
+* :func:`load_policy`: a trained PPO/SAC model with its observation normalisation;
+* :class:`DeviationShield`: a safety filter around any policy (reported separately).
 
 :func:`run_episode` runs any of them through an env and returns the pass metrics.
 """
@@ -18,10 +19,11 @@ from .base import EpisodeResult, FeedEnvSpec, FeedPolicy, run_episode
 from .fixed import FixedFeed, FixedFeedSearch, best_fixed_feed
 from .oracle import Oracle, ScheduleFeed, oracle_schedule
 from .sb3 import SB3Policy, load_policy
+from .shield import DeviationShield
 
 __all__ = ["AdaptiveFeedPI", "force_reference", "EpisodeResult", "FeedEnvSpec", "FeedPolicy",
            "run_episode", "FixedFeed", "FixedFeedSearch", "best_fixed_feed", "Oracle", "ScheduleFeed",
-           "oracle_schedule", "SB3Policy", "load_policy", "POLICIES_DIR"]
+           "oracle_schedule", "SB3Policy", "load_policy", "DeviationShield", "POLICIES_DIR"]
 
 from pathlib import Path as _Path
 

@@ -194,7 +194,8 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
 def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: Sequence[str] = DRIVES,
                 scenarios: Sequence[str] = tuple(SCENARIOS), seeds: Sequence[int] = (0, 1, 2),
                 length_mm: float = 200.0, baselines: Sequence[str] = BASELINES,
-                fixed_start: str = "steady", plots: bool = True, progress: bool = True) -> list[dict]:
+                fixed_start: str = "steady", shield: float | None = None, plots: bool = True,
+                progress: bool = True) -> list[dict]:
     """Evaluate the policies on the suite and write the CSV, the Markdown table and the plots.
 
     Parameters
@@ -211,6 +212,9 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     baselines : sequence of str
         Subset of ``("Oracle", "FixedFeed", "AdaptiveFeedPI")``.
     fixed_start : {"steady", "env"}
+    shield : float, optional
+        Also evaluate every model behind :class:`agents.DeviationShield` at this threshold
+        (fraction of delta_ADM), as a separate policy ``<name>+shield``.
     plots, progress : bool
 
     Returns
@@ -244,7 +248,9 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
 
     cases = [(d, sc, (sd if sc == "random" else 0)) for d in drives for sc in scenarios
              for sd in (seeds if sc == "random" else [0])]
-    n_pol = {d: len(baselines) + sum(d in s.drives for s in specs) for d in drives}
+    if shield is not None and not 0 < float(shield) <= 1.5:
+        raise ValueError(f"shield threshold must lie in (0, 1.5], got {shield!r}")
+    n_pol = {d: len(baselines) + (2 if shield else 1) * sum(d in s.drives for s in specs) for d in drives}
     bar = tqdm(total=sum(n_pol[d] for d, _, _ in cases), disable=not progress, unit="pass", dynamic_ncols=True)
     rows: list[dict] = []
     traces: dict[tuple, dict] = {}
@@ -255,7 +261,14 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         bar.set_description(f"{drive} {sc} seed {seed}: planning baselines")
         pols = _make_baselines(drive, kw, wp, baselines, fixed_start, cache, probe)
         probe.close()
-        pols += [(s.name, s.policy, s.env_overrides) for s in specs if drive in s.drives]
+        for s in specs:
+            if drive in s.drives:
+                pols.append((s.name, s.policy, s.env_overrides))
+                if shield:
+                    from agents import DeviationShield
+                    senv = gym.make(env_id, length_mm=kw["length_mm"], **s.env_overrides)
+                    pols.append((f"{s.name}+shield", DeviationShield(s.policy, senv, threshold=shield), s.env_overrides))
+                    senv.close()
         case_rows = []
         for name, pol, overrides in pols:
             bar.set_description(f"{drive} {sc} seed {seed}: {name}")
@@ -375,7 +388,8 @@ def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length
             if any(c != "–" for c in cells):
                 L.append(f"| {p} | " + " | ".join(cells) + " |")
         L.append("")
-    learned = [s.name for s in specs]
+    learned = [s.name for s in specs] + [f"{s.name}+shield" for s in specs
+                                          if any(r["policy"] == f"{s.name}+shield" for r in rows)]
     if learned:
         L += ["## Targets (issue 5) for the learned policies", ""]
         for d in drives:
@@ -447,6 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--length-mm", type=float, default=None, help="pass length (default 200; --quick 100)")
     p.add_argument("--baselines", nargs="*", default=list(BASELINES), help=f"subset of {list(BASELINES)}")
     p.add_argument("--fixed-start", choices=("steady", "env"), default="steady")
+    p.add_argument("--shield", type=float, default=None, metavar="THRESHOLD",
+                   help="also evaluate every model behind a deviation shield (e.g. 0.97), reported separately")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -462,6 +478,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.time()
         rows = run_compare(args.out, args.model, drives=args.drives, scenarios=args.scenarios, seeds=seeds,
                            length_mm=length, baselines=args.baselines, fixed_start=args.fixed_start,
+                           shield=args.shield,
                            plots=not args.no_plots, progress=not args.no_progress)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -188,3 +188,21 @@ def test_shipped_policy_loads_and_acts():
     assert a.shape == (1,) and np.all(np.abs(a) <= 1) and np.array_equal(a, a2)
     with pytest.raises(ValueError, match="observation shape"):
         pol.predict(obs[:-1])
+
+
+def test_deviation_shield_caps_feed_only_near_the_limit(env):
+    from agents import DeviationShield
+    inner = FixedFeed(env, 6.0)
+    sh = DeviationShield(inner, env, threshold=0.95, gain=5.0)
+    obs, _ = env.reset(seed=0)
+    i_dev, i_feed = sh.spec.index("dev_peak"), sh.spec.index("feed_cmd")
+    o = obs.copy()
+    o[i_feed] = 2.0 / env.unwrapped.feed_max
+    o[i_dev] = 0.5                                    # far from the limit: passes through
+    assert sh.predict(o)[0] == pytest.approx(inner.predict(o)[0])
+    o[i_dev] = 1.05                                   # 10 % over the threshold: cut by 50 %
+    a, _ = sh.predict(o)
+    assert env.unwrapped._map_action(a) == pytest.approx(1.0, rel=1e-4)
+    assert sh.interventions == 1
+    with pytest.raises(ValueError, match="threshold"):
+        DeviationShield(inner, env, threshold=0.0)

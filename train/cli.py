@@ -15,6 +15,9 @@ Layout of a run ``{f}/{algo}/{env_slug}_{exp_id}/``: ``{env_slug}.zip`` (final m
 ``config.yml`` (the resolved hyperparameters), ``args.yml`` (the command-line arguments),
 ``run.json`` (command, wall times, timesteps, versions).
 
+``python -m train.export RUN_DIR --out agents/policies/NAME`` ships a run's model (small zip,
+VecNormalize statistics, JSON metadata with the training command and wall time).
+
 ``--resume`` continues the latest run of the algo/env (or ``--exp-id N``) from its newest
 checkpoint (model with its ``num_timesteps`` and optimiser state, VecNormalize statistics,
 replay buffer) up to ``n_timesteps`` in total, logging into the same TensorBoard run.
@@ -241,6 +244,7 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

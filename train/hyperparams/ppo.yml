@@ -2,8 +2,10 @@
 # "lin_X" is a linear schedule from X to 0.  env_wrapper / eval_env_wrapper only pick the
 # workpiece of each episode (train.wrappers.WorkpieceMixture), so the trained policy runs on the
 # plain env.  Reward weights: the default env reward puts one fully violating interval on a par
-# with ~2000 intervals of stock removal; w_mrr = 4 and w_excess = 1 give a graded, stronger
-# pull toward the admissible limit (evaluation uses physical metrics, not the reward).
+# with ~2000 intervals of stock removal at S = 2 mm/s, so a policy learns to creep at S_min;
+# w_mrr = 40 (one violating interval ~ 50 intervals of removal) with a graded excess penalty
+# (w_excess = 5: 1 % over delta_ADM costs 0.05) pulls it to the admissible limit.  Evaluation
+# uses the physical metrics (eval.compare), not the reward.
 # action_mode "relative" (a rate-limited feed override, max 2 % of the range per 50 ms): the
 # policy starts at S_min and learns a feedback law; smooth feeds excite small transients.
 # Depths up to 1.45 mm only: deeper flat cuts are not admissible even at S_min (their
@@ -19,7 +21,7 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   n_epochs: 5
   gamma: 0.99
   gae_lambda: 0.95
-  learning_rate: lin_3e-4
+  learning_rate: !!float 3e-4
   clip_range: 0.2
   ent_coef: 0.0
   vf_coef: 0.5
@@ -28,9 +30,9 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   env_kwargs:
     action_mode: relative
     max_feed_change: 0.02
-    w_mrr: 4.0
+    w_mrr: 40.0
     w_violation: 1.0
-    w_excess: 1.0
+    w_excess: 5.0
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
@@ -51,6 +53,6 @@ millenv/RoboticMilling-DualMotor-v0:
   env_kwargs:
     action_mode: relative
     max_feed_change: 0.05
-    w_mrr: 4.0
+    w_mrr: 40.0
     w_violation: 1.0
-    w_excess: 1.0
+    w_excess: 5.0

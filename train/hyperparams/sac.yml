@@ -3,7 +3,7 @@
 
 millenv/RoboticMilling-Traditional-v0: &traditional
   n_envs: 1
-  n_timesteps: !!float 3e5
+  n_timesteps: !!float 2e5
   policy: MlpPolicy
   normalize: "dict(norm_obs=True, norm_reward=True)"
   learning_rate: !!float 3e-4
@@ -19,9 +19,9 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   env_kwargs:
     action_mode: relative
     max_feed_change: 0.02
-    w_mrr: 4.0
+    w_mrr: 40.0
     w_violation: 1.0
-    w_excess: 1.0
+    w_excess: 5.0
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
@@ -42,6 +42,6 @@ millenv/RoboticMilling-DualMotor-v0:
   env_kwargs:
     action_mode: relative
     max_feed_change: 0.05
-    w_mrr: 4.0
+    w_mrr: 40.0
     w_violation: 1.0
-    w_excess: 1.0
+    w_excess: 5.0

@@ -1,0 +1,83 @@
+"""Export a trained run as a shipped policy: ``python -m train.export RUN_DIR --out PREFIX``.
+
+Writes ``PREFIX.zip`` (the model, without optimizer state for a small file), 
+``PREFIX_vecnormalize.pkl`` (observation statistics) and ``PREFIX.json`` (drive, env id, the
+interface env kwargs to evaluate it with, the training command(s), wall time, seed,
+timesteps, hyperparameters).  ``--model`` picks ``final`` (default), ``best`` or a checkpoint
+step count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import yaml
+
+from .cli import _plain, atomic_write_text, env_slug, last_checkpoint
+
+INTERFACE_KWARGS = ("action_mode", "max_feed_change", "observation_mode", "force_sensor", "preview_points",
+                    "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
+
+
+def export(run_dir: str | Path, out_prefix: str | Path, model: str = "final", note: str = "") -> Path:
+    """Export ``run_dir``'s model; returns the ``.zip`` path (``ValueError`` on a bad run)."""
+    from stable_baselines3 import PPO, SAC
+    run = Path(run_dir)
+    cfg_p, meta_p = run / "config.yml", run / "run.json"
+    if not cfg_p.is_file() or not meta_p.is_file():
+        raise ValueError(f"{run} is not a train run directory (config.yml, run.json)")
+    cfg = yaml.safe_load(cfg_p.read_text())
+    meta = json.loads(meta_p.read_text())
+    slug = env_slug(meta["env"])
+    if model == "final":
+        src, vn = run / f"{slug}.zip", run / "vecnormalize.pkl"
+    elif model == "best":
+        src, vn = run / "best_model.zip", run / "vecnormalize.pkl"
+    else:
+        n = int(model)
+        src = run / "checkpoints" / f"rl_model_{n}_steps.zip"
+        vn = run / "checkpoints" / f"rl_model_vecnormalize_{n}_steps.pkl"
+    if not src.is_file():
+        raise ValueError(f"model file not found: {src}")
+    algo_cls = {"ppo": PPO, "sac": SAC}[meta["algo"]]
+    m = algo_cls.load(str(src), device="cpu")
+    out = Path(out_prefix)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    m.save(str(out.with_suffix(".zip")), exclude=["replay_buffer", "rollout_buffer"])
+    if vn.is_file():
+        shutil.copyfile(vn, out.with_name(out.name + "_vecnormalize.pkl"))
+    env_kwargs = cfg.get("env_kwargs") or {}
+    drive = env_kwargs.get("drive") or ("dual" if "DualMotor" in meta["env"] else "traditional")
+    info = {"algo": meta["algo"], "env": meta["env"], "drive": drive,
+            "eval_env_kwargs": {k: v for k, v in env_kwargs.items() if k in INTERFACE_KWARGS},
+            "num_timesteps": int(m.num_timesteps), "seed": meta.get("seed"),
+            "commands": [s["command"] for s in meta.get("segments", [])],
+            "command": meta.get("segments", [{}])[0].get("command", ""),
+            "wall_time_s": meta.get("wall_time_s_total"), "torch_threads": meta.get("torch_threads"),
+            "n_envs": meta.get("n_envs"), "source": str(src), "hyperparams": cfg, "note": note}
+    atomic_write_text(out.with_suffix(".json"), json.dumps(_plain(info), indent=2, sort_keys=True) + "\n")
+    return out.with_suffix(".zip")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.export", description=__doc__.split("\n\n")[0])
+    p.add_argument("run_dir")
+    p.add_argument("--out", required=True, help="output prefix, e.g. agents/policies/ppo_traditional")
+    p.add_argument("--model", default="final", help="final | best | <checkpoint steps>")
+    p.add_argument("--note", default="")
+    a = p.parse_args(argv)
+    try:
+        z = export(a.run_dir, a.out, a.model, a.note)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"exported {z} ({z.stat().st_size / 1024:.0f} kB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
