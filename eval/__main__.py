@@ -24,9 +24,14 @@ def main(argv=None) -> int:
     reproduce.main(["--out", str(out / "reproduction")])
     print(f"   report: {out / 'reproduction' / 'report.md'}")
     if importlib.util.find_spec("eval.compare") is not None:
+        from agents import POLICIES_DIR
+
         from . import compare
         print("== 2/2 policies: shipped PPO vs fixed feed, adaptive control, oracle ==")
         args = ["--out", str(out / "compare")] + (["--quick"] if a.quick else [])
+        shipped = POLICIES_DIR / "ppo_traditional.zip"
+        if shipped.exists():
+            args += ["--model", f"PPO={shipped}@traditional"]
         compare.main(args)
         print(f"   report: {out / 'compare' / 'compare.md'}")
     return 0
