@@ -454,11 +454,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--model", action="append", default=[], metavar="[NAME=]PATH[@DRIVE]",
                    help="a PPO/SAC model zip (repeatable); drive inferred from metadata or name")
-    p.add_argument("--quick", action="store_true", help="one random seed and 100 mm passes")
+    p.add_argument("--quick", action="store_true",
+                   help="one random seed (passes stay 200 mm: the learned policies observe the progress s/L)")
     p.add_argument("--drives", nargs="+", default=list(DRIVES), choices=DRIVES)
     p.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="seeds of the random scenario")
-    p.add_argument("--length-mm", type=float, default=None, help="pass length (default 200; --quick 100)")
+    p.add_argument("--length-mm", type=float, default=200.0, help="pass length (mm)")
     p.add_argument("--baselines", nargs="*", default=list(BASELINES), help=f"subset of {list(BASELINES)}")
     p.add_argument("--fixed-start", choices=("steady", "env"), default="steady")
     p.add_argument("--shield", type=float, default=None, metavar="THRESHOLD",
@@ -473,7 +474,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     torch.set_num_threads(1)
     seeds = args.seeds[:1] if args.quick else args.seeds
-    length = args.length_mm if args.length_mm is not None else (100.0 if args.quick else 200.0)
+    length = args.length_mm
     try:
         t0 = time.time()
         rows = run_compare(args.out, args.model, drives=args.drives, scenarios=args.scenarios, seeds=seeds,
