@@ -151,7 +151,7 @@ def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -
     kw = {"drive": drive, "length_mm": float(length_mm), "depth_mm": h0}
     env = MillingFeedEnv(**kw, workpiece=kind)
     env.reset(seed=int(seed))
-    wp = env.unwrapped._wp           # the drawn (or built) profile
+    wp = env.unwrapped.workpiece     # the drawn (or built) profile
     env.close()
     return kw, {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
 

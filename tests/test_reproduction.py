@@ -78,3 +78,14 @@ def test_cli_rejects_bad_arguments(tmp_path):
         main(["--out", str(tmp_path), "--length-mm", "-1"])
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path), "--workers", "0"])
+
+
+def test_atomic_write_gives_the_usual_file_mode(tmp_path):
+    import os
+    import stat
+
+    from eval._io import atomic_write_text
+    atomic_write_text(tmp_path / "a.txt", "x")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(os.stat(tmp_path / "a.txt").st_mode) == 0o666 & ~umask

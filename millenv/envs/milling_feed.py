@@ -362,6 +362,11 @@ class MillingFeedEnv(gym.Env):
         self._history: dict[str, list] = {}
         self._ready = False
 
+    @property
+    def workpiece(self) -> Workpiece | None:
+        """The current episode's workpiece (depth profile), or None before the first reset."""
+        return self._wp
+
     # ------------------------------------------------------------------ validation helpers
     @staticmethod
     def _check_dr(dr: bool | Mapping) -> dict | None:
