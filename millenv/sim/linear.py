@@ -160,6 +160,7 @@ class LinearModel:
         dp = self.dp
         Minv = np.linalg.inv(self.M)
         Kstat = self.C_M - self.L
+        link_torque: dict[int, np.ndarray] = {}    # gear torques on each link, as state rows
         for j in range(4):
             N = dp[j, K.D_N]
             C, chi = dp[j, K.D_C], dp[j, K.D_CHI]
@@ -189,17 +190,22 @@ class LinearModel:
             cmd = Kv * e
             cmd[ix(j, "iv")] += Kv / Tiv
             A[ix(j, "iv")] = e
-            if fc > 0:
-                wc = 2 * np.pi * fc
-                A[ix(j, "tau")] = wc * cmd
-                A[ix(j, "tau"), ix(j, "tau")] -= wc
-                torque = np.zeros(n)
-                torque[ix(j, "tau")] = 1.0
-            else:
-                torque = cmd
-            row = torque - tg
-            row[ix(j, "w")] -= bp
-            A[ix(j, "w")] = row / Jp
+
+            def motor(cmd_row: np.ndarray, tau: str, w: str, gear_row: np.ndarray) -> None:
+                """Rotor equation J' dw = tau - tau_gear - b' w, tau behind the current loop."""
+                if fc > 0:
+                    wc = 2 * np.pi * fc
+                    A[ix(j, tau)] = wc * cmd_row
+                    A[ix(j, tau), ix(j, tau)] -= wc
+                    torque = np.zeros(n)
+                    torque[ix(j, tau)] = 1.0
+                else:
+                    torque = cmd_row
+                row = torque - gear_row
+                row[ix(j, w)] -= bp
+                A[ix(j, w)] = row / Jp
+
+            motor(cmd, "tau", "w", tg)
             if dual:
                 A[ix(j, "u"), ix(j, "q")] = -1.0 / dp[j, K.D_TPC]
                 A[ix(j, "thl"), ix(j, "wl")] = 1.0
@@ -207,23 +213,13 @@ class LinearModel:
                 cmd_l = np.zeros(n)
                 cmd_l[ix(j, "wl")] -= KdL
                 cmd_l[ix(j, "qd")] += KdL
-                if fc > 0:
-                    A[ix(j, "taul")] = wc * cmd_l
-                    A[ix(j, "taul"), ix(j, "taul")] -= wc
-                    torque_l = np.zeros(n)
-                    torque_l[ix(j, "taul")] = 1.0
-                else:
-                    torque_l = cmd_l
-                row_l = torque_l - tgl
-                row_l[ix(j, "wl")] -= bp
-                A[ix(j, "wl")] = row_l / Jp
-            self._tg = getattr(self, "_tg", {})
-            self._tg[j] = tg + tgl
+                motor(cmd_l, "taul", "wl", tgl)
+            link_torque[j] = tg + tgl
         # manipulator: qdd = M^-1 (tau_gears - B_M qd - (C_M - L) q)
         for i in range(4):
             row = np.zeros(n)
             for j in range(4):
-                row += Minv[i, j] * self._tg[j]
+                row += Minv[i, j] * link_torque[j]
                 for k in range(4):
                     row[ix(k, "qd")] -= Minv[i, j] * self.B_M[j, k]
                     row[ix(k, "q")] -= Minv[i, j] * Kstat[j, k]
