@@ -95,8 +95,13 @@ def test_short_training_then_resume(tmp_path):
         count_before = pickle.load(f).obs_rms.count
 
     # resume: continues the same run from 512 steps to 1024, keeps the VecNormalize statistics
+    # (with a hyperparameter override for the continued part: a different workpiece mixture)
+    wrapper = "env_wrapper:[{train.wrappers.WorkpieceMixture: {kinds: [flat], depth_range_mm: [0.3, 0.4]}}]"
     assert main(["--algo", "ppo", "--env", ENV, "-f", str(logs), "-tb", str(tb), "--resume", "-n", "1024",
-                 "--eval-freq", "0", "--save-freq", "256", "--no-progress"]) == 0
+                 "--eval-freq", "0", "--save-freq", "256", "--no-progress", "-params", wrapper]) == 0
+    cfg2 = yaml.safe_load((run / "config.yml").read_text())
+    assert cfg2["env_wrapper"][0]["train.wrappers.WorkpieceMixture"]["depth_range_mm"] == [0.3, 0.4]
+    assert cfg2["n_envs"] == 2                       # the rest of the run's config is kept
     assert not (logs / "ppo" / f"{env_slug(ENV)}_2").exists()
     ck2 = last_checkpoint(run)
     assert ck2[1] == 1024

@@ -75,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env-kwargs", type=_kv, nargs="+", default=[], metavar="K:V",
                    help="env kwargs overriding the YAML's (values parsed as YAML: depth_mm:1.0 drive:dual)")
     p.add_argument("-params", "--hyperparams", type=_kv, nargs="+", default=[], metavar="K:V",
-                   help="hyperparameters overriding the YAML's (e.g. learning_rate:1e-4 n_envs:2)")
+                   help="hyperparameters overriding the YAML's (e.g. learning_rate:1e-4 n_envs:2); with "
+                        "--resume they override the run's saved config for the continued part")
     p.add_argument("-yaml", "--yaml-file", default=None, help="hyperparameter YAML (default train/hyperparams/{algo}.yml)")
     p.add_argument("-n", "--n-timesteps", type=_positive_int, default=None,
                    help="total timesteps (overrides n_timesteps; with --resume: the new total)")
@@ -295,6 +296,8 @@ def train(args: argparse.Namespace) -> Path:
         exp_id, run_dir = cand[-1]
         with open(run_dir / "config.yml", encoding="utf-8") as f:
             hp = {k: _eval_expr(v) for k, v in (yaml.safe_load(f) or {}).items()}
+        for k, v in args.hyperparams:       # e.g. a wider workpiece distribution for the continuation
+            hp[k] = _eval_expr(v)
         ck = last_checkpoint(run_dir)
         if ck is None:
             raise SystemExit(f"error: --resume: {run_dir} has no checkpoint")
