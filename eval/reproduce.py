@@ -75,19 +75,15 @@ def _run_one(job: tuple) -> dict:
     return row
 
 
-def run_grid(feeds, depths, drives, length_mm: float = 200.0, workers: int | None = None,
-             progress: bool = True) -> list[dict]:
-    """Simulate the grid; rows sorted by drive, depth, feed.  Corner passes carry a trace."""
-    corners = {paper.LOW, paper.HIGH}
-    jobs = [(d, s, h, length_mm, (s, h) in corners) for d in drives for h in depths for s in feeds]
-    # longest first: better load balance
-    jobs.sort(key=lambda j: -j[3] / j[1])
+def _run_jobs(jobs: list[tuple], workers: int | None, desc: str, progress: bool) -> list[dict]:
+    """Run passes longest first (load balance) over ``workers`` processes, with a progress bar."""
+    jobs = sorted(jobs, key=lambda j: -j[3] / j[1])
     workers = workers or os.cpu_count() or 1
-    rows = []
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(jobs), desc="passes", unit="pass")
+        bar = tqdm(total=len(jobs), desc=desc, unit="pass")
+    rows = []
     if workers == 1:
         for j in jobs:
             rows.append(_run_one(j))
@@ -95,13 +91,21 @@ def run_grid(feeds, depths, drives, length_mm: float = 200.0, workers: int | Non
                 bar.update()
     else:
         with ProcessPoolExecutor(workers) as pool:
-            futs = [pool.submit(_run_one, j) for j in jobs]
-            for f in as_completed(futs):
+            for f in as_completed([pool.submit(_run_one, j) for j in jobs]):
                 rows.append(f.result())
                 if bar:
                     bar.update()
     if bar:
         bar.close()
+    return rows
+
+
+def run_grid(feeds, depths, drives, length_mm: float = 200.0, workers: int | None = None,
+             progress: bool = True) -> list[dict]:
+    """Simulate the grid; rows sorted by drive, depth, feed.  Corner passes carry a trace."""
+    corners = {paper.LOW, paper.HIGH}
+    jobs = [(d, s, h, length_mm, (s, h) in corners) for d in drives for h in depths for s in feeds]
+    rows = _run_jobs(jobs, workers, "passes", progress)
     order = {d: i for i, d in enumerate(drives)}
     rows.sort(key=lambda r: (order[r["drive"]], r["depth_mm"], r["feed_mm_s"]))
     return rows
@@ -112,20 +116,7 @@ def run_realistic(length_mm: float = 200.0, workers: int | None = None, progress
     configs = ["paper", "realistic", *EFFECTS]
     jobs = [(d, s, h, length_mm, False, c) for c in configs for d in ("traditional", "dual")
             for (s, h) in (paper.LOW, paper.HIGH)]
-    jobs.sort(key=lambda j: -j[3] / j[1])
-    workers = workers or os.cpu_count() or 1
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(jobs), desc="realistic-preset passes", unit="pass")
-    rows = []
-    with ProcessPoolExecutor(workers) as pool:
-        for f in as_completed([pool.submit(_run_one, j) for j in jobs]):
-            rows.append(f.result())
-            if bar:
-                bar.update()
-    if bar:
-        bar.close()
+    rows = _run_jobs(jobs, workers, "realistic-preset passes", progress)
     order = {c: i for i, c in enumerate(configs)}
     rows.sort(key=lambda r: (r["drive"], order[r["config"]], r["feed_mm_s"]))
     return rows
