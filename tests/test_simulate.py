@@ -94,3 +94,26 @@ def test_halving_the_step_changes_d_and_dd_max_below_1_percent(drive, feed, dept
     b = simulate_pass(drive, feed, depth, length_mm=40.0, params=half, record=False)
     assert b.d_um == pytest.approx(a.d_um, rel=0.01)
     assert b.dd_max_um == pytest.approx(a.dd_max_um, rel=0.01)
+
+
+def test_merged_interval_stats_equal_one_run():
+    from millenv.sim import kernel as K
+    from millenv.sim.simulate import PassSimulator, merge_stats
+    from millenv.sim.workpiece import Workpiece
+    groups = K.STATS_SUMMED + K.STATS_MAXIMA + K.STATS_MINIMA
+    assert sorted(groups) == list(range(K.STATS_SIZE))
+    sim = PassSimulator("traditional", Workpiece.flat(0.5), length_mm=5.0)
+    feed = np.array([3e-3])
+    chunk = 63 * K.MAT_REFRESH        # same M^-1 refresh phase in both runs: step-for-step equal
+    sim.reset(3.0)
+    whole = sim._fresh_stats()
+    sim.advance(4 * chunk, feed, stats=whole)
+    sim.reset(3.0)
+    merged = sim._fresh_stats()
+    for _ in range(4):
+        part = sim._fresh_stats()
+        sim.advance(chunk, feed, stats=part)
+        merge_stats(merged, part)
+    np.testing.assert_allclose(merged[list(K.STATS_MAXIMA + K.STATS_MINIMA)],
+                               whole[list(K.STATS_MAXIMA + K.STATS_MINIMA)], rtol=0, atol=0)
+    np.testing.assert_allclose(merged, whole, rtol=1e-12)      # sums: only the addition order differs

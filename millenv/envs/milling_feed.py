@@ -18,7 +18,7 @@ from gymnasium import spaces
 from .. import params as P
 from ..params import MillingParams
 from ..sim import kernel as K
-from ..sim.simulate import FEED_RANGE_MM_S, PassSimulator
+from ..sim.simulate import FEED_RANGE_MM_S, PassSimulator, merge_stats
 from ..sim.workpiece import Workpiece
 
 __all__ = ["MillingFeedEnv", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS", "FIDELITIES", "DR_DEFAULT_RANGES"]
@@ -656,14 +656,7 @@ class MillingFeedEnv(gym.Env):
         return float(cv[k] * (1.0 - f) + cv[k + 1] * f)
 
     def _accumulate(self, st: np.ndarray) -> None:
-        es = self._episode_stats
-        for i in (K.ST_INT_ABS, K.ST_INT_FY, K.ST_TIME, K.ST_TIME_OVER, K.ST_INT_DEPTH, K.ST_INT_S,
-                  K.ST_INT_DY, K.ST_INT_FX, K.ST_TIME_CHIP, K.ST_TIME_POWER, K.ST_TIME_SAT,
-                  K.ST_TIME_FORCE, K.ST_INT_CUT):
-            es[i] += st[i]
-        for i in (K.ST_MAX_ABS, K.ST_MAX_FY, K.ST_MAX_TORQ, K.ST_MAX_DY, K.ST_MAX_POWER, K.ST_MAX_FORCE):
-            es[i] = max(es[i], st[i])
-        es[K.ST_MIN_DY] = min(es[K.ST_MIN_DY], st[K.ST_MIN_DY])
+        merge_stats(self._episode_stats, st)
 
     def _obs(self) -> np.ndarray:
         sim = self._sim

@@ -57,6 +57,11 @@ EFFECT_SIZE = 18
  ST_MIN_DY, ST_MAX_DY, ST_INT_DY, ST_INT_FX, ST_INT_S, ST_TIME_CHIP, ST_MAX_POWER, ST_TIME_POWER,
  ST_TIME_SAT, ST_TIME_FORCE, ST_MAX_FORCE, ST_INT_CUT) = range(20)
 STATS_SIZE = 20
+# how interval statistics combine into longer spans (see simulate.merge_stats)
+STATS_SUMMED = (ST_INT_ABS, ST_INT_FY, ST_TIME, ST_TIME_OVER, ST_INT_DEPTH, ST_INT_DY, ST_INT_FX,
+                ST_INT_S, ST_TIME_CHIP, ST_TIME_POWER, ST_TIME_SAT, ST_TIME_FORCE, ST_INT_CUT)
+STATS_MAXIMA = (ST_MAX_ABS, ST_MAX_FY, ST_MAX_TORQ, ST_MAX_DY, ST_MAX_POWER, ST_MAX_FORCE)
+STATS_MINIMA = (ST_MIN_DY,)
 
 # ---- recorded channels (per record window) -----------------------------------------------------
 R_T, R_S, R_V, R_DY_MEAN, R_DY_MIN, R_DY_MAX, R_FY, R_FX, R_DEPTH, R_CUT, R_POWER = range(11)

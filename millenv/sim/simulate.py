@@ -31,6 +31,13 @@ LENGTH_RANGE_MM = (0.0, 300.0)
 FEED_TABLE_STEP_M = 1e-4
 
 
+def merge_stats(into: np.ndarray, part: np.ndarray) -> None:
+    """Fold the kernel statistics of a later interval ``part`` into ``into`` (in place)."""
+    into[list(K.STATS_SUMMED)] += part[list(K.STATS_SUMMED)]
+    into[list(K.STATS_MAXIMA)] = np.maximum(into[list(K.STATS_MAXIMA)], part[list(K.STATS_MAXIMA)])
+    into[list(K.STATS_MINIMA)] = np.minimum(into[list(K.STATS_MINIMA)], part[list(K.STATS_MINIMA)])
+
+
 class SimulationDivergedError(RuntimeError):
     """The integration blew up (non-finite or absurd deviation)."""
 
