@@ -55,9 +55,7 @@ def _check_number(name: str, value: float, lo: float, hi: float, lo_open: bool =
 
 @functools.lru_cache(maxsize=16)
 def _robot_and_tables(robot_params, cell_params, length_m: float, ds: float) -> tuple[Robot, PathTables]:
-    p = preset("paper")
-    p = MillingParams(p.name, robot_params, p.joints, p.cutter, p.process, cell_params, p.effects, p.sim)
-    robot = Robot(p)
+    robot = Robot(replace_params(preset("paper"), {"robot": robot_params, "cell": cell_params}))
     return robot, path_tables(robot, length_m, ds)
 
 
