@@ -12,8 +12,13 @@ knot whose span contains the tool, and every knot's feed is bisected in parallel
 feasible and an infeasible bound (``iterations`` rollouts), the target being
 ``delta_ADM (1 - margin)`` with no violation time.  A final verification lowers the knots of
 any region that still exceeds it (transients coupled between neighbours), up to
-``verify_rounds`` more rollouts.  The cost is bounded by ``iterations + verify_rounds + 1``
-passes per workpiece, and schedules are cached per (env kwargs, workpiece, settings), in memory
+``verify_rounds`` more rollouts.  The verification's cuts (3 % per round on a knot and its
+neighbours) leave notches, and the bisection's bracket leaves the knots below their limit, so a
+polish follows (``polish_rounds`` rollouts at most): every knot's feed is scaled by
+``target / peak`` of its region (clipped to +-5 %, halved on a knot whose region then
+exceeds), and a proposal is kept only if the whole pass stays within the target with no
+violation time and removes stock faster.  The cost is bounded by
+``iterations + verify_rounds + polish_rounds + 1`` passes per workpiece, and schedules are cached per (env kwargs, workpiece, settings), in memory
 and optionally in ``cache_dir`` (JSON).
 """
 
@@ -83,8 +88,8 @@ def _knots(length_mm: float, spacing: float, wp: Any) -> np.ndarray:
 
 def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *, margin: float = 0.005,
                     knot_spacing_mm: float = 2.5, iterations: int = 11, verify_rounds: int = 6,
-                    lookahead_mm: float = 0.5, seed: int = 0, cache_dir: str | os.PathLike | None = None,
-                    verbose: bool = False) -> dict:
+                    polish_rounds: int = 12, lookahead_mm: float = 0.5, seed: int = 0,
+                    cache_dir: str | os.PathLike | None = None, verbose: bool = False) -> dict:
     """Compute (or fetch from the cache) the oracle's schedule; see the module docstring.
 
     Returns
@@ -97,12 +102,13 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
         raise ValueError(f"margin must lie in [0, 1), got {margin!r}")
     if not knot_spacing_mm > 0:
         raise ValueError(f"knot_spacing_mm must be > 0, got {knot_spacing_mm!r}")
-    if int(iterations) < 1 or int(verify_rounds) < 0:
-        raise ValueError("iterations must be >= 1 and verify_rounds >= 0")
+    if int(iterations) < 1 or int(verify_rounds) < 0 or int(polish_rounds) < 0:
+        raise ValueError("iterations must be >= 1, verify_rounds and polish_rounds >= 0, got "
+                         f"{iterations!r}, {verify_rounds!r}, {polish_rounds!r}")
     kw = dict(env_kwargs or {})
     wp = workpiece if workpiece is not None else kw.get("workpiece", "flat")
     key = (kwargs_key(kw), workpiece_key(wp), float(margin), float(knot_spacing_mm), int(iterations),
-           int(verify_rounds), float(lookahead_mm), seed if wp == "random" else 0)
+           int(verify_rounds), int(polish_rounds), float(lookahead_mm), seed if wp == "random" else 0)
     if key in _CACHE:
         return _CACHE[key]
     path = None
@@ -164,6 +170,26 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
             feeds = np.where(bad, np.maximum(lo_s, feeds * 0.97), feeds)
         else:
             r, reg = rollout(feeds)
+
+        def admissible(r_, reg_) -> bool:
+            return r_.finished and r_.violation_time_s == 0.0 and bool(np.all(reg_ <= target))
+
+        if admissible(r, reg):
+            step = np.full(len(xk), 0.05)
+            for _ in range(int(polish_rounds)):
+                gain = np.clip(target / np.maximum(reg, 1e-12), 1.0 - step, 1.0 + step)
+                prop = np.clip(feeds * gain, lo_s, hi_s)
+                if np.all(np.abs(prop / feeds - 1.0) < 1e-4):
+                    break
+                r2, reg2 = rollout(prop)
+                if admissible(r2, reg2) and r2.mrr_mm3_s > r.mrr_mm3_s:
+                    feeds, r, reg = prop, r2, reg2
+                else:
+                    bad = reg2 > target
+                    bad = bad | np.roll(bad, 1) | np.roll(bad, -1) if bad.any() else np.ones(len(xk), bool)
+                    step = np.where(bad, 0.5 * step, step)
+                if verbose:
+                    print(f"oracle polish: {r.mrr_mm3_s:.3f} mm3/s, peak {r.peak_deviation_um:.1f} um")
     env.close()
     res = {"x_mm": xk, "feed_mm_s": feeds, "peak_deviation_um": float(r.peak_deviation_um),
            "violation_time_s": float(r.violation_time_s), "cycle_time_s": float(r.cycle_time_s),
@@ -188,7 +214,7 @@ class Oracle(ScheduleFeed):
     workpiece : str, dict or Workpiece, optional
         The workpiece (overrides ``env_kwargs["workpiece"]``).  For ``"random"`` pass the drawn
         profile as a dict, or the oracle plans for the profile drawn with ``seed``.
-    margin, knot_spacing_mm, iterations, verify_rounds, lookahead_mm, seed, cache_dir
+    margin, knot_spacing_mm, iterations, verify_rounds, polish_rounds, lookahead_mm, seed, cache_dir
         See :func:`oracle_schedule`.
     """
 
@@ -196,11 +222,12 @@ class Oracle(ScheduleFeed):
 
     def __init__(self, env_kwargs: Mapping | None = None, workpiece: Any = None, *, margin: float = 0.005,
                  knot_spacing_mm: float = 2.5, iterations: int = 11, verify_rounds: int = 6,
-                 lookahead_mm: float = 0.5, seed: int = 0, cache_dir: str | os.PathLike | None = None):
+                 polish_rounds: int = 12, lookahead_mm: float = 0.5, seed: int = 0,
+                 cache_dir: str | os.PathLike | None = None):
         kw = dict(env_kwargs or {})
         self.schedule = oracle_schedule(kw, workpiece, margin=margin, knot_spacing_mm=knot_spacing_mm,
                                         iterations=iterations, verify_rounds=verify_rounds,
-                                        lookahead_mm=lookahead_mm, seed=seed, cache_dir=cache_dir)
+                                        polish_rounds=polish_rounds, lookahead_mm=lookahead_mm, seed=seed, cache_dir=cache_dir)
         env = model_env(kw, workpiece)
         spec = FeedEnvSpec.from_env(env)
         env.close()

@@ -145,9 +145,9 @@ def test_schedule_feed_follows_schedule_with_lookahead(env):
 def test_oracle_beats_fixed_feed_and_is_admissible():
     kw = {**SHORT, "length_mm": 20.0}
     wp = {"x_mm": [0.0, 10.0, 10.001, 20.0], "depth_mm": [0.5, 0.5, 1.0, 1.0]}
-    sched = oracle_schedule(kw, wp, knot_spacing_mm=2.5, iterations=8, verify_rounds=4)
-    assert sched["simulations"] <= 1 + 8 + 4 + 1
-    orc = Oracle(kw, wp, knot_spacing_mm=2.5, iterations=8, verify_rounds=4)
+    sched = oracle_schedule(kw, wp, knot_spacing_mm=2.5, iterations=8, verify_rounds=4, polish_rounds=4)
+    assert sched["simulations"] <= 1 + 8 + 4 + 4 + 1
+    orc = Oracle(kw, wp, knot_spacing_mm=2.5, iterations=8, verify_rounds=4, polish_rounds=4)
     assert orc.schedule is sched                                   # cached per workpiece
     e = model_env(kw, wp)
     r = run_episode(e, orc)
@@ -158,6 +158,20 @@ def test_oracle_beats_fixed_feed_and_is_admissible():
     # the schedule is slower on the deeper half
     xk, fk = orc.x_knots, orc.feed_knots
     assert np.median(fk[xk > 11]) < np.median(fk[(xk > 4) & (xk < 9)])
+
+
+def test_oracle_polish_only_keeps_admissible_improvements():
+    kw = {**SHORT, "length_mm": 20.0}
+    raw = oracle_schedule(kw, "flat", knot_spacing_mm=2.5, iterations=6, verify_rounds=2, polish_rounds=0)
+    pol = oracle_schedule(kw, "flat", knot_spacing_mm=2.5, iterations=6, verify_rounds=2, polish_rounds=6)
+    assert raw["simulations"] <= 1 + 6 + 2 + 1 < pol["simulations"]
+    target = 180.0 * (1 - 0.005)
+    for s in (raw, pol):
+        assert s["violation_time_s"] == 0.0 and s["peak_deviation_um"] <= target
+    # a coarse bisection leaves the knots below their limit: the polish raises the pass's MRR
+    assert pol["mrr_mm3_s"] > raw["mrr_mm3_s"]
+    with pytest.raises(ValueError, match="polish_rounds"):
+        oracle_schedule(kw, "flat", polish_rounds=-1)
 
 
 def test_oracle_rejects_domain_randomisation():
@@ -206,3 +220,28 @@ def test_deviation_shield_caps_feed_only_near_the_limit(env):
     assert sh.interventions == 1
     with pytest.raises(ValueError, match="threshold"):
         DeviationShield(inner, env, threshold=0.0)
+
+
+class _ConstAction:
+    def __init__(self, a):
+        self.a = np.array([a], np.float32)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return self.a.copy(), state
+
+
+def test_deviation_shield_in_the_mrr_action_mode():
+    from agents import DeviationShield
+    from millenv.envs.milling_feed import MillingFeedEnv
+    env = MillingFeedEnv(action_mode="mrr", max_feed_change=0.05, initial_feed_mm_s=2.0, **SHORT)
+    sh = DeviationShield(_ConstAction(1.0), env, threshold=0.95, gain=5.0)
+    obs, _ = env.reset(seed=0)
+    o = obs.copy()
+    o[sh.spec.index("dev_peak")] = 0.5
+    assert sh.predict(o)[0][0] == pytest.approx(1.0)
+    o[sh.spec.index("dev_peak")] = 0.96                # 1 % over the threshold: S <= 0.95 S_now
+    a, _ = sh.predict(o)
+    assert env._map_action(a) == pytest.approx(2.0 * 0.95, rel=1e-4)
+    # baselines think in feeds: the mrr mode's action is not a function of the observation
+    with pytest.raises(ValueError, match="mrr"):
+        FixedFeed(env, 2.0).predict(obs)
