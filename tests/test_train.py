@@ -128,3 +128,57 @@ def test_sac_short_run(tmp_path):
     run = logs / "sac" / f"{env_slug(ENV)}_1"
     assert (run / f"{env_slug(ENV)}.zip").is_file()
     assert (run / "checkpoints" / "rl_model_replay_buffer_256_steps.pkl").is_file()
+
+
+def test_deviation_gap_shaping_adds_the_unused_budget_term():
+    import gymnasium as gym
+    from train.wrappers import DeviationGapShaping
+
+    kw = dict(length_mm=4.0, action_mode="absolute")
+    plain = gym.make(ENV, **kw)
+    shaped = DeviationGapShaping(gym.make(ENV, **kw), w_gap=2.0)
+    adm = shaped.unwrapped.admissible_um
+    ratios = []
+    for a in (-1.0, 0.0, 1.0):          # S_min: far inside the band; S_max: beyond it
+        plain.reset(seed=3)
+        shaped.reset(seed=3)
+        _, r0, *_ , info0 = plain.step(np.array([a], np.float32))
+        obs, r1, term, trunc, info1 = shaped.step(np.array([a], np.float32))
+        ratio = info0["deviation_um"] / adm
+        ratios.append(ratio)
+        expect = -2.0 * max(0.0, 1.0 - ratio)
+        assert info1["deviation_um"] == info0["deviation_um"]
+        assert info1["reward_gap"] == pytest.approx(expect, abs=1e-12)
+        assert r1 == pytest.approx(r0 + expect, abs=1e-12)
+        if ratio > 1.0:
+            assert info1["reward_gap"] == 0.0
+    assert min(ratios) < 1.0 < max(ratios)      # both branches were exercised
+    # the term rewards a larger admissible feed: S_min leaves more of the budget unused
+    shaped.reset(seed=3)
+    g_slow = shaped.step(np.array([-1.0], np.float32))[-1]["reward_gap"]
+    shaped.reset(seed=3)
+    g_mid = shaped.step(np.array([-0.8], np.float32))[-1]["reward_gap"]
+    assert g_slow < g_mid <= 0.0
+    with pytest.raises(ValueError, match="w_gap"):
+        DeviationGapShaping(gym.make(ENV, **kw), w_gap=-1.0)
+
+
+def test_deviation_gap_shaping_with_a_margin_tracks_the_target():
+    import gymnasium as gym
+    from train.wrappers import DeviationGapShaping
+
+    kw = dict(length_mm=4.0, action_mode="absolute")
+    env = DeviationGapShaping(gym.make(ENV, **kw), w_gap=1.0, target=0.9, w_above=3.0)
+    adm = env.unwrapped.admissible_um
+    seen = []
+    for a in (-1.0, 1.0):
+        env.reset(seed=3)
+        info = env.step(np.array([a], np.float32))[-1]
+        ratio = info["deviation_um"] / adm
+        seen.append(ratio)
+        expect = -max(0.0, 0.9 - ratio) - 3.0 * max(0.0, ratio - 0.9)
+        assert info["reward_gap"] == pytest.approx(expect, abs=1e-12)
+    assert seen[0] < 0.9 < seen[1]
+    for bad in ({"target": 0.0}, {"target": 1.2}, {"w_above": float("nan")}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            DeviationGapShaping(gym.make(ENV, **kw), **bad)

@@ -1,7 +1,9 @@
-"""Training wrappers: a workpiece curriculum drawn per episode.
+"""Training wrappers: a workpiece curriculum drawn per episode, and a reward shaping term.
 
-The wrappers only choose ``reset(options={"workpiece": ...})``; they leave observations, actions
-and rewards untouched, so a policy trained through them runs on the plain environment.
+:class:`WorkpieceMixture` only chooses ``reset(options={"workpiece": ...})``;
+:class:`DeviationGapShaping` only adds a term to the reward.  Neither touches observations or
+actions, so a policy trained through them runs on the plain environment (and is evaluated there,
+on the physical metrics of :mod:`eval.compare`, not on the shaped reward).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from typing import Any, Sequence
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["WorkpieceMixture", "make_profile", "PROFILE_KINDS"]
+__all__ = ["WorkpieceMixture", "DeviationGapShaping", "make_profile", "PROFILE_KINDS"]
 
 #: profile families drawn by :class:`WorkpieceMixture`
 PROFILE_KINDS = ("flat", "step", "ramp", "random")
@@ -121,3 +123,56 @@ class WorkpieceMixture(gym.Wrapper):
             L = float(self.env.unwrapped.length_mm)
             options["workpiece"] = make_profile(kind, self._rng, L, self.depth_range_mm)
         return self.env.reset(seed=seed, options=options)
+
+
+class DeviationGapShaping(gym.Wrapper):
+    """Shape the reward towards a target deviation: the unused budget below it is penalised.
+
+    ``r -= w_gap * max(0, target - peak/delta_ADM) + w_above * max(0, peak/delta_ADM - target)``
+
+    The env's own reward pays for removed stock in proportion to the feed, so near the limit a
+    few per cent more feed earns a few per cent of a small per-step reward, while an excess
+    costs a large one: PPO then settles well inside the admissible band (the policy shipped
+    first rode 5-10 % below it on shallow cuts).  The interval's peak deviation grows
+    monotonically with the feed, so with ``target=1, w_above=0`` this term has the optimum of
+    the true objective (the largest admissible feed) but a gradient towards it that does not
+    vanish; above delta_ADM the env's violation and excess terms act.  ``target < 1`` with
+    ``w_above > 0`` makes it a tracking term around a deliberate margin (constraint
+    tightening: a policy that tracks within +-1 % then stays admissible).  Where even S_max stays
+    below the target the term is a constant the policy cannot change.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A ``millenv`` milling environment (possibly wrapped); ``info["deviation_um"]`` is read.
+    w_gap : float
+        Weight of the unused budget below the target, in [0, 1e3].
+    target : float
+        Target peak deviation as a fraction of delta_ADM, in (0, 1].
+    w_above : float
+        Weight of the excess over the target, in [0, 1e3].
+
+    Notes
+    -----
+    The term is reported in ``info["reward_gap"]``.
+    """
+
+    def __init__(self, env: gym.Env, w_gap: float = 1.0, target: float = 1.0, w_above: float = 0.0):
+        super().__init__(env)
+        vals = {}
+        for name, v, lo, hi, lo_open in (("w_gap", w_gap, 0.0, 1e3, False), ("target", target, 0.0, 1.0, True),
+                                         ("w_above", w_above, 0.0, 1e3, False)):
+            f = float(v)
+            if not (np.isfinite(f) and (f > lo if lo_open else f >= lo) and f <= hi):
+                rng = f"({lo:g}, {hi:g}]" if lo_open else f"[{lo:g}, {hi:g}]"
+                raise ValueError(f"{name} must lie in {rng}, got {v!r}")
+            vals[name] = f
+        self.w_gap, self.target, self.w_above = vals["w_gap"], vals["target"], vals["w_above"]
+        self._adm = float(env.unwrapped.admissible_um)
+
+    def step(self, action: Any):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        ratio = float(info["deviation_um"]) / self._adm
+        gap = -self.w_gap * max(0.0, self.target - ratio) - self.w_above * max(0.0, ratio - self.target)
+        info["reward_gap"] = gap
+        return obs, float(reward) + gap, terminated, truncated, info
