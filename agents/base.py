@@ -25,7 +25,7 @@ class FeedEnvSpec:
     drive : str
     feed_min_mm_s, feed_max_mm_s : float
         Action range [S_min, S_max].
-    action_mode : {"absolute", "relative"}
+    action_mode : {"absolute", "relative", "mrr"}
     max_feed_change : float
         Relative mode: largest change of S per step as a fraction of ``S_max - S_min``.
     obs_names : tuple of str
@@ -73,6 +73,9 @@ class FeedEnvSpec:
         """
         lo, hi = self.feed_min_mm_s, self.feed_max_mm_s
         s = min(hi, max(lo, float(feed_mm_s)))
+        if self.action_mode == "mrr":
+            raise ValueError("feed policies act in the 'absolute' or 'relative' action mode; the 'mrr' mode's "
+                             "action depends on the depth ahead, which the observation does not determine")
         if self.action_mode == "absolute":
             a = 2.0 * (s - lo) / (hi - lo) - 1.0
         else:

@@ -56,6 +56,8 @@ class DeviationShield:
         if sp.action_mode == "absolute":
             return sp.feed_min_mm_s + 0.5 * (a + 1) * span
         cur = float(obs[self._i_feed]) * sp.feed_max_mm_s
+        if sp.action_mode == "mrr":       # at an unchanged depth ahead
+            return cur * (1.0 + a * sp.max_feed_change)
         return cur + a * sp.max_feed_change * span
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
@@ -72,7 +74,10 @@ class DeviationShield:
                 cur = float(o[self._i_feed]) * self.spec.feed_max_mm_s
                 cap = cur * max(0.0, 1.0 - self.gain * (dev - self.threshold))
                 if self._feed_of(act[i], o) > cap:
-                    act[i] = self.spec.feed_to_action(cap, o)
+                    if self.spec.action_mode == "mrr":     # cap the removal rate's change instead
+                        act[i] = max(-1.0, (cap / max(cur, 1e-12) - 1.0) / self.spec.max_feed_change)
+                    else:
+                        act[i] = self.spec.feed_to_action(cap, o)
                     self.interventions += 1
         return (act[0] if single else act), state
 

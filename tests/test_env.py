@@ -240,6 +240,48 @@ def test_relative_mode_rate_limit():
     assert info["feed_mm_s"] == pytest.approx(env.feed_min)
 
 
+def test_check_env_mrr_mode():
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+    env = MillingFeedEnv("traditional", action_mode="mrr", workpiece="random", **SHORT)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env, skip_render_check=True)
+    sb3_check_env(MillingFeedEnv("dual", action_mode="mrr", workpiece="step", **SHORT))
+
+
+def test_mrr_mode_feed_follows_the_depth_ahead():
+    """At a = 0 the removal rate is held: the feed halves where the depth doubles, and it does
+    so before the tool reaches the step (lookahead: one interval at S_max + 0.5 mm)."""
+    env = MillingFeedEnv(action_mode="mrr", workpiece="step", depth_mm=0.5, length_mm=20.0,
+                         initial_feed_mm_s=3.0, max_feed_change=0.05)
+    env.reset(seed=0)
+    rows, done = [], False
+    while not done:
+        x_before = env.unwrapped._sim.s_mm
+        _, _, term, trunc, info = env.step(np.array([0.0], np.float32))
+        rows.append((x_before, info["feed_mm_s"]))
+        done = term or trunc
+    x, f = np.array(rows).T
+    ahead = env.feed_max * env.control_interval_s + 0.5
+    assert np.all(f[x < 10.0 - ahead - 1e-9] == pytest.approx(3.0))
+    assert np.all(f[x >= 10.0 - ahead + 0.05] == pytest.approx(1.5))
+    # a relative change of Q: +1 raises S by max_feed_change at an unchanged depth
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([1.0], np.float32))
+    assert info["feed_mm_s"] == pytest.approx(3.0 * 1.05)
+
+
+def test_mrr_mode_does_not_wind_up_at_the_feed_limits():
+    env = MillingFeedEnv(action_mode="mrr", max_feed_change=0.5, **SHORT)
+    env.reset(seed=0)
+    for _ in range(20):
+        _, _, _, _, info = env.step(np.array([1.0], np.float32))
+    assert info["feed_mm_s"] == pytest.approx(env.feed_max)
+    _, _, _, _, info = env.step(np.array([-1.0], np.float32))   # one step down leaves S_max at once
+    assert info["feed_mm_s"] == pytest.approx(0.5 * env.feed_max)
+
+
 @pytest.mark.parametrize("wp", ["flat", "step", "ramp", "random",
                                 {"x_mm": [0.0, 5.0, 10.0], "depth_mm": [0.5, 1.2, 0.8]}])
 def test_workpieces_and_reset_option(wp):

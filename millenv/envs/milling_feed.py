@@ -54,7 +54,10 @@ DR_DEFAULT_RANGES = {
 DR_REACH_GRID_M = 0.005
 
 WORKPIECE_KINDS = ("flat", "step", "ramp", "random")
-ACTION_MODES = ("absolute", "relative")
+ACTION_MODES = ("absolute", "relative", "mrr")
+#: "mrr" mode: the feed is set for the deepest nominal cut over the interval's travel at S_max
+#: plus this much (mm), so a depth rise is met by the lower feed before the tool reaches it
+MRR_LOOKAHEAD_MM = 0.5
 OBSERVATION_MODES = ("privileged", "sensors")
 
 _DEV_BOUND = 20.0      # deviation / delta_ADM
@@ -109,6 +112,14 @@ class MillingFeedEnv(gym.Env):
     * ``action_mode="absolute"`` (default): ``S = S_min + (a + 1)/2 (S_max - S_min)``.
     * ``action_mode="relative"``: a feed-override change, as on a CNC override knob with a
       rate limit: ``S <- clip(S + a * max_feed_change * (S_max - S_min), S_min, S_max)``.
+    * ``action_mode="mrr"``: a removal-rate override, as CAM feed optimisers schedule feeds
+      from the stock model (constant volume per tooth): the policy changes the commanded
+      removal rate ``Q <- Q (1 + a * max_feed_change)`` and the feed follows the nominal
+      depth ahead, ``S = clip(Q / (B h_ahead), S_min, S_max)`` with ``h_ahead`` the largest
+      nominal depth over the interval's travel at S_max plus ``MRR_LOOKAHEAD_MM`` (0.5 mm);
+      Q is then reset to ``B h_ahead S`` (no wind-up at the feed limits).  A depth step thus
+      changes S at once, and the policy corrects the rest.  Q starts at
+      ``B h_ahead initial_feed``.
 
     The commanded S is further limited inside the simulator by the CNC path-acceleration limit
     (``cell.max_path_accel_m_s2``, 0.5 m/s^2).  A feed change excites an acceleration
@@ -226,9 +237,10 @@ class MillingFeedEnv(gym.Env):
         Action range [S_min, S_max] in mm/s, within [0.1, 100]; defaults per physics preset and
         drive (``PRESET_DEFAULTS``: paper traditional 0.5-8, dual 1-30; realistic 0.5-33.3 and
         1-33.3, up to the chip-load limit).
-    action_mode : {"absolute", "relative"}
+    action_mode : {"absolute", "relative", "mrr"}
     max_feed_change : float
-        Relative mode: largest change of S per step, as a fraction of S_max - S_min, (0, 1].
+        Relative mode: largest change of S per step, as a fraction of S_max - S_min; mrr mode:
+        largest relative change of Q per step; (0, 1].
     initial_feed_mm_s : float, optional
         Feed at the start of the episode, in [S_min, S_max]; default S_min.
     observation_mode : {"privileged", "sensors"}
@@ -284,7 +296,8 @@ class MillingFeedEnv(gym.Env):
 
     ## Version History
 
-    * v0: initial version (``physics="realistic"`` and the process-limit costs included).
+    * v0: initial version (``physics="realistic"`` and the process-limit costs included;
+      ``action_mode="mrr"`` added later, the default unchanged).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -521,6 +534,8 @@ class MillingFeedEnv(gym.Env):
         self._feed = self.initial_feed
         # the sensor-noise stream (realistic preset) is seeded from np_random: same seed, same episode
         sim.reset(self._feed, seed=int(self.np_random.integers(2**62)))
+        self._width_mm = self._params.process.width_m * 1e3
+        self._q = self._feed * self._width_mm * self._depth_ahead()   # "mrr" mode's removal rate (mm^3/s)
         self._episode_stats = sim._fresh_stats()
         self._last = {"peak": 0.0, "mean": 0.0, "signed": 0.0, "viol": 0.0, "fy": 0.0,
                       "motor": np.zeros(4), "link": np.zeros(4), "torque": np.zeros(4)}
@@ -555,7 +570,24 @@ class MillingFeedEnv(gym.Env):
         span = self.feed_max - self.feed_min
         if self.action_mode == "absolute":
             return self.feed_min + 0.5 * (a0 + 1.0) * span
+        if self.action_mode == "mrr":
+            area = self._width_mm * self._depth_ahead()
+            feed = min(self.feed_max, max(self.feed_min, self._q * (1.0 + a0 * self.max_feed_change) / area))
+            self._q = feed * area
+            return feed
         return min(self.feed_max, max(self.feed_min, self._feed + a0 * self.max_feed_change * span))
+
+    def _depth_ahead(self) -> float:
+        """Largest nominal depth (mm, >= 0.01) over the next interval's travel at S_max plus
+        ``MRR_LOOKAHEAD_MM``: what the "mrr" action mode sets the feed for."""
+        x0 = self._sim.s_mm
+        x1 = x0 + self.feed_max * self.control_interval_s + MRR_LOOKAHEAD_MM
+        xs, hs = self._wp_x, self._wp_h
+        h = max(float(np.interp(x0, xs, hs)), float(np.interp(x1, xs, hs)))
+        i0, i1 = np.searchsorted(xs, [x0, x1], side="right")
+        if i1 > i0:
+            h = max(h, float(hs[i0:i1].max()))
+        return max(h, 0.01)
 
     def step(self, action):
         if not self._ready:
