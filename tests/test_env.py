@@ -272,6 +272,21 @@ def test_mrr_mode_feed_follows_the_depth_ahead():
     assert info["feed_mm_s"] == pytest.approx(3.0 * 1.05)
 
 
+@pytest.mark.parametrize("gamma,ratio", [(0.0, 1.0), (2.0, 0.25)])
+def test_mrr_depth_exponent_sets_the_feed_change_at_a_depth_step(gamma, ratio):
+    env = MillingFeedEnv(action_mode="mrr", mrr_depth_exponent=gamma, workpiece="step", depth_mm=0.5,
+                         length_mm=20.0, initial_feed_mm_s=3.0)
+    env.reset(seed=0)
+    feeds, done = [], False
+    while not done:
+        _, _, term, trunc, info = env.step(np.array([0.0], np.float32))
+        feeds.append(info["feed_mm_s"])
+        done = term or trunc
+    assert feeds[0] == pytest.approx(3.0) and feeds[-1] == pytest.approx(3.0 * ratio)
+    with pytest.raises(ValueError, match="mrr_depth_exponent"):
+        MillingFeedEnv(action_mode="mrr", mrr_depth_exponent=3.5)
+
+
 def test_mrr_mode_does_not_wind_up_at_the_feed_limits():
     env = MillingFeedEnv(action_mode="mrr", max_feed_change=0.5, **SHORT)
     env.reset(seed=0)

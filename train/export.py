@@ -19,7 +19,7 @@ import yaml
 
 from .cli import _plain, atomic_write_text, env_slug, last_checkpoint
 
-INTERFACE_KWARGS = ("action_mode", "max_feed_change", "observation_mode", "force_sensor", "preview_points",
+INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "observation_mode", "force_sensor", "preview_points",
                     "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
 
 

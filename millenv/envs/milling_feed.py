@@ -119,7 +119,9 @@ class MillingFeedEnv(gym.Env):
       nominal depth over the interval's travel at S_max plus ``MRR_LOOKAHEAD_MM`` (0.5 mm);
       Q is then reset to ``B h_ahead S`` (no wind-up at the feed limits).  A depth step thus
       changes S at once, and the policy corrects the rest.  Q starts at
-      ``B h_ahead initial_feed``.
+      ``B h_ahead initial_feed``.  With ``mrr_depth_exponent`` γ ≠ 1 the held quantity is
+      ``B h^γ S`` (h in mm) instead: γ = n2/n3 of eq. (2) (1.19/0.78 = 1.52 in the paper
+      preset) holds the cutting force, as force-based feed optimisers do.
 
     The commanded S is further limited inside the simulator by the CNC path-acceleration limit
     (``cell.max_path_accel_m_s2``, 0.5 m/s^2).  A feed change excites an acceleration
@@ -241,6 +243,9 @@ class MillingFeedEnv(gym.Env):
     max_feed_change : float
         Relative mode: largest change of S per step, as a fraction of S_max - S_min; mrr mode:
         largest relative change of Q per step; (0, 1].
+    mrr_depth_exponent : float
+        mrr mode: exponent γ of the depth in the held quantity ``B h^γ S``, [0, 3] (default 1:
+        the removal rate).
     initial_feed_mm_s : float, optional
         Feed at the start of the episode, in [S_min, S_max]; default S_min.
     observation_mode : {"privileged", "sensors"}
@@ -304,7 +309,8 @@ class MillingFeedEnv(gym.Env):
 
     def __init__(self, drive: str = "traditional", *, feed_min_mm_s: float | None = None,
                  feed_max_mm_s: float | None = None, action_mode: str = "absolute",
-                 max_feed_change: float = 0.05, initial_feed_mm_s: float | None = None,
+                 max_feed_change: float = 0.05, mrr_depth_exponent: float = 1.0,
+                 initial_feed_mm_s: float | None = None,
                  observation_mode: str = "privileged", force_sensor: bool = True,
                  preview_points: int = 5, preview_spacing_mm: float = 1.0,
                  control_interval_s: float = 0.05, length_mm: float = 200.0, depth_mm: float = 0.5,
@@ -329,6 +335,7 @@ class MillingFeedEnv(gym.Env):
                              self.feed_min, fhi, lo_open=True)
         self.action_mode = _choice("action_mode", action_mode, ACTION_MODES)
         self.max_feed_change = _num("max_feed_change", max_feed_change, 0.0, 1.0, lo_open=True)
+        self.mrr_depth_exponent = _num("mrr_depth_exponent", mrr_depth_exponent, 0.0, 3.0)
         self.initial_feed = _num("initial_feed_mm_s",
                                  self.feed_min if initial_feed_mm_s is None else initial_feed_mm_s,
                                  self.feed_min, self.feed_max)
@@ -535,7 +542,8 @@ class MillingFeedEnv(gym.Env):
         # the sensor-noise stream (realistic preset) is seeded from np_random: same seed, same episode
         sim.reset(self._feed, seed=int(self.np_random.integers(2**62)))
         self._width_mm = self._params.process.width_m * 1e3
-        self._q = self._feed * self._width_mm * self._depth_ahead()   # "mrr" mode's removal rate (mm^3/s)
+        # "mrr" mode's held quantity B h^gamma S (the removal rate in mm^3/s for gamma = 1)
+        self._q = self._feed * self._width_mm * self._depth_ahead() ** self.mrr_depth_exponent
         self._episode_stats = sim._fresh_stats()
         self._last = {"peak": 0.0, "mean": 0.0, "signed": 0.0, "viol": 0.0, "fy": 0.0,
                       "motor": np.zeros(4), "link": np.zeros(4), "torque": np.zeros(4)}
@@ -571,7 +579,7 @@ class MillingFeedEnv(gym.Env):
         if self.action_mode == "absolute":
             return self.feed_min + 0.5 * (a0 + 1.0) * span
         if self.action_mode == "mrr":
-            area = self._width_mm * self._depth_ahead()
+            area = self._width_mm * self._depth_ahead() ** self.mrr_depth_exponent
             feed = min(self.feed_max, max(self.feed_min, self._q * (1.0 + a0 * self.max_feed_change) / area))
             self._q = feed * area
             return feed
