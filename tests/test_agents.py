@@ -183,6 +183,18 @@ SHIPPED = POLICIES_DIR / "ppo_traditional.zip"
 
 
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped policy")
+def test_shipped_policy_recipe_is_the_hyperparameter_file():
+    """The shipped policy's recorded hyperparameters are train/hyperparams/ppo.yml's entry, so
+    its training command (``python -m train --algo ppo --env ... --seed 0``) reproduces it."""
+    import json
+    from train.cli import load_hyperparams
+    meta = json.loads(SHIPPED.with_suffix(".json").read_text())
+    hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"])))
+    assert meta["hyperparams"] == hp
+    assert "-yaml" not in meta["command"] and "--seed 0" in meta["command"]
+
+
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped policy")
 def test_shipped_policy_loads_and_acts():
     import json
     assert SHIPPED.stat().st_size < 1_000_000
@@ -190,8 +202,11 @@ def test_shipped_policy_loads_and_acts():
     assert "command" in meta and meta["drive"] == "traditional"
     pol = load_policy(SHIPPED)
     assert pol.obs_rms is not None                      # trained with VecNormalize
-    env = gym.make("millenv/RoboticMilling-Traditional-v0", length_mm=15.0)
+    env = gym.make("millenv/RoboticMilling-Traditional-v0", length_mm=15.0, **meta["eval_env_kwargs"])
     pol.check_env(env)
+    with pytest.raises(ValueError):                     # another interface: refused, not misread
+        pol.check_env(gym.make("millenv/RoboticMilling-Traditional-v0", length_mm=15.0,
+                               preview_points=meta["eval_env_kwargs"].get("preview_points", 5) + 1))
     r = run_episode(env, pol, seed=0)
     assert r.finished and r.steps > 10
     assert np.all(np.isfinite(r.feed_mm_s)) and np.ptp(r.feed_mm_s) >= 0

@@ -1,19 +1,74 @@
 # PPO hyperparameters per env id (RL Baselines3 Zoo format).  Strings "dict(...)" are evaluated;
 # "lin_X" is a linear schedule from X to 0.  env_wrapper / eval_env_wrapper only pick the
-# workpiece of each episode (train.wrappers.WorkpieceMixture), so the trained policy runs on the
-# plain env.  Reward weights: the default env reward puts one fully violating interval on a par
-# with ~2000 intervals of stock removal at S = 2 mm/s, so a policy learns to creep at S_min;
-# w_mrr = 40 (one violating interval ~ 50 intervals of removal) with a graded excess penalty
-# (w_excess = 5: 1 % over delta_ADM costs 0.05) pulls it to the admissible limit.  Evaluation
-# uses the physical metrics (eval.compare), not the reward.
-# action_mode "relative" (a rate-limited feed override, max 2 % of the range per 50 ms): the
-# policy starts at S_min and learns a feedback law; smooth feeds excite small transients.
-# Depths up to 1.45 mm only: deeper flat cuts are not admissible even at S_min (their
-# unavoidable violations would only add noise to the returns).
+# workpiece of each episode (train.wrappers.WorkpieceMixture) and shape the training reward
+# (train.wrappers.DeviationGapShaping), so the trained policy runs on the plain env and is
+# evaluated on the physical metrics (eval.compare), not on the reward.
+#
+# Traditional drive (the shipped agents/policies/ppo_traditional.zip; what each choice bought,
+# measured with eval.compare's suite, is in agents/policies/README.md):
+# * action_mode "mrr" (a removal-rate override: the feed follows the nominal depth ahead, so a
+#   depth step is met before the tool reaches it; the policy corrects the rest), at most 4 % per
+#   50 ms interval, with 10 mm of depth preview;
+# * reward weights: the env's default puts one fully violating interval on a par with ~2000
+#   intervals of stock removal, so a policy learns to creep at S_min; w_mrr = 40 with a graded
+#   excess penalty (w_excess = 5: 1 % over delta_ADM costs 0.05) pulls it to the limit;
+# * DeviationGapShaping (target 0.975, w_gap = w_above = 1): the peak deviation here depends
+#   weakly on the feed (d ~ S^0.2 on the traditional drive at h0 = 0.5 mm: a backlash offset
+#   plus the compliance times the force), so the MRR term alone gives almost no gradient near
+#   the limit; the term tracks a peak 2.5 % below delta_ADM (a margin for the policy's +-2 %
+#   tracking error on wavy stock);
+# * learning rate decayed linearly to 0 (the policy otherwise kept creeping above its target
+#   late in training);
+# * depths 0.15-1.6 mm (shallow wavy stock is where the deviation depends least on the feed;
+#   the suite's deepest flat cut is 1.5 mm, and at 1.6 mm even S_min exceeds
+#   delta_ADM near the start of the path).
 
 millenv/RoboticMilling-Traditional-v0: &traditional
   n_envs: 4
-  n_timesteps: !!float 4e6
+  n_timesteps: !!float 5.4e6
+  policy: MlpPolicy
+  normalize: "dict(norm_obs=True, norm_reward=True)"
+  n_steps: 1024
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: lin_3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
+  env_kwargs:
+    action_mode: mrr
+    max_feed_change: 0.04
+    preview_points: 10
+    w_mrr: 40.0
+    w_violation: 1.0
+    w_excess: 5.0
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [0.15, 1.6]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 0.975
+        w_above: 1.0
+  eval_env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [0.15, 1.6]
+        cycle: true
+  eval_episodes: 4
+
+millenv/RoboticMilling-v0:
+  <<: *traditional
+
+# Dual drive: the first recipe (relative feed override, no shaping); 300 k steps reach 0.954 of
+# the Oracle with 0.16 % violation time (the figures in agents/policies/README.md).
+millenv/RoboticMilling-DualMotor-v0:
+  n_envs: 4
+  n_timesteps: !!float 3e5
   policy: MlpPolicy
   normalize: "dict(norm_obs=True, norm_reward=True)"
   n_steps: 1024
@@ -29,7 +84,7 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
   env_kwargs:
     action_mode: relative
-    max_feed_change: 0.02
+    max_feed_change: 0.05
     w_mrr: 40.0
     w_violation: 1.0
     w_excess: 5.0
@@ -43,16 +98,3 @@ millenv/RoboticMilling-Traditional-v0: &traditional
         depth_range_mm: [0.25, 1.45]
         cycle: true
   eval_episodes: 4
-
-millenv/RoboticMilling-v0:
-  <<: *traditional
-
-millenv/RoboticMilling-DualMotor-v0:
-  <<: *traditional
-  n_timesteps: !!float 3e5
-  env_kwargs:
-    action_mode: relative
-    max_feed_change: 0.05
-    w_mrr: 40.0
-    w_violation: 1.0
-    w_excess: 5.0
