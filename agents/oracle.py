@@ -18,8 +18,8 @@ polish follows (``polish_rounds`` rollouts at most): every knot's feed is scaled
 ``target / peak`` of its region (clipped to +-5 %, halved on a knot whose region then
 exceeds), and a proposal is kept only if the whole pass stays within the target with no
 violation time and removes stock faster.  The cost is bounded by
-``iterations + verify_rounds + polish_rounds + 1`` passes per workpiece, and schedules are cached per (env kwargs, workpiece, settings), in memory
-and optionally in ``cache_dir`` (JSON).
+``iterations + verify_rounds + polish_rounds + 1`` passes per workpiece, and schedules are
+cached per (env kwargs, workpiece, settings), in memory and optionally in ``cache_dir`` (JSON).
 """
 
 from __future__ import annotations
@@ -227,7 +227,8 @@ class Oracle(ScheduleFeed):
         kw = dict(env_kwargs or {})
         self.schedule = oracle_schedule(kw, workpiece, margin=margin, knot_spacing_mm=knot_spacing_mm,
                                         iterations=iterations, verify_rounds=verify_rounds,
-                                        polish_rounds=polish_rounds, lookahead_mm=lookahead_mm, seed=seed, cache_dir=cache_dir)
+                                        polish_rounds=polish_rounds, lookahead_mm=lookahead_mm, seed=seed,
+                                        cache_dir=cache_dir)
         env = model_env(kw, workpiece)
         spec = FeedEnvSpec.from_env(env)
         env.close()

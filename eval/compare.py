@@ -68,8 +68,8 @@ class ModelSpec:
 
 
 #: env kwargs that define a policy's interface (not the physics): taken from a model's metadata
-INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "observation_mode", "force_sensor", "preview_points",
-                    "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
+INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "observation_mode", "force_sensor",
+                    "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
 
 
 def _metadata(path: Path) -> dict:

@@ -19,8 +19,8 @@ import yaml
 
 from .cli import _plain, atomic_write_text, env_slug, last_checkpoint
 
-INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "observation_mode", "force_sensor", "preview_points",
-                    "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
+INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "observation_mode", "force_sensor",
+                    "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
 
 
 def export(run_dir: str | Path, out_prefix: str | Path, model: str = "final", note: str = "") -> Path:

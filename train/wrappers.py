@@ -162,7 +162,10 @@ class DeviationGapShaping(gym.Wrapper):
         vals = {}
         for name, v, lo, hi, lo_open in (("w_gap", w_gap, 0.0, 1e3, False), ("target", target, 0.0, 1.0, True),
                                          ("w_above", w_above, 0.0, 1e3, False)):
-            f = float(v)
+            try:
+                f = float(v)
+            except (TypeError, ValueError):
+                f = float("nan")
             if not (np.isfinite(f) and (f > lo if lo_open else f >= lo) and f <= hi):
                 rng = f"({lo:g}, {hi:g}]" if lo_open else f"[{lo:g}, {hi:g}]"
                 raise ValueError(f"{name} must lie in {rng}, got {v!r}")

@@ -121,7 +121,9 @@ class MillingFeedEnv(gym.Env):
       changes S at once, and the policy corrects the rest.  Q starts at
       ``B h_ahead initial_feed``.  With ``mrr_depth_exponent`` γ ≠ 1 the held quantity is
       ``B h^γ S`` (h in mm) instead: γ = n2/n3 of eq. (2) (1.19/0.78 = 1.52 in the paper
-      preset) holds the cutting force, as force-based feed optimisers do.
+      preset) holds the cutting force, as force-based feed optimisers do.  What holds the
+      traditional drive's peak deviation is γ = 0.8-1.3 (h = 0.2-1.5 mm, measured at the start
+      of the path): its deviation is a backlash offset plus compliance x force.
 
     The commanded S is further limited inside the simulator by the CNC path-acceleration limit
     (``cell.max_path_accel_m_s2``, 0.5 m/s^2).  A feed change excites an acceleration
