@@ -1,0 +1,31 @@
+"""eval.afc_match: AdaptiveFeedPI with a scaled force reference, matched to a violation level."""
+
+from __future__ import annotations
+
+import pytest
+
+from eval.afc_match import afc_suite, match_violation
+
+CASES = [("step", 0)]
+L = 30.0
+
+
+def test_scaled_reference_removes_more_and_violates_more():
+    base = afc_suite(1.0, "traditional", CASES, L)
+    hot = afc_suite(1.6, "traditional", CASES, L)
+    c = CASES[0]
+    assert hot["mrr"][c] > 1.2 * base["mrr"][c]
+    assert hot["violation_pct"] > base["violation_pct"]
+    assert hot["violation_pct"] > 1.0            # 60 % more force than calibrated: clearly over
+
+
+def test_match_violation_stays_at_or_below_the_target():
+    hot = afc_suite(1.6, "traditional", CASES, L)["violation_pct"]
+    target = 0.5 * hot
+    scale, res = match_violation(target, "traditional", CASES, length_mm=L, scale_max=1.6, iterations=4)
+    assert 1.0 <= scale < 1.6
+    assert res["violation_pct"] <= target
+    with pytest.raises(ValueError, match="target_pct"):
+        match_violation(-1.0, "traditional", CASES, length_mm=L)
+    with pytest.raises(ValueError, match="scale"):
+        afc_suite(0.0, "traditional", CASES, L)
