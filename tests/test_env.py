@@ -100,8 +100,9 @@ def test_different_seeds_differ_for_random_workpiece():
     assert not np.array_equal(h1, env._wp.depth_mm)
 
 
-def test_pickle_round_trip_continues_identically():
-    env = MillingFeedEnv(workpiece="random", domain_randomization=True, **SHORT)
+@pytest.mark.parametrize("mode", ["absolute", "mrr"])
+def test_pickle_round_trip_continues_identically(mode):
+    env = MillingFeedEnv(workpiece="random", domain_randomization=True, action_mode=mode, **SHORT)
     env.reset(seed=3)
     for _ in range(5):
         env.step(np.array([0.2], np.float32))
