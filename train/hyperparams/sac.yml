@@ -1,5 +1,8 @@
-# SAC hyperparameters per env id (RL Baselines3 Zoo format); see ppo.yml for the reward weights
-# and the workpiece mixture.  One env, a gradient step every other env step (CPU budget).
+# SAC hyperparameters per env id (RL Baselines3 Zoo format); see ppo.yml for the reward weights,
+# the mrr action mode, the deviation-gap shaping and the workpiece mixture (the traditional entry
+# uses PPO's shipped recipe: 200 k steps, 642 s on one core, reach 0.89 of the Oracle with
+# 0.03 % violation time; the first recipe, relative override without shaping, reached 0.40).
+# One env, a gradient step every other env step (CPU budget).
 
 millenv/RoboticMilling-Traditional-v0: &traditional
   n_envs: 1
@@ -17,19 +20,24 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   ent_coef: auto
   policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-2.0)"
   env_kwargs:
-    action_mode: relative
-    max_feed_change: 0.02
+    action_mode: mrr
+    max_feed_change: 0.04
+    preview_points: 10
     w_mrr: 40.0
     w_violation: 1.0
     w_excess: 5.0
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
-        depth_range_mm: [0.25, 1.45]
+        depth_range_mm: [0.15, 1.6]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 0.975
+        w_above: 1.0
   eval_env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
-        depth_range_mm: [0.25, 1.45]
+        depth_range_mm: [0.15, 1.6]
         cycle: true
   eval_episodes: 4
 
