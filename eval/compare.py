@@ -67,11 +67,6 @@ class ModelSpec:
     policy: Any = field(default=None, repr=False)
 
 
-#: env kwargs that define a policy's interface (not the physics): taken from a model's metadata
-INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "observation_mode", "force_sensor",
-                    "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
-
-
 def _metadata(path: Path) -> dict:
     """A model's metadata: ``<stem>.json`` beside it, else the run's ``config.yml`` (the model's
     directory or, for a checkpoint, its parent)."""
@@ -91,6 +86,7 @@ def _metadata(path: Path) -> dict:
 
 def _env_overrides(meta: dict) -> dict:
     """The interface env kwargs a model was trained with (``eval_env_kwargs`` or ``env_kwargs``)."""
+    from millenv.envs.milling_feed import INTERFACE_KWARGS
     kw = meta.get("eval_env_kwargs") or meta.get("env_kwargs") or {}
     return {k: v for k, v in kw.items() if k in INTERFACE_KWARGS}
 

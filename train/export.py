@@ -19,9 +19,6 @@ import yaml
 
 from .cli import _plain, atomic_write_text, env_slug, last_checkpoint
 
-INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "observation_mode", "force_sensor",
-                    "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
-
 
 def export(run_dir: str | Path, out_prefix: str | Path, model: str = "final", note: str = "") -> Path:
     """Export ``run_dir``'s model; returns the ``.zip`` path (``ValueError`` on a bad run)."""
@@ -50,6 +47,7 @@ def export(run_dir: str | Path, out_prefix: str | Path, model: str = "final", no
     m.save(str(out.with_suffix(".zip")), exclude=["replay_buffer", "rollout_buffer"])
     if vn.is_file():
         shutil.copyfile(vn, out.with_name(out.name + "_vecnormalize.pkl"))
+    from millenv.envs.milling_feed import INTERFACE_KWARGS
     env_kwargs = cfg.get("env_kwargs") or {}
     drive = env_kwargs.get("drive") or ("dual" if "DualMotor" in meta["env"] else "traditional")
     info = {"algo": meta["algo"], "env": meta["env"], "drive": drive,

@@ -21,7 +21,8 @@ from ..sim import kernel as K
 from ..sim.simulate import FEED_RANGE_MM_S, PassSimulator, merge_stats
 from ..sim.workpiece import Workpiece
 
-__all__ = ["MillingFeedEnv", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS", "FIDELITIES", "DR_DEFAULT_RANGES"]
+__all__ = ["MillingFeedEnv", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS", "FIDELITIES", "DR_DEFAULT_RANGES",
+           "INTERFACE_KWARGS"]
 
 #: default action range [S_min, S_max] (mm/s) per drive: wide enough for the 180 um constraint to bind
 DEFAULT_FEED_RANGE_MM_S = {"traditional": (0.5, 8.0), "dual": (1.0, 30.0)}
@@ -59,6 +60,10 @@ ACTION_MODES = ("absolute", "relative", "mrr")
 #: plus this much (mm), so a depth rise is met by the lower feed before the tool reaches it
 MRR_LOOKAHEAD_MM = 0.5
 OBSERVATION_MODES = ("privileged", "sensors")
+#: kwargs that define a policy's interface (what it sees and how it acts), not the physics: a
+#: trained policy must be evaluated with the values it was trained with
+INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "observation_mode", "force_sensor",
+                    "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
 
 _DEV_BOUND = 20.0      # deviation / delta_ADM
 _FORCE_SCALE_N = 100.0
