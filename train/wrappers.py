@@ -13,6 +13,8 @@ from typing import Any, Sequence
 import gymnasium as gym
 import numpy as np
 
+from millenv.envs.milling_feed import _num
+
 __all__ = ["WorkpieceMixture", "DeviationGapShaping", "make_profile", "PROFILE_KINDS"]
 
 #: profile families drawn by :class:`WorkpieceMixture`
@@ -159,18 +161,9 @@ class DeviationGapShaping(gym.Wrapper):
 
     def __init__(self, env: gym.Env, w_gap: float = 1.0, target: float = 1.0, w_above: float = 0.0):
         super().__init__(env)
-        vals = {}
-        for name, v, lo, hi, lo_open in (("w_gap", w_gap, 0.0, 1e3, False), ("target", target, 0.0, 1.0, True),
-                                         ("w_above", w_above, 0.0, 1e3, False)):
-            try:
-                f = float(v)
-            except (TypeError, ValueError):
-                f = float("nan")
-            if not (np.isfinite(f) and (f > lo if lo_open else f >= lo) and f <= hi):
-                rng = f"({lo:g}, {hi:g}]" if lo_open else f"[{lo:g}, {hi:g}]"
-                raise ValueError(f"{name} must lie in {rng}, got {v!r}")
-            vals[name] = f
-        self.w_gap, self.target, self.w_above = vals["w_gap"], vals["target"], vals["w_above"]
+        self.w_gap = _num("w_gap", w_gap, 0.0, 1e3)
+        self.target = _num("target", target, 0.0, 1.0, lo_open=True)
+        self.w_above = _num("w_above", w_above, 0.0, 1e3)
         self._adm = float(env.unwrapped.admissible_um)
 
     def step(self, action: Any):
