@@ -58,15 +58,16 @@ def afc_suite(scale: float, drive: str, cases: Sequence[tuple[str, int]], length
 
 def match_violation(target_pct: float, drive: str, cases: Sequence[tuple[str, int]], *,
                     length_mm: float = 200.0, scale_max: float = 2.0, iterations: int = 8,
-                    progress: bool = False) -> tuple[float, dict]:
+                    base: dict | None = None, progress: bool = False) -> tuple[float, dict]:
     """Largest reference scale in [1, ``scale_max``] whose suite violation share stays at or
-    below ``target_pct`` (bisection, ``iterations`` suite runs).  Returns ``(scale, suite)``."""
+    below ``target_pct`` (bisection, ``iterations`` suite runs).  ``base``: the suite at scale 1
+    if the caller already ran it.  Returns ``(scale, suite)``."""
     if not (np.isfinite(target_pct) and 0.0 <= target_pct <= 100.0):
         raise ValueError(f"target_pct must lie in [0, 100], got {target_pct!r}")
     if not (np.isfinite(scale_max) and scale_max > 1.0) or int(iterations) < 1:
         raise ValueError(f"scale_max must be > 1 and iterations >= 1, got {scale_max!r}, {iterations!r}")
     lo, hi = 1.0, float(scale_max)
-    best = afc_suite(lo, drive, cases, length_mm)
+    best = base if base is not None else afc_suite(lo, drive, cases, length_mm)
     if best["violation_pct"] > target_pct:        # even the shipped reference violates more
         return lo, best
     top = afc_suite(hi, drive, cases, length_mm)
@@ -116,9 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     target = 100.0 * vt / ct
     pol_ratio = float(np.mean([float(r["mrr_mm3_s"]) / orc[(r["scenario"], int(r["seed"]))] for r in pol]))
     try:
-        scale, res = match_violation(target, a.drive, cases, length_mm=a.length_mm, iterations=a.iterations,
-                                     progress=True)
         base = afc_suite(1.0, a.drive, cases, a.length_mm)
+        scale, res = match_violation(target, a.drive, cases, length_mm=a.length_mm, iterations=a.iterations,
+                                     base=base, progress=True)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -29,3 +29,9 @@ def test_match_violation_stays_at_or_below_the_target():
         match_violation(-1.0, "traditional", CASES, length_mm=L)
     with pytest.raises(ValueError, match="scale"):
         afc_suite(0.0, "traditional", CASES, L)
+
+
+def test_match_violation_reuses_a_given_scale_one_run():
+    base = {"mrr": {}, "violation_s": 1.0, "cycle_s": 10.0, "violation_pct": 10.0}
+    scale, res = match_violation(1.0, "traditional", CASES, length_mm=L, base=base)
+    assert scale == 1.0 and res is base          # no suite was run: the given one already violates more
