@@ -58,6 +58,7 @@ WORKPIECE_KINDS = ("flat", "step", "ramp", "random")
 ACTION_MODES = ("absolute", "relative", "mrr")
 #: "mrr" mode: the feed is set for the deepest nominal cut over the interval's travel at S_max
 #: plus this much (mm), so a depth rise is met by the lower feed before the tool reaches it
+#: (assumed: the same 0.5 mm as the Oracle's ``lookahead_mm``)
 MRR_LOOKAHEAD_MM = 0.5
 OBSERVATION_MODES = ("privileged", "sensors")
 #: kwargs that define a policy's interface (what it sees and how it acts), not the physics: a
