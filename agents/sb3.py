@@ -105,7 +105,7 @@ def load_policy(path: str | os.PathLike, *, algo: str | None = None,
     ----------
     path : path
         The model ``.zip``.
-    algo : {"ppo", "sac"}, optional
+    algo : {"ppo", "ppo_lag", "sac"}, optional
         Detected from the file if not given.
     vecnormalize : path, True or False
         Observation statistics: a ``.pkl`` path, ``True`` to look for one beside the model
@@ -120,8 +120,10 @@ def load_policy(path: str | os.PathLike, *, algo: str | None = None,
     if not p.is_file():
         raise ValueError(f"model file not found: {p}")
     algo = algo or _detect_algo(p)
+    if algo == "ppo_lag":          # PPO-Lagrangian saves a plain PPO model (train.lagrangian)
+        algo = "ppo"
     if algo not in ("ppo", "sac"):
-        raise ValueError(f"algo must be 'ppo' or 'sac', got {algo!r}")
+        raise ValueError(f"algo must be 'ppo', 'ppo_lag' or 'sac', got {algo!r}")
     if torch.get_num_threads() > 1:
         torch.set_num_threads(1)
     model = {"ppo": PPO, "sac": SAC}[algo].load(str(p), device="cpu")

@@ -40,7 +40,7 @@ import yaml
 
 __all__ = ["main", "parse_args", "load_hyperparams", "env_slug", "ALGOS"]
 
-ALGOS = ("ppo", "sac")
+ALGOS = ("ppo", "sac", "ppo_lag")
 HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
 #: keys of the YAML entry that are not constructor arguments of the algorithm
 _META_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "env_wrapper",
@@ -285,8 +285,9 @@ def train(args: argparse.Namespace) -> Path:
     from stable_baselines3.common.vec_env import VecNormalize
 
     from .callbacks import MillingEvalCallback, MillingMetricsCallback, TqdmCallback
+    from .lagrangian import LagrangianCostPenalty, PPOLag
 
-    algo_cls = {"ppo": PPO, "sac": SAC}[args.algo]
+    algo_cls = {"ppo": PPO, "sac": SAC, "ppo_lag": PPOLag}[args.algo]
     runs = _run_dirs(args.log_folder, args.algo, args.env)
     if args.resume:
         cand = [r for r in runs if args.exp_id is None or r[0] == args.exp_id]
@@ -331,6 +332,8 @@ def train(args: argparse.Namespace) -> Path:
         raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_kind!r}")
     seed = args.seed + (1000 * (ck[1] // 1000 + 1) if ck else 0)   # fresh episodes after a resume
     venv = make_venv(args.env, env_kwargs, n_envs, seed, wrappers, vec_env=vec_kind)
+    if algo_cls is PPOLag:          # the cost penalty acts on raw rewards, below VecNormalize
+        venv = LagrangianCostPenalty(venv)
     ck_vn = None
     if ck is not None:
         ck_vn = ck[0].with_name(f"rl_model_vecnormalize_{ck[1]}_steps.pkl")

@@ -1,0 +1,69 @@
+# PPO-Lagrangian (train.lagrangian.PPOLag) per env id, RL Baselines3 Zoo format.  The cost is
+# the env's info["cost"] (control intervals in violation, plus process limits); the multiplier
+# is a PID controller (Stooke et al. 2020) on the mean episode cost against cost_limit.
+#
+# Traditional drive: the PPO recipe of ppo.yml (mrr action mode, 10 mm preview, gap shaping)
+# plus
+# * the constraint: cost_limit 0.2 intervals per pass (a 200 mm pass is 500-8000 intervals,
+#   so the budget is <= 0.04 % of the cycle); the error is clipped to 20 intervals, so the
+#   untrained policy's first passes (~300 violating intervals) raise the integral by at most
+#   0.04 per rollout, and a policy at 1-3 intervals per pass by 0.002-0.006;
+# * the shaping target 0.97 of delta_ADM (a 3 % margin for the policy's tracking error);
+# * domain randomisation of the plant: material coefficient k_f x [0.8, 1.2], backlash and
+#   gear stiffness x [0.8, 1.2] and [0.9, 1.1] (the policy must hold the limit from what it
+#   observes, not from a memorised plant); the reach stays nominal.
+# The held-out workpiece families of eval.compare --suite heldout are never drawn here
+# (train.wrappers.WorkpieceMixture draws only flat, step, ramp and random).
+
+millenv/RoboticMilling-Traditional-v0: &traditional
+  n_envs: 4
+  n_timesteps: !!float 5e6
+  policy: MlpPolicy
+  normalize: "dict(norm_obs=True, norm_reward=True)"
+  n_steps: 1024
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: lin_3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
+  cost_limit: 0.2
+  lagrangian_kp: 0.05
+  lagrangian_ki: 0.002
+  lagrangian_kd: 0.0
+  lagrangian_error_clip: 20.0
+  lambda_init: 0.0
+  lambda_max: 10.0
+  env_kwargs:
+    action_mode: mrr
+    max_feed_change: 0.04
+    preview_points: 10
+    w_mrr: 40.0
+    w_violation: 1.0
+    w_excess: 5.0
+    domain_randomization:
+      k_f_scale: [0.8, 1.2]
+      backlash_scale: [0.8, 1.2]
+      gear_stiffness_scale: [0.9, 1.1]
+      reach_offset_m: [0.0, 0.0]
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [0.15, 1.6]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 0.97
+        w_above: 1.0
+  eval_env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [0.15, 1.6]
+        cycle: true
+  eval_episodes: 4
+
+millenv/RoboticMilling-v0:
+  <<: *traditional
