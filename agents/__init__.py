@@ -9,7 +9,9 @@ Every policy has SB3's ``predict(obs, state=None, episode_start=None, determinis
 * :class:`Oracle` (+ :func:`oracle_schedule`): offline S(x) with full knowledge of workpiece
   and model, refined by simulation (the upper bound);
 * :func:`load_policy`: a trained PPO/SAC model with its observation normalisation;
-* :class:`DeviationShield`: a safety filter around any policy (reported separately).
+* :class:`DeviationShield`: a reactive safety filter around any policy (reported separately);
+* :class:`PredictiveSafetyFilter`: a digital-twin safety filter around any policy, and
+  :class:`GreedyTwin`, model-predictive feed control with the same twin.
 
 :func:`run_episode` runs any of them through an env and returns the pass metrics.
 """
@@ -19,11 +21,13 @@ from .base import EpisodeResult, FeedEnvSpec, FeedPolicy, run_episode
 from .fixed import FixedFeed, FixedFeedSearch, best_fixed_feed
 from .oracle import Oracle, ScheduleFeed, oracle_schedule
 from .sb3 import SB3Policy, load_policy
+from .safety_filter import ConstantAction, GreedyTwin, PredictiveSafetyFilter
 from .shield import DeviationShield
 
 __all__ = ["AdaptiveFeedPI", "force_reference", "EpisodeResult", "FeedEnvSpec", "FeedPolicy",
            "run_episode", "FixedFeed", "FixedFeedSearch", "best_fixed_feed", "Oracle", "ScheduleFeed",
-           "oracle_schedule", "SB3Policy", "load_policy", "DeviationShield", "POLICIES_DIR"]
+           "oracle_schedule", "SB3Policy", "load_policy", "DeviationShield", "PredictiveSafetyFilter",
+           "GreedyTwin", "ConstantAction", "POLICIES_DIR"]
 
 from pathlib import Path as _Path
 

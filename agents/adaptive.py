@@ -37,6 +37,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from millenv.envs.milling_feed import FORCE_SCALE_N
+
 from ._sim import kwargs_key, model_env
 from .base import FeedEnvSpec, FeedPolicy, run_episode
 from .fixed import FixedFeed
@@ -233,7 +235,7 @@ class AdaptiveFeedPI(FeedPolicy):
     def feed(self, obs: np.ndarray, row: int = 0) -> float:
         st = self._state(row)
         x = float(obs[self._i_progress]) * self.spec.length_mm
-        force = abs(float(obs[self._i_force])) * 100.0
+        force = abs(float(obs[self._i_force])) * FORCE_SCALE_N
         if not st["started"]:            # first call: no interval measured yet
             st["started"] = True
             if self.teach_in and st["fref"] is None:     # teach-in cut at the programmed feed

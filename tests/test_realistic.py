@@ -39,10 +39,10 @@ def test_realistic_pass_runs_and_is_deterministic():
     assert a.torque_saturation_time_s == 0.0
     sim = PassSimulator("dual", Workpiece.flat(1.0), R, length_mm=5.0)
     sim.reset(5.0, seed=1)
-    st1 = sim._fresh_stats()
+    st1 = sim.new_stats()
     sim.advance(20000, np.array([5e-3]), stats=st1)
     sim.reset(5.0, seed=2)
-    st2 = sim._fresh_stats()
+    st2 = sim.new_stats()
     sim.advance(20000, np.array([5e-3]), stats=st2)
     assert st1[0] != st2[0]          # the seed drives the sensor noise
 

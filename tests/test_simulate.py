@@ -106,12 +106,12 @@ def test_merged_interval_stats_equal_one_run():
     feed = np.array([3e-3])
     chunk = 63 * K.MAT_REFRESH        # same M^-1 refresh phase in both runs: step-for-step equal
     sim.reset(3.0)
-    whole = sim._fresh_stats()
+    whole = sim.new_stats()
     sim.advance(4 * chunk, feed, stats=whole)
     sim.reset(3.0)
-    merged = sim._fresh_stats()
+    merged = sim.new_stats()
     for _ in range(4):
-        part = sim._fresh_stats()
+        part = sim.new_stats()
         sim.advance(chunk, feed, stats=part)
         merge_stats(merged, part)
     np.testing.assert_allclose(merged[list(K.STATS_MAXIMA + K.STATS_MINIMA)],

@@ -376,6 +376,8 @@ def train(args: argparse.Namespace) -> Path:
                                         save_vecnormalize=norm is not None))
     if args.eval_freq > 0:
         eval_env = make_venv(args.env, env_kwargs, 1, args.seed + 10_000, eval_wrappers)
+        if algo_cls is PPOLag:      # the same wrapper stack as training, so VecNormalize syncs
+            eval_env = LagrangianCostPenalty(eval_env)
         if norm is not None:
             eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
                                     **{k: v for k, v in norm.items() if k not in ("norm_reward", "training")})

@@ -21,7 +21,7 @@ from ..sim import kernel as K
 from ..sim.simulate import FEED_RANGE_MM_S, PassSimulator, merge_stats
 from ..sim.workpiece import Workpiece
 
-__all__ = ["MillingFeedEnv", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS", "FIDELITIES", "DR_DEFAULT_RANGES",
+__all__ = ["MillingFeedEnv", "FORCE_SCALE_N", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS", "FIDELITIES", "DR_DEFAULT_RANGES",
            "INTERFACE_KWARGS"]
 
 #: default action range [S_min, S_max] (mm/s) per drive: wide enough for the 180 um constraint to bind
@@ -67,7 +67,9 @@ INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "obs
                     "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
 
 _DEV_BOUND = 20.0      # deviation / delta_ADM
-_FORCE_SCALE_N = 100.0
+#: the force observations are F / FORCE_SCALE_N
+FORCE_SCALE_N = 100.0
+_FORCE_SCALE_N = FORCE_SCALE_N
 _FORCE_BOUND = 20.0
 _SLOG_X0_RAD = 1e-9    # signed-log scale of encoder errors
 _SLOG_BOUND = 12.0
@@ -552,7 +554,7 @@ class MillingFeedEnv(gym.Env):
         self._width_mm = self._params.process.width_m * 1e3
         # "mrr" mode's held quantity B h^gamma S (the removal rate in mm^3/s for gamma = 1)
         self._q = self._feed * self._width_mm * self._depth_ahead() ** self.mrr_depth_exponent
-        self._episode_stats = sim._fresh_stats()
+        self._episode_stats = sim.new_stats()
         self._last = {"peak": 0.0, "mean": 0.0, "signed": 0.0, "viol": 0.0, "fy": 0.0,
                       "motor": np.zeros(4), "link": np.zeros(4), "torque": np.zeros(4)}
         self._init_sensors_from_state()
@@ -582,21 +584,79 @@ class MillingFeedEnv(gym.Env):
         a0 = float(a[0])
         if not math.isfinite(a0):
             raise ValueError(f"action must be finite, got {action!r}")
-        a0 = min(1.0, max(-1.0, a0))
+        feed, self._q = self.feed_for_action(a0)
+        return feed
+
+    # ------------------------------------------------------------------ action mapping (public)
+    @property
+    def simulator(self) -> PassSimulator | None:
+        """The episode's :class:`~millenv.sim.simulate.PassSimulator` (the plant), or None before
+        the first reset.  For observers and digital twins: read it, snapshot it; stepping it
+        directly bypasses the env's bookkeeping."""
+        return self._sim
+
+    #: the force observations (``force_y``) are F_Y / force_scale_n
+    force_scale_n = FORCE_SCALE_N
+
+    @property
+    def feed_mm_s(self) -> float:
+        """The feed commanded for the current interval (mm/s)."""
+        return self._feed
+
+    @property
+    def held_quantity(self) -> float:
+        """"mrr" mode: the held quantity ``B h^gamma S`` (mm^3/s for gamma = 1)."""
+        return self._q
+
+    def feed_for_action(self, action: float, *, s_mm: float | None = None, feed_mm_s: float | None = None,
+                        q: float | None = None) -> tuple[float, float]:
+        """The feed (mm/s) an action commands, and the "mrr" mode's new held quantity; pure.
+
+        Parameters
+        ----------
+        action : float
+            Normalised action (clipped to [-1, 1]).
+        s_mm, feed_mm_s, q : float, optional
+            Path position, current commanded feed and held quantity to map from (a twin's
+            prediction); default: the env's current ones.
+
+        Returns
+        -------
+        (feed_mm_s, q)
+        """
+        a0 = min(1.0, max(-1.0, float(action)))
+        cur = self._feed if feed_mm_s is None else float(feed_mm_s)
+        q = self._q if q is None else float(q)
         span = self.feed_max - self.feed_min
         if self.action_mode == "absolute":
-            return self.feed_min + 0.5 * (a0 + 1.0) * span
-        if self.action_mode == "mrr":
-            area = self._width_mm * self._depth_ahead() ** self.mrr_depth_exponent
-            feed = min(self.feed_max, max(self.feed_min, self._q * (1.0 + a0 * self.max_feed_change) / area))
-            self._q = feed * area
-            return feed
-        return min(self.feed_max, max(self.feed_min, self._feed + a0 * self.max_feed_change * span))
+            feed = self.feed_min + 0.5 * (a0 + 1.0) * span
+        elif self.action_mode == "mrr":
+            area = self._width_mm * self._depth_ahead(s_mm) ** self.mrr_depth_exponent
+            feed = min(self.feed_max, max(self.feed_min, q * (1.0 + a0 * self.max_feed_change) / area))
+            return feed, feed * area
+        else:
+            feed = min(self.feed_max, max(self.feed_min, cur + a0 * self.max_feed_change * span))
+        return feed, q
 
-    def _depth_ahead(self) -> float:
+    def action_for_feed(self, feed_mm_s: float) -> float:
+        """The action in [-1, 1] whose feed is closest to ``feed_mm_s`` from the current state
+        (the inverse of :meth:`feed_for_action`, saturated at the action's reach)."""
+        s = min(self.feed_max, max(self.feed_min, float(feed_mm_s)))
+        span = self.feed_max - self.feed_min
+        if self.action_mode == "absolute":
+            a = 2.0 * (s - self.feed_min) / span - 1.0
+        elif self.action_mode == "mrr":
+            area = self._width_mm * self._depth_ahead() ** self.mrr_depth_exponent
+            a = (s * area / self._q - 1.0) / self.max_feed_change
+        else:
+            a = (s - self._feed) / (self.max_feed_change * span)
+        return min(1.0, max(-1.0, a))
+
+    def _depth_ahead(self, s_mm: float | None = None) -> float:
         """Largest nominal depth (mm, >= 0.01) over the next interval's travel at S_max plus
-        ``MRR_LOOKAHEAD_MM``: what the "mrr" action mode sets the feed for."""
-        x0 = self._sim.s_mm
+        ``MRR_LOOKAHEAD_MM`` from ``s_mm`` (default: the tool): what the "mrr" action mode sets
+        the feed for."""
+        x0 = self._sim.s_mm if s_mm is None else float(s_mm)
         x1 = x0 + self.feed_max * self.control_interval_s + MRR_LOOKAHEAD_MM
         xs, hs = self._wp_x, self._wp_h
         h = max(float(np.interp(x0, xs, hs)), float(np.interp(x1, xs, hs)))
@@ -615,7 +675,7 @@ class MillingFeedEnv(gym.Env):
         sim = self._sim
         s0 = min(sim.s_mm, self.length_mm)
         t0 = sim.time_s
-        st = sim._fresh_stats()
+        st = sim.new_stats()
         rec = self._rec
         self._feed_tab[0] = feed * 1e-3
         status, steps, pos = sim.advance(self._n_interval, self._feed_tab, stats=st, record=rec)

@@ -38,6 +38,16 @@ def merge_stats(into: np.ndarray, part: np.ndarray) -> None:
     into[list(K.STATS_MINIMA)] = np.minimum(into[list(K.STATS_MINIMA)], part[list(K.STATS_MINIMA)])
 
 
+@dataclass(frozen=True)
+class SimSnapshot:
+    """The dynamic state of a :class:`PassSimulator` (see :meth:`PassSimulator.snapshot`)."""
+
+    state: np.ndarray
+    stats: np.ndarray
+    rng: np.ndarray
+    init_force: np.ndarray
+
+
 class SimulationDivergedError(RuntimeError):
     """The integration blew up (non-finite or absurd deviation)."""
 
@@ -245,6 +255,7 @@ class PassSimulator:
         self.dp = drive_array(p, self.drive, t.mass[mid], sign)
         self.state = np.zeros(K.STATE_SIZE)
         self.stats = np.zeros(K.STATS_SIZE)
+        self._force_scale = 1.0
 
     # ------------------------------------------------------------------ set-up helpers
     def _set_external(self, ext: dict) -> None:
@@ -373,10 +384,50 @@ class PassSimulator:
             st[b + K.J_QE] = st[b + K.J_Q]
             st[b + K.J_QDE] = st[b + K.J_QD]
         self.state = st
-        self.stats = self._fresh_stats()
+        self.stats = self.new_stats()
+
+    def snapshot(self) -> "SimSnapshot":
+        """A copy of the dynamic state (state vector, statistics, noise stream and the start
+        load), cheap enough to take every control interval (a few hundred bytes, no deepcopy
+        of tables).  :meth:`restore` puts it back, also into another simulator of the same
+        drive and path (a digital twin with other parameters)."""
+        return SimSnapshot(self.state.copy(), self.stats.copy(), self.rng.copy(),
+                           self.fp[K.F_INIT_X:K.F_INIT_Z + 1].copy())
+
+    def restore(self, snap: "SimSnapshot") -> None:
+        """Restore a :meth:`snapshot` (of this simulator or of one with the same layout)."""
+        if not isinstance(snap, SimSnapshot) or snap.state.shape != self.state.shape:
+            raise ValueError("restore() needs a SimSnapshot taken from a PassSimulator")
+        self.state[:] = snap.state
+        self.stats[:] = snap.stats
+        self.rng[:] = snap.rng
+        self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = snap.init_force
+
+    @property
+    def force_scale(self) -> float:
+        """Multiplier on the cutting-force coefficients (1 = the parameter set's material)."""
+        return self._force_scale
+
+    def set_force_scale(self, scale: float) -> None:
+        """Scale the cutting-force coefficients (material coefficient k_f of eq. 2, or every
+        coefficient of the mechanistic model) by ``scale`` relative to the parameter set: what an
+        online estimate of the material changes in a digital twin.  ``scale`` in (0, 100]."""
+        scale = _check_number("force scale", scale, 0.0, 100.0)
+        base = getattr(self, "_ftab_base", None)
+        if base is None:
+            self._ftab_base, self._kf_base = self.ftab, float(self.fp[K.F_KF])
+            base = self.ftab
+        self.fp[K.F_KF] = self._kf_base * scale
+        if int(self.fp[K.F_MODEL]) == K.MODEL_MECHANISTIC:
+            tab = base.copy()
+            tab[..., K.T_CX:] *= scale        # the coefficient channels; T_SHAPE is geometry
+            self.ftab = tab
+            self._ftab_means = tab.mean(axis=1)
+        self._force_scale = scale
 
     @staticmethod
-    def _fresh_stats() -> np.ndarray:
+    def new_stats() -> np.ndarray:
+        """An empty statistics vector for :meth:`advance` (sums 0, extrema at their identities)."""
         s = np.zeros(K.STATS_SIZE)
         s[K.ST_MIN_DY] = np.inf
         s[K.ST_MAX_DY] = -np.inf

@@ -1,0 +1,298 @@
+"""Predictive safety filter: a digital twin of the pass checks every action before it is applied.
+
+At each control interval :class:`PredictiveSafetyFilter` takes the wrapped policy's action and
+asks a twin simulator, started from a snapshot of the plant's current state, what happens over
+``horizon_s`` if that action is applied for the next interval and the *fallback* follows:
+the strongest braking the action space allows (action -1 every interval: S_min at once in the
+absolute mode, a feed or removal-rate cut of ``max_feed_change`` per interval otherwise).
+The action is accepted if the predicted peak |delta_T| stays within ``margin * delta_ADM``;
+otherwise the largest admissible action below it is found by bisection.  Because the fallback
+of the last accepted action is itself admissible, the filter always has an admissible plan
+(recursive feasibility, in the twin's model and over its horizon); if even the fallback is
+predicted to violate (a cut that is infeasible at S_min), it brakes and reports it.
+
+The twin knows what a controller knows: the nominal parameters (``env.base_params``), never
+the episode's randomised truth.  It adapts online from the policy's observation:
+
+* the material: the measured interval-mean cutting force against the twin's prediction for
+  the same interval updates a force scale (``k_f``), ``scale <- scale (F_meas / F_pred)^rate``;
+* the deviation: the measured interval peak |delta_T| against the predicted one gives a bias
+  (an exponentially weighted mean of the positive part, ``rate``) that is added to every
+  prediction (unmodelled stiffness or backlash).
+
+Either is used only if the observation holds it (``force_y``; ``dev_peak`` in the privileged
+mode).  Around a constant request of the largest feed the filter is a model-predictive feed
+controller: :class:`GreedyTwin`.
+
+Cost per check: one twin rollout of ``horizon_s`` (about 0.3 ms for 0.5 s at the fast fidelity);
+an intervention adds ``bisection_steps`` more.  ``python -m eval.bench_env`` measures it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+__all__ = ["PredictiveSafetyFilter", "GreedyTwin", "ConstantAction"]
+
+
+class ConstantAction:
+    """A policy that always returns the same normalised action (SB3 ``predict``)."""
+
+    name = "constant"
+
+    def __init__(self, action: float = 1.0):
+        self.action = np.array([float(action)], dtype=np.float32)
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        obs = np.asarray(observation)
+        act = self.action if obs.ndim == 1 else np.tile(self.action, (obs.shape[0], 1))
+        return act.copy(), state
+
+
+def _millenv_env(env: Any):
+    from millenv.envs.milling_feed import MillingFeedEnv
+    u = getattr(env, "unwrapped", env)
+    if not isinstance(u, MillingFeedEnv):
+        raise ValueError(f"env must be a millenv MillingFeedEnv or a wrapper of one, got {type(env).__name__}")
+    return u
+
+
+class PredictiveSafetyFilter:
+    """Wrap ``policy`` (anything with SB3's ``predict``) with a model-predictive safety filter.
+
+    Parameters
+    ----------
+    policy : object with ``predict``
+    env : gymnasium.Env
+        The millenv env the policy acts in (possibly wrapped); the filter reads its plant's
+        state (``env.unwrapped.simulator``) at every ``predict``, so it serves one env.
+    horizon_s : float
+        Prediction horizon (s), > 0: the candidate for one control interval, then the fallback.
+    margin : float
+        Admissible prediction as a fraction of delta_ADM, in (0, 1].
+    bisection_steps : int
+        Largest number of search rollouts when the request is rejected, [1, 20] (false position
+        on the action, to ``ACTION_TOL``).
+    adapt : bool
+        Adapt the twin's force scale and deviation bias online (see the module docstring).
+    adapt_rate : float
+        Adaptation rate per interval, (0, 1].
+    name : str, optional
+
+    Attributes
+    ----------
+    interventions, steps, infeasible_steps, twin_failures : int
+        Counters since construction (or :meth:`reset_counters`).
+    last : dict
+        The last decision: ``requested_feed_mm_s``, ``feed_mm_s``, ``predicted_peak_um``,
+        ``intervened``, ``infeasible``, ``twin_failed``, ``force_scale``, ``deviation_bias_um``.
+    """
+
+    def __init__(self, policy: Any, env: Any, horizon_s: float = 0.5, margin: float = 0.98,
+                 bisection_steps: int = 6, adapt: bool = True, adapt_rate: float = 0.3,
+                 name: str | None = None):
+        if not hasattr(policy, "predict"):
+            raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
+        self.env = _millenv_env(env)
+        try:
+            horizon_s = float(horizon_s)
+            margin = float(margin)
+            adapt_rate = float(adapt_rate)
+        except (TypeError, ValueError):
+            raise ValueError(f"horizon_s, margin and adapt_rate must be numbers, got {horizon_s!r}, {margin!r}, "
+                             f"{adapt_rate!r}") from None
+        if not (math.isfinite(horizon_s) and 0 < horizon_s <= 10.0):
+            raise ValueError(f"horizon_s must lie in (0, 10] s, got {horizon_s!r}")
+        if not (math.isfinite(margin) and 0 < margin <= 1):
+            raise ValueError(f"margin must lie in (0, 1], got {margin!r}")
+        if isinstance(bisection_steps, bool) or not isinstance(bisection_steps, (int, np.integer)) \
+                or not 1 <= bisection_steps <= 20:
+            raise ValueError(f"bisection_steps must be an integer in [1, 20], got {bisection_steps!r}")
+        if not (math.isfinite(adapt_rate) and 0 < adapt_rate <= 1):
+            raise ValueError(f"adapt_rate must lie in (0, 1], got {adapt_rate!r}")
+        self.policy = policy
+        self.horizon_s, self.margin = horizon_s, margin
+        self.bisection_steps = int(bisection_steps)
+        self.adapt, self.adapt_rate = bool(adapt), adapt_rate
+        self.name = name or f"{getattr(policy, 'name', type(policy).__name__)}+filter"
+        names = list(self.env.obs_names)
+        self._i_force = names.index("force_y") if "force_y" in names else None
+        self._i_dev = names.index("dev_peak") if "dev_peak" in names else None
+        self._twin = None
+        self._twin_for = None
+        self.reset_counters()
+
+    # ------------------------------------------------------------------ bookkeeping
+    def reset_counters(self) -> None:
+        """Zero the intervention counters."""
+        self.interventions = self.steps = self.infeasible_steps = self.twin_failures = 0
+        self.last: dict = {}
+
+    def _episode_twin(self):
+        """The twin for the env's current episode (rebuilt when the workpiece or plant changes)."""
+        from millenv.sim.simulate import PassSimulator
+        env = self.env
+        plant = env.simulator
+        if plant is None:
+            raise RuntimeError("PredictiveSafetyFilter: reset the env before predict()")
+        if self._twin is None or self._twin_for is not plant:
+            self._twin = PassSimulator(env.drive, env.workpiece, env.base_params, length_mm=env.length_mm,
+                                       admissible_deviation_um=env.admissible_um)
+            self._twin_for = plant
+            self._scale, self._bias = 1.0, 0.0
+            self._pending = None                 # (predicted mean |F|, predicted peak) of the interval applied
+        return self._twin
+
+    def _learn(self, obs: np.ndarray) -> None:
+        """Compare the interval just measured with the twin's prediction for it."""
+        if not self.adapt or self._pending is None:
+            return
+        f_pred, peak_pred = self._pending
+        self._pending = None
+        r = self.adapt_rate
+        if self._i_force is not None and f_pred > 1.0:
+            f_meas = abs(float(obs[self._i_force])) * self.env.force_scale_n
+            if f_meas > 1.0:
+                ratio = min(2.0, max(0.5, f_meas / f_pred))
+                self._scale = min(5.0, max(0.2, self._scale * ratio ** r))
+                self._twin.set_force_scale(self._scale)
+        if self._i_dev is not None and math.isfinite(peak_pred):
+            err = float(obs[self._i_dev]) * self.env.admissible_um - peak_pred
+            self._bias = (1 - r) * self._bias + r * max(0.0, err)
+
+    # ------------------------------------------------------------------ prediction
+    def _rollout(self, twin, snap, action: float) -> tuple[float, float, float]:
+        """Twin rollout of ``action`` for one interval, then the fallback, to ``horizon_s``.
+        Returns (peak |delta_T| in um over the horizon, mean |F_Y| and peak in the first interval)."""
+        from millenv.sim import kernel as K
+        from millenv.sim.simulate import SimulationDivergedError
+        env = self.env
+        twin.restore(snap)
+        n_int = max(1, int(round(env.control_interval_s / twin.dt)))
+        n_total = max(1, int(round(self.horizon_s / env.control_interval_s)))
+        feed, q = env.feed_for_action(action)
+        cur = feed
+        tab = np.zeros(1)
+        peak, f_first, peak_first = 0.0, 0.0, 0.0
+        try:
+            for k in range(n_total):
+                if k > 0:
+                    feed, q = env.feed_for_action(-1.0, s_mm=twin.s_mm, feed_mm_s=cur, q=q)
+                    cur = feed
+                st = twin.new_stats()
+                tab[0] = feed * 1e-3
+                status, _, _ = twin.advance(n_int, tab, stats=st)
+                peak = max(peak, st[K.ST_MAX_ABS] * 1e6)
+                if k == 0:
+                    dt = st[K.ST_TIME]
+                    f_first = abs(st[K.ST_INT_FY] / dt) if dt > 0 else 0.0
+                    peak_first = st[K.ST_MAX_ABS] * 1e6
+                if status == K.STATUS_END:
+                    break
+        except SimulationDivergedError:
+            return math.inf, f_first, math.inf
+        if not math.isfinite(peak):
+            return math.inf, f_first, math.inf
+        return peak + self._bias, f_first, peak_first
+
+    def _search(self, twin, snap, limit: float, lo: tuple, hi: tuple) -> tuple[float, tuple]:
+        """Largest admissible action in the bracket ``lo`` (admissible) .. ``hi`` (not): false
+        position with the Illinois modification on ``peak - limit`` (the peak is smooth and
+        monotone in the action), at most ``bisection_steps`` rollouts, to ``ACTION_TOL``."""
+        (a_lo, r_lo), (a_hi, r_hi) = lo, hi
+        g_lo, g_hi = r_lo[0] - limit, (r_hi[0] - limit if math.isfinite(r_hi[0]) else math.inf)
+        side = 0
+        for _ in range(self.bisection_steps):
+            if a_hi - a_lo <= self.ACTION_TOL:
+                break
+            if math.isfinite(g_hi) and g_hi > g_lo:
+                a = a_lo - g_lo * (a_hi - a_lo) / (g_hi - g_lo)
+                a = min(a_hi - 0.1 * (a_hi - a_lo), max(a_lo + 0.1 * (a_hi - a_lo), a))
+            else:
+                a = 0.5 * (a_lo + a_hi)
+            r = self._rollout(twin, snap, a)
+            g = r[0] - limit if math.isfinite(r[0]) else math.inf
+            if g <= 0:
+                a_lo, r_lo, g_lo = a, r, g
+                if side == -1 and math.isfinite(g_hi):
+                    g_hi *= 0.5
+                side = -1
+            else:
+                a_hi, g_hi = a, g
+                if side == 1:
+                    g_lo *= 0.5
+                side = 1
+        return a_lo, r_lo
+
+    #: the search stops when the bracket on the action is this narrow (0.5 % of Q in "mrr" mode at 4 %/step)
+    ACTION_TOL = 0.125
+
+    def filter_action(self, action: float, obs: np.ndarray | None = None) -> float:
+        """The filtered action for the env's current state (one env, one action)."""
+        env = self.env
+        twin = self._episode_twin()
+        if obs is not None:
+            self._learn(np.asarray(obs, float).reshape(-1))
+        snap = env.simulator.snapshot()
+        limit = self.margin * env.admissible_um
+        a_req = min(1.0, max(-1.0, float(action)))
+        peak, f1, p1 = self._rollout(twin, snap, a_req)
+        chosen, intervened, infeasible = a_req, False, False
+        if not peak <= limit:
+            intervened = True
+            lo_r = self._rollout(twin, snap, -1.0) if a_req > -1.0 else (peak, f1, p1)
+            if not lo_r[0] <= limit:
+                chosen, infeasible = -1.0, True
+                peak, f1, p1 = lo_r
+            else:
+                chosen, (peak, f1, p1) = self._search(twin, snap, limit, (-1.0, lo_r), (a_req, (peak, f1, p1)))
+        twin_failed = not math.isfinite(peak)
+        self.steps += 1
+        self.interventions += int(intervened)
+        self.infeasible_steps += int(infeasible)
+        self.twin_failures += int(twin_failed)
+        self._pending = (f1, p1) if not twin_failed else None
+        self.last = {"requested_feed_mm_s": env.feed_for_action(a_req)[0],
+                     "feed_mm_s": env.feed_for_action(chosen)[0], "predicted_peak_um": peak,
+                     "intervened": intervened, "infeasible": infeasible, "twin_failed": twin_failed,
+                     "force_scale": self._scale, "deviation_bias_um": self._bias}
+        return chosen
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """SB3-style ``predict`` of the wrapped policy, filtered (a single observation)."""
+        obs = np.asarray(observation)
+        if obs.ndim != 1:
+            if obs.shape[0] != 1:
+                raise ValueError("PredictiveSafetyFilter serves one env: pass a single observation")
+            obs = obs[0]
+        if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
+            self._twin_for = None            # a new episode: fresh twin and estimates
+        action, state = self.policy.predict(observation, state=state, episode_start=episode_start,
+                                            deterministic=deterministic)
+        a = float(np.asarray(action, float).reshape(-1)[0])
+        out = np.array([self.filter_action(a, obs)], dtype=np.float32)
+        return (out if np.asarray(observation).ndim == 1 else out[None]), state
+
+    def check_env(self, env: Any) -> None:
+        if _millenv_env(env) is not self.env:
+            raise ValueError(f"{self.name}: the filter was built for another env instance")
+        if hasattr(self.policy, "check_env"):
+            self.policy.check_env(env)
+
+    def __repr__(self) -> str:
+        return (f"PredictiveSafetyFilter({self.policy!r}, horizon_s={self.horizon_s}, "
+                f"margin={self.margin})")
+
+
+class GreedyTwin(PredictiveSafetyFilter):
+    """Model-predictive feed control: the safety filter around a constant request for the largest
+    action (the fastest feed the twin predicts admissible, at every interval)."""
+
+    def __init__(self, env: Any, horizon_s: float = 0.5, margin: float = 0.98, **kwargs: Any):
+        kwargs.setdefault("name", "GreedyTwin")
+        super().__init__(ConstantAction(1.0), env, horizon_s=horizon_s, margin=margin, **kwargs)
