@@ -18,8 +18,20 @@ polish follows (``polish_rounds`` rollouts at most): every knot's feed is scaled
 ``target / peak`` of its region (clipped to +-5 %, halved on a knot whose region then
 exceeds), and a proposal is kept only if the whole pass stays within the target with no
 violation time and removes stock faster.  The cost is bounded by
-``iterations + verify_rounds + polish_rounds + 1`` passes per workpiece, and schedules are
-cached per (env kwargs, workpiece, settings), in memory and optionally in ``cache_dir`` (JSON).
+``iterations + verify_rounds + polish_rounds + 1`` passes per workpiece.
+
+A schedule is not always the best plan: where the deviation reacts to the depth faster than a
+schedule on a knot grid can follow (a sudden fall of the depth, a narrow deep spot), a feedback
+controller with the same full knowledge does better.  The Oracle therefore also rolls out
+:class:`~agents.safety_filter.GreedyTwin` on the nominal model (model-predictive feed control
+with the exact twin, in the "mrr" interface ``GREEDY_INTERFACE``, to the same target), and
+acts as whichever of the two plans is admissible and removes stock faster
+(``schedule["method"]``).  If neither is admissible the result says so
+(``schedule["admissible"] = False``) and the faster one is kept as the reference.
+
+Results are cached per (env kwargs, workpiece, settings, the env's parameter set and
+``ORACLE_VERSION``), in memory and optionally in ``cache_dir`` (JSON): a changed parameter or
+calibration file, or a new version of this code, never reuses a stale plan.
 """
 
 from __future__ import annotations
@@ -31,10 +43,18 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from millenv.io import atomic_write_json
+
 from ._sim import kwargs_key, model_env, workpiece_dict, workpiece_key
 from .base import FeedEnvSpec, FeedPolicy, run_episode
 
-__all__ = ["Oracle", "ScheduleFeed", "oracle_schedule"]
+__all__ = ["Oracle", "ScheduleFeed", "oracle_schedule", "ORACLE_VERSION", "GREEDY_INTERFACE"]
+
+#: bump when the planner changes: it is part of the cache key
+ORACLE_VERSION = 2
+#: env interface the GreedyTwin candidate acts through (the "mrr" mode's depth feed-forward; 10 %
+#: removal-rate change per interval at most)
+GREEDY_INTERFACE = {"action_mode": "mrr", "max_feed_change": 0.1}
 
 
 class ScheduleFeed(FeedPolicy):
@@ -107,21 +127,30 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
                          f"{iterations!r}, {verify_rounds!r}, {polish_rounds!r}")
     kw = dict(env_kwargs or {})
     wp = workpiece if workpiece is not None else kw.get("workpiece", "flat")
+    env = model_env(kw, wp)
+    import hashlib
+    params_key = hashlib.sha1(repr(env.base_params).encode()).hexdigest()[:16]
     key = (kwargs_key(kw), workpiece_key(wp), float(margin), float(knot_spacing_mm), int(iterations),
-           int(verify_rounds), int(polish_rounds), float(lookahead_mm), seed if wp == "random" else 0)
+           int(verify_rounds), int(polish_rounds), float(lookahead_mm), seed if wp == "random" else 0,
+           params_key, ORACLE_VERSION)
     if key in _CACHE:
+        env.close()
         return _CACHE[key]
     path = None
     if cache_dir is not None:
-        import hashlib
         path = Path(cache_dir) / f"oracle_{hashlib.sha1(repr(key).encode()).hexdigest()[:16]}.json"
         if path.is_file():
-            res = json.loads(path.read_text())
-            res = {k: (np.asarray(v) if isinstance(v, list) else v) for k, v in res.items()}
-            _CACHE[key] = res
-            return res
+            try:
+                res = json.loads(path.read_text())
+                res = {k: (np.asarray(v) if isinstance(v, list) else v) for k, v in res.items()}
+            except (json.JSONDecodeError, UnicodeDecodeError, OSError) as e:
+                import warnings
+                warnings.warn(f"Oracle cache file {path} is unreadable ({e}); recomputing it", stacklevel=2)
+            else:
+                _CACHE[key] = res
+                env.close()
+                return res
 
-    env = model_env(kw, wp)
     spec = FeedEnvSpec.from_env(env)
     target = spec.admissible_um * (1.0 - margin)
     xk = _knots(spec.length_mm, knot_spacing_mm, workpiece_dict(wp))
@@ -191,20 +220,40 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
                 if verbose:
                     print(f"oracle polish: {r.mrr_mm3_s:.3f} mm3/s, peak {r.peak_deviation_um:.1f} um")
     env.close()
+    adm = spec.admissible_um         # admissible: no violation of delta_ADM (the target adds the margin)
+    sched_ok = r.finished and r.violation_time_s == 0.0 and r.peak_deviation_um <= adm
     res = {"x_mm": xk, "feed_mm_s": feeds, "peak_deviation_um": float(r.peak_deviation_um),
            "violation_time_s": float(r.violation_time_s), "cycle_time_s": float(r.cycle_time_s),
-           "mrr_mm3_s": float(r.mrr_mm3_s), "simulations": n_sim, "lookahead_mm": float(lookahead_mm)}
+           "mrr_mm3_s": float(r.mrr_mm3_s), "simulations": n_sim, "lookahead_mm": float(lookahead_mm),
+           "method": "schedule", "admissible": bool(sched_ok), "schedule_mrr_mm3_s": float(r.mrr_mm3_s)}
+    g = _greedy_rollout(kw, wp, margin, seed)
+    g_ok = g.finished and g.violation_time_s == 0.0 and g.peak_deviation_um <= adm
+    res["greedy_mrr_mm3_s"] = float(g.mrr_mm3_s)
+    if (g_ok and (not sched_ok or g.mrr_mm3_s > r.mrr_mm3_s)) or (not sched_ok and not g_ok
+                                                                   and g.mrr_mm3_s > r.mrr_mm3_s):
+        res.update(method="greedy_twin", admissible=bool(g_ok), peak_deviation_um=float(g.peak_deviation_um),
+                   violation_time_s=float(g.violation_time_s), cycle_time_s=float(g.cycle_time_s),
+                   mrr_mm3_s=float(g.mrr_mm3_s))
     _CACHE[key] = res
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in res.items()}))
-        os.replace(tmp, path)
+        atomic_write_json(path, {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in res.items()})
     return res
 
 
+def _greedy_rollout(env_kwargs: Mapping, workpiece: Any, margin: float, seed: int):
+    """GreedyTwin on the nominal model in ``GREEDY_INTERFACE``, to ``delta_ADM (1 - margin)``."""
+    from .safety_filter import GreedyTwin
+    env = model_env({**env_kwargs, **GREEDY_INTERFACE}, workpiece)
+    g = GreedyTwin(env, margin=1.0 - margin)
+    r = run_episode(env, g, seed=seed, on_diverge="stop")
+    env.close()
+    return r
+
+
 class Oracle(ScheduleFeed):
-    """Upper-bound baseline: the refined offline schedule for one known workpiece.
+    """Upper-bound baseline: the best admissible plan for one known workpiece and the nominal
+    model, a refined offline schedule or :class:`~agents.safety_filter.GreedyTwin` (see the
+    module docstring; ``schedule["method"]`` says which).
 
     Parameters
     ----------
@@ -216,6 +265,12 @@ class Oracle(ScheduleFeed):
         profile as a dict, or the oracle plans for the profile drawn with ``seed``.
     margin, knot_spacing_mm, iterations, verify_rounds, polish_rounds, lookahead_mm, seed, cache_dir
         See :func:`oracle_schedule`.
+
+    Notes
+    -----
+    When the GreedyTwin plan wins, the Oracle acts through ``env_overrides``
+    (``GREEDY_INTERFACE``) and must be bound to the env it acts in: :meth:`check_env` (which
+    :mod:`eval.compare` calls) or :meth:`bind`.
     """
 
     name = "Oracle"
@@ -229,11 +284,39 @@ class Oracle(ScheduleFeed):
                                         iterations=iterations, verify_rounds=verify_rounds,
                                         polish_rounds=polish_rounds, lookahead_mm=lookahead_mm, seed=seed,
                                         cache_dir=cache_dir)
+        self.method = self.schedule.get("method", "schedule")
+        self.margin = float(margin)
+        self.env_overrides = dict(GREEDY_INTERFACE) if self.method == "greedy_twin" else {}
         env = model_env(kw, workpiece)
         spec = FeedEnvSpec.from_env(env)
         env.close()
         super().__init__(spec, self.schedule["x_mm"], self.schedule["feed_mm_s"], lookahead_mm)
+        self._greedy = None
+
+    def bind(self, env: Any) -> None:
+        """Act in ``env`` (needed when the GreedyTwin plan won: it reads the env's plant)."""
+        if self.method == "greedy_twin":
+            from .safety_filter import GreedyTwin
+            u = getattr(env, "unwrapped", env)
+            for k, v in GREEDY_INTERFACE.items():
+                if getattr(u, k) != v:
+                    raise ValueError(f"Oracle (GreedyTwin plan) acts with {k}={v!r} (env_overrides); the env has "
+                                     f"{getattr(u, k)!r}")
+            self._greedy = GreedyTwin(env, margin=1.0 - self.margin, name="Oracle")
+
+    def check_env(self, env: Any) -> None:
+        self.bind(env)
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        if self.method != "greedy_twin":
+            return super().predict(observation, state, episode_start, deterministic)
+        if self._greedy is None:
+            raise RuntimeError("Oracle: its plan is the GreedyTwin controller; call oracle.bind(env) first")
+        return self._greedy.predict(observation, state, episode_start, deterministic)
 
     def __repr__(self) -> str:
+        if self.method == "greedy_twin":
+            return f"Oracle(GreedyTwin, {self.schedule['mrr_mm3_s']:.2f} mm3/s)"
         f = self.feed_knots
         return f"Oracle(S {f.min():.2f}..{f.max():.2f} mm/s, {len(f)} knots)"

@@ -3,8 +3,9 @@
 At each control interval :class:`PredictiveSafetyFilter` takes the wrapped policy's action and
 asks a twin simulator, started from a snapshot of the plant's current state, what happens over
 ``horizon_s`` if that action is applied for the next interval and the *fallback* follows:
-the strongest braking the action space allows (action -1 every interval: S_min at once in the
-absolute mode, a feed or removal-rate cut of ``max_feed_change`` per interval otherwise).
+braking by ``fallback_decel`` of the feed per interval, or less where the action space cannot
+brake that hard (a feed or removal-rate cut of ``max_feed_change`` per interval in the relative
+and "mrr" modes).
 The action is accepted if the predicted peak |delta_T| stays within ``margin * delta_ADM``;
 otherwise the largest admissible action below it is found by bisection.  Because the fallback
 of the last accepted action is itself admissible, the filter always has an admissible plan
@@ -76,11 +77,15 @@ class PredictiveSafetyFilter:
         Admissible prediction as a fraction of delta_ADM, in (0, 1].
     bisection_steps : int
         Largest number of search rollouts when the request is rejected, [1, 20] (false position
-        on the action, to ``ACTION_TOL``).
+        on the action, until the bracket's feeds differ by ``FEED_RTOL``, 0.5 %).
     adapt : bool
         Adapt the twin's force scale and deviation bias online (see the module docstring).
     adapt_rate : float
         Adaptation rate per interval, (0, 1].
+    fallback_decel : float
+        The fallback's largest relative feed cut per interval, (0, 1] (default 10 %): braking
+        to S_min at once excites a deceleration transient of delta_T that can itself violate,
+        so the fallback brakes no harder than this, and no harder than the action space allows.
     name : str, optional
 
     Attributes
@@ -93,8 +98,8 @@ class PredictiveSafetyFilter:
     """
 
     def __init__(self, policy: Any, env: Any, horizon_s: float = 0.5, margin: float = 0.98,
-                 bisection_steps: int = 6, adapt: bool = True, adapt_rate: float = 0.3,
-                 name: str | None = None):
+                 bisection_steps: int = 8, adapt: bool = True, adapt_rate: float = 0.3,
+                 fallback_decel: float = 0.1, name: str | None = None):
         if not hasattr(policy, "predict"):
             raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
         self.env = _millenv_env(env)
@@ -114,6 +119,13 @@ class PredictiveSafetyFilter:
             raise ValueError(f"bisection_steps must be an integer in [1, 20], got {bisection_steps!r}")
         if not (math.isfinite(adapt_rate) and 0 < adapt_rate <= 1):
             raise ValueError(f"adapt_rate must lie in (0, 1], got {adapt_rate!r}")
+        try:
+            fallback_decel = float(fallback_decel)
+        except (TypeError, ValueError):
+            raise ValueError(f"fallback_decel must be a number in (0, 1], got {fallback_decel!r}") from None
+        if not (math.isfinite(fallback_decel) and 0 < fallback_decel <= 1):
+            raise ValueError(f"fallback_decel must lie in (0, 1], got {fallback_decel!r}")
+        self.fallback_decel = fallback_decel
         self.policy = policy
         self.horizon_s, self.margin = horizon_s, margin
         self.bisection_steps = int(bisection_steps)
@@ -180,8 +192,9 @@ class PredictiveSafetyFilter:
         peak, f_first, peak_first = 0.0, 0.0, 0.0
         try:
             for k in range(n_total):
-                if k > 0:
+                if k > 0:                    # fallback: brake, at most fallback_decel per interval
                     feed, q = env.feed_for_action(-1.0, s_mm=twin.s_mm, feed_mm_s=cur, q=q)
+                    feed = max(feed, cur * (1.0 - self.fallback_decel))
                     cur = feed
                 st = twin.new_stats()
                 tab[0] = feed * 1e-3
@@ -202,12 +215,14 @@ class PredictiveSafetyFilter:
     def _search(self, twin, snap, limit: float, lo: tuple, hi: tuple) -> tuple[float, tuple]:
         """Largest admissible action in the bracket ``lo`` (admissible) .. ``hi`` (not): false
         position with the Illinois modification on ``peak - limit`` (the peak is smooth and
-        monotone in the action), at most ``bisection_steps`` rollouts, to ``ACTION_TOL``."""
+        monotone in the action), at most ``bisection_steps`` rollouts, until the bracket's feeds
+        differ by ``FEED_RTOL``."""
         (a_lo, r_lo), (a_hi, r_hi) = lo, hi
         g_lo, g_hi = r_lo[0] - limit, (r_hi[0] - limit if math.isfinite(r_hi[0]) else math.inf)
         side = 0
+        feed = self.env.feed_for_action
         for _ in range(self.bisection_steps):
-            if a_hi - a_lo <= self.ACTION_TOL:
+            if feed(a_hi)[0] <= feed(a_lo)[0] * (1.0 + self.FEED_RTOL):
                 break
             if math.isfinite(g_hi) and g_hi > g_lo:
                 a = a_lo - g_lo * (a_hi - a_lo) / (g_hi - g_lo)
@@ -228,8 +243,8 @@ class PredictiveSafetyFilter:
                 side = 1
         return a_lo, r_lo
 
-    #: the search stops when the bracket on the action is this narrow (0.5 % of Q in "mrr" mode at 4 %/step)
-    ACTION_TOL = 0.125
+    #: the search stops when the feeds at the bracket's ends differ by this fraction
+    FEED_RTOL = 0.005
 
     def filter_action(self, action: float, obs: np.ndarray | None = None) -> float:
         """The filtered action for the env's current state (one env, one action)."""

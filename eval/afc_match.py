@@ -22,7 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ._io import atomic_write_text
+from millenv.io import atomic_write_text
 
 __all__ = ["afc_suite", "match_violation", "main"]
 

@@ -28,7 +28,7 @@ from millenv import params as P
 from millenv.sim.simulate import simulate_pass
 
 from . import paper
-from ._io import atomic_write_json
+from millenv.io import atomic_write_json
 
 # name: (replace paths, lower, upper, log-scaled, why the bounds)
 FREE = {

@@ -40,7 +40,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ._io import atomic_write, atomic_write_text
+from millenv.envs.milling_feed import DR_DEFAULT_RANGES
+from millenv.sim.workpiece import HELDOUT_KINDS, heldout_profile
+
+from millenv.io import atomic_write, atomic_write_text
 
 __all__ = ["main", "run_compare", "SCENARIOS", "CSV_COLUMNS", "scenario_workpiece"]
 
@@ -49,11 +52,18 @@ ENV_IDS = {"traditional": "millenv/RoboticMilling-Traditional-v0", "dual": "mill
 #: scenario name -> (workpiece kind, h0 in mm)
 SCENARIOS = {"flat_h0.5": ("flat", 0.5), "flat_h1.0": ("flat", 1.0), "flat_h1.5": ("flat", 1.5),
              "step": ("step", 0.5), "ramp": ("ramp", 0.5), "random": ("random", 0.5)}
-DEPTH_VARYING = ("step", "ramp", "random")
+#: held-out suite: families the training mixture never draws (millenv.sim.workpiece.HELDOUT_KINDS),
+#: depths 0.3-1.5 mm, one profile per family and seed
+HELDOUT_SCENARIOS = {f"heldout_{k}": ("heldout", k) for k in HELDOUT_KINDS}
+SUITES = {"standard": tuple(SCENARIOS), "heldout": tuple(HELDOUT_SCENARIOS)}
+#: scenarios drawn per seed (the others are deterministic and use seed 0)
+SEEDED = ("random", *HELDOUT_SCENARIOS)
+DEPTH_VARYING = ("step", "ramp", "random", *HELDOUT_SCENARIOS)
 CSV_COLUMNS = ["policy", "drive", "scenario", "seed", "mrr_mm3_s", "cycle_time_s", "peak_deviation_um",
                "violation_time_s", "is_success", "violation_fraction", "d_um", "mrr_ratio_oracle",
-               "finished", "diverged", "error", "mean_feed_mm_s", "wall_time_s"]
-BASELINES = ("Oracle", "FixedFeed", "AdaptiveFeedPI")
+               "finished", "diverged", "error", "mean_feed_mm_s", "wall_time_s", "intervention_fraction",
+               "mismatch"]
+BASELINES = ("Oracle", "FixedFeed", "AdaptiveFeedPI", "GreedyTwin")
 
 
 @dataclass
@@ -140,9 +150,15 @@ def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -
     """Env kwargs and the workpiece (a dict of arrays) of one scenario.
 
     A ``random`` workpiece is the environment's own random profile drawn at ``reset(seed)``,
-    so every policy (and the Oracle) mills the same one.
+    so every policy (and the Oracle) mills the same one; a held-out one is
+    :func:`millenv.sim.workpiece.heldout_profile` of its family drawn from ``(seed, family)``.
     """
     from millenv.envs.milling_feed import MillingFeedEnv
+    if scenario in HELDOUT_SCENARIOS:
+        kind = HELDOUT_SCENARIOS[scenario][1]
+        wp = heldout_profile(kind, np.random.default_rng([int(seed), HELDOUT_KINDS.index(kind)]), length_mm)
+        kw = {"drive": drive, "length_mm": float(length_mm), "depth_mm": 0.5}
+        return kw, {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
     kind, h0 = SCENARIOS[scenario]
     kw = {"drive": drive, "length_mm": float(length_mm), "depth_mm": h0}
     env = MillingFeedEnv(**kw, workpiece=kind)
@@ -150,6 +166,43 @@ def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -
     wp = env.unwrapped.workpiece     # the drawn (or built) profile
     env.close()
     return kw, {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
+
+
+def parse_mismatch(items: Sequence[str] | dict | None) -> dict:
+    """``["k_f_scale=1.15", ...]`` -> ``{"k_f_scale": 1.15}``: the plant's truth, a value for
+    each domain-randomisation key named (``millenv.envs.milling_feed.DR_DEFAULT_RANGES``)."""
+    if not items:
+        return {}
+    if isinstance(items, dict):
+        pairs = list(items.items())
+    else:
+        pairs = []
+        for it in items:
+            if "=" not in str(it):
+                raise ValueError(f"--mismatch must be KEY=VALUE with KEY in {sorted(DR_DEFAULT_RANGES)}, got {it!r}")
+            k, v = str(it).split("=", 1)
+            pairs.append((k.strip(), v))
+    out = {}
+    for k, v in pairs:
+        if k not in DR_DEFAULT_RANGES:
+            raise ValueError(f"--mismatch: unknown key {k!r}; allowed: {sorted(DR_DEFAULT_RANGES)}")
+        try:
+            out[k] = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"--mismatch {k}: expected a number, got {v!r}") from None
+        if not math.isfinite(out[k]):
+            raise ValueError(f"--mismatch {k}: expected a finite number, got {v!r}")
+    return out
+
+
+def plant_kwargs(mismatch: dict) -> dict:
+    """Env kwargs that make the plant's truth ``mismatch`` and everything else nominal (pinned
+    domain randomisation; the env validates the values against its limits)."""
+    if not mismatch:
+        return {}
+    nominal = {k: ((0.0, 0.0) if k == "reach_offset_m" else (1.0, 1.0)) for k in DR_DEFAULT_RANGES}
+    nominal.update({k: (v, v) for k, v in mismatch.items()})
+    return {"domain_randomization": nominal}
 
 
 def _validate(out: Any, drives: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int],
@@ -161,9 +214,10 @@ def _validate(out: Any, drives: Sequence[str], scenarios: Sequence[str], seeds: 
     bad = [d for d in drives if d not in DRIVES]
     if not drives or bad:
         raise ValueError(f"drives must be a non-empty subset of {list(DRIVES)}, got {list(drives)}")
-    bad = [s for s in scenarios if s not in SCENARIOS]
+    known = [*SCENARIOS, *HELDOUT_SCENARIOS]
+    bad = [s for s in scenarios if s not in known]
     if not scenarios or bad:
-        raise ValueError(f"scenarios must be a non-empty subset of {list(SCENARIOS)}, got {list(scenarios)}")
+        raise ValueError(f"scenarios must be a non-empty subset of {known}, got {list(scenarios)}")
     if not seeds or any((not isinstance(s, (int, np.integer))) or s < 0 for s in seeds):
         raise ValueError(f"seeds must be non-negative integers, got {list(seeds)}")
     if not (isinstance(length_mm, (int, float)) and math.isfinite(length_mm) and 0 < length_mm <= 300):
@@ -176,7 +230,8 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
     out = []
     for b in which:
         if b == "Oracle":
-            out.append(("Oracle", Oracle(kw, wp, cache_dir=cache_dir), {}))
+            o = Oracle(kw, wp, cache_dir=cache_dir)
+            out.append(("Oracle", o, o.env_overrides))
         elif b == "FixedFeed":
             steady = fixed_start == "steady"
             s = best_fixed_feed(kw, wp, steady_start=steady)
@@ -184,14 +239,28 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
             out.append(("FixedFeed", p, p.env_overrides))
         elif b == "AdaptiveFeedPI":
             out.append(("AdaptiveFeedPI", AdaptiveFeedPI(env, env_kwargs={"drive": drive, "length_mm": kw["length_mm"]}), {}))
+        elif b == "GreedyTwin":
+            from agents import GreedyTwin
+            out.append(("GreedyTwin", _PerEnv(GreedyTwin), {}))
     return out
+
+
+@dataclass
+class _PerEnv:
+    """A policy that is built for the env it acts in (the predictive filters read its plant)."""
+
+    factory: Any
+
+    def __call__(self, env: Any) -> Any:
+        return self.factory(env)
 
 
 def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: Sequence[str] = DRIVES,
                 scenarios: Sequence[str] = tuple(SCENARIOS), seeds: Sequence[int] = (0, 1, 2),
                 length_mm: float = 200.0, baselines: Sequence[str] = BASELINES,
-                fixed_start: str = "steady", shield: float | None = None, plots: bool = True,
-                progress: bool = True) -> list[dict]:
+                fixed_start: str = "steady", shield: float | None = None,
+                safety_filter: float | None = None, mismatch: Sequence[str] | dict | None = None,
+                plots: bool = True, progress: bool = True) -> list[dict]:
     """Evaluate the policies on the suite and write the CSV, the Markdown table and the plots.
 
     Parameters
@@ -211,6 +280,12 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     shield : float, optional
         Also evaluate every model behind :class:`agents.DeviationShield` at this threshold
         (fraction of delta_ADM), as a separate policy ``<name>+shield``.
+    safety_filter : float, optional
+        Also evaluate every model behind :class:`agents.PredictiveSafetyFilter` with this margin
+        (fraction of delta_ADM), as a separate policy ``<name>+filter``.
+    mismatch : list of "KEY=VALUE" or dict, optional
+        The plant's truth (domain-randomisation keys, pinned); the baselines, the Oracle and the
+        filters plan with the nominal model.
     plots, progress : bool
 
     Returns
@@ -225,6 +300,11 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     from agents import load_policy, run_episode
 
     drives, scenarios = list(drives), list(scenarios)
+    mism = parse_mismatch(mismatch)
+    plant = plant_kwargs(mism)
+    mism_txt = ",".join(f"{k}={v:g}" for k, v in mism.items())
+    if safety_filter is not None and not 0 < float(safety_filter) <= 1:
+        raise ValueError(f"safety_filter margin must lie in (0, 1], got {safety_filter!r}")
     seeds = [int(s) if isinstance(s, (int, np.integer)) else s for s in seeds]
     _validate(out, drives, scenarios, seeds, length_mm)
     bad = [b for b in baselines if b not in BASELINES]
@@ -242,11 +322,11 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     out.mkdir(parents=True, exist_ok=True)
     cache = out / ".oracle_cache"
 
-    cases = [(d, sc, (sd if sc == "random" else 0)) for d in drives for sc in scenarios
-             for sd in (seeds if sc == "random" else [0])]
+    cases = [(d, sc, sd) for d in drives for sc in scenarios for sd in (seeds if sc in SEEDED else [0])]
     if shield is not None and not 0 < float(shield) <= 1.5:
         raise ValueError(f"shield threshold must lie in (0, 1.5], got {shield!r}")
-    n_pol = {d: len(baselines) + (2 if shield else 1) * sum(d in s.drives for s in specs) for d in drives}
+    per_model = 1 + bool(shield) + (safety_filter is not None)
+    n_pol = {d: len(baselines) + per_model * sum(d in s.drives for s in specs) for d in drives}
     bar = tqdm(total=sum(n_pol[d] for d, _, _ in cases), disable=not progress, unit="pass", dynamic_ncols=True)
     rows: list[dict] = []
     traces: dict[tuple, dict] = {}
@@ -254,6 +334,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         kw, wp = scenario_workpiece(sc, drive, seed, length_mm)
         env_id = ENV_IDS[drive]
         probe = gym.make(env_id, length_mm=kw["length_mm"], depth_mm=kw["depth_mm"], workpiece=wp)
+        spec_adm = float(probe.unwrapped.admissible_um)
         bar.set_description(f"{drive} {sc} seed {seed}: planning baselines")
         pols = _make_baselines(drive, kw, wp, baselines, fixed_start, cache, probe)
         probe.close()
@@ -265,10 +346,17 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
                     senv = gym.make(env_id, length_mm=kw["length_mm"], **s.env_overrides)
                     pols.append((f"{s.name}+shield", DeviationShield(s.policy, senv, threshold=shield), s.env_overrides))
                     senv.close()
+                if safety_filter is not None:
+                    from agents import PredictiveSafetyFilter
+                    pols.append((f"{s.name}+filter", _PerEnv(lambda e, _p=s.policy: PredictiveSafetyFilter(
+                        _p, e, margin=float(safety_filter))), s.env_overrides))
         case_rows = []
         for name, pol, overrides in pols:
             bar.set_description(f"{drive} {sc} seed {seed}: {name}")
-            env = gym.make(env_id, length_mm=kw["length_mm"], depth_mm=kw["depth_mm"], workpiece=wp, **overrides)
+            env = gym.make(env_id, length_mm=kw["length_mm"], depth_mm=kw["depth_mm"], workpiece=wp,
+                           **overrides, **plant)
+            if isinstance(pol, _PerEnv):
+                pol = pol(env)
             if hasattr(pol, "check_env"):
                 pol.check_env(env)
             t0 = time.perf_counter()
@@ -284,7 +372,9 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
                 r = None
             env.close()
             row = {"policy": name, "drive": drive, "scenario": sc, "seed": seed, "error": err,
-                   "wall_time_s": round(time.perf_counter() - t0, 3)}
+                   "wall_time_s": round(time.perf_counter() - t0, 3), "mismatch": mism_txt}
+            if hasattr(pol, "interventions") and getattr(pol, "steps", 0):
+                row["intervention_fraction"] = pol.interventions / pol.steps
             if r is not None:
                 m = r.metrics()
                 row.update({k: m[k] for k in ("mrr_mm3_s", "cycle_time_s", "peak_deviation_um",
@@ -301,7 +391,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         rows += case_rows
         if plots:
             _plot_case(out / "plots" / f"{drive}_{sc}_seed{seed}.png", drive, sc, seed, traces,
-                       [p[0] for p in pols], wp)
+                       [p[0] for p in pols], wp, admissible_um=spec_adm)
     bar.close()
     _write_csv(out / "compare.csv", rows)
     atomic_write_text(out / "compare.md", markdown_report(rows, specs, length_mm=length_mm,
@@ -417,11 +507,11 @@ def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length
     return "\n".join(L) + "\n"
 
 
-def _plot_case(path: Path, drive: str, sc: str, seed: int, traces: dict, names: list[str], wp: dict) -> None:
+def _plot_case(path: Path, drive: str, sc: str, seed: int, traces: dict, names: list[str], wp: dict, *,
+               admissible_um: float) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from millenv.envs.milling_feed import MillingFeedEnv
-    adm = 180.0
+    adm = float(admissible_um)
     fig = Figure(figsize=(8, 6.5), dpi=90)
     FigureCanvasAgg(fig)
     ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [3, 3, 1.2]})
@@ -440,7 +530,7 @@ def _plot_case(path: Path, drive: str, sc: str, seed: int, traces: dict, names: 
     ax3.plot(wp["x_mm"], wp["depth_mm"], color="k", lw=1.0)
     ax3.set_ylabel("h (mm)")
     ax3.set_xlabel("x (mm)")
-    ax1.set_title(f"{drive} drive, {sc}" + (f", seed {seed}" if sc == "random" else ""))
+    ax1.set_title(f"{drive} drive, {sc}" + (f", seed {seed}" if sc in SEEDED else ""))
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
 
@@ -453,8 +543,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="one random seed (passes stay 200 mm: the learned policies observe the progress s/L)")
     p.add_argument("--drives", nargs="+", default=list(DRIVES), choices=DRIVES)
-    p.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="seeds of the random scenario")
+    p.add_argument("--suite", choices=tuple(SUITES), default="standard",
+                   help="standard: flat/step/ramp/random (the training families); heldout: "
+                        f"{', '.join(HELDOUT_KINDS)} (never drawn in training), depths 0.3-1.5 mm")
+    p.add_argument("--scenarios", nargs="+", default=None, help="subset of the suite's scenarios")
+    p.add_argument("--mismatch", nargs="+", default=[], metavar="KEY=VALUE",
+                   help=f"plant truth differing from the nominal model, keys {sorted(DR_DEFAULT_RANGES)} "
+                        "(e.g. k_f_scale=1.15)")
+    p.add_argument("--filter", type=float, default=None, metavar="MARGIN", dest="safety_filter",
+                   help="also evaluate every model behind agents.PredictiveSafetyFilter (e.g. 0.98)")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
+                   help="seeds of the random and held-out scenarios")
     p.add_argument("--length-mm", type=float, default=200.0, help="pass length (mm)")
     p.add_argument("--baselines", nargs="*", default=list(BASELINES), help=f"subset of {list(BASELINES)}")
     p.add_argument("--fixed-start", choices=("steady", "env"), default="steady")
@@ -473,9 +572,10 @@ def main(argv: list[str] | None = None) -> int:
     length = args.length_mm
     try:
         t0 = time.time()
-        rows = run_compare(args.out, args.model, drives=args.drives, scenarios=args.scenarios, seeds=seeds,
+        scenarios = args.scenarios or list(SUITES[args.suite])
+        rows = run_compare(args.out, args.model, drives=args.drives, scenarios=scenarios, seeds=seeds,
                            length_mm=length, baselines=args.baselines, fixed_start=args.fixed_start,
-                           shield=args.shield,
+                           shield=args.shield, safety_filter=args.safety_filter, mismatch=args.mismatch,
                            plots=not args.no_plots, progress=not args.no_progress)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import paper
-from ._io import atomic_write, atomic_write_text
+from millenv.io import atomic_write, atomic_write_text
 
 COLUMNS = ["drive", "feed_mm_s", "depth_mm", "d_um", "dd_max_um", "peak_deviation_um",
            "force_y_mean_n", "stiffness_n_per_m", "mrr_mm3_s", "duration_s", "mean_deviation_signed_um",

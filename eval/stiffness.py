@@ -21,7 +21,7 @@ from millenv import params as P
 from millenv.sim.linear import LinearModel
 from millenv.sim.simulate import simulate_fixed_pose
 
-from ._io import atomic_write
+from millenv.io import atomic_write
 
 TD_FREQS_HZ = (0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 833.33, 2000.0)
 

@@ -84,7 +84,7 @@ def test_atomic_write_gives_the_usual_file_mode(tmp_path):
     import os
     import stat
 
-    from eval._io import atomic_write_text
+    from millenv.io import atomic_write_text
     atomic_write_text(tmp_path / "a.txt", "x")
     umask = os.umask(0)
     os.umask(umask)

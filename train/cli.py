@@ -38,6 +38,8 @@ from typing import Any, Callable
 
 import yaml
 
+from millenv.io import atomic_write_text
+
 __all__ = ["main", "parse_args", "load_hyperparams", "env_slug", "ALGOS"]
 
 ALGOS = ("ppo", "sac", "ppo_lag")
@@ -236,23 +238,6 @@ def last_checkpoint(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
     return best
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path``, then rename it onto ``path``."""
-    import tempfile
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _dump_yaml(path: Path, obj: Any) -> None:
     atomic_write_text(path, yaml.safe_dump(_plain(obj), sort_keys=True))
 
@@ -347,7 +332,9 @@ def train(args: argparse.Namespace) -> Path:
             norm_kw = {"gamma": float(hp.get("gamma", 0.99)), **norm}
             venv = VecNormalize(venv, **norm_kw)
 
-    tb = args.tensorboard_log or None
+    # one TensorBoard folder per run, {tb}/{algo}/{env_slug}_{exp_id}_1: concurrent runs (and
+    # their --resume) never share SB3's auto-numbered folder
+    tb = str(Path(args.tensorboard_log) / args.algo) if args.tensorboard_log else None
     algo_kwargs = {k: v for k, v in hp.items() if k not in _META_KEYS}
     for key in ("learning_rate", "clip_range"):
         if key in algo_kwargs:
@@ -399,7 +386,7 @@ def train(args: argparse.Namespace) -> Path:
     interrupted = False
     try:
         if remaining > 0:
-            model.learn(remaining, callback=CallbackList(callbacks), tb_log_name=slug,
+            model.learn(remaining, callback=CallbackList(callbacks), tb_log_name=f"{slug}_{exp_id}",
                         reset_num_timesteps=ck is None, progress_bar=False)
     except KeyboardInterrupt:
         interrupted = True

@@ -17,7 +17,9 @@ from pathlib import Path
 
 import yaml
 
-from .cli import _plain, atomic_write_text, env_slug, last_checkpoint
+from millenv.io import atomic_write_text
+
+from .cli import _plain, env_slug, last_checkpoint
 
 
 def export(run_dir: str | Path, out_prefix: str | Path, model: str = "final", note: str = "") -> Path:

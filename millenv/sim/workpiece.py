@@ -54,3 +54,74 @@ class Workpiece:
     def mean_depth_mm(self, length_mm: float) -> float:
         xs = np.linspace(0.0, length_mm, 2001)
         return float(np.mean(np.interp(xs, self.x_mm, self.depth_mm)))
+
+
+#: held-out profile families: evaluation only (``eval.compare --suite heldout``).  The training
+#: mixture (``train.wrappers.WorkpieceMixture``) draws flat, step, ramp and piecewise-linear
+#: random stock; none of these shapes is among them.
+HELDOUT_KINDS = ("sine", "pocket", "staircase", "sawtooth", "bumps")
+#: depth range of the held-out profiles (mm)
+HELDOUT_DEPTH_RANGE_MM = (0.3, 1.5)
+
+
+def heldout_profile(kind: str, rng: np.random.Generator, length_mm: float = 200.0,
+                    depth_range_mm: tuple[float, float] = HELDOUT_DEPTH_RANGE_MM) -> Workpiece:
+    """Draw a depth profile of a held-out family.
+
+    Parameters
+    ----------
+    kind : {"sine", "pocket", "staircase", "sawtooth", "bumps"}
+        ``sine``: one long-wave sinusoid (wavelength 40-120 mm) over the whole range;
+        ``pocket``: a base depth with a raised band 20-60 mm long (a rise *and* a fall, 0.2 mm
+        ramps); ``staircase``: 3-5 equal steps up or down (0.2 mm ramps); ``sawtooth``: 2-4 linear
+        rises each ending in a sudden drop; ``bumps``: 2-4 Gaussian deep spots (sigma 2-8 mm) on
+        a shallow base.
+    rng : numpy.random.Generator
+    length_mm : float
+    depth_range_mm : (float, float)
+        Every depth of the profile lies in this range (mm).
+    """
+    lo, hi = (float(v) for v in depth_range_mm)
+    if not 0.0 < lo < hi <= 6.0:
+        raise ValueError(f"depth_range_mm must satisfy 0 < low < high <= 6, got {depth_range_mm!r}")
+    L = float(length_mm)
+    xs = np.linspace(0.0, L, 2001)
+    span = hi - lo
+    if kind == "sine":
+        wl = rng.uniform(40.0, 120.0)
+        ph = rng.uniform(0.0, 2 * np.pi)
+        h = lo + span * 0.5 * (1.0 + np.sin(2 * np.pi * xs / wl + ph))
+    elif kind == "pocket":
+        base, top = np.sort(rng.uniform(lo, hi, 2))
+        top = max(top, base + 0.3 * span)
+        top = min(top, hi)
+        w = rng.uniform(20.0, 60.0)
+        a = rng.uniform(0.15 * L, 0.85 * L - w)
+        h = np.interp(xs, [0.0, a, a + 0.2, a + w, a + w + 0.2, L], [base, base, top, top, base, base])
+    elif kind == "staircase":
+        n = int(rng.integers(3, 6))
+        levels = np.linspace(lo, hi, n)
+        if rng.uniform() < 0.5:
+            levels = levels[::-1]
+        edges = np.linspace(0.0, L, n + 1)[1:-1]
+        kx, kh = [0.0], [levels[0]]
+        for i, e in enumerate(edges):
+            kx += [e, e + 0.2]
+            kh += [levels[i], levels[i + 1]]
+        kx.append(L)
+        kh.append(levels[-1])
+        h = np.interp(xs, kx, kh)
+    elif kind == "sawtooth":
+        n = int(rng.integers(2, 5))
+        period = L / n
+        u = np.mod(xs, period) / period
+        h = np.where(u < 0.98, lo + span * u / 0.98, lo + span * (1.0 - u) / 0.02)
+    elif kind == "bumps":
+        h = np.full_like(xs, lo + 0.1 * span)
+        for _ in range(int(rng.integers(2, 5))):
+            c = rng.uniform(0.1 * L, 0.9 * L)
+            sig = rng.uniform(2.0, 8.0)
+            h = np.maximum(h, lo + rng.uniform(0.5, 1.0) * span * np.exp(-0.5 * ((xs - c) / sig) ** 2))
+    else:
+        raise ValueError(f"kind must be one of {list(HELDOUT_KINDS)}, got {kind!r}")
+    return Workpiece(xs, np.clip(h, lo, hi))

@@ -9,9 +9,13 @@
 #   untrained policy's first passes (~300 violating intervals) raise the integral by at most
 #   0.04 per rollout, and a policy at 1-3 intervals per pass by 0.002-0.006;
 # * the shaping target 0.97 of delta_ADM (a 3 % margin for the policy's tracking error);
-# * domain randomisation of the plant: material coefficient k_f x [0.8, 1.2], backlash and
-#   gear stiffness x [0.8, 1.2] and [0.9, 1.1] (the policy must hold the limit from what it
-#   observes, not from a memorised plant); the reach stays nominal.
+# * domain randomisation of the material coefficient, k_f x [0.9, 1.1] (the policy must hold
+#   the limit from what it observes, not from a memorised plant);
+# * depths 0.15-1.4 mm: every training pass is then feasible at S_min (peak 176 um at 1.4 mm,
+#   ~180 um at k_f x 1.1, at the start of the path).  An infeasible pass costs whatever the
+#   policy does, and a first recipe with depths to 1.6 mm and backlash and stiffness randomised
+#   by +-20 % / +-10 % drove the multiplier to its bound (lambda 9.3 of 10 at 3 M steps) with
+#   the deterministic policy still violating 1.5-11 % of its evaluation passes.
 # The held-out workpiece families of eval.compare --suite heldout are never drawn here
 # (train.wrappers.WorkpieceMixture draws only flat, step, ramp and random).
 
@@ -37,7 +41,7 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   lagrangian_kd: 0.0
   lagrangian_error_clip: 20.0
   lambda_init: 0.0
-  lambda_max: 10.0
+  lambda_max: 5.0
   env_kwargs:
     action_mode: mrr
     max_feed_change: 0.04
@@ -46,14 +50,14 @@ millenv/RoboticMilling-Traditional-v0: &traditional
     w_violation: 1.0
     w_excess: 5.0
     domain_randomization:
-      k_f_scale: [0.8, 1.2]
-      backlash_scale: [0.8, 1.2]
-      gear_stiffness_scale: [0.9, 1.1]
+      k_f_scale: [0.9, 1.1]
+      backlash_scale: [1.0, 1.0]
+      gear_stiffness_scale: [1.0, 1.0]
       reach_offset_m: [0.0, 0.0]
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
-        depth_range_mm: [0.15, 1.6]
+        depth_range_mm: [0.15, 1.4]
     - train.wrappers.DeviationGapShaping:
         w_gap: 1.0
         target: 0.97
@@ -61,7 +65,7 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   eval_env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
-        depth_range_mm: [0.15, 1.6]
+        depth_range_mm: [0.15, 1.4]
         cycle: true
   eval_episodes: 4
 

@@ -1,4 +1,5 @@
-"""Small I/O helpers: atomic writes (a killed run never leaves a half-written file)."""
+"""Atomic file writes, the one writer of the project: a killed run never leaves a half-written
+file, and readers see the old file or the new one."""
 
 from __future__ import annotations
 
