@@ -7,22 +7,25 @@ braking by ``fallback_decel`` of the feed per interval, or less where the action
 brake that hard (a feed or removal-rate cut of ``max_feed_change`` per interval in the relative
 and "mrr" modes).
 The action is accepted if the predicted peak |delta_T| stays within ``margin * delta_ADM``;
-otherwise the largest admissible action below it is found by bisection.  Because the fallback
-of the last accepted action is itself admissible, the filter always has an admissible plan
-(recursive feasibility, in the twin's model and over its horizon); if even the fallback is
-predicted to violate (a cut that is infeasible at S_min), it brakes and reports it.
+otherwise the largest admissible action between the fallback's next action and the request is
+found by a bracketed search.  Because the fallback of the last accepted action is itself
+admissible, the filter always has an admissible plan (recursive feasibility, in the twin's model
+and over its horizon, which must cover the braking and the transient that follows); if even the
+fallback is predicted to violate (a cut that is infeasible at S_min), it brakes (the plan, or
+action -1 if that is predicted better) and reports it.
 
 The twin knows what a controller knows: the nominal parameters (``env.base_params``), never
 the episode's randomised truth.  It adapts online from the policy's observation:
 
 * the material: the measured interval-mean cutting force against the twin's prediction for
-  the same interval updates a force scale (``k_f``), ``scale <- scale (F_meas / F_pred)^rate``;
+  the same interval updates a force scale (``k_f``), ``scale <- scale (F_meas / F_pred)^rate``
+  (the first samples are averaged, ``rate = max(adapt_rate, 1/n)``);
 * the deviation: the measured interval peak |delta_T| against the predicted one gives a bias
   (an exponentially weighted mean of the positive part, ``rate``) that is added to every
   prediction (unmodelled stiffness or backlash).
 
 Either is used only if the observation holds it (``force_y``; ``dev_peak`` in the privileged
-mode).  Around a constant request of the largest feed the filter is a model-predictive feed
+mode).  Until the first interval has been measured the filter does not let the feed rise.  Around a constant request of the largest feed the filter is a model-predictive feed
 controller: :class:`GreedyTwin`.
 
 Cost per check: one twin rollout of ``horizon_s`` (about 0.3 ms for 0.5 s at the fast fidelity);
@@ -83,7 +86,7 @@ class PredictiveSafetyFilter:
     adapt_rate : float
         Adaptation rate per interval, (0, 1].
     fallback_decel : float
-        The fallback's largest relative feed cut per interval, (0, 1] (default 10 %): braking
+        The fallback's largest relative feed cut per interval, (0, 1] (default 20 %): braking
         to S_min at once excites a deceleration transient of delta_T that can itself violate,
         so the fallback brakes no harder than this, and no harder than the action space allows.
     name : str, optional
@@ -99,7 +102,7 @@ class PredictiveSafetyFilter:
 
     def __init__(self, policy: Any, env: Any, horizon_s: float = 0.5, margin: float = 0.98,
                  bisection_steps: int = 8, adapt: bool = True, adapt_rate: float = 0.3,
-                 fallback_decel: float = 0.1, name: str | None = None):
+                 fallback_decel: float = 0.2, name: str | None = None):
         if not hasattr(policy, "predict"):
             raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
         self.env = _millenv_env(env)
@@ -155,7 +158,7 @@ class PredictiveSafetyFilter:
             self._twin = PassSimulator(env.drive, env.workpiece, env.base_params, length_mm=env.length_mm,
                                        admissible_deviation_um=env.admissible_um)
             self._twin_for = plant
-            self._scale, self._bias = 1.0, 0.0
+            self._scale, self._bias, self._n_meas = 1.0, 0.0, 0
             self._pending = None                 # (predicted mean |F|, predicted peak) of the interval applied
         return self._twin
 
@@ -165,7 +168,8 @@ class PredictiveSafetyFilter:
             return
         f_pred, peak_pred = self._pending
         self._pending = None
-        r = self.adapt_rate
+        self._n_meas += 1
+        r = max(self.adapt_rate, 1.0 / self._n_meas)    # a running mean of the first samples, then EMA
         if self._i_force is not None and f_pred > 1.0:
             f_meas = abs(float(obs[self._i_force])) * self.env.force_scale_n
             if f_meas > 1.0:
@@ -255,16 +259,26 @@ class PredictiveSafetyFilter:
         snap = env.simulator.snapshot()
         limit = self.margin * env.admissible_um
         a_req = min(1.0, max(-1.0, float(action)))
+        if self.adapt and self._n_meas == 0:
+            # nothing measured yet (the material may differ from the model): do not speed up
+            a_req = min(a_req, env.action_for_feed(env.feed_mm_s))
         peak, f1, p1 = self._rollout(twin, snap, a_req)
         chosen, intervened, infeasible = a_req, False, False
         if not peak <= limit:
             intervened = True
-            lo_r = self._rollout(twin, snap, -1.0) if a_req > -1.0 else (peak, f1, p1)
+            # the lower bracket is the fallback's own next action (the plan the last check accepted)
+            cur = env.feed_mm_s
+            a_fb = min(a_req, env.action_for_feed(max(env.feed_for_action(-1.0)[0], cur * (1.0 - self.fallback_decel))))
+            lo_r = self._rollout(twin, snap, a_fb) if a_fb < a_req else (peak, f1, p1)
+            if not lo_r[0] <= limit and a_fb > -1.0:       # harder braking than the plan?
+                hard = self._rollout(twin, snap, -1.0)
+                if hard[0] < lo_r[0]:
+                    a_fb, lo_r = -1.0, hard
             if not lo_r[0] <= limit:
-                chosen, infeasible = -1.0, True
+                chosen, infeasible = a_fb, True
                 peak, f1, p1 = lo_r
             else:
-                chosen, (peak, f1, p1) = self._search(twin, snap, limit, (-1.0, lo_r), (a_req, (peak, f1, p1)))
+                chosen, (peak, f1, p1) = self._search(twin, snap, limit, (a_fb, lo_r), (a_req, (peak, f1, p1)))
         twin_failed = not math.isfinite(peak)
         self.steps += 1
         self.interventions += int(intervened)

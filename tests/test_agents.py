@@ -168,8 +168,8 @@ def test_oracle_polish_only_keeps_admissible_improvements():
     target = 180.0 * (1 - 0.005)
     for s in (raw, pol):
         assert s["violation_time_s"] == 0.0 and s["peak_deviation_um"] <= target
-    # a coarse bisection leaves the knots below their limit: the polish raises the pass's MRR
-    assert pol["mrr_mm3_s"] > raw["mrr_mm3_s"]
+    # a coarse bisection leaves the knots below their limit: the polish raises the schedule's MRR
+    assert pol["schedule_mrr_mm3_s"] > raw["schedule_mrr_mm3_s"]
     with pytest.raises(ValueError, match="polish_rounds"):
         oracle_schedule(kw, "flat", polish_rounds=-1)
 

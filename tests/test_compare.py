@@ -17,14 +17,19 @@ def test_compare_tiny_suite_writes_csv_md_and_plots(tmp_path):
         reader = csv.DictReader(f)
         assert reader.fieldnames == CSV_COLUMNS
         data = list(reader)
-    assert len(data) == len(rows) == 2 * 3
-    assert {r["policy"] for r in data} == {"Oracle", "FixedFeed", "AdaptiveFeedPI"}
+    assert len(data) == len(rows) == 2 * 4
+    assert {r["policy"] for r in data} == {"Oracle", "FixedFeed", "AdaptiveFeedPI", "GreedyTwin"}
     for r in data:
         assert r["error"] == "" and float(r["mrr_mm3_s"]) > 0 and float(r["cycle_time_s"]) > 0
         assert r["is_success"] in ("True", "False")
     orc = [r for r in data if r["policy"] == "Oracle"]
     assert all(float(r["mrr_ratio_oracle"]) == pytest.approx(1.0) for r in orc)
     assert all(float(r["violation_time_s"]) == 0.0 for r in orc)
+    # the Oracle is the upper reference: no policy that starts like it (at S_min; FixedFeed starts
+    # in equilibrium at its own feed) beats it by more than 1 %
+    assert all(float(r["mrr_ratio_oracle"]) <= 1.01 for r in data if r["policy"] != "FixedFeed")
+    gt = [r for r in data if r["policy"] == "GreedyTwin"]
+    assert all(float(r["violation_time_s"]) == 0.0 and float(r["intervention_fraction"]) > 0 for r in gt)
     md = (out / "compare.md").read_text()
     assert "traditional drive" in md and "MRR / Oracle" in md and "| Oracle |" in md
     assert (out / "plots" / "traditional_step_seed0.png").stat().st_size > 1000

@@ -24,7 +24,7 @@ COMMON = ["--env", ENV, "--env-kwargs", "length_mm:4", "-params", "n_envs:2", "n
 def _tb_scalars(tb_dir):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
     out = {}
-    for d in sorted(p for p in tb_dir.iterdir() if p.is_dir()):
+    for d in sorted({p.parent for p in tb_dir.rglob("events.out.tfevents.*")}):
         ea = EventAccumulator(str(d))
         ea.Reload()
         for tag in ea.Tags()["scalars"]:

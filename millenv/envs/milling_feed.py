@@ -386,6 +386,7 @@ class MillingFeedEnv(gym.Env):
 
         self._sim: PassSimulator | None = None
         self._sim_key: tuple | None = None
+        self._feed, self._q = self.initial_feed, math.nan
         self._params = base
         self._wp: Workpiece | None = None
         self._fig = None
@@ -625,12 +626,14 @@ class MillingFeedEnv(gym.Env):
         (feed_mm_s, q)
         """
         a0 = min(1.0, max(-1.0, float(action)))
-        cur = self._feed if feed_mm_s is None else float(feed_mm_s)
-        q = self._q if q is None else float(q)
         span = self.feed_max - self.feed_min
         if self.action_mode == "absolute":
-            feed = self.feed_min + 0.5 * (a0 + 1.0) * span
-        elif self.action_mode == "mrr":
+            return self.feed_min + 0.5 * (a0 + 1.0) * span, self._q
+        if not self._ready and (s_mm is None or feed_mm_s is None or q is None):
+            raise RuntimeError("call reset() before mapping a relative or mrr action")
+        cur = self._feed if feed_mm_s is None else float(feed_mm_s)
+        q = self._q if q is None else float(q)
+        if self.action_mode == "mrr":
             area = self._width_mm * self._depth_ahead(s_mm) ** self.mrr_depth_exponent
             feed = min(self.feed_max, max(self.feed_min, q * (1.0 + a0 * self.max_feed_change) / area))
             return feed, feed * area

@@ -72,7 +72,7 @@ def heldout_profile(kind: str, rng: np.random.Generator, length_mm: float = 200.
     ----------
     kind : {"sine", "pocket", "staircase", "sawtooth", "bumps"}
         ``sine``: one long-wave sinusoid (wavelength 40-120 mm) over the whole range;
-        ``pocket``: a base depth with a raised band 20-60 mm long (a rise *and* a fall, 0.2 mm
+        ``pocket``: a base depth with a raised band 10-30 % of the pass long (a rise *and* a fall, 0.2 mm
         ramps); ``staircase``: 3-5 equal steps up or down (0.2 mm ramps); ``sawtooth``: 2-4 linear
         rises each ending in a sudden drop; ``bumps``: 2-4 Gaussian deep spots (sigma 2-8 mm) on
         a shallow base.
@@ -95,7 +95,7 @@ def heldout_profile(kind: str, rng: np.random.Generator, length_mm: float = 200.
         base, top = np.sort(rng.uniform(lo, hi, 2))
         top = max(top, base + 0.3 * span)
         top = min(top, hi)
-        w = rng.uniform(20.0, 60.0)
+        w = rng.uniform(0.1, 0.3) * L
         a = rng.uniform(0.15 * L, 0.85 * L - w)
         h = np.interp(xs, [0.0, a, a + 0.2, a + w, a + w + 0.2, L], [base, base, top, top, base, base])
     elif kind == "staircase":

@@ -1,0 +1,225 @@
+"""Safe feed control: simulator snapshots, the predictive safety filter, GreedyTwin, PPO-Lagrangian,
+the held-out suite and the mismatch option of eval.compare."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import millenv  # noqa: F401
+from agents import ConstantAction, GreedyTwin, PredictiveSafetyFilter, run_episode
+from millenv.sim.simulate import PassSimulator, SimulationDivergedError
+from millenv.sim.workpiece import HELDOUT_KINDS, HELDOUT_DEPTH_RANGE_MM, Workpiece, heldout_profile
+
+ID = "millenv/RoboticMilling-Traditional-v0"
+STEP = {"x_mm": [0.0, 12.0, 12.001, 30.0], "depth_mm": [0.5, 0.5, 1.2, 1.2]}
+KF = {"k_f_scale": (1.15, 1.15), "backlash_scale": (1.0, 1.0), "gear_stiffness_scale": (1.0, 1.0),
+      "reach_offset_m": (0.0, 0.0)}
+
+
+def test_snapshot_restore_replays_bit_for_bit():
+    sim = PassSimulator("traditional", Workpiece.flat(0.8, 20.0), length_mm=20.0)
+    sim.reset(2.0)
+    tab = np.array([3e-3])
+    sim.advance(2000, tab)
+    snap = sim.snapshot()
+    sim.advance(3000, tab)
+    a, sa = sim.state.copy(), sim.stats.copy()
+    sim.restore(snap)
+    assert np.array_equal(sim.state, snap.state) and sim.state is not snap.state
+    sim.advance(3000, tab)
+    assert np.array_equal(sim.state, a) and np.array_equal(sim.stats, sa)
+    with pytest.raises(ValueError, match="SimSnapshot"):
+        sim.restore(a)
+
+
+def test_force_scale_scales_the_cutting_force():
+    def mean_force(scale):
+        sim = PassSimulator("traditional", Workpiece.flat(0.8, 20.0), length_mm=20.0)
+        sim.set_force_scale(scale)
+        sim.reset(2.0)
+        st = sim.new_stats()
+        sim.advance(4000, np.array([2e-3]), stats=st)
+        return st[millenv.sim.kernel.ST_INT_FY] / st[millenv.sim.kernel.ST_TIME]
+    # proportional, plus the depth feedback: the larger force pushes the tool a few um deeper
+    # into the 0.8 mm cut (delta_T ~ +180 um here), which adds ~1 %
+    assert 1.15 < mean_force(1.15) / mean_force(1.0) < 1.15 * 1.02
+    sim = PassSimulator("traditional", Workpiece.flat(0.8, 20.0), length_mm=20.0)
+    for bad in (0.0, -1.0, math.nan, 1e3):
+        with pytest.raises(ValueError, match="force scale"):
+            sim.set_force_scale(bad)
+
+
+@pytest.fixture()
+def step_env():
+    e = gym.make(ID, length_mm=30.0, workpiece=STEP)
+    yield e
+    e.close()
+
+
+def test_filter_bad_input(step_env):
+    pol = ConstantAction(1.0)
+    for kw, name in (({"horizon_s": 0.0}, "horizon_s"), ({"horizon_s": -1}, "horizon_s"),
+                     ({"margin": 0.0}, "margin"), ({"margin": 1.2}, "margin"), ({"margin": "x"}, "margin"),
+                     ({"bisection_steps": 0}, "bisection_steps"), ({"adapt_rate": 0.0}, "adapt_rate"),
+                     ({"fallback_decel": 2.0}, "fallback_decel")):
+        with pytest.raises(ValueError, match=name):
+            PredictiveSafetyFilter(pol, step_env, **kw)
+    with pytest.raises(ValueError, match="millenv"):
+        PredictiveSafetyFilter(pol, gym.make("Pendulum-v1"))
+    with pytest.raises(ValueError, match="predict"):
+        PredictiveSafetyFilter(object(), step_env)
+
+
+def test_filter_removes_the_violation_of_an_aggressive_policy(step_env):
+    raw = run_episode(step_env, ConstantAction(1.0), seed=0)          # S_max through the step
+    assert raw.violation_time_s > 0.1
+    f = PredictiveSafetyFilter(ConstantAction(1.0), step_env, margin=0.98)
+    r = run_episode(step_env, f, seed=0)
+    assert r.finished and r.violation_time_s == 0.0 and r.peak_deviation_um <= 180.0
+    assert 0 < f.interventions <= f.steps == r.steps and f.twin_failures == 0
+    slow = run_episode(step_env, ConstantAction(-1.0), seed=0)         # S_min throughout
+    assert r.mrr_mm3_s > 1.3 * slow.mrr_mm3_s        # measured 1.42: the deep part allows ~1.2 S_min
+    assert f.last["feed_mm_s"] <= f.last["requested_feed_mm_s"]
+
+
+def test_filter_adapts_to_a_mismatched_material():
+    env = gym.make(ID, length_mm=30.0, workpiece=STEP, domain_randomization=KF)
+    raw = run_episode(env, ConstantAction(1.0), seed=0)
+    assert raw.violation_time_s > 0
+    f = PredictiveSafetyFilter(ConstantAction(1.0), env)
+    r = run_episode(env, f, seed=0)
+    assert f.last["force_scale"] == pytest.approx(1.15, rel=0.02)   # k_f estimated from the force
+    assert r.violation_time_s == 0.0
+    # without adaptation the nominal twin under-predicts the force by 15 %
+    f0 = PredictiveSafetyFilter(ConstantAction(1.0), env, adapt=False)
+    run_episode(env, f0, seed=0)
+    assert f0.last["force_scale"] == 1.0
+
+
+def test_filter_twin_divergence_takes_the_fallback(step_env, monkeypatch):
+    f = PredictiveSafetyFilter(ConstantAction(1.0), step_env)
+    obs, _ = step_env.reset(seed=0)
+    twin = f._episode_twin()
+
+    def boom(*a, **k):
+        raise SimulationDivergedError("test")
+    monkeypatch.setattr(twin, "advance", boom)
+    a, _ = f.predict(obs)                                  # never raises out of predict / step
+    assert a[0] == -1.0 and f.last["twin_failed"] and f.twin_failures == 1
+    step_env.step(a)
+
+
+def test_greedy_twin_is_admissible_and_faster_than_s_min(step_env):
+    g = GreedyTwin(step_env)
+    r = run_episode(step_env, g, seed=0)
+    assert r.violation_time_s == 0.0
+    slow = run_episode(step_env, ConstantAction(-1.0), seed=0)
+    assert r.mrr_mm3_s > 1.3 * slow.mrr_mm3_s        # measured 1.42: the deep part allows ~1.2 S_min
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative", "mrr"])
+def test_action_mapping_roundtrip(mode):
+    e = gym.make(ID, length_mm=20.0, action_mode=mode, max_feed_change=0.2, workpiece="ramp").unwrapped
+    e.reset(seed=0)
+    for _ in range(3):
+        e.step([0.3])
+    for a in (-0.7, 0.0, 0.4):
+        feed, _ = e.feed_for_action(a)
+        assert e.action_for_feed(feed) == pytest.approx(a, abs=1e-9)
+    # pure: mapping does not move the env's held quantity or feed
+    q, s = e.held_quantity, e.feed_mm_s
+    e.feed_for_action(1.0)
+    assert (e.held_quantity == q or (math.isnan(q) and math.isnan(e.held_quantity))) and e.feed_mm_s == s
+
+
+def test_heldout_profiles_are_never_drawn_in_training():
+    from train.wrappers import PROFILE_KINDS, WorkpieceMixture
+    assert not set(HELDOUT_KINDS) & set(PROFILE_KINDS)
+    with pytest.raises(ValueError, match="kinds"):
+        WorkpieceMixture(gym.make(ID, length_mm=10.0), kinds=["sine"])
+    lo, hi = HELDOUT_DEPTH_RANGE_MM
+    for k in HELDOUT_KINDS:
+        w = heldout_profile(k, np.random.default_rng(3), 200.0)
+        assert lo - 1e-12 <= w.depth_mm.min() and w.depth_mm.max() <= hi + 1e-12
+        assert w.depth_mm.max() - w.depth_mm.min() > 0.2          # the depth varies
+    with pytest.raises(ValueError, match="kind"):
+        heldout_profile("spiral", np.random.default_rng(0))
+
+
+def test_compare_mismatch_and_filter_rows(tmp_path):
+    from eval.compare import parse_mismatch, plant_kwargs, run_compare
+    assert parse_mismatch(["k_f_scale=1.15"]) == {"k_f_scale": 1.15}
+    for bad in (["k_f=1.1"], ["k_f_scale"], ["k_f_scale=abc"], ["k_f_scale=nan"]):
+        with pytest.raises(ValueError, match="mismatch"):
+            parse_mismatch(bad)
+    dr = plant_kwargs({"k_f_scale": 0.85})["domain_randomization"]
+    assert dr["k_f_scale"] == (0.85, 0.85) and dr["backlash_scale"] == (1.0, 1.0)
+    rows = run_compare(tmp_path / "c", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
+                       length_mm=12.0, baselines=["AdaptiveFeedPI", "GreedyTwin"], mismatch=["k_f_scale=1.15"],
+                       plots=False, progress=False)
+    assert {r["mismatch"] for r in rows} == {"k_f_scale=1.15"}
+    gt = next(r for r in rows if r["policy"] == "GreedyTwin")
+    assert gt["violation_time_s"] == 0.0 and gt["error"] == ""
+
+
+def test_pid_lagrangian_update():
+    from train.lagrangian import pid_lagrangian_update
+    st = {"lambda": 0.0, "integral": 0.0, "prev_cost": math.nan}
+    st = pid_lagrangian_update(st, 10.0, 1.0, kp=0.1, ki=0.01, kd=0.0, lambda_max=5.0)
+    assert st["integral"] == pytest.approx(0.09) and st["lambda"] == pytest.approx(0.9 + 0.09)
+    st = pid_lagrangian_update(st, 0.0, 1.0, kp=0.1, ki=0.01, kd=0.0, lambda_max=5.0)   # within budget
+    assert st["integral"] == pytest.approx(0.08) and st["lambda"] == pytest.approx(0.08 - 0.1 if 0.08 > 0.1 else 0.0)
+    st = pid_lagrangian_update(st, 1e6, 1.0, kp=0.1, ki=0.01, kd=0.0, lambda_max=5.0, error_clip=20.0)
+    assert st["integral"] == pytest.approx(0.08 + 0.2) and st["lambda"] == pytest.approx(2.0 + 0.28)
+    st = pid_lagrangian_update(st, 1e6, 1.0, kp=10.0, ki=0.0, kd=0.0, lambda_max=5.0)
+    assert st["lambda"] == 5.0
+
+
+def test_lagrangian_penalty_rewrites_rewards():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from train.lagrangian import LagrangianCostPenalty
+    venv = LagrangianCostPenalty(DummyVecEnv([lambda: gym.make(ID, length_mm=3.0, workpiece=STEP)]))
+    inner = venv.venv
+    venv.reset()
+    venv.multiplier = 3.0
+    costs = []
+    for _ in range(200):
+        obs, rew, done, infos = venv.step(np.array([[1.0]]))
+        raw = inner.buf_rews[0]
+        c = infos[0]["lagrangian_cost"]
+        costs.append(c)
+        assert rew[0] == pytest.approx((raw - 3.0 * c) / 4.0, rel=1e-5, abs=1e-7)
+        if done[0]:
+            assert infos[0]["episode_cost"] == pytest.approx(sum(costs))
+            break
+    assert done[0] and list(venv.episode_costs) == [pytest.approx(sum(costs))]
+
+
+def test_ppo_lag_trains_logs_and_resumes(tmp_path):
+    import zipfile
+    import json
+
+    from train.cli import main
+    from tests.test_train import _tb_scalars
+    logs, tb = tmp_path / "logs", tmp_path / "tb"
+    args = ["--algo", "ppo_lag", "--env", ID, "-n", "512", "--env-kwargs", "length_mm:2.0", "-params", "n_steps:64",
+            "n_envs:2", "batch_size:64", "--eval-freq", "0", "--save-freq", "256", "-f", str(logs), "-tb", str(tb),
+            "--no-progress"]
+    assert main(args) == 0
+    run = logs / "ppo_lag" / "millenv-RoboticMilling-Traditional-v0_1"
+    with zipfile.ZipFile(run / "millenv-RoboticMilling-Traditional-v0.zip") as z:
+        data = json.loads(z.read("data"))
+    assert "lagrangian_state" in data and data["cost_limit"] == 0.2
+    tags = _tb_scalars(tb)
+    for t in ("lagrangian/lambda", "lagrangian/cost_limit", "lagrangian/ep_cost", "milling/ep_cost"):
+        assert t in tags, t
+    assert main(["--algo", "ppo_lag", "--env", ID, "-n", "768", "-f", str(logs), "-tb", str(tb), "--resume",
+                 "--eval-freq", "0", "--no-progress"]) == 0
+    from agents import load_policy
+    pol = load_policy(run / "millenv-RoboticMilling-Traditional-v0.zip")
+    assert pol.model.num_timesteps >= 768
