@@ -149,9 +149,14 @@ def test_oracle_beats_fixed_feed_and_is_admissible():
     assert sched["simulations"] <= 1 + 8 + 4 + 4 + 1
     orc = Oracle(kw, wp, knot_spacing_mm=2.5, iterations=8, verify_rounds=4, polish_rounds=4)
     assert orc.schedule is sched                                   # cached per workpiece
-    e = model_env(kw, wp)
+    e = model_env({**kw, **orc.env_overrides}, wp)      # the GreedyTwin plan acts in its own interface
+    orc.bind(e)
     r = run_episode(e, orc)
     assert r.finished and r.violation_time_s == 0.0 and r.peak_deviation_um <= 180.0
+    # the Oracle acts as the better of its two admissible plans, and reproduces its planned MRR
+    assert sched["mrr_mm3_s"] == max(sched["schedule_mrr_mm3_s"], sched["greedy_mrr_mm3_s"])
+    assert r.mrr_mm3_s == pytest.approx(sched["mrr_mm3_s"], rel=1e-9)
+    e = model_env(kw, wp)
     s_fix = best_fixed_feed(kw, wp, tol_mm_s=0.02)
     rf = run_episode(e, FixedFeed(e, s_fix))
     assert r.mrr_mm3_s > 1.1 * rf.mrr_mm3_s
