@@ -159,6 +159,7 @@ class PredictiveSafetyFilter:
                                        admissible_deviation_um=env.admissible_um)
             self._twin_for = plant
             self._scale, self._bias, self._n_meas = 1.0, 0.0, 0
+            self._last_action = None
             self._pending = None                 # (predicted mean |F|, predicted peak) of the interval applied
         return self._twin
 
@@ -181,9 +182,10 @@ class PredictiveSafetyFilter:
             self._bias = (1 - r) * self._bias + r * max(0.0, err)
 
     # ------------------------------------------------------------------ prediction
-    def _rollout(self, twin, snap, action: float) -> tuple[float, float, float]:
+    def _rollout(self, twin, snap, action: float, limit: float = math.inf) -> tuple[float, float, float]:
         """Twin rollout of ``action`` for one interval, then the fallback, to ``horizon_s``.
-        Returns (peak |delta_T| in um over the horizon, mean |F_Y| and peak in the first interval)."""
+        Returns (peak |delta_T| in um over the horizon, mean |F_Y| and peak in the first interval);
+        stops early once the peak exceeds ``limit`` (the candidate is rejected either way)."""
         from millenv.sim import kernel as K
         from millenv.sim.simulate import SimulationDivergedError
         env = self.env
@@ -208,7 +210,7 @@ class PredictiveSafetyFilter:
                     dt = st[K.ST_TIME]
                     f_first = abs(st[K.ST_INT_FY] / dt) if dt > 0 else 0.0
                     peak_first = st[K.ST_MAX_ABS] * 1e6
-                if status == K.STATUS_END:
+                if status == K.STATUS_END or peak + self._bias > limit:
                     break
         except SimulationDivergedError:
             return math.inf, f_first, math.inf
@@ -233,7 +235,7 @@ class PredictiveSafetyFilter:
                 a = min(a_hi - 0.1 * (a_hi - a_lo), max(a_lo + 0.1 * (a_hi - a_lo), a))
             else:
                 a = 0.5 * (a_lo + a_hi)
-            r = self._rollout(twin, snap, a)
+            r = self._rollout(twin, snap, a, limit)
             g = r[0] - limit if math.isfinite(r[0]) else math.inf
             if g <= 0:
                 a_lo, r_lo, g_lo = a, r, g
@@ -262,30 +264,42 @@ class PredictiveSafetyFilter:
         if self.adapt and self._n_meas == 0:
             # nothing measured yet (the material may differ from the model): do not speed up
             a_req = min(a_req, env.action_for_feed(env.feed_mm_s))
-        peak, f1, p1 = self._rollout(twin, snap, a_req)
+        peak, f1, p1 = self._rollout(twin, snap, a_req, limit)
         chosen, intervened, infeasible = a_req, False, False
         if not peak <= limit:
             intervened = True
             # the lower bracket is the fallback's own next action (the plan the last check accepted)
             cur = env.feed_mm_s
             a_fb = min(a_req, env.action_for_feed(max(env.feed_for_action(-1.0)[0], cur * (1.0 - self.fallback_decel))))
-            lo_r = self._rollout(twin, snap, a_fb) if a_fb < a_req else (peak, f1, p1)
-            if not lo_r[0] <= limit and a_fb > -1.0:       # harder braking than the plan?
-                hard = self._rollout(twin, snap, -1.0)
-                if hard[0] < lo_r[0]:
-                    a_fb, lo_r = -1.0, hard
-            if not lo_r[0] <= limit:
-                chosen, infeasible = a_fb, True
-                peak, f1, p1 = lo_r
-            else:
-                chosen, (peak, f1, p1) = self._search(twin, snap, limit, (a_fb, lo_r), (a_req, (peak, f1, p1)))
+            hi_r = (peak, f1, p1)
+            # warm start: the last chosen action, where the limit was last found, is usually admissible
+            a_prev = self._last_action
+            if a_prev is not None and a_fb < a_prev < a_req:
+                r_prev = self._rollout(twin, snap, a_prev, limit)
+                if r_prev[0] <= limit:
+                    chosen, (peak, f1, p1) = self._search(twin, snap, limit, (a_prev, r_prev), (a_req, hi_r))
+                    a_fb = None
+                else:
+                    a_req, hi_r = a_prev, r_prev
+            if a_fb is not None:
+                lo_r = self._rollout(twin, snap, a_fb) if a_fb < a_req else hi_r
+                if not lo_r[0] <= limit and a_fb > -1.0:       # harder braking than the plan?
+                    hard = self._rollout(twin, snap, -1.0)
+                    if hard[0] < lo_r[0]:
+                        a_fb, lo_r = -1.0, hard
+                if not lo_r[0] <= limit:
+                    chosen, infeasible = a_fb, True
+                    peak, f1, p1 = lo_r
+                else:
+                    chosen, (peak, f1, p1) = self._search(twin, snap, limit, (a_fb, lo_r), (a_req, hi_r))
         twin_failed = not math.isfinite(peak)
+        self._last_action = chosen
         self.steps += 1
         self.interventions += int(intervened)
         self.infeasible_steps += int(infeasible)
         self.twin_failures += int(twin_failed)
         self._pending = (f1, p1) if not twin_failed else None
-        self.last = {"requested_feed_mm_s": env.feed_for_action(a_req)[0],
+        self.last = {"requested_feed_mm_s": env.feed_for_action(action)[0],
                      "feed_mm_s": env.feed_for_action(chosen)[0], "predicted_peak_um": peak,
                      "intervened": intervened, "infeasible": infeasible, "twin_failed": twin_failed,
                      "force_scale": self._scale, "deviation_bias_um": self._bias}

@@ -10,7 +10,11 @@ fidelity check).  Prints:
    paper's grid (S = 2, 4.5, 7 mm/s; h0 = 0.5, 1, 1.5 mm; both drives; flat 200 mm passes)
    and over the step / ramp / random workpieces through the environment (fixed feed), with the
    worst relative error (acceptance: 5 %), plus a 50 mm pass under a seeded random feed
-   sequence (feed steps every 50 ms: acceleration transients).
+   sequence (feed steps every 50 ms: acceleration transients);
+3. the cost of :class:`agents.PredictiveSafetyFilter` per env step (``--filter``): the filter
+   around a constant S_max request (every step intervenes: the worst case) and around the
+   shipped PPO policy, on the traditional drive's step workpiece in the "mrr" interface, as
+   wall time per step minus the unfiltered step.
 """
 
 from __future__ import annotations
@@ -93,15 +97,51 @@ def validate() -> float:
     return worst
 
 
+def filter_cost(seconds: float, seed: int = 0) -> dict[str, float]:
+    """Wall time (ms) per env step of the predictive safety filter (its checks only)."""
+    from agents import POLICIES_DIR, ConstantAction, PredictiveSafetyFilter, load_policy
+    kw = {"action_mode": "mrr", "max_feed_change": 0.04, "preview_points": 10, "workpiece": "step"}
+    out = {}
+    cases = [("constant S_max request", ConstantAction(1.0))]
+    shipped = POLICIES_DIR / "ppo_traditional.zip"
+    if shipped.is_file():
+        cases.append(("shipped PPO", load_policy(shipped)))
+    for name, pol in cases:
+        env = gym.make("millenv/RoboticMilling-Traditional-v0", **kw)
+        filt = PredictiveSafetyFilter(pol, env)
+        per = {}
+        for label, actor in (("plain", pol), ("filtered", filt)):
+            obs, _ = env.reset(seed=seed)
+            n, start, t0 = 0, True, time.perf_counter()
+            while time.perf_counter() - t0 < seconds:
+                a, _ = actor.predict(obs, episode_start=np.array([start]))
+                obs, _, te, tr, _ = env.step(a)
+                n += 1
+                start = te or tr
+                if start:
+                    obs, _ = env.reset()
+            per[label] = (time.perf_counter() - t0) / max(n, 1)
+        out[name] = 1e3 * (per["filtered"] - per["plain"])
+        out[name + " interventions"] = filt.interventions / max(filt.steps, 1)
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="timing per case (s)")
     ap.add_argument("--no-validate", action="store_true", help="skip the fidelity validation")
+    ap.add_argument("--filter", action="store_true", help="only measure the predictive safety filter's cost")
     args = ap.parse_args(argv)
     try:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})   # one core
     except (AttributeError, OSError):
         pass
+    if args.filter:
+        res = filter_cost(args.seconds)
+        print("PredictiveSafetyFilter cost per env step (traditional, step workpiece, mrr interface, one core)")
+        for k, v in res.items():
+            print(f"  {k:40s} {v:8.3f}" + ("" if "interventions" in k else " ms/step (goal <= 5)"))
+        return
     print("env steps/s, random policy, one core, gymnasium.make('millenv/RoboticMilling-v0'), "
           "50 ms control interval, 200 mm flat pass")
     for fidelity in ("fast", "reference"):
