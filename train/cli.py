@@ -46,7 +46,7 @@ ALGOS = ("ppo", "sac", "ppo_lag")
 HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
 #: keys of the YAML entry that are not constructor arguments of the algorithm
 _META_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "env_wrapper",
-              "eval_env_wrapper", "vec_env", "eval_episodes")
+              "eval_env_wrapper", "vec_env", "eval_episodes", "eval_env_kwargs")
 
 
 # ---------------------------------------------------------------------------------- parsing
@@ -79,7 +79,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-params", "--hyperparams", type=_kv, nargs="+", default=[], metavar="K:V",
                    help="hyperparameters overriding the YAML's (e.g. learning_rate:1e-4 n_envs:2); with "
                         "--resume they override the run's saved config for the continued part")
-    p.add_argument("-yaml", "--yaml-file", default=None, help="hyperparameter YAML (default train/hyperparams/{algo}.yml)")
+    p.add_argument("-yaml", "-conf", "--yaml-file", "--conf-file", dest="yaml_file", default=None,
+                   help="hyperparameter YAML (default train/hyperparams/{algo}.yml); -conf as in RL Zoo")
+    p.add_argument("--gym-packages", nargs="+", default=[], metavar="MODULE",
+                   help="modules to import before making the env (RL Zoo's flag; millenv registers its ids)")
+    p.add_argument("--eval-env-kwargs", type=_kv, nargs="+", default=[], metavar="K:V",
+                   help="kwargs of the evaluation env (default: the training env's)")
+    p.add_argument("--vec-env", choices=("dummy", "subproc"), default=None,
+                   help="vector env class (default: the YAML's vec_env, else dummy)")
     p.add_argument("-n", "--n-timesteps", type=_positive_int, default=None,
                    help="total timesteps (overrides n_timesteps; with --resume: the new total)")
     p.add_argument("--seed", type=int, default=0)
@@ -259,157 +266,265 @@ def _plain(obj: Any) -> Any:
 
 
 # ---------------------------------------------------------------------------------- main
+#: hyperparameters that ``-params`` may change on ``--resume``: the environment side (rebuilt on
+#: every start) and the optimiser settings SB3 re-reads on load; the rest (network, n_steps,
+#: n_envs, normalize, gamma, ...) are baked into the saved model or its buffers
+RESUME_ENV_KEYS = ("env_kwargs", "env_wrapper", "eval_env_wrapper", "eval_episodes", "n_timesteps")
+RESUME_ALGO_KEYS = ("learning_rate", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "n_epochs",
+                    "batch_size", "target_kl", "cost_limit", "lagrangian_kp", "lagrangian_ki", "lagrangian_kd",
+                    "lambda_max", "lagrangian_error_clip")
+
+
+class _Run:
+    """The phases of one training run, in the shape of RL Zoo's ExperimentManager: set up the
+    run folder and hyperparameters, build the envs, build or load the model, build the
+    callbacks, learn and save.  Every artefact is written atomically (``train.checkpoints``)."""
+
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        from .lagrangian import PPOLag
+        from stable_baselines3 import PPO, SAC
+        self.algo_cls = {"ppo": PPO, "sac": SAC, "ppo_lag": PPOLag}[args.algo]
+        self.created_dir = False
+        self.applied: dict = {}
+
+    # -- phase 1: folder and hyperparameters (all checks before anything is written)
+    def setup(self) -> None:
+        args = self.args
+        runs = _run_dirs(args.log_folder, args.algo, args.env)
+        self.ck = None
+        if args.resume:
+            from .checkpoints import intact_checkpoints
+            cand = [r for r in runs if args.exp_id is None or r[0] == args.exp_id]
+            cand = [r for r in cand if (r[1] / "config.yml").is_file()]     # a failed start has none
+            if not cand:
+                raise SystemExit(f"error: --resume: no run of {args.algo} on {args.env} under {args.log_folder}"
+                                 + (f" with --exp-id {args.exp_id}" if args.exp_id is not None else ""))
+            self.exp_id, self.run_dir = cand[-1]
+            with open(self.run_dir / "config.yml", encoding="utf-8") as f:
+                hp = {k: _eval_expr(v) for k, v in (yaml.safe_load(f) or {}).items()}
+            fixed = [k for k, _ in args.hyperparams if k not in RESUME_ENV_KEYS + RESUME_ALGO_KEYS]
+            if fixed:
+                raise ValueError(f"-params {fixed} cannot change on --resume (they are part of the saved model or "
+                                 f"its buffers); allowed: {sorted(RESUME_ENV_KEYS + RESUME_ALGO_KEYS)}. "
+                                 f"Start a new run to change them")
+            for k, v in args.hyperparams:
+                hp[k] = self.applied[k] = _eval_expr(v)
+            norm = _resolve_normalize(hp.get("normalize")) is not None
+            ok, bad = intact_checkpoints(self.run_dir, need_vecnormalize=norm,
+                                         need_replay_buffer=args.algo == "sac")
+            for n, why in bad.items():
+                print(f"warning: --resume: skipping the damaged checkpoint at {n} steps ({why})", file=sys.stderr)
+            if not ok:
+                raise SystemExit(f"error: --resume: {self.run_dir} has no intact checkpoint"
+                                 + (f" (damaged: {bad})" if bad else ""))
+            from .checkpoints import checkpoint_files
+            self.ck = (checkpoint_files(self.run_dir / "checkpoints", ok[0])["model"], ok[0])
+            print(f"resuming {self.run_dir} from the checkpoint at {ok[0]} steps", file=sys.stderr)
+        else:
+            hp = load_hyperparams(args.algo, args.env, args.yaml_file)
+            for k, v in args.hyperparams:
+                hp[k] = _eval_expr(v)
+            env_kwargs = dict(hp.get("env_kwargs") or {})
+            env_kwargs.update(dict(args.env_kwargs))
+            hp["env_kwargs"] = env_kwargs
+            if args.eval_env_kwargs:
+                hp["eval_env_kwargs"] = {**dict(hp.get("eval_env_kwargs") or env_kwargs), **dict(args.eval_env_kwargs)}
+            if args.vec_env:
+                hp["vec_env"] = args.vec_env
+            self.exp_id = args.exp_id if args.exp_id is not None else (runs[-1][0] + 1 if runs else 1)
+            self.run_dir = Path(args.log_folder) / args.algo / f"{env_slug(args.env)}_{self.exp_id}"
+            if self.run_dir.exists() and any(self.run_dir.iterdir()):
+                raise SystemExit(f"error: {self.run_dir} exists; use --resume or another --exp-id")
+        if args.n_timesteps is not None:
+            hp["n_timesteps"] = int(args.n_timesteps)
+        vec_kind = hp.get("vec_env", "dummy")
+        if vec_kind not in ("dummy", "subproc"):
+            raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_kind!r}")
+        self.hp = hp
+        self.created_dir = not self.run_dir.exists()
+        (self.run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+
+    # -- phase 2: environments
+    def build_envs(self) -> None:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        from .lagrangian import LagrangianCostPenalty, PPOLag
+        args, hp, ck = self.args, self.hp, self.ck
+        self.n_envs = int(hp.get("n_envs", 1))
+        self.total = int(float(hp.get("n_timesteps", 1e6)))
+        self.env_kwargs = dict(hp.get("env_kwargs") or {})
+        wrappers = _resolve_wrappers(hp.get("env_wrapper"))
+        self.eval_wrappers = _resolve_wrappers(hp.get("eval_env_wrapper", hp.get("env_wrapper")))
+        self.norm = _resolve_normalize(hp.get("normalize"))
+        seed = args.seed + (1000 * (ck[1] // 1000 + 1) if ck else 0)   # fresh episodes after a resume
+        venv = make_venv(args.env, self.env_kwargs, self.n_envs, seed, wrappers, vec_env=hp.get("vec_env", "dummy"))
+        if self.algo_cls is PPOLag:          # the cost penalty acts on raw rewards, below VecNormalize
+            venv = LagrangianCostPenalty(venv)
+        if self.norm is not None:
+            if ck is not None:
+                venv = VecNormalize.load(str(ck[0].with_name(f"rl_model_vecnormalize_{ck[1]}_steps.pkl")), venv)
+                venv.training = True
+            else:
+                venv = VecNormalize(venv, **{"gamma": float(hp.get("gamma", 0.99)), **self.norm})
+        self.venv = venv
+
+    # -- phase 3: the model
+    def build_model(self) -> None:
+        args, hp, ck = self.args, self.hp, self.ck
+        # one TensorBoard folder per run, {tb}/{algo}/{env_slug}_{exp_id}_1: concurrent runs (and
+        # their --resume) never share SB3's auto-numbered folder
+        tb = str(Path(args.tensorboard_log) / args.algo) if args.tensorboard_log else None
+        algo_kwargs = {k: v for k, v in hp.items() if k not in _META_KEYS}
+        for key in ("learning_rate", "clip_range"):
+            if key in algo_kwargs:
+                algo_kwargs[key] = _schedule(algo_kwargs[key])
+        for key in ("train_freq",):
+            if isinstance(algo_kwargs.get(key), list):
+                algo_kwargs[key] = tuple(algo_kwargs[key])
+        if ck is not None:
+            custom = {k: algo_kwargs[k] for k in self.applied if k in RESUME_ALGO_KEYS}
+            if "learning_rate" in custom:      # SB3 rebuilds lr_schedule from learning_rate on load
+                custom["lr_schedule"] = custom["learning_rate"] if callable(custom["learning_rate"]) \
+                    else (lambda _p, v=float(custom["learning_rate"]): v)
+            model = self.algo_cls.load(str(ck[0]), env=self.venv, device=args.device, tensorboard_log=tb,
+                                       custom_objects=custom)
+            rb = ck[0].with_name(f"rl_model_replay_buffer_{ck[1]}_steps.pkl")
+            if hasattr(model, "replay_buffer") and rb.is_file():
+                model.load_replay_buffer(str(rb))
+            if model.num_timesteps != ck[1]:
+                print(f"warning: checkpoint name says {ck[1]} steps, model has {model.num_timesteps}", file=sys.stderr)
+        else:
+            model = self.algo_cls(hp.get("policy", "MlpPolicy"), self.venv, seed=args.seed, device=args.device,
+                                  tensorboard_log=tb, verbose=args.verbose, **algo_kwargs)
+        self.model = model
+
+    # -- phase 4: callbacks
+    def build_callbacks(self) -> list:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        from .callbacks import MillingEvalCallback, MillingMetricsCallback, TqdmCallback
+        from .checkpoints import AtomicCheckpointCallback, SaveBestWithStats
+        from .lagrangian import LagrangianCostPenalty, PPOLag
+        args, hp = self.args, self.hp
+        callbacks: list = [MillingMetricsCallback()]
+        save_freq = args.save_freq if args.save_freq > 0 else self.total
+        self.ck_cb = AtomicCheckpointCallback(max(save_freq // self.n_envs, 1), self.run_dir / "checkpoints",
+                                              save_vecnormalize=self.norm is not None,
+                                              save_replay_buffer=hasattr(self.model, "replay_buffer"))
+        callbacks.append(self.ck_cb)
+        if args.eval_freq > 0:
+            eval_kwargs = dict(hp.get("eval_env_kwargs") or self.env_kwargs)
+            eval_env = make_venv(args.env, eval_kwargs, 1, args.seed + 10_000, self.eval_wrappers)
+            if self.algo_cls is PPOLag:      # the same wrapper stack as training, so VecNormalize syncs
+                eval_env = LagrangianCostPenalty(eval_env)
+            if self.norm is not None:
+                eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
+                                        **{k: v for k, v in self.norm.items() if k not in ("norm_reward", "training")})
+            n_eval = args.eval_episodes or int(hp.get("eval_episodes", 4))
+            callbacks.append(MillingEvalCallback(eval_env, n_eval_episodes=n_eval,
+                                                 eval_freq=max(args.eval_freq // self.n_envs, 1),
+                                                 best_model_save_path=None, log_path=str(self.run_dir),
+                                                 callback_on_new_best=SaveBestWithStats(self.run_dir,
+                                                                                        self.norm is not None),
+                                                 deterministic=True, verbose=args.verbose))
+        if not args.no_progress:
+            callbacks.append(TqdmCallback(self.total))
+        return callbacks
+
+    # -- phase 5: learn, save, record
+    def learn(self, callbacks: list) -> None:
+        import signal
+
+        from stable_baselines3.common.callbacks import CallbackList
+
+        from .checkpoints import save_model, save_vecnormalize
+        args, model, run_dir = self.args, self.model, self.run_dir
+        slug = env_slug(args.env)
+        start_steps = int(model.num_timesteps)
+        t0 = time.time()
+        meta_path = run_dir / "run.json"
+        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {"segments": []}
+        meta.update(algo=args.algo, env=args.env, seed=args.seed, n_envs=self.n_envs, n_timesteps=self.total,
+                    torch_threads=args.n_threads, python=platform.python_version(), run_dir=str(run_dir))
+        seg = {"command": "python -m train " + " ".join(shlex.quote(a) for a in (args._argv or [])),
+               "start_timesteps": start_steps, "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+               "applied_overrides": _plain(self.applied)}
+        status, error = "finished", None
+
+        def on_term(signum, frame):              # SIGTERM (a scheduler's stop) is handled like Ctrl-C
+            raise KeyboardInterrupt(f"signal {signum}")
+        old = signal.signal(signal.SIGTERM, on_term) if _main_thread() else None
+        try:
+            if self.total - start_steps > 0:
+                model.learn(self.total - start_steps, callback=CallbackList(callbacks),
+                            tb_log_name=f"{slug}_{self.exp_id}", reset_num_timesteps=self.ck is None,
+                            progress_bar=False)
+        except KeyboardInterrupt:
+            status = "interrupted"
+            print("interrupted: saving a checkpoint", file=sys.stderr)
+        except Exception as e:  # noqa: BLE001 - recorded as a failed segment, then re-raised
+            status, error = "failed", f"{type(e).__name__}: {e}"
+            raise
+        finally:
+            if old is not None:
+                signal.signal(signal.SIGTERM, old)
+            n = int(model.num_timesteps)
+            if self.ck_cb.model is None:         # learn() stopped before the callbacks were set up
+                self.ck_cb.init_callback(model)
+            self.ck_cb.save_now()
+            if status == "finished":             # a failed or interrupted run has no "final" model
+                if self.norm is not None:
+                    save_vecnormalize(model.get_vec_normalize_env(), run_dir / "vecnormalize.pkl")
+                save_model(model, run_dir / f"{slug}.zip")
+            seg.update(end_timesteps=n, wall_time_s=round(time.time() - t0, 1), status=status,
+                       interrupted=status == "interrupted")
+            if error:
+                seg["error"] = error
+            meta["segments"].append(seg)
+            meta["status"] = status
+            meta["wall_time_s_total"] = round(sum(s["wall_time_s"] for s in meta["segments"]), 1)
+            meta["num_timesteps"] = n
+            atomic_write_text(meta_path, json.dumps(_plain(meta), indent=2, sort_keys=True) + "\n")
+            self.venv.close()
+        print(f"{status}: {run_dir} at {model.num_timesteps} timesteps ({time.time() - t0:.0f} s)")
+
+
+def _main_thread() -> bool:
+    import threading
+    return threading.current_thread() is threading.main_thread()
+
+
 def train(args: argparse.Namespace) -> Path:
-    """Run (or resume) one training; returns the run directory."""
+    """Run (or resume) one training; returns the run directory.
+
+    Phases (:class:`_Run`): setup (every check before anything is written; a failed start
+    leaves no run folder behind), envs, model, callbacks, learn.  SIGTERM is handled like
+    SIGINT (a checkpoint, then exit); a crash is recorded in ``run.json`` as a failed segment
+    and re-raised, and only a finished run gets the final ``{env_slug}.zip``.
+    """
     import torch
     torch.set_num_threads(args.n_threads)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.n_threads))
-
-    from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from .callbacks import MillingEvalCallback, MillingMetricsCallback, TqdmCallback
-    from .lagrangian import LagrangianCostPenalty, PPOLag
-
-    algo_cls = {"ppo": PPO, "sac": SAC, "ppo_lag": PPOLag}[args.algo]
-    runs = _run_dirs(args.log_folder, args.algo, args.env)
-    if args.resume:
-        cand = [r for r in runs if args.exp_id is None or r[0] == args.exp_id]
-        if not cand:
-            raise SystemExit(f"error: --resume: no run of {args.algo} on {args.env} under {args.log_folder}"
-                             + (f" with --exp-id {args.exp_id}" if args.exp_id is not None else ""))
-        exp_id, run_dir = cand[-1]
-        with open(run_dir / "config.yml", encoding="utf-8") as f:
-            hp = {k: _eval_expr(v) for k, v in (yaml.safe_load(f) or {}).items()}
-        for k, v in args.hyperparams:       # e.g. a wider workpiece distribution for the continuation
-            hp[k] = _eval_expr(v)
-        ck = last_checkpoint(run_dir)
-        if ck is None:
-            raise SystemExit(f"error: --resume: {run_dir} has no checkpoint")
-    else:
-        hp = load_hyperparams(args.algo, args.env, args.yaml_file)
-        for k, v in args.hyperparams:
-            hp[k] = _eval_expr(v)
-        env_kwargs = dict(hp.get("env_kwargs") or {})
-        env_kwargs.update(dict(args.env_kwargs))
-        hp["env_kwargs"] = env_kwargs
-        exp_id = args.exp_id if args.exp_id is not None else (runs[-1][0] + 1 if runs else 1)
-        run_dir = Path(args.log_folder) / args.algo / f"{env_slug(args.env)}_{exp_id}"
-        if run_dir.exists() and any(run_dir.iterdir()):
-            raise SystemExit(f"error: {run_dir} exists; use --resume or another --exp-id")
-        ck = None
-    if args.n_timesteps is not None:
-        hp["n_timesteps"] = int(args.n_timesteps)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "checkpoints").mkdir(exist_ok=True)
-    _dump_yaml(run_dir / "config.yml", hp)
-    _dump_yaml(run_dir / ("args_resume.yml" if args.resume else "args.yml"), vars(args))
-
-    n_envs = int(hp.get("n_envs", 1))
-    total = int(float(hp.get("n_timesteps", 1e6)))
-    env_kwargs = dict(hp.get("env_kwargs") or {})
-    wrappers = _resolve_wrappers(hp.get("env_wrapper"))
-    eval_wrappers = _resolve_wrappers(hp.get("eval_env_wrapper", hp.get("env_wrapper")))
-    norm = _resolve_normalize(hp.get("normalize"))
-    vec_kind = hp.get("vec_env", "dummy")
-    if vec_kind not in ("dummy", "subproc"):
-        raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_kind!r}")
-    seed = args.seed + (1000 * (ck[1] // 1000 + 1) if ck else 0)   # fresh episodes after a resume
-    venv = make_venv(args.env, env_kwargs, n_envs, seed, wrappers, vec_env=vec_kind)
-    if algo_cls is PPOLag:          # the cost penalty acts on raw rewards, below VecNormalize
-        venv = LagrangianCostPenalty(venv)
-    ck_vn = None
-    if ck is not None:
-        ck_vn = ck[0].with_name(f"rl_model_vecnormalize_{ck[1]}_steps.pkl")
-    if norm is not None:
-        if ck_vn is not None and ck_vn.is_file():
-            venv = VecNormalize.load(str(ck_vn), venv)
-            venv.training = True
-        elif ck is not None:
-            raise SystemExit(f"error: --resume: {ck_vn} (VecNormalize statistics) is missing")
-        else:
-            norm_kw = {"gamma": float(hp.get("gamma", 0.99)), **norm}
-            venv = VecNormalize(venv, **norm_kw)
-
-    # one TensorBoard folder per run, {tb}/{algo}/{env_slug}_{exp_id}_1: concurrent runs (and
-    # their --resume) never share SB3's auto-numbered folder
-    tb = str(Path(args.tensorboard_log) / args.algo) if args.tensorboard_log else None
-    algo_kwargs = {k: v for k, v in hp.items() if k not in _META_KEYS}
-    for key in ("learning_rate", "clip_range"):
-        if key in algo_kwargs:
-            algo_kwargs[key] = _schedule(algo_kwargs[key])
-    for key in ("train_freq",):
-        if isinstance(algo_kwargs.get(key), list):
-            algo_kwargs[key] = tuple(algo_kwargs[key])
-    if ck is not None:
-        model = algo_cls.load(str(ck[0]), env=venv, device=args.device, tensorboard_log=tb)
-        rb = ck[0].with_name(f"rl_model_replay_buffer_{ck[1]}_steps.pkl")
-        if hasattr(model, "replay_buffer") and rb.is_file():
-            model.load_replay_buffer(str(rb))
-        if model.num_timesteps != ck[1]:
-            print(f"warning: checkpoint name says {ck[1]} steps, model has {model.num_timesteps}", file=sys.stderr)
-    else:
-        model = algo_cls(hp.get("policy", "MlpPolicy"), venv, seed=args.seed, device=args.device,
-                         tensorboard_log=tb, verbose=args.verbose, **algo_kwargs)
-    start_steps = int(model.num_timesteps)
-    remaining = total - start_steps
-    slug = env_slug(args.env)
-
-    callbacks: list = [MillingMetricsCallback()]
-    save_freq = args.save_freq if args.save_freq > 0 else total
-    callbacks.append(CheckpointCallback(max(save_freq // n_envs, 1), str(run_dir / "checkpoints"),
-                                        save_replay_buffer=hasattr(model, "replay_buffer"),
-                                        save_vecnormalize=norm is not None))
-    if args.eval_freq > 0:
-        eval_env = make_venv(args.env, env_kwargs, 1, args.seed + 10_000, eval_wrappers)
-        if algo_cls is PPOLag:      # the same wrapper stack as training, so VecNormalize syncs
-            eval_env = LagrangianCostPenalty(eval_env)
-        if norm is not None:
-            eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
-                                    **{k: v for k, v in norm.items() if k not in ("norm_reward", "training")})
-        n_eval = args.eval_episodes or int(hp.get("eval_episodes", 4))
-        callbacks.append(MillingEvalCallback(eval_env, n_eval_episodes=n_eval,
-                                             eval_freq=max(args.eval_freq // n_envs, 1),
-                                             best_model_save_path=str(run_dir), log_path=str(run_dir),
-                                             deterministic=True, verbose=args.verbose))
-    if not args.no_progress:
-        callbacks.append(TqdmCallback(total))
-
-    t0 = time.time()
-    meta_path = run_dir / "run.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {"segments": []}
-    meta.update(algo=args.algo, env=args.env, seed=args.seed, n_envs=n_envs, n_timesteps=total,
-                torch_threads=args.n_threads, python=platform.python_version(), run_dir=str(run_dir))
-    seg = {"command": "python -m train " + " ".join(shlex.quote(a) for a in (args._argv or [])),
-           "start_timesteps": start_steps, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
-    interrupted = False
+    for mod in args.gym_packages or []:
+        import importlib
+        importlib.import_module(mod)
+    run = _Run(args)
+    run.setup()
     try:
-        if remaining > 0:
-            model.learn(remaining, callback=CallbackList(callbacks), tb_log_name=f"{slug}_{exp_id}",
-                        reset_num_timesteps=ck is None, progress_bar=False)
-    except KeyboardInterrupt:
-        interrupted = True
-        print("interrupted: saving a checkpoint", file=sys.stderr)
-    finally:
-        n = int(model.num_timesteps)
-        model.save(str(run_dir / "checkpoints" / f"rl_model_{n}_steps.zip"))
-        if norm is not None:
-            model.get_vec_normalize_env().save(str(run_dir / "checkpoints" / f"rl_model_vecnormalize_{n}_steps.pkl"))
-        if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-            model.save_replay_buffer(str(run_dir / "checkpoints" / f"rl_model_replay_buffer_{n}_steps.pkl"))
-        model.save(str(run_dir / f"{slug}.zip"))
-        if norm is not None:
-            model.get_vec_normalize_env().save(str(run_dir / "vecnormalize.pkl"))
-        seg.update(end_timesteps=n, wall_time_s=round(time.time() - t0, 1), interrupted=interrupted)
-        meta["segments"].append(seg)
-        meta["wall_time_s_total"] = round(sum(s["wall_time_s"] for s in meta["segments"]), 1)
-        meta["num_timesteps"] = n
-        atomic_write_text(meta_path, json.dumps(_plain(meta), indent=2, sort_keys=True) + "\n")
-        venv.close()
-    print(f"saved {run_dir / (slug + '.zip')} at {model.num_timesteps} timesteps "
-          f"({time.time() - t0:.0f} s)")
-    return run_dir
+        _dump_yaml(run.run_dir / "config.yml", run.hp)
+        _dump_yaml(run.run_dir / ("args_resume.yml" if args.resume else "args.yml"),
+                   {k: v for k, v in vars(args).items() if not k.startswith("_")})
+        run.build_envs()
+        run.build_model()
+        callbacks = run.build_callbacks()
+    except BaseException:
+        if run.created_dir:                    # a failed start leaves no run folder behind
+            import shutil
+            shutil.rmtree(run.run_dir, ignore_errors=True)
+        raise
+    run.learn(callbacks)
+    return run.run_dir
 
 
 def main(argv: list[str] | None = None) -> int:
