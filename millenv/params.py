@@ -18,6 +18,17 @@ Presets
 ``preset("paper")`` returns the parameter set of the paper's computing experiment.  Models are
 never mutated: use :func:`replace` (dotted paths) to derive variants.
 
+Validation
+----------
+Each numeric field also states what it allows, beside its unit and source: ``bounds`` in
+interval notation (``_p(120.0, "-", "paper", bounds="(0, inf)")``; ``int`` fields take
+integers only) or ``choices``.  :func:`validate` walks a parameter tree and checks every leaf
+against its field (type, finiteness, bounds, choices) and the tree's shape (four joints);
+:func:`preset`, :func:`replace` and :func:`effects_off` return only validated trees, and a
+violation is a ``ValueError`` naming the dotted path, the value and the allowed range, e.g.
+``joints.0.gear.ratio must lie in (0, inf), got -5.0``.  ``describe(p, with_bounds=True)``
+lists the bounds with the units and sources.
+
 Examples
 --------
 >>> from millenv import params
@@ -27,6 +38,10 @@ Examples
 >>> q = params.replace(p, {"cell.reach_mid_m": 0.95})
 >>> q.cell.reach_mid_m
 0.95
+>>> params.replace(p, {"cutter.teeth": 2.5})
+Traceback (most recent call last):
+    ...
+ValueError: cutter.teeth must be an integer in [1, inf), got 2.5 (float)
 """
 
 from __future__ import annotations
@@ -34,6 +49,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import numbers
+import re
+import typing
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Iterator, Mapping
@@ -41,9 +59,90 @@ from typing import Any, Iterator, Mapping
 ARCMIN = math.pi / (180.0 * 60.0)
 
 
-def _p(default: Any, unit: str, source: str, note: str = "") -> Any:
-    """A dataclass field carrying its unit and source tag."""
-    return field(default=default, metadata={"unit": unit, "source": source, "note": note})
+@dataclass(frozen=True, repr=False)
+class Bounds:
+    """The interval a numeric parameter must lie in.
+
+    Written in interval notation at the field, e.g. ``"(0, inf)"`` (positive), ``"[0, 1]"``
+    (a fraction), ``"(0, 1e-3]"``; ``inf`` is never a valid value (an open bound) and NaN
+    never lies in any interval.  ``integer`` is set from the field's ``int`` annotation.
+
+    Attributes
+    ----------
+    lo, hi : float
+        Lower and upper bound (``-inf``/``inf`` for none).
+    lo_open, hi_open : bool
+        Whether the bound itself is excluded.
+    integer : bool
+        Only integers are allowed (``bool`` excluded).
+    """
+
+    lo: float
+    hi: float
+    lo_open: bool
+    hi_open: bool
+    integer: bool = False
+
+    _SYNTAX = re.compile(r"^\s*([\[(])\s*([^,\s]+)\s*,\s*([^,\s]+)\s*([\])])\s*$")
+
+    @classmethod
+    def parse(cls, text: str) -> "Bounds":
+        """Parse interval notation ``"(lo, hi]"``; raise ``ValueError`` on bad syntax."""
+        m = cls._SYNTAX.match(text)
+        try:
+            lo, hi = float(m.group(2)), float(m.group(3))      # type: ignore[union-attr]
+        except (AttributeError, ValueError):
+            raise ValueError(f"bounds must read like '(0, inf)' or '[0, 1]', got {text!r}") from None
+        # an infinite end is always open: inf is not a valid parameter value
+        b = cls(lo, hi, m.group(1) == "(" or lo == -math.inf, m.group(4) == ")" or hi == math.inf)
+        if math.isnan(lo) or math.isnan(hi) or lo > hi or (lo == hi and (b.lo_open or b.hi_open)):
+            raise ValueError(f"bounds {text!r} are empty")
+        return b
+
+    def __contains__(self, v: Any) -> bool:
+        # comparisons with NaN are False, so NaN lies in no interval
+        return ((v > self.lo) if self.lo_open else (v >= self.lo)) and \
+               ((v < self.hi) if self.hi_open else (v <= self.hi))
+
+    @property
+    def interval(self) -> str:
+        """The interval in interval notation, e.g. ``"(0, inf)"``."""
+        return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+
+    def __str__(self) -> str:
+        return f"integers in {self.interval}" if self.integer else self.interval
+
+    def __repr__(self) -> str:
+        return f"Bounds({self.interval!r}{', integer=True' if self.integer else ''})"
+
+
+# the common intervals, by name, so that the fields read at a glance
+POS = "(0, inf)"          # masses, lengths, stiffnesses, rates: a zero divides or degenerates
+NONNEG = "[0, inf)"       # damping, play, friction, noise; counts/rates where 0 means "ideal"
+FRACTION = "[0, 1]"
+FINITE = "(-inf, inf)"    # any finite value (sign has no physical restriction)
+AT_LEAST_1 = "[1, inf)"   # counts of things that must exist (teeth, slices)
+
+
+def _p(default: Any, unit: str, source: str, note: str = "", *, bounds: str | None = None,
+       choices: tuple | None = None) -> Any:
+    """A dataclass field carrying its unit, source tag and allowed values.
+
+    Parameters
+    ----------
+    default : Any
+        Default value.
+    unit, source, note : str
+        Physical unit, source tag (see the module docstring) and a short explanation.
+    bounds : str, optional
+        Interval of a numeric field in interval notation (see :class:`Bounds`); required for
+        ``float`` and ``int`` fields unless ``choices`` is given.
+    choices : tuple, optional
+        The complete set of allowed values (e.g. a sign, a model name).
+    """
+    meta = {"unit": unit, "source": source, "note": note,
+            "bounds": None if bounds is None else Bounds.parse(bounds), "choices": choices}
+    return field(default=default, metadata=meta)
 
 
 CAL = "calibrated:eval.calibrate"
@@ -71,19 +170,23 @@ def _cal(key: str, fallback: float) -> float:
 class RobotParams:
     """4-DOF manipulator: column yaw + planar shoulder/elbow/wrist pitch (paper Fig. 2)."""
 
-    column_height_m: float = _p(1.25, "m", "assumed", "base to shoulder axis")
-    shoulder_offset_m: float = _p(0.15, "m", "assumed", "horizontal offset of shoulder axis from column axis")
-    column_mass_kg: float = _p(60.0, "kg", "assumed", "rotating part of the column")
-    column_izz_kgm2: float = _p(3.0, "kg m^2", "assumed", "column yaw inertia (0.3 m radius housing)")
-    shoulder_length_m: float = _p(0.68, "m", "paper")
-    shoulder_mass_kg: float = _p(38.0, "kg", "paper")
-    elbow_length_m: float = _p(0.68, "m", "paper")
-    elbow_mass_kg: float = _p(35.0, "kg", "paper")
-    link_radius_m: float = _p(0.06, "m", "assumed", "links modelled as uniform solid rods")
-    wrist_mass_kg: float = _p(18.0, "kg", "assumed", "wrist housing + ~2 kW HF spindle")
-    wrist_com_m: float = _p(0.12, "m", "assumed", "wrist+spindle COM below the wrist axis")
-    wrist_inertia_kgm2: float = _p(0.15, "kg m^2", "assumed", "about the COM, each axis")
-    tool_offset_m: float = _p(0.25, "m", "assumed", "wrist axis to the centre of the engaged flute")
+    column_height_m: float = _p(1.25, "m", "assumed", "base to shoulder axis", bounds=POS)
+    shoulder_offset_m: float = _p(0.15, "m", "assumed", "horizontal offset of shoulder axis from column axis",
+                                  bounds=NONNEG)
+    column_mass_kg: float = _p(60.0, "kg", "assumed", "rotating part of the column", bounds=POS)
+    column_izz_kgm2: float = _p(3.0, "kg m^2", "assumed", "column yaw inertia (0.3 m radius housing)",
+                                bounds=POS)
+    shoulder_length_m: float = _p(0.68, "m", "paper", bounds=POS)
+    shoulder_mass_kg: float = _p(38.0, "kg", "paper", bounds=POS)
+    elbow_length_m: float = _p(0.68, "m", "paper", bounds=POS)
+    elbow_mass_kg: float = _p(35.0, "kg", "paper", bounds=POS)
+    link_radius_m: float = _p(0.06, "m", "assumed", "links modelled as uniform solid rods", bounds=POS)
+    wrist_mass_kg: float = _p(18.0, "kg", "assumed", "wrist housing + ~2 kW HF spindle", bounds=POS)
+    wrist_com_m: float = _p(0.12, "m", "assumed", "wrist+spindle COM below the wrist axis",
+                            bounds=NONNEG)      # measured downward: the modelled layout
+    wrist_inertia_kgm2: float = _p(0.15, "kg m^2", "assumed", "about the COM, each axis", bounds=POS)
+    tool_offset_m: float = _p(0.25, "m", "assumed", "wrist axis to the centre of the engaged flute",
+                              bounds=POS)
 
 
 # --------------------------------------------------------------------------------------------
@@ -92,29 +195,32 @@ class RobotParams:
 @dataclass(frozen=True)
 class MotorParams:
     name: str = _p("KEB 44.SM.203-34B5", "-", "paper")
-    rated_power_w: float = _p(2670.0, "W", "paper")
-    rated_torque_nm: float = _p(8.5, "N m", "paper")
-    rated_speed_rpm: float = _p(3000.0, "rpm", "paper")
-    peak_torque_nm: float = _p(25.5, "N m", "assumed", "3x rated, typical PM servo overload")
+    rated_power_w: float = _p(2670.0, "W", "paper", bounds=POS)
+    rated_torque_nm: float = _p(8.5, "N m", "paper", bounds=POS)
+    rated_speed_rpm: float = _p(3000.0, "rpm", "paper", bounds=POS)
+    peak_torque_nm: float = _p(25.5, "N m", "assumed", "3x rated, typical PM servo overload", bounds=POS)
     rotor_inertia_kgm2: float = _p(
         1.2e-3, "kg m^2", "datasheet:typical 8-11 Nm/3000 rpm PM servo (e.g. Siemens 1FK7063 1.5e-3)",
-        "value of the class, not read off the KEB sheet")
-    viscous_nms_per_rad: float = _p(2e-4, "N m s/rad", "assumed", "bearing + seal friction")
-    max_speed_rpm: float = _p(3000.0, "rpm", "paper", "speed limit = rated speed (used when speed saturation is on)")
+        "value of the class, not read off the KEB sheet", bounds=POS)
+    viscous_nms_per_rad: float = _p(2e-4, "N m s/rad", "assumed", "bearing + seal friction", bounds=NONNEG)
+    max_speed_rpm: float = _p(3000.0, "rpm", "paper", "speed limit = rated speed (used when speed saturation is on)",
+                              bounds=POS)
 
 
 @dataclass(frozen=True)
 class GearParams:
     name: str = _p("Harmonic Drive HFUC-50-2A-GR", "-", "paper")
-    ratio: float = _p(120.0, "-", "paper")
-    stiffness_nm_per_rad: float = _p(400000.0, "N m/rad", "paper")
+    ratio: float = _p(120.0, "-", "paper", bounds=POS)
+    stiffness_nm_per_rad: float = _p(400000.0, "N m/rad", "paper", bounds=POS)
     backlash_rad: float = _p(_cal("backlash_arcmin", 1.0) * ARCMIN, "rad", CAL,
-                             "total play at the output; paper: 'about 1 arcmin', fitted in [0.8, 1.2]")
+                             "total play at the output; paper: 'about 1 arcmin', fitted in [0.8, 1.2]",
+                             bounds=NONNEG)
     wg_inertia_kgm2: float = _p(
         4.0e-4, "kg m^2", "datasheet:typical Harmonic Drive HFUC-50 wave generator class",
-        "added to the rotor inertia")
+        "added to the rotor inertia", bounds=NONNEG)
     damping_ratio: float = _p(0.05, "-", "assumed",
-                              "internal damping chi expressed as a ratio of the link/gear mode")
+                              "internal damping chi expressed as a ratio of the link/gear mode",
+                              bounds=NONNEG)
 
 
 @dataclass(frozen=True)
@@ -125,9 +231,9 @@ class ControllerParams:
     T_i = 4/omega_v; K_p = omega_v/5), so the four joints are tuned consistently.
     """
 
-    velocity_bandwidth_rad_s: float = _p(300.0, "rad/s", "assumed", "velocity-loop crossover")
-    pi_integral_ratio: float = _p(4.0, "-", "assumed", "T_i = ratio/omega_v (symmetric optimum)")
-    position_ratio: float = _p(5.0, "-", "assumed", "K_p = omega_v/ratio")
+    velocity_bandwidth_rad_s: float = _p(300.0, "rad/s", "assumed", "velocity-loop crossover", bounds=POS)
+    pi_integral_ratio: float = _p(4.0, "-", "assumed", "T_i = ratio/omega_v (symmetric optimum)", bounds=POS)
+    position_ratio: float = _p(5.0, "-", "assumed", "K_p = omega_v/ratio", bounds=POS)
 
 
 @dataclass(frozen=True)
@@ -140,13 +246,15 @@ class DualParams:
     ``LinearModel.closed_loop_poles``; the column's K_imp of ~3 would make the light wrist
     unstable)."""
 
-    integral_time_s: float = _p(0.1, "s", "assumed", "T of W_PC = 1/(T p), eq. (9)")
+    integral_time_s: float = _p(0.1, "s", "assumed", "T of W_PC = 1/(T p), eq. (9)", bounds=POS)
     impedance_gain: float = _p(0.5, "-", "assumed",
-                               "corrective link-velocity loop gain (rad/s per rad/s), stable with margin")
+                               "corrective link-velocity loop gain (rad/s per rad/s), stable with margin",
+                               bounds=NONNEG)
     preload_fraction: float = _p(0.3, "-", "assumed",
-                                 "loader preload as a fraction of the motor's rated torque x ratio")
+                                 "loader preload as a fraction of the motor's rated torque x ratio",
+                                 bounds=FRACTION)
     loader_damping_ratio: float = _p(0.5, "-", "assumed",
-                                     "active damping of the loader rotor on its gear")
+                                     "active damping of the loader rotor on its gear", bounds=NONNEG)
 
 
 @dataclass(frozen=True)
@@ -154,9 +262,9 @@ class ColumnDualParams(DualParams):
     """The column's dual-drive loop, fitted to the paper's dual-drive figures."""
 
     integral_time_s: float = _p(_cal("integral_time_s", 0.1), "s", CAL,
-                                "T of W_PC = 1/(T p), eq. (9)")
+                                "T of W_PC = 1/(T p), eq. (9)", bounds=POS)
     impedance_gain: float = _p(_cal("impedance_gain", 0.5), "-", CAL,
-                               "corrective link-velocity loop gain (rad/s per rad/s)")
+                               "corrective link-velocity loop gain (rad/s per rad/s)", bounds=NONNEG)
 
 
 @dataclass(frozen=True)
@@ -203,18 +311,23 @@ def _wrist() -> JointParams:
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class CutterParams:
-    teeth: int = _p(5, "-", "paper")
-    diameter_m: float = _p(6e-3, "m", "paper")
-    helix_deg: float = _p(20.0, "deg", "paper")
-    flute_length_m: float = _p(12e-3, "m", "paper")
-    spindle_rpm: float = _p(10000.0, "rpm", "paper")
-    stickout_m: float = _p(0.025, "m", "assumed", "holder face to cutter tip (12 mm flutes + 13 mm shank)")
-    youngs_modulus_pa: float = _p(600e9, "Pa", "datasheet:cemented carbide WC-Co (typ. 550-650 GPa)")
-    core_diameter_ratio: float = _p(0.8, "-", "assumed",
-                                    "equivalent bending diameter of the fluted section / D")
+    teeth: int = _p(5, "-", "paper", bounds=AT_LEAST_1)
+    diameter_m: float = _p(6e-3, "m", "paper", bounds=POS)
+    # tan(helix) enters the flute lag; the kernel treats a negative lag as straight flutes
+    helix_deg: float = _p(20.0, "deg", "paper", bounds="[0, 90)")
+    flute_length_m: float = _p(12e-3, "m", "paper", bounds=POS)
+    spindle_rpm: float = _p(10000.0, "rpm", "paper", bounds=POS)
+    stickout_m: float = _p(0.025, "m", "assumed", "holder face to cutter tip (12 mm flutes + 13 mm shank)",
+                           bounds=POS)
+    youngs_modulus_pa: float = _p(600e9, "Pa", "datasheet:cemented carbide WC-Co (typ. 550-650 GPa)",
+                                  bounds=POS)
+    core_diameter_ratio: float = _p(0.8, "-", "assumed",     # the core lies inside the cutter
+                                    "equivalent bending diameter of the fluted section / D", bounds="(0, 1]")
     allowed_stress_pa: float = _p(1.0e9, "Pa", "assumed",
-                                  "bending-stress limit for overload (carbide TRS ~3.5 GPa / safety 3.5)")
-    max_chip_load_m: float = _p(4e-5, "m", "datasheet:typical end-mill maker feed tables, D6 carbide in aluminium (0.03-0.06 mm/tooth)")
+                                  "bending-stress limit for overload (carbide TRS ~3.5 GPa / safety 3.5)",
+                                  bounds=POS)
+    max_chip_load_m: float = _p(4e-5, "m", "datasheet:typical end-mill maker feed tables, D6 carbide in aluminium (0.03-0.06 mm/tooth)",
+                                bounds=POS)
 
 
 @dataclass(frozen=True)
@@ -222,12 +335,19 @@ class MechanisticCoeffs:
     """Altintas linear edge-force model. AA2024 (D16T) is not tabulated in the review; the
     closest carbide/dry aerospace-aluminium row is used."""
 
-    ktc_n_mm2: float = _p(767.01, "N/mm^2", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry")
-    krc_n_mm2: float = _p(168.8, "N/mm^2", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry")
-    kac_n_mm2: float = _p(222.0, "N/mm^2", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry")
-    kte_n_mm: float = _p(27.7, "N/mm", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry")
-    kre_n_mm: float = _p(26.6, "N/mm", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry")
-    kae_n_mm: float = _p(0.7, "N/mm", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry")
+    ktc_n_mm2: float = _p(767.01, "N/mm^2", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry",
+                          bounds=POS)
+    krc_n_mm2: float = _p(168.8, "N/mm^2", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry",
+                          bounds=POS)
+    # axial coefficients come out of cutting-test fits with either sign (helix hand, rake)
+    kac_n_mm2: float = _p(222.0, "N/mm^2", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry",
+                          bounds=FINITE)
+    kte_n_mm: float = _p(27.7, "N/mm", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry",
+                         bounds=NONNEG)
+    kre_n_mm: float = _p(26.6, "N/mm", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry",
+                         bounds=NONNEG)
+    kae_n_mm: float = _p(0.7, "N/mm", "datasheet:CJME 34 (2021) s10033-021-00536-9 Tab.5, Al7075-T6 carbide dry",
+                         bounds=FINITE)
 
 
 @dataclass(frozen=True)
@@ -240,25 +360,31 @@ class EmpiricalLaw:
     are taken in the mechanistic model's ratio at the same immersion.
     """
 
-    k_f: float = _p(_cal("k_f", 0.5), "N mm^-(n1+n2) (mm/s)^-n3", CAL)
-    n1: float = _p(1.0, "-", "assumed", "B is constant (12 mm) in the paper: n1 is not identifiable")
-    n2: float = _p(_cal("n2", 1.0), "-", CAL)
-    n3: float = _p(_cal("n3", 0.8), "-", CAL)
-    sign: float = _p(1.0, "-", "paper", "inferred from F_Y(traditional) > F_Y(dual)")
+    k_f: float = _p(_cal("k_f", 0.5), "N mm^-(n1+n2) (mm/s)^-n3", CAL, bounds=POS)
+    n1: float = _p(1.0, "-", "assumed", "B is constant (12 mm) in the paper: n1 is not identifiable",
+                   bounds=NONNEG)
+    # force must grow with depth and feed; n3 = 0 would give a force at standstill (0**0 = 1)
+    n2: float = _p(_cal("n2", 1.0), "-", CAL, bounds=POS)
+    n3: float = _p(_cal("n3", 0.8), "-", CAL, bounds=POS)
+    sign: float = _p(1.0, "-", "paper", "inferred from F_Y(traditional) > F_Y(dual)", choices=(1.0, -1.0))
     ripple: float = _p(1.0, "-", "assumed",
-                       "scale of the tooth-passing ripple shape from the helical geometry (1 = as computed)")
+                       "scale of the tooth-passing ripple shape from the helical geometry (1 = as computed)",
+                       bounds=NONNEG)
 
 
 @dataclass(frozen=True)
 class ProcessParams:
-    width_m: float = _p(12e-3, "m", "paper", "B, width of the removed layer (axial engagement)")
+    width_m: float = _p(12e-3, "m", "paper", "B, width of the removed layer (axial engagement)", bounds=POS)
     up_milling: bool = _p(True, "-", "paper")
     force_model: str = _p("empirical", "-", "assumed",
-                          "'empirical' (eq. 2 + helical ripple shape) or 'mechanistic' (Altintas)")
+                          "'empirical' (eq. 2 + helical ripple shape) or 'mechanistic' (Altintas)",
+                          choices=("empirical", "mechanistic"))   # = millenv.sim.cutting.MODELS
     empirical: EmpiricalLaw = EmpiricalLaw()
     mechanistic: MechanisticCoeffs = MechanisticCoeffs()
-    axial_slices: int = _p(24, "-", "assumed", "slices of the helical flute in the mechanistic model")
-    spindle_power_w: float = _p(2000.0, "W", "assumed", "rating of the wrist's HF spindle (process limit)")
+    axial_slices: int = _p(24, "-", "assumed", "slices of the helical flute in the mechanistic model",
+                           bounds=AT_LEAST_1)
+    spindle_power_w: float = _p(2000.0, "W", "assumed", "rating of the wrist's HF spindle (process limit)",
+                                bounds=POS)
 
 
 # --------------------------------------------------------------------------------------------
@@ -267,11 +393,13 @@ class ProcessParams:
 @dataclass(frozen=True)
 class CellParams:
     reach_mid_m: float = _p(_cal("reach_mid_m", 0.9), "m", CAL,
-                            "horizontal distance column axis -> tool at mid-path")
+                            "horizontal distance column axis -> tool at mid-path", bounds=POS)
     elbow_angle_mid_deg: float = _p(45.0, "deg", "paper",
-                                    "angle between shoulder and elbow link directions mid-path")
-    path_length_m: float = _p(0.2, "m", "paper")
-    max_path_accel_m_s2: float = _p(0.5, "m/s^2", "assumed", "CNC path-acceleration limit on feed changes")
+                                    "angle between shoulder and elbow link directions mid-path",
+                                    bounds="(0, 180)")      # 0: stretched arm (singular)
+    path_length_m: float = _p(0.2, "m", "paper", bounds=POS)
+    max_path_accel_m_s2: float = _p(0.5, "m/s^2", "assumed", "CNC path-acceleration limit on feed changes",
+                                    bounds=POS)
 
 
 @dataclass(frozen=True)
@@ -279,30 +407,39 @@ class EffectParams:
     """Switchable effects beyond the paper's idealised model (all off in ``"paper"``)."""
 
     backlash: bool = _p(True, "-", "paper")
-    resolver_counts: int = _p(0, "counts/rev", "assumed", "0 = ideal; paper's resolver: 2047")
-    encoder_counts: int = _p(0, "counts/rev", "assumed", "0 = ideal; paper's encoder: 250000")
+    resolver_counts: int = _p(0, "counts/rev", "assumed", "0 = ideal; paper's resolver: 2047", bounds=NONNEG)
+    encoder_counts: int = _p(0, "counts/rev", "assumed", "0 = ideal; paper's encoder: 250000", bounds=NONNEG)
     torque_saturation: bool = _p(False, "-", "assumed", "motor torque limited to peak_torque_nm")
     speed_saturation: bool = _p(False, "-", "assumed", "motor speed reference limited to max_speed_rpm")
     sensor_noise_counts: float = _p(0.0, "counts (1 sigma)", "assumed",
-                                    "white noise on resolver and encoder readings, in counts of each")
+                                    "white noise on resolver and encoder readings, in counts of each",
+                                    bounds=NONNEG)
     sensor_rate_hz: float = _p(16000.0, "Hz", "paper",
-                               "feedback sampling at the PWM frequency; noise is drawn per sample")
+                               "feedback sampling at the PWM frequency; noise is drawn per sample",
+                               bounds="(0, 1e7]")     # the simulator's own limit
     observer_hz: float = _p(150.0, "Hz", "assumed",
-                            "bandwidth of the resolver's tracking speed observer (~3x the velocity loop)")
+                            "bandwidth of the resolver's tracking speed observer (~3x the velocity loop)",
+                            bounds=POS)
     link_observer_hz: float = _p(20.0, "Hz", "assumed",
-                                 "bandwidth of the link-encoder speed observer feeding the impedance loop")
-    current_loop_hz: float = _p(0.0, "Hz", "assumed", "0 = ideal torque; else first-order current loop")
+                                 "bandwidth of the link-encoder speed observer feeding the impedance loop",
+                                 bounds=POS)
+    current_loop_hz: float = _p(0.0, "Hz", "assumed", "0 = ideal torque; else first-order current loop",
+                                bounds=NONNEG)
     cutter_compliance: bool = _p(False, "-", "assumed", "cutter as a carbide cantilever in series with the robot")
 
 
 @dataclass(frozen=True)
 class SimParams:
-    dt_s: float = _p(5e-5, "s", "assumed", "fixed step; convergence shown in tests (halving: <1 %)")
-    divergence_rad: float = _p(0.2, "rad", "assumed", "any |q - q_ref| beyond this is a numerical or control blow-up")
-    record_dt_s: float = _p(2e-3, "s", "assumed", "decimated output window (min/mean/max kept)")
+    dt_s: float = _p(5e-5, "s", "assumed", "fixed step; convergence shown in tests (halving: <1 %)",
+                     bounds="(0, 1e-3]")     # the simulator's own limit
+    divergence_rad: float = _p(0.2, "rad", "assumed", "any |q - q_ref| beyond this is a numerical or control blow-up",
+                               bounds=POS)
+    record_dt_s: float = _p(2e-3, "s", "assumed", "decimated output window (min/mean/max kept)", bounds=POS)
     node_spacing_m: float = _p(1e-3, "m", "assumed",
-                               "Pinocchio refresh along the path (M, g, dg/dq, J); M changes 0.2 %/mm")
-    divergence_m: float = _p(0.05, "m", "assumed", "|deviation| beyond this is a numerical blow-up")
+                               "Pinocchio refresh along the path (M, g, dg/dq, J); M changes 0.2 %/mm",
+                               bounds=POS)
+    divergence_m: float = _p(0.05, "m", "assumed", "|deviation| beyond this is a numerical blow-up",
+                             bounds=POS)
 
 
 @dataclass(frozen=True)
@@ -349,7 +486,7 @@ def preset(name: str = "paper") -> MillingParams:
     if name == "realistic":
         p = dataclasses.replace(p, name="realistic", effects=REALISTIC_EFFECTS,
                                 process=dataclasses.replace(p.process, force_model="mechanistic"))
-    return p
+    return validate(p)
 
 
 # paper's sensor resolutions; 1.6 kHz ~ PWM/10; noise and observers assumed (see the fields)
@@ -362,43 +499,234 @@ REALISTIC_EFFECTS = EffectParams(backlash=True, resolver_counts=2047, encoder_co
 
 def effects_off(p: MillingParams) -> MillingParams:
     """``p`` with every switchable effect as in the paper (and the paper's force model)."""
-    return dataclasses.replace(p, effects=EffectParams(),
-                               process=dataclasses.replace(p.process, force_model="empirical"))
+    return validate(dataclasses.replace(p, effects=EffectParams(),
+                                        process=dataclasses.replace(p.process, force_model="empirical")))
+
+
+# --------------------------------------------------------------------------------------------
+# Validation: one spec per field (its annotation + ``bounds``/``choices`` metadata), one walker
+# --------------------------------------------------------------------------------------------
+_LEAF_TYPES = (float, int, bool, str)
+
+
+@dataclass(frozen=True)
+class _Slot:
+    """What a field of a parameter dataclass may hold (built once per class)."""
+
+    name: str
+    kind: str                 # "leaf", "node" (a parameter dataclass) or "tuple" (of nodes)
+    typ: type                 # leaf type, node type or the tuple's item type
+    length: int = 0           # "tuple": the fixed number of items
+    bounds: Bounds | None = None
+    choices: tuple | None = None
+    meta: Mapping[str, Any] | None = None   # unit/source/note, for describe()
+
+
+_SLOTS: dict[type, tuple[_Slot, ...]] = {}
+
+
+def _slots(cls: type) -> tuple[_Slot, ...]:
+    """The fields of parameter dataclass ``cls`` as slots (cached: replace() is on a hot path)."""
+    try:
+        return _SLOTS[cls]
+    except KeyError:
+        pass
+    hints = typing.get_type_hints(cls)
+    slots = []
+    for f in dataclasses.fields(cls):
+        t = hints[f.name]
+        meta = f.metadata or None
+        if typing.get_origin(t) is tuple:
+            args = typing.get_args(t)
+            if not args or len(set(args)) != 1 or Ellipsis in args or not dataclasses.is_dataclass(args[0]):
+                raise TypeError(f"{cls.__name__}.{f.name}: only fixed-length tuples of one parameter "
+                                f"class are supported, got {t}")
+            slots.append(_Slot(f.name, "tuple", args[0], length=len(args)))
+        elif dataclasses.is_dataclass(t):
+            slots.append(_Slot(f.name, "node", t))
+        elif t in _LEAF_TYPES:
+            b = meta.get("bounds") if meta else None
+            choices = meta.get("choices") if meta else None
+            numeric = t in (float, int)
+            # every numeric leaf must say what it allows; flags and names have no range
+            if numeric and b is None and choices is None:
+                raise TypeError(f"{cls.__name__}.{f.name}: a numeric parameter needs bounds= or choices=")
+            if not numeric and b is not None:
+                raise TypeError(f"{cls.__name__}.{f.name}: bounds= only applies to numbers")
+            if t is int and b is not None:
+                b = dataclasses.replace(b, integer=True)
+            slots.append(_Slot(f.name, "leaf", t, bounds=b, choices=choices, meta=meta))
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name}: unsupported parameter type {t}")
+    _SLOTS[cls] = out = tuple(slots)
+    return out
+
+
+def _type_name(v: Any) -> str:
+    return type(v).__name__
+
+
+def _shown(v: Any) -> str:
+    """A value for an error message: parameter parts by class (their repr runs to pages)."""
+    return f"a {_type_name(v)}" if dataclasses.is_dataclass(v) else f"{v!r} ({_type_name(v)})"
+
+
+def _check_leaf(path: str, v: Any, s: _Slot) -> None:
+    """Raise ``ValueError`` unless ``v`` may be stored in leaf slot ``s``."""
+    t, b = s.typ, s.bounds
+    if t is float:
+        # fast path for the common case; a bool is an int to Python but never a number here
+        if type(v) is not float and (isinstance(v, bool) or not isinstance(v, numbers.Real)):
+            allowed = b.interval if b is not None else f"{list(s.choices or ())}"
+            raise ValueError(f"{path} must be a number in {allowed}, got {v!r} ({_type_name(v)})")
+    elif t is int:
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+            raise ValueError(f"{path} must be an integer in {b.interval if b else s.choices}, "
+                             f"got {v!r} ({_type_name(v)})")
+    elif not isinstance(v, t):
+        raise ValueError(f"{path} must be a {t.__name__}, got {v!r} ({_type_name(v)})")
+    if b is not None and v not in b:
+        raise ValueError(f"{path} must {'be an integer in' if b.integer else 'lie in'} {b.interval}, got {v!r}")
+    if s.choices is not None and v not in s.choices:
+        raise ValueError(f"{path} must be one of {list(s.choices)}, got {v!r}")
+
+
+def _validate(obj: Any, prefix: str) -> None:
+    for s in _slots(type(obj)):
+        v = getattr(obj, s.name)
+        path = prefix + s.name
+        if s.kind == "leaf":
+            _check_leaf(path, v, s)
+        elif s.kind == "node":
+            if not isinstance(v, s.typ):
+                raise ValueError(f"{path} must be a {s.typ.__name__}, got {_shown(v)}")
+            _validate(v, path + ".")
+        else:
+            if type(v) is not tuple or len(v) != s.length:
+                what = f"a {_type_name(v)} of {len(v)} items" if isinstance(v, (tuple, list)) else _shown(v)
+                raise ValueError(f"{path} must be a tuple of {s.length} {s.typ.__name__}, got {what}")
+            for i, item in enumerate(v):
+                if not isinstance(item, s.typ):
+                    raise ValueError(f"{path}.{i} must be a {s.typ.__name__}, got {_shown(item)}")
+                _validate(item, f"{path}.{i}.")
+
+
+def validate(p: Any) -> Any:
+    """Check every leaf of a parameter tree against its field's type, bounds and choices.
+
+    Parameters
+    ----------
+    p : MillingParams or any of its parts (e.g. ``CutterParams``)
+        The tree to check; its structure (node classes, the number of joints) is checked too.
+
+    Returns
+    -------
+    Any
+        ``p`` itself, so that a constructor can end with ``return validate(p)``.
+
+    Raises
+    ------
+    ValueError
+        At the first offending leaf, naming its dotted path, its value and what is allowed,
+        e.g. ``joints.0.gear.ratio must lie in (0, inf), got -5.0``.
+    """
+    if not dataclasses.is_dataclass(p) or isinstance(p, type):
+        raise ValueError(f"expected a millenv parameter dataclass, got {p!r}")
+    _validate(p, "")
+    return p
 
 
 def replace(p: Any, changes: Mapping[str, Any]) -> Any:
-    """Return a copy of a frozen parameter tree with dotted-path fields replaced.
+    """Return a validated copy of a frozen parameter tree with dotted-path fields replaced.
 
-    ``"joints.0.gear.backlash_rad"`` addresses a joint by index; ``"joints.*.x"`` all joints.
+    Parameters
+    ----------
+    p : MillingParams or any of its parts
+        The tree to derive from; never mutated.
+    changes : mapping of str to Any
+        ``{"dotted.path": value}``.  ``"joints.0.gear.backlash_rad"`` addresses a joint by
+        index (0-3), ``"joints.*.x"`` every joint; a path may also end at a node
+        (``"cutter"``, ``"joints.2"``) to replace a whole part.
+
+    Returns
+    -------
+    Any
+        The new tree, checked by :func:`validate`.
+
+    Raises
+    ------
+    ValueError
+        For an unknown path or index, and for any value outside its field's type or bounds.
     """
     for path, value in changes.items():
+        if not isinstance(path, str):
+            raise ValueError(f"parameter paths must be dotted strings, got {path!r}")
         p = _replace_one(p, path.split("."), value, path)
-    return p
+    # the whole result is checked once (~0.1 ms): this also catches a bad node or tuple value
+    return validate(p)
 
 
 def _replace_one(obj: Any, keys: list[str], value: Any, full: str) -> Any:
     head, rest = keys[0], keys[1:]
-    if isinstance(obj, tuple):
-        idx = range(len(obj)) if head == "*" else [int(head)]
+    if type(obj) is tuple:
+        n = len(obj)
+        if head == "*":
+            idx: Any = range(n)
+        elif head.isascii() and head.isdigit() and int(head) < n:
+            idx = (int(head),)
+        else:
+            raise ValueError(f"unknown parameter path {full!r}: index {head!r} is not one of "
+                             f"0..{n - 1} or '*'")
         items = list(obj)
         for i in idx:
             items[i] = _replace_one(items[i], rest, value, full) if rest else value
         return tuple(items)
-    if not dataclasses.is_dataclass(obj) or head not in {f.name for f in dataclasses.fields(obj)}:
-        raise ValueError(f"unknown parameter path {full!r}")
+    if not dataclasses.is_dataclass(obj):
+        raise ValueError(f"unknown parameter path {full!r}: a leaf value, {_shown(obj)}, has no "
+                         f"field {head!r}")
+    slot = next((s for s in _slots(type(obj)) if s.name == head), None)
+    if slot is None:
+        names = [s.name for s in _slots(type(obj))]
+        raise ValueError(f"unknown parameter path {full!r}: {type(obj).__name__} has no field "
+                         f"{head!r} (fields: {', '.join(names)})")
     new = _replace_one(getattr(obj, head), rest, value, full) if rest else value
     return dataclasses.replace(obj, **{head: new})
 
 
-def describe(p: Any, prefix: str = "") -> Iterator[tuple[str, Any, str, str, str]]:
-    """Yield ``(path, value, unit, source, note)`` for every leaf parameter."""
+def describe(p: Any, prefix: str = "", *, with_bounds: bool = False) -> Iterator[tuple]:
+    """Yield ``(path, value, unit, source, note)`` for every leaf parameter.
+
+    Parameters
+    ----------
+    p : MillingParams or any of its parts (or a tuple of parts)
+    prefix : str
+        Prepended to every path.
+    with_bounds : bool
+        Also yield what the leaf allows, as a sixth element: its :class:`Bounds`, the tuple of
+        its choices, or None (a flag or a name).
+
+    Yields
+    ------
+    tuple
+        ``(path, value, unit, source, note)``, or with ``with_bounds``
+        ``(path, value, unit, source, note, allowed)``.
+    """
     if isinstance(p, tuple):
         for i, item in enumerate(p):
-            yield from describe(item, f"{prefix}{i}.")
+            yield from describe(item, f"{prefix}{i}.", with_bounds=with_bounds)
         return
-    for f in dataclasses.fields(p):
-        v = getattr(p, f.name)
-        if dataclasses.is_dataclass(v) or isinstance(v, tuple):
-            yield from describe(v, f"{prefix}{f.name}.")
-        elif f.metadata:
-            yield (prefix + f.name, v, f.metadata["unit"], f.metadata["source"], f.metadata["note"])
+    for s in _slots(type(p)):
+        v = getattr(p, s.name)
+        if s.kind != "leaf":
+            yield from describe(v, f"{prefix}{s.name}.", with_bounds=with_bounds)
+        elif s.meta:
+            row = (prefix + s.name, v, s.meta["unit"], s.meta["source"], s.meta["note"])
+            yield (row + (s.bounds if s.bounds is not None else s.choices,)) if with_bounds else row
+
+
+# build every class's spec at import, so a field without bounds fails at once, not at first use
+for _cls in (MillingParams, RobotParams, JointParams, MotorParams, GearParams, ControllerParams,
+             DualParams, ColumnDualParams, CutterParams, ProcessParams, EmpiricalLaw,
+             MechanisticCoeffs, CellParams, EffectParams, SimParams):
+    _slots(_cls)
+del _cls
