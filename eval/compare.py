@@ -260,6 +260,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
                 length_mm: float = 200.0, baselines: Sequence[str] = BASELINES,
                 fixed_start: str = "steady", shield: float | None = None,
                 safety_filter: float | None = None, mismatch: Sequence[str] | dict | None = None,
+                workers: int = 1, resume: bool = False, oracle_cache: str | os.PathLike | None = None,
                 plots: bool = True, progress: bool = True) -> list[dict]:
     """Evaluate the policies on the suite and write the CSV, the Markdown table and the plots.
 
@@ -286,6 +287,15 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     mismatch : list of "KEY=VALUE" or dict, optional
         The plant's truth (domain-randomisation keys, pinned); the baselines, the Oracle and the
         filters plan with the nominal model.
+    workers : int
+        Cases (workpieces) run in parallel in this many worker processes; the rows are
+        identical to the serial run's, in the same order.
+    resume : bool
+        Keep the cases already complete in ``out/compare.csv`` (same policies and mismatch) and
+        run only the rest.  Without it a previous ``compare.csv``/``compare.md`` is removed first.
+    oracle_cache : path, optional
+        Folder of the Oracle's plans (default ``out/.oracle_cache``): share it between the
+        suites and mismatch runs of one workpiece set.
     plots, progress : bool
 
     Returns
@@ -293,16 +303,10 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     list of dict
         The CSV rows.
     """
-    import gymnasium as gym
     from tqdm.auto import tqdm
-
-    import millenv  # noqa: F401
-    from agents import load_policy, run_episode
 
     drives, scenarios = list(drives), list(scenarios)
     mism = parse_mismatch(mismatch)
-    plant = plant_kwargs(mism)
-    mism_txt = ",".join(f"{k}={v:g}" for k, v in mism.items())
     if safety_filter is not None and not 0 < float(safety_filter) <= 1:
         raise ValueError(f"safety_filter margin must lie in (0, 1], got {safety_filter!r}")
     seeds = [int(s) if isinstance(s, (int, np.integer)) else s for s in seeds]
@@ -312,91 +316,200 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         raise ValueError(f"unknown baseline(s) {bad}; allowed: {list(BASELINES)}")
     if fixed_start not in ("steady", "env"):
         raise ValueError(f"fixed_start must be 'steady' or 'env', got {fixed_start!r}")
+    if shield is not None and not 0 < float(shield) <= 1.5:
+        raise ValueError(f"shield threshold must lie in (0, 1.5], got {shield!r}")
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or not 1 <= workers <= 256:
+        raise ValueError(f"workers must be an integer in [1, 256], got {workers!r}")
     specs = [parse_model(m) for m in models]
     names = [s.name for s in specs]
     if len(set(names)) != len(names) or set(names) & set(BASELINES):
         raise ValueError(f"model names must be unique and differ from the baselines: {names}")
     for s in specs:
-        s.policy = load_policy(s.path, name=s.name)
+        _policy(s)                      # fail early on a model that does not load
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cache = out / ".oracle_cache"
-
+    job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
+               Path(oracle_cache) if oracle_cache else out / ".oracle_cache", out, plots,
+               tuple((s.name, str(s.path), s.drives, dict(s.env_overrides)) for s in specs))
     cases = [(d, sc, sd) for d in drives for sc in scenarios for sd in (seeds if sc in SEEDED else [0])]
-    if shield is not None and not 0 < float(shield) <= 1.5:
-        raise ValueError(f"shield threshold must lie in (0, 1.5], got {shield!r}")
-    per_model = 1 + bool(shield) + (safety_filter is not None)
-    n_pol = {d: len(baselines) + per_model * sum(d in s.drives for s in specs) for d in drives}
-    bar = tqdm(total=sum(n_pol[d] for d, _, _ in cases), disable=not progress, unit="pass", dynamic_ncols=True)
-    rows: list[dict] = []
-    traces: dict[tuple, dict] = {}
-    for drive, sc, seed in cases:
-        kw, wp = scenario_workpiece(sc, drive, seed, length_mm)
-        env_id = ENV_IDS[drive]
-        probe = gym.make(env_id, length_mm=kw["length_mm"], depth_mm=kw["depth_mm"], workpiece=wp)
-        spec_adm = float(probe.unwrapped.admissible_um)
-        bar.set_description(f"{drive} {sc} seed {seed}: planning baselines")
-        pols = _make_baselines(drive, kw, wp, baselines, fixed_start, cache, probe)
-        probe.close()
-        for s in specs:
-            if drive in s.drives:
-                pols.append((s.name, s.policy, s.env_overrides))
-                if shield:
-                    from agents import DeviationShield
-                    senv = gym.make(env_id, length_mm=kw["length_mm"], **s.env_overrides)
-                    pols.append((f"{s.name}+shield", DeviationShield(s.policy, senv, threshold=shield), s.env_overrides))
-                    senv.close()
-                if safety_filter is not None:
-                    from agents import PredictiveSafetyFilter
-                    pols.append((f"{s.name}+filter", _PerEnv(lambda e, _p=s.policy: PredictiveSafetyFilter(
-                        _p, e, margin=float(safety_filter))), s.env_overrides))
-        case_rows = []
-        for name, pol, overrides in pols:
-            bar.set_description(f"{drive} {sc} seed {seed}: {name}")
-            env = gym.make(env_id, length_mm=kw["length_mm"], depth_mm=kw["depth_mm"], workpiece=wp,
-                           **overrides, **plant)
-            if isinstance(pol, _PerEnv):
-                pol = pol(env)
-            if hasattr(pol, "check_env"):
-                pol.check_env(env)
-            t0 = time.perf_counter()
-            err = ""
-            try:
-                r = run_episode(env, pol, seed=seed, on_diverge="stop")
-                if r.diverged:
-                    err = "simulation diverged"
-                elif not r.finished:
-                    err = "time limit"
-            except Exception as e:  # noqa: BLE001 - one failed pass must not lose the suite
-                err = f"{type(e).__name__}: {e}"
-                r = None
-            env.close()
-            row = {"policy": name, "drive": drive, "scenario": sc, "seed": seed, "error": err,
-                   "wall_time_s": round(time.perf_counter() - t0, 3), "mismatch": mism_txt}
-            if hasattr(pol, "interventions") and getattr(pol, "steps", 0):
-                row["intervention_fraction"] = pol.interventions / pol.steps
-            if r is not None:
-                m = r.metrics()
-                row.update({k: m[k] for k in ("mrr_mm3_s", "cycle_time_s", "peak_deviation_um",
-                                              "violation_time_s", "is_success", "violation_fraction",
-                                              "d_um", "finished", "diverged")})
-                row["mean_feed_mm_s"] = float(np.mean(r.feed_mm_s)) if len(r.feed_mm_s) else float("nan")
-                traces[(drive, sc, seed, name)] = {"x": r.x_mm, "S": r.feed_mm_s, "dev": r.deviation_um,
-                                                    "h": r.depth_mm}
-            case_rows.append(row)
-            bar.update(1)
-        o = next((rw for rw in case_rows if rw["policy"] == "Oracle" and rw.get("mrr_mm3_s")), None)
-        for rw in case_rows:
-            rw["mrr_ratio_oracle"] = (rw["mrr_mm3_s"] / o["mrr_mm3_s"]) if o and "mrr_mm3_s" in rw else float("nan")
-        rows += case_rows
-        if plots:
-            _plot_case(out / "plots" / f"{drive}_{sc}_seed{seed}.png", drive, sc, seed, traces,
-                       [p[0] for p in pols], wp, admissible_um=spec_adm)
+    done: dict[tuple, list[dict]] = {}
+    csv_path = out / "compare.csv"
+    if resume and csv_path.is_file():
+        for r in _read_csv(csv_path):
+            done.setdefault((r["drive"], r["scenario"], int(r["seed"])), []).append(r)
+        done = {c: rs for c, rs in done.items() if c in cases and {r["policy"] for r in rs} == set(job.policy_names(c[0]))
+                and all(r.get("mismatch", "") == job.mismatch_text for r in rs)}
+    elif not resume:
+        for stale in (csv_path, out / "compare.md"):     # never leave a previous run's table beside new plots
+            if stale.is_file():
+                stale.unlink()
+    todo = [c for c in cases if c not in done]
+    bar = tqdm(total=len(cases), initial=len(cases) - len(todo), disable=not progress, unit="case",
+               dynamic_ncols=True)
+
+    def finished(case: tuple, case_rows: list[dict]) -> None:
+        done[case] = case_rows
+        _write_csv(csv_path, [r for c in cases if c in done for r in done[c]])     # grows as cases finish
+        bar.update(1)
+
+    if workers == 1 or len(todo) <= 1:
+        for c in todo:
+            bar.set_description(f"{c[0]} {c[1]} seed {c[2]}")
+            finished(c, _run_case(job, c))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        # spawn: torch and numba threads do not survive a fork; each worker loads the models once
+        with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn")) as ex:
+            futs = {ex.submit(_run_case, job, c): c for c in todo}
+            for f in as_completed(futs):
+                finished(futs[f], f.result())
     bar.close()
-    _write_csv(out / "compare.csv", rows)
+    rows = [r for c in cases for r in done[c]]
     atomic_write_text(out / "compare.md", markdown_report(rows, specs, length_mm=length_mm,
                                                           fixed_start=fixed_start))
     return rows
+
+
+@dataclass(frozen=True)
+class _Job:
+    """The settings of one comparison (picklable: passed to worker processes)."""
+
+    baselines: tuple
+    fixed_start: str
+    shield: float | None
+    safety_filter: float | None
+    mismatch: dict
+    length_mm: float
+    cache: Path
+    out: Path
+    plots: bool
+    models: tuple          # (name, path, drives, env_overrides)
+
+    @property
+    def mismatch_text(self) -> str:
+        return ",".join(f"{k}={v:g}" for k, v in self.mismatch.items())
+
+    def policy_names(self, drive: str) -> list[str]:
+        names = list(self.baselines)
+        for name, _, drives, _ in self.models:
+            if drive in drives:
+                names.append(name)
+                if self.shield:
+                    names.append(f"{name}+shield")
+                if self.safety_filter is not None:
+                    names.append(f"{name}+filter")
+        return names
+
+
+_POLICIES: dict[str, Any] = {}
+
+
+def _policy(spec: Any) -> Any:
+    """The loaded policy of a model spec (once per process)."""
+    from agents import load_policy
+    name, path = (spec.name, str(spec.path)) if isinstance(spec, ModelSpec) else (spec[0], spec[1])
+    if path not in _POLICIES:
+        _POLICIES[path] = load_policy(path, name=name)
+    return _POLICIES[path]
+
+
+def _run_case(job: _Job, case: tuple) -> list[dict]:
+    """Every policy of the job on one (drive, scenario, seed): the case's CSV rows (and its plot)."""
+    import gymnasium as gym
+    import torch
+
+    import millenv  # noqa: F401
+    from agents import run_episode
+    torch.set_num_threads(1)
+    drive, sc, seed = case
+    plant = plant_kwargs(job.mismatch)
+    kw, wp = scenario_workpiece(sc, drive, seed, job.length_mm)
+    env_id = ENV_IDS[drive]
+    probe = gym.make(env_id, length_mm=kw["length_mm"], depth_mm=kw["depth_mm"], workpiece=wp)
+    spec_adm = float(probe.unwrapped.admissible_um)
+    pols = _make_baselines(drive, kw, wp, job.baselines, job.fixed_start, job.cache, probe)
+    probe.close()
+    for name, path, drives, overrides in job.models:
+        if drive not in drives:
+            continue
+        pol = _policy((name, path))
+        pols.append((name, pol, overrides))
+        if job.shield:
+            from agents import DeviationShield
+            senv = gym.make(env_id, length_mm=kw["length_mm"], **overrides)
+            pols.append((f"{name}+shield", DeviationShield(pol, senv, threshold=job.shield), overrides))
+            senv.close()
+        if job.safety_filter is not None:
+            from agents import PredictiveSafetyFilter
+            pols.append((f"{name}+filter", _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
+                _p, e, margin=float(job.safety_filter))), overrides))
+    rows, traces = [], {}
+    for name, pol, overrides in pols:
+        env = gym.make(env_id, length_mm=kw["length_mm"], depth_mm=kw["depth_mm"], workpiece=wp,
+                       **overrides, **plant)
+        if isinstance(pol, _PerEnv):
+            pol = pol(env)
+        if hasattr(pol, "check_env"):
+            pol.check_env(env)
+        t0 = time.perf_counter()
+        err = ""
+        try:
+            r = run_episode(env, pol, seed=seed, on_diverge="stop")
+            if r.diverged:
+                err = "simulation diverged"
+            elif not r.finished:
+                err = "time limit"
+        except Exception as e:  # noqa: BLE001 - one failed pass must not lose the suite
+            err = f"{type(e).__name__}: {e}"
+            r = None
+        env.close()
+        row = {"policy": name, "drive": drive, "scenario": sc, "seed": seed, "error": err,
+               "wall_time_s": round(time.perf_counter() - t0, 3), "mismatch": job.mismatch_text}
+        if hasattr(pol, "interventions") and getattr(pol, "steps", 0):
+            row["intervention_fraction"] = pol.interventions / pol.steps
+        if r is not None:
+            m = r.metrics()
+            row.update({k: m[k] for k in ("mrr_mm3_s", "cycle_time_s", "peak_deviation_um",
+                                          "violation_time_s", "is_success", "violation_fraction",
+                                          "d_um", "finished", "diverged")})
+            row["mean_feed_mm_s"] = float(np.mean(r.feed_mm_s)) if len(r.feed_mm_s) else float("nan")
+            traces[(drive, sc, seed, name)] = {"x": r.x_mm, "S": r.feed_mm_s, "dev": r.deviation_um,
+                                                "h": r.depth_mm}
+        rows.append(row)
+    o = next((rw for rw in rows if rw["policy"] == "Oracle" and rw.get("mrr_mm3_s")), None)
+    for rw in rows:
+        rw["mrr_ratio_oracle"] = (rw["mrr_mm3_s"] / o["mrr_mm3_s"]) if o and "mrr_mm3_s" in rw else float("nan")
+    if job.plots:
+        _plot_case(job.out / "plots" / f"{drive}_{sc}_seed{seed}.png", drive, sc, seed, traces,
+                   [p[0] for p in pols], wp, admissible_um=spec_adm)
+    return rows
+
+
+_BOOL_COLS = ("is_success", "finished", "diverged")
+_TEXT_COLS = ("policy", "drive", "scenario", "error", "mismatch")
+
+
+def _read_csv(path: Path) -> list[dict]:
+    """Rows of a ``compare.csv`` with their types back (empty cells are absent keys)."""
+    out = []
+    with open(path, newline="", encoding="utf-8") as f:
+        for r in csv.DictReader(f):
+            row: dict = {}
+            for k, v in r.items():
+                if k in _TEXT_COLS:
+                    row[k] = v
+                elif v == "":
+                    continue
+                elif k in _BOOL_COLS:
+                    row[k] = v == "True"
+                elif k == "seed":
+                    row[k] = int(v)
+                else:
+                    row[k] = float(v)
+            row.setdefault("mrr_ratio_oracle", float("nan"))
+            out.append(row)
+    return out
 
 
 def _fmt(v: Any) -> Any:
@@ -559,6 +672,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fixed-start", choices=("steady", "env"), default="steady")
     p.add_argument("--shield", type=float, default=None, metavar="THRESHOLD",
                    help="also evaluate every model behind a deviation shield (e.g. 0.97), reported separately")
+    p.add_argument("--workers", type=int, default=1, help="cases run in parallel worker processes")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the cases already complete in OUT/compare.csv and run the rest")
+    p.add_argument("--oracle-cache", default=None, metavar="DIR",
+                   help="folder of the Oracle's plans (default OUT/.oracle_cache)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -576,6 +694,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = run_compare(args.out, args.model, drives=args.drives, scenarios=scenarios, seeds=seeds,
                            length_mm=length, baselines=args.baselines, fixed_start=args.fixed_start,
                            shield=args.shield, safety_filter=args.safety_filter, mismatch=args.mismatch,
+                           workers=args.workers, resume=args.resume, oracle_cache=args.oracle_cache,
                            plots=not args.no_plots, progress=not args.no_progress)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)

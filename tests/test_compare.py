@@ -61,3 +61,26 @@ def test_random_scenario_is_the_envs_draw_and_seeded():
     _, wp3 = scenario_workpiece("random", "traditional", 2, 50.0)
     assert kw["length_mm"] == 50.0
     assert (wp1["depth_mm"] == wp2["depth_mm"]).all() and not (wp1["depth_mm"] == wp3["depth_mm"]).all()
+
+
+def test_compare_parallel_equals_serial_and_resumes(tmp_path):
+    kw = dict(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
+              baselines=["FixedFeed", "GreedyTwin"], plots=False, progress=False)
+    run_compare(tmp_path / "s", **kw)
+    run_compare(tmp_path / "p", workers=2, **kw)
+    a = (tmp_path / "s" / "compare.csv").read_text().splitlines()
+    b = (tmp_path / "p" / "compare.csv").read_text().splitlines()
+    col = a[0].split(",").index("wall_time_s")
+    drop = lambda line: [c for i, c in enumerate(line.split(",")) if i != col]  # noqa: E731
+    assert len(a) == 1 + 4 and [drop(x) for x in a] == [drop(x) for x in b]      # row by row
+    # resume: a finished case is kept (its wall time too), the missing one is run again
+    kept = a[:1] + [x for x in a[1:] if ",step," not in x]
+    (tmp_path / "s" / "compare.csv").write_text("\n".join(kept) + "\n")
+    run_compare(tmp_path / "s", resume=True, **kw)
+    c = (tmp_path / "s" / "compare.csv").read_text().splitlines()
+    assert [drop(x) for x in c] == [drop(x) for x in a]
+    assert [x for x in c if ",flat_h0.5," in x] == [x for x in a if ",flat_h0.5," in x]
+    # without resume, a previous table is removed before the run (here the run fails at once)
+    with pytest.raises(ValueError, match="workers"):
+        run_compare(tmp_path / "s", workers=0, **kw)
+    assert (tmp_path / "s" / "compare.csv").is_file()      # validation comes before any change
