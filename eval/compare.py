@@ -587,6 +587,7 @@ def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length
             if any(c != "–" for c in cells):
                 L.append(f"| {p} | " + " | ".join(cells) + " |")
         L.append("")
+    L += _seed_statistics(rows, drives)
     learned = [s.name for s in specs] + [f"{s.name}+shield" for s in specs
                                           if any(r["policy"] == f"{s.name}+shield" for r in rows)]
     if learned:
@@ -618,6 +619,58 @@ def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length
                              f"{a['viol_pct']:.3f} % vs {afc['viol_pct']:.3f} %: {'met' if met else 'NOT met'}")
                 L.append("")
     return "\n".join(L) + "\n"
+
+
+#: models named NAME-s<seed> (optionally +shield / +filter) are seeds of one recipe
+_SEED_NAME = re.compile(r"^(?P<base>.+)-s(?P<seed>\d+)(?P<tail>\+\w+)?$")
+
+
+def seed_groups(policies: Sequence[str]) -> dict[str, dict[int, str]]:
+    """``{"PPOLag+filter": {0: "PPOLag-s0+filter", ...}}`` for policies named ``NAME-s<seed>``."""
+    out: dict[str, dict[int, str]] = {}
+    for p in policies:
+        m = _SEED_NAME.match(p)
+        if m:
+            out.setdefault(m["base"] + (m["tail"] or ""), {})[int(m["seed"])] = p
+    return out
+
+
+def _seed_statistics(rows: list[dict], drives: Sequence[str]) -> list[str]:
+    """The over-seeds table: IQM with 95 % stratified-bootstrap CIs (eval.stats), mean and worst
+    seed, of MRR / Oracle and of the violation share, per pass (a task) and training seed (a run)."""
+    from .stats import aggregate
+    groups = {g: m for g, m in seed_groups(list(dict.fromkeys(r["policy"] for r in rows))).items() if len(m) >= 2}
+    if not groups:
+        return []
+    L = ["## Over training seeds", "",
+         "Per pass (task) and training seed (run): MRR / Oracle and the share of the cycle in violation.  "
+         "IQM with its 95 % stratified-bootstrap CI (Agarwal et al. 2021; 2000 replicates, seeds resampled "
+         "within each pass); mean over all; the worst and best seed's mean.", "",
+         "| drive | policy | seeds | passes | MRR/Oracle IQM [95 % CI] | mean | worst seed | best seed | "
+         "violation % IQM [95 % CI] | mean | worst seed | max peak δ (µm) |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for d in drives:
+        for g, members in groups.items():
+            by = {}
+            for seed, name in sorted(members.items()):
+                by[seed] = {(r["scenario"], r["seed"]): r for r in rows
+                            if r["drive"] == d and r["policy"] == name and "mrr_mm3_s" in r}
+            if not all(by.values()):
+                continue
+            tasks = sorted(set.intersection(*(set(v) for v in by.values())))
+            if not tasks:
+                continue
+            ratio = np.array([[by[s][t]["mrr_ratio_oracle"] for t in tasks] for s in by])
+            viol = 100.0 * np.array([[by[s][t]["violation_fraction"] for t in tasks] for s in by])
+            if not np.all(np.isfinite(ratio)):
+                continue
+            a, v = aggregate(ratio), aggregate(viol)
+            peak = max(by[s][t]["peak_deviation_um"] for s in by for t in tasks)
+            L.append(f"| {d} | {g} | {len(by)} | {len(tasks)} | {a['iqm']:.3f} [{a['ci_low']:.3f}, {a['ci_high']:.3f}] | "
+                     f"{a['mean']:.3f} | {a['run_min']:.3f} | {a['run_max']:.3f} | "
+                     f"{v['iqm']:.3f} [{v['ci_low']:.3f}, {v['ci_high']:.3f}] | {v['mean']:.3f} | {v['run_max']:.3f} | "
+                     f"{peak:.1f} |")
+    return L + [""]
 
 
 def _plot_case(path: Path, drive: str, sc: str, seed: int, traces: dict, names: list[str], wp: dict, *,

@@ -84,3 +84,27 @@ def test_compare_parallel_equals_serial_and_resumes(tmp_path):
     with pytest.raises(ValueError, match="workers"):
         run_compare(tmp_path / "s", workers=0, **kw)
     assert (tmp_path / "s" / "compare.csv").is_file()      # validation comes before any change
+
+
+def test_seed_statistics_iqm_and_ci():
+    import numpy as np
+
+    from eval.compare import markdown_report, seed_groups
+    from eval.stats import aggregate, iqm, stratified_bootstrap_ci
+    assert iqm([1, 2, 3, 4, 100, 5, 6, 7]) == pytest.approx(4.5)          # the middle half
+    s = np.array([[1.0, 0.9, 0.95], [0.97, 0.92, 0.93], [0.99, 0.91, 0.96]])
+    lo, hi = stratified_bootstrap_ci(s, seed=1)
+    assert lo <= iqm(s) <= hi and lo < hi
+    assert stratified_bootstrap_ci(s, seed=1) == (lo, hi)                  # deterministic per seed
+    a = aggregate(s)
+    assert a["run_min"] == pytest.approx(s.mean(axis=1).min()) and a["runs"] == 3 and a["tasks"] == 3
+    with pytest.raises(ValueError, match="reps"):
+        stratified_bootstrap_ci(s, reps=10)
+    assert seed_groups(["Oracle", "P-s0", "P-s1", "P-s0+filter", "P-s1+filter"]) == {
+        "P": {0: "P-s0", 1: "P-s1"}, "P+filter": {0: "P-s0+filter", 1: "P-s1+filter"}}
+    rows = [{"policy": f"P-s{k}", "drive": "traditional", "scenario": sc, "seed": 0, "mrr_mm3_s": 1.0,
+             "mrr_ratio_oracle": r, "violation_fraction": 0.0, "peak_deviation_um": 170.0, "cycle_time_s": 1.0,
+             "violation_time_s": 0.0, "is_success": True}
+            for k, col in enumerate(s[:2]) for sc, r in zip(("a", "b", "c"), col)]
+    md = markdown_report(rows)
+    assert "Over training seeds" in md and "| traditional | P | 2 | 3 |" in md
