@@ -265,3 +265,33 @@ def test_deviation_shield_in_the_mrr_action_mode():
     # baselines think in feeds: the mrr mode's action is not a function of the observation
     with pytest.raises(ValueError, match="mrr"):
         FixedFeed(env, 2.0).predict(obs)
+
+
+def test_oracle_cache_is_keyed_by_the_parameters_and_survives_corruption(tmp_path, monkeypatch):
+    import json
+
+    import millenv.params as P
+    from agents import oracle as O
+    kw = {**SHORT, "length_mm": 6.0}
+    args = dict(knot_spacing_mm=3.0, iterations=3, verify_rounds=1, polish_rounds=0, cache_dir=tmp_path)
+    a = oracle_schedule(kw, "flat", **args)
+    files = sorted(tmp_path.glob("oracle_*.json"))
+    assert len(files) == 1
+    # a changed calibration (k_f x 1.3 in the preset) must not reuse the old plan
+    base = P.preset
+
+    def harder(name="paper"):
+        p = base(name)
+        return P.replace(p, {"process.empirical.k_f": p.process.empirical.k_f * 1.3})
+    monkeypatch.setattr(P, "preset", harder)
+    O._CACHE.clear()
+    b = oracle_schedule(kw, "flat", **args)
+    assert len(list(tmp_path.glob("oracle_*.json"))) == 2
+    assert b["mrr_mm3_s"] < a["mrr_mm3_s"] and b["violation_time_s"] == 0.0
+    monkeypatch.setattr(P, "preset", base)
+    # a corrupt cache file is named in a warning and recomputed
+    O._CACHE.clear()
+    files[0].write_text("{not json")
+    with pytest.warns(UserWarning, match=files[0].name):
+        c = oracle_schedule(kw, "flat", **args)
+    assert c["mrr_mm3_s"] == pytest.approx(a["mrr_mm3_s"]) and json.loads(files[0].read_text())["mrr_mm3_s"]
