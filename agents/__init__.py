@@ -21,13 +21,13 @@ from .base import EpisodeResult, FeedEnvSpec, FeedPolicy, run_episode
 from .fixed import FixedFeed, FixedFeedSearch, best_fixed_feed
 from .oracle import Oracle, ScheduleFeed, oracle_schedule
 from .sb3 import SB3Policy, load_policy
-from .safety_filter import ConstantAction, GreedyTwin, PredictiveSafetyFilter
+from .safety_filter import ConstantAction, GreedyTwin, PredictiveSafetyFilter, SafetyFilterWrapper
 from .shield import DeviationShield
 
 __all__ = ["AdaptiveFeedPI", "force_reference", "EpisodeResult", "FeedEnvSpec", "FeedPolicy",
            "run_episode", "FixedFeed", "FixedFeedSearch", "best_fixed_feed", "Oracle", "ScheduleFeed",
            "oracle_schedule", "SB3Policy", "load_policy", "DeviationShield", "PredictiveSafetyFilter",
-           "GreedyTwin", "ConstantAction", "POLICIES_DIR"]
+           "SafetyFilterWrapper", "GreedyTwin", "ConstantAction", "POLICIES_DIR"]
 
 from pathlib import Path as _Path
 

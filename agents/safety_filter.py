@@ -37,9 +37,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
-__all__ = ["PredictiveSafetyFilter", "GreedyTwin", "ConstantAction"]
+__all__ = ["PredictiveSafetyFilter", "GreedyTwin", "ConstantAction", "SafetyFilterWrapper"]
 
 
 class ConstantAction:
@@ -146,6 +147,10 @@ class PredictiveSafetyFilter:
         """Zero the intervention counters."""
         self.interventions = self.steps = self.infeasible_steps = self.twin_failures = 0
         self.last: dict = {}
+
+    def new_episode(self) -> None:
+        """Forget the episode's twin and estimates (called on ``episode_start``)."""
+        self._twin_for = None
 
     def _episode_twin(self):
         """The twin for the env's current episode (rebuilt when the workpiece or plant changes)."""
@@ -314,7 +319,7 @@ class PredictiveSafetyFilter:
                 raise ValueError("PredictiveSafetyFilter serves one env: pass a single observation")
             obs = obs[0]
         if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
-            self._twin_for = None            # a new episode: fresh twin and estimates
+            self.new_episode()
         action, state = self.policy.predict(observation, state=state, episode_start=episode_start,
                                             deterministic=deterministic)
         a = float(np.asarray(action, float).reshape(-1)[0])
@@ -339,3 +344,42 @@ class GreedyTwin(PredictiveSafetyFilter):
     def __init__(self, env: Any, horizon_s: float = 0.5, margin: float = 0.98, **kwargs: Any):
         kwargs.setdefault("name", "GreedyTwin")
         super().__init__(ConstantAction(1.0), env, horizon_s=horizon_s, margin=margin, **kwargs)
+
+
+class SafetyFilterWrapper(gym.Wrapper):
+    """The predictive filter as a Gymnasium wrapper: every action passed to :meth:`step` is
+    filtered before the env applies it, and ``info`` reports the decision.
+
+    Use it to put any agent (a training run included) behind the filter.  ``info`` gains
+    ``filter_intervened`` (bool), ``filter_infeasible`` (bool), ``filter_twin_failed`` (bool),
+    ``filter_requested_feed_mm_s``, ``filter_feed_mm_s``, ``filter_predicted_peak_um``,
+    ``filter_force_scale`` and ``filter_deviation_bias_um``.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A millenv env (possibly wrapped).
+    **filter_kwargs
+        As :class:`PredictiveSafetyFilter` (``horizon_s``, ``margin``, ...).
+    """
+
+    def __init__(self, env: Any, **filter_kwargs: Any):
+        super().__init__(env)
+        self.filter = PredictiveSafetyFilter(ConstantAction(0.0), env, **filter_kwargs)
+        self._obs = None
+
+    def reset(self, **kwargs: Any):
+        obs, info = self.env.reset(**kwargs)
+        self.filter.new_episode()
+        self._obs = obs
+        return obs, info
+
+    def step(self, action: Any):
+        a = float(np.asarray(action, float).reshape(-1)[0])
+        if not math.isfinite(a):
+            raise ValueError(f"action must be finite, got {action!r}")
+        filt = self.filter.filter_action(a, self._obs)
+        obs, reward, terminated, truncated, info = self.env.step(np.array([filt], np.float32))
+        info.update({f"filter_{k}": v for k, v in self.filter.last.items()})
+        self._obs = obs
+        return obs, reward, terminated, truncated, info

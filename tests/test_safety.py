@@ -223,3 +223,23 @@ def test_ppo_lag_trains_logs_and_resumes(tmp_path):
     from agents import load_policy
     pol = load_policy(run / "millenv-RoboticMilling-Traditional-v0.zip")
     assert pol.model.num_timesteps >= 768
+
+
+def test_filter_wrapper_reports_in_info_and_pickles(step_env):
+    import pickle
+
+    from agents import SafetyFilterWrapper
+    w = SafetyFilterWrapper(step_env)
+    obs, _ = w.reset(seed=0)
+    n_int = viol = 0.0
+    done = False
+    while not done:
+        obs, r, te, tr, info = w.step(np.array([1.0], np.float32))
+        done = te or tr
+        n_int += info["filter_intervened"]
+        viol += info["cost_deviation"]
+        assert info["filter_feed_mm_s"] <= info["filter_requested_feed_mm_s"] + 1e-12
+    assert n_int > 0 and viol == 0.0
+    w2 = pickle.loads(pickle.dumps(w))
+    w2.reset(seed=1)
+    assert "filter_intervened" in w2.step(np.array([1.0], np.float32))[-1]
