@@ -108,3 +108,29 @@ def test_seed_statistics_iqm_and_ci():
             for k, col in enumerate(s[:2]) for sc, r in zip(("a", "b", "c"), col)]
     md = markdown_report(rows)
     assert "Over training seeds" in md and "| traditional | P | 2 | 3 |" in md
+
+
+def test_curves_mean_and_band_over_runs(tmp_path):
+    import numpy as np
+    from torch.utils.tensorboard import SummaryWriter
+
+    from eval.curves import binned_curves, load_scalars, main as curves_main
+    runs = []
+    for k, offset in enumerate((0.0, 1.0, 2.0)):
+        run = tmp_path / "logs" / "ppo" / f"env_{k + 1}"
+        run.mkdir(parents=True)
+        w = SummaryWriter(str(tmp_path / "tb" / "ppo" / f"env_{k + 1}_1"))
+        for step in range(0, 1000, 10):
+            w.add_scalar("milling/episode_mrr_mm3_s", step / 100.0 + offset, step)
+        w.close()
+        runs.append(run)
+    sc = [load_scalars(r, tmp_path / "tb") for r in runs]
+    c = binned_curves(sc, "milling/episode_mrr_mm3_s", bins=10)
+    assert np.all(c["runs"] == 3)
+    assert c["mean"][0] == pytest.approx(np.mean([np.arange(0, 100, 10).mean() / 100 + o for o in (0, 1, 2)]))
+    assert np.all(c["low"] <= c["mean"]) and np.all(c["mean"] <= c["high"]) and np.all(c["high"] > c["low"])
+    assert binned_curves(sc, "no/such_tag") is None
+    assert curves_main([str(r) for r in runs] + ["--tb", str(tmp_path / "tb"), "--out", str(tmp_path / "c"),
+                                                  "--tags", "milling/episode_mrr_mm3_s"]) == 0
+    assert (tmp_path / "c" / "curves_milling_episode_mrr_mm3_s.png").stat().st_size > 1000
+    assert curves_main([str(tmp_path / "missing"), "--out", str(tmp_path / "c")]) == 2
