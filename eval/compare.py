@@ -64,6 +64,9 @@ CSV_COLUMNS = ["policy", "drive", "scenario", "seed", "mrr_mm3_s", "cycle_time_s
                "finished", "diverged", "error", "mean_feed_mm_s", "wall_time_s", "intervention_fraction",
                "mismatch"]
 BASELINES = ("Oracle", "FixedFeed", "AdaptiveFeedPI", "GreedyTwin")
+#: optional reference rows: "FeedMin" mills the whole pass at S_min (the slowest the action range
+#: allows: its violation is what no feed override can avoid on that plant)
+EXTRA_BASELINES = ("FeedMin",)
 
 
 @dataclass
@@ -242,6 +245,9 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
         elif b == "GreedyTwin":
             from agents import GreedyTwin
             out.append(("GreedyTwin", _PerEnv(GreedyTwin), {}))
+        elif b == "FeedMin":
+            from agents import ConstantAction
+            out.append(("FeedMin", ConstantAction(-1.0), {"action_mode": "absolute"}))
     return out
 
 
@@ -311,9 +317,9 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         raise ValueError(f"safety_filter margin must lie in (0, 1], got {safety_filter!r}")
     seeds = [int(s) if isinstance(s, (int, np.integer)) else s for s in seeds]
     _validate(out, drives, scenarios, seeds, length_mm)
-    bad = [b for b in baselines if b not in BASELINES]
+    bad = [b for b in baselines if b not in BASELINES + EXTRA_BASELINES]
     if bad:
-        raise ValueError(f"unknown baseline(s) {bad}; allowed: {list(BASELINES)}")
+        raise ValueError(f"unknown baseline(s) {bad}; allowed: {list(BASELINES + EXTRA_BASELINES)}")
     if fixed_start not in ("steady", "env"):
         raise ValueError(f"fixed_start must be 'steady' or 'env', got {fixed_start!r}")
     if shield is not None and not 0 < float(shield) <= 1.5:
@@ -547,7 +553,12 @@ def _agg(rows: list[dict]) -> dict:
 
 def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length_mm: float = 200.0,
                     fixed_start: str = "steady") -> str:
-    """The Markdown summary of :func:`run_compare`'s rows."""
+    """The Markdown summary of :func:`run_compare`'s rows (``specs`` is accepted for
+    compatibility; the learned policies are the rows that are not baselines)."""
+    from millenv.envs.milling_feed import PRESET_DEFAULTS
+
+    def adm_of(drive: str) -> float:
+        return float(PRESET_DEFAULTS[("paper", drive)]["admissible_um"])
     policies = list(dict.fromkeys(r["policy"] for r in rows))
     drives = list(dict.fromkeys(r["drive"] for r in rows))
     scen = list(dict.fromkeys(r["scenario"] for r in rows))
@@ -557,6 +568,11 @@ def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length
          "time.  " + ("FixedFeed starts in equilibrium at its feed (the paper's experiment); the "
                       "others start at the env's S_min." if fixed_start == "steady" else
                       "All policies start at the env's S_min."), ""]
+    mism = sorted({r.get("mismatch", "") for r in rows} - {""})
+    if mism:
+        L += [f"**Plant mismatch: {', '.join(mism)}.**  The plant's truth differs from the nominal model that "
+              "the baselines, the Oracle and the filters plan with (the Oracle's plan is executed on the "
+              "mismatched plant; its ratio is still the reference).", ""]
     for d in drives:
         L += [f"## {d} drive", "",
               "| policy | passes | mean MRR (mm³/s) | MRR / Oracle | mean cycle time (s) | "
@@ -588,35 +604,29 @@ def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length
                 L.append(f"| {p} | " + " | ".join(cells) + " |")
         L.append("")
     L += _seed_statistics(rows, drives)
-    learned = [s.name for s in specs] + [f"{s.name}+shield" for s in specs
-                                          if any(r["policy"] == f"{s.name}+shield" for r in rows)]
+    learned = [p for p in policies if p not in BASELINES + EXTRA_BASELINES]
     if learned:
-        L += ["## Targets (issue 5) for the learned policies", ""]
+        L += ["## Learned policies against the baselines", ""]
         for d in drives:
             base = {b: [r for r in rows if r["drive"] == d and r["policy"] == b] for b in BASELINES}
             for name in learned:
                 mine = [r for r in rows if r["drive"] == d and r["policy"] == name]
-                if not mine:
-                    continue
-                a = _agg(mine)
+                a = _agg(mine) if mine else {}
                 if "mrr" not in a:
                     continue
-                L.append(f"**{name}, {d} drive**")
-                L.append("")
-                L.append(f"- MRR / Oracle = {a['ratio']:.3f} (target ≥ 0.95), violation {a['viol_pct']:.3f} % "
-                         f"of cycle time (target ≤ 0.5 %): "
-                         f"{'met' if a['ratio'] >= 0.95 and a['viol_pct'] <= 0.5 else 'NOT met'}")
+                L += [f"**{name}, {d} drive**", "",
+                      f"- MRR / Oracle = {a['ratio']:.3f}, violation {a['viol_pct']:.3f} % of cycle time, "
+                      f"max peak {a['peak']:.1f} µm ({a['peak'] / adm_of(d):.3f} δ_ADM)"]
                 fx = {(r['scenario'], r['seed']): r for r in base["FixedFeed"] if "mrr_mm3_s" in r}
                 ratios = [r["mrr_mm3_s"] / fx[(r["scenario"], r["seed"])]["mrr_mm3_s"] for r in mine
                           if r["scenario"] in DEPTH_VARYING and "mrr_mm3_s" in r and (r["scenario"], r["seed"]) in fx]
                 if ratios:
                     L.append(f"- depth-varying workpieces: MRR / best admissible FixedFeed = {np.mean(ratios):.2f} "
-                             f"(min {np.min(ratios):.2f}; target ≥ 1.3): {'met' if np.mean(ratios) >= 1.3 else 'NOT met'}")
+                             f"(min {np.min(ratios):.2f})")
                 afc = _agg(base["AdaptiveFeedPI"]) if base["AdaptiveFeedPI"] else {}
                 if "mrr" in afc:
-                    met = a["mrr"] >= afc["mrr"] and a["viol_pct"] <= afc["viol_pct"] + 1e-12
-                    L.append(f"- vs AdaptiveFeedPI: MRR {a['mrr']:.2f} vs {afc['mrr']:.2f} mm³/s, violation "
-                             f"{a['viol_pct']:.3f} % vs {afc['viol_pct']:.3f} %: {'met' if met else 'NOT met'}")
+                    L.append(f"- vs AdaptiveFeedPI: MRR {a['mrr']:.2f} vs {afc['mrr']:.2f} mm³/s "
+                             f"({a['mrr'] / afc['mrr']:.2f}x), violation {a['viol_pct']:.3f} % vs {afc['viol_pct']:.3f} %")
                 L.append("")
     return "\n".join(L) + "\n"
 
@@ -721,7 +731,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                    help="seeds of the random and held-out scenarios")
     p.add_argument("--length-mm", type=float, default=200.0, help="pass length (mm)")
-    p.add_argument("--baselines", nargs="*", default=list(BASELINES), help=f"subset of {list(BASELINES)}")
+    p.add_argument("--baselines", nargs="*", default=list(BASELINES),
+                   help=f"subset of {list(BASELINES + EXTRA_BASELINES)}")
     p.add_argument("--fixed-start", choices=("steady", "env"), default="steady")
     p.add_argument("--shield", type=float, default=None, metavar="THRESHOLD",
                    help="also evaluate every model behind a deviation shield (e.g. 0.97), reported separately")
