@@ -518,6 +518,37 @@ def _read_csv(path: Path) -> list[dict]:
     return out
 
 
+def merge_results(csvs: Sequence[str | os.PathLike], out: str | os.PathLike) -> list[dict]:
+    """Merge the ``compare.csv`` of several runs on the same suite (e.g. the seeds of a recipe
+    evaluated at different times) into ``out/compare.csv`` and ``out/compare.md``.
+
+    Rows are keyed by (policy, drive, scenario, seed, mismatch); the first occurrence wins, and
+    every ratio is recomputed against the merged Oracle rows.
+    """
+    if not csvs:
+        raise ValueError("merge needs at least one compare.csv")
+    rows, seen = [], set()
+    for c in csvs:
+        path = Path(c)
+        path = path / "compare.csv" if path.is_dir() else path
+        if not path.is_file():
+            raise ValueError(f"merge: {path} not found")
+        for r in _read_csv(path):
+            key = (r["policy"], r["drive"], r["scenario"], r["seed"], r.get("mismatch", ""))
+            if key not in seen:
+                seen.add(key)
+                rows.append(r)
+    oracle = {(r["drive"], r["scenario"], r["seed"], r.get("mismatch", "")): r for r in rows
+              if r["policy"] == "Oracle" and "mrr_mm3_s" in r}
+    for r in rows:
+        o = oracle.get((r["drive"], r["scenario"], r["seed"], r.get("mismatch", "")))
+        r["mrr_ratio_oracle"] = r["mrr_mm3_s"] / o["mrr_mm3_s"] if o and "mrr_mm3_s" in r else float("nan")
+    out = Path(out)
+    _write_csv(out / "compare.csv", rows)
+    atomic_write_text(out / "compare.md", markdown_report(rows))
+    return rows
+
+
 def _fmt(v: Any) -> Any:
     if isinstance(v, (bool, np.bool_)):
         return str(bool(v))
@@ -741,6 +772,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep the cases already complete in OUT/compare.csv and run the rest")
     p.add_argument("--oracle-cache", default=None, metavar="DIR",
                    help="folder of the Oracle's plans (default OUT/.oracle_cache)")
+    p.add_argument("--merge", nargs="+", default=None, metavar="CSV",
+                   help="only merge these compare.csv files (or their folders) into OUT and rewrite the report")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -754,6 +787,11 @@ def main(argv: list[str] | None = None) -> int:
     length = args.length_mm
     try:
         t0 = time.time()
+        if args.merge:
+            rows = merge_results(args.merge, args.out)
+            print(Path(args.out, "compare.md").read_text())
+            print(f"{len(rows)} rows merged -> {args.out}/compare.csv, compare.md")
+            return 0
         scenarios = args.scenarios or list(SUITES[args.suite])
         rows = run_compare(args.out, args.model, drives=args.drives, scenarios=scenarios, seeds=seeds,
                            length_mm=length, baselines=args.baselines, fixed_start=args.fixed_start,
