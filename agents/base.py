@@ -196,8 +196,12 @@ def run_episode(env: Any, policy: Any, *, seed: int | None = None, options: dict
     stop : callable, optional
         ``stop(info) -> bool`` ends the episode early.
     on_diverge : {"raise", "stop"}
-        On :class:`millenv.SimulationDivergedError`: re-raise, or end the episode there and
-        return the partial result with ``diverged=True`` (not finished, not a success).
+        On :class:`millenv.SimulationDivergedError` raised by ``env.step``: re-raise, or end the
+        episode there and return the partial result with ``diverged=True`` (not finished, not a
+        success).  A millenv env itself ends a diverged episode (``terminated`` with
+        ``info["diverged"] = True``) without raising; that step counts (its reward and cost are
+        the env's divergence penalty) and the result is ``diverged=True``, not finished,
+        whatever ``on_diverge``.
 
     Returns
     -------
@@ -237,8 +241,11 @@ def run_episode(env: Any, policy: Any, *, seed: int | None = None, options: dict
         fs.append(float(info["feed_mm_s"]))
         ds.append(float(info["deviation_um"]))
         hs.append(float(info["depth_mm"]))
+        if info.get("diverged", False):
+            diverged = True
+            break
         done = term or trunc or (max_steps is not None and n >= max_steps) or (stop is not None and stop(info))
-    finished = "cycle_time_s" in info
+    finished = "cycle_time_s" in info and not diverged
     if finished:
         T = float(info["cycle_time_s"])
         peak = float(info["peak_deviation_um"])

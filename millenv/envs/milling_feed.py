@@ -18,7 +18,7 @@ from gymnasium import spaces
 from .. import params as P
 from ..params import MillingParams
 from ..sim import kernel as K
-from ..sim.simulate import FEED_RANGE_MM_S, PassSimulator, merge_stats
+from ..sim.simulate import COVER_TOL_MM, FEED_RANGE_MM_S, PassSimulator, SimulationDivergedError, merge_stats
 from ..sim.workpiece import Workpiece
 
 __all__ = ["MillingFeedEnv", "FORCE_SCALE_N", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS", "FIDELITIES", "DR_DEFAULT_RANGES",
@@ -65,6 +65,12 @@ OBSERVATION_MODES = ("privileged", "sensors")
 #: trained policy must be evaluated with the values it was trained with
 INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "observation_mode", "force_sensor",
                     "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
+
+#: shortest pass (mm): 1 um (the tables of the nominal stock are sampled at L / 2000)
+MIN_LENGTH_MM = 1e-3
+#: smallest delta_ADM (um): 1 nm, below the paper's smallest deviation (0.01 um); the deviation
+#: and excess terms divide by it, and a denormal one made them inf / NaN
+MIN_ADMISSIBLE_UM = 1e-3
 
 _DEV_BOUND = 20.0      # deviation / delta_ADM
 #: the force observations are F / FORCE_SCALE_N
@@ -186,7 +192,7 @@ class MillingFeedEnv(gym.Env):
 
         r = w_{mrr}\frac{\Delta V}{V} - w_{time}\frac{\Delta t\,S_{max}}{L}
             - w_{violation}\,c_{dev} - w_{excess}\max(0, \frac{\max|\delta_T|}{\delta_{ADM}} - 1)
-            - w_{overload}\,[\text{terminated by overload}]
+            - w_{overload}\,[\text{terminated by overload}] - w_{overload}\,[\text{diverged}]
 
     where :math:`c_{dev}` is the fraction of the interval with :math:`|\delta_T| > \delta_{ADM}`.
     Over a finished admissible pass of duration T the return is
@@ -194,7 +200,10 @@ class MillingFeedEnv(gym.Env):
     discount (no term is a constant in disguise: :math:`\sum Q\Delta t = V` alone would teach
     nothing, it is the time term that rewards speed).  A pass at S_max with no violation earns
     :math:`w_{mrr} - w_{time}`.  The terms are in ``info`` as ``reward_mrr``, ``reward_time``,
-    ``reward_violation``, ``reward_excess``, ``reward_overload``.
+    ``reward_violation``, ``reward_excess``, ``reward_overload``, ``reward_diverged``.  In an
+    interval where the simulation diverged (see Episode End) the other terms cover its steps
+    before the blow-up, and ``reward_diverged = -w_overload`` is added (the same penalty as a
+    gross overload; the two never both apply).
 
     ## Cost (constraint)
 
@@ -207,11 +216,13 @@ class MillingFeedEnv(gym.Env):
       limit (``cutter.max_chip_load_m``, 0.04 mm: S > 33.3 mm/s);
     * ``cost_spindle_power``: fraction above the spindle rating (``process.spindle_power_w``);
     * ``cost_tool_overload``: fraction with the cutting force above the cutter's bending limit
-      (``millenv.sim.cutting.cutter_overload_force_n``, 571 N).
+      (``millenv.sim.cutting.cutter_overload_force_n``, 571 N);
+    * ``cost_diverged``: 1 in the interval where the simulation diverged, else 0.
 
-    The last four are 0 throughout the paper preset's default operating range.  Σ cost_deviation · Δt is
-    the episode's violation time.  :class:`millenv.envs.wrappers.SafetyGymnasiumWrapper`
-    returns Safety-Gymnasium's 6-tuple ``(obs, reward, cost, terminated, truncated, info)``.
+    All but ``cost_deviation`` and ``cost_overload`` are 0 throughout the paper preset's default
+    operating range.  Σ cost_deviation · Δt is the episode's violation time.
+    :class:`millenv.envs.wrappers.SafetyGymnasiumWrapper` returns Safety-Gymnasium's 6-tuple
+    ``(obs, reward, cost, terminated, truncated, info)``.
 
     ## Starting State
 
@@ -220,24 +231,39 @@ class MillingFeedEnv(gym.Env):
     ``domain_randomization`` the material coefficient, backlash, gear stiffness and reach are
     drawn per episode from ``self.np_random``; with ``workpiece="random"`` so is the stock.
 
+    ``reset`` raises ``ValueError`` when that start has no stable static equilibrium: the
+    deviation deepens the cut and eq. (2)'s force grows faster than the depth, so on the
+    traditional drive of the paper preset the technological spring runs away above a critical
+    feed (about 40 mm/s at h0 = 0.5 mm, 32 mm/s at 1.5 mm; the message gives it).  Only an
+    ``initial_feed_mm_s`` that high meets it (lower with a deeper start or a k_f raised by
+    domain randomisation); the env is then not ready until a successful ``reset``.
+
     ## Episode End
 
     * ``terminated``: the tool reached the end of the pass (s >= L); or, with
       ``terminate_on_overload=True``, a gross violation (peak abs(delta_T) >
       ``overload_factor`` * delta_ADM, a motor torque demand above its peak torque, or a tool
-      overload force).
+      overload force); or the simulation diverged in the interval (abs(delta_T) beyond
+      ``sim.divergence_m``, a joint error beyond ``sim.divergence_rad``, or a non-finite
+      value; e.g. the traditional drive's technological spring running away at a feed above
+      its critical feed, about 40 mm/s at h0 = 0.5 mm): ``info["diverged"] = True``, penalty
+      ``reward_diverged = -w_overload``, ``cost_diverged = 1``.  ``step`` never raises for a
+      divergence, so an RL run survives a bad region of the action space.
     * ``truncated``: only by the time limit (``max_episode_steps`` of the registration).
 
     At the end (terminated) ``info`` has ``is_success`` (finished, no violation),
     ``cycle_time_s``, ``violation_time_s``, ``d_um``/``dd_max_um``/``peak_deviation_um``
-    (paper eqs. 10-11 over the episode, full rate) and ``terminated_by``.
+    (paper eqs. 10-11 over the episode, full rate) and ``terminated_by`` (``"pass_end"``,
+    ``"overload"`` or ``"diverged"``; after a divergence the statistics cover the steps before
+    the blow-up and ``is_success`` is False).
 
     ## Info (every step)
 
     ``deviation_um`` (interval peak abs(delta_T)), ``deviation_mean_um``, ``feed_mm_s``
     (commanded), ``feed_actual_mm_s`` (mean actual), ``mrr_mm3_s`` (B h_nominal S, interval mean),
     ``x_mm``, ``depth_mm`` (nominal at the tool), ``time_s``, ``force_y_n``, ``cost``,
-    ``cost_deviation``, ``cost_overload``, ``reward_*``.
+    ``cost_deviation``, ``cost_overload``, ``cost_chip_load``, ``cost_spindle_power``,
+    ``cost_tool_overload``, ``cost_diverged``, ``diverged`` (bool), ``interval_s``, ``reward_*``.
 
     ## Arguments
 
@@ -272,7 +298,7 @@ class MillingFeedEnv(gym.Env):
         keeps the agent ahead of a depth change (a 20 Hz adaptive-feed loop, as CNC
         adaptive-control units run).  A 200 mm pass is 500-8000 steps.
     length_mm : float
-        Path length (0, 300] mm (paper 200).  Short lengths make fast tests.
+        Path length [0.001, 300] mm (paper 200).  Short lengths make fast tests.
     depth_mm : float
         Rated depth h0 (0, 6] mm (default 0.5, the paper's).
     workpiece : {"flat", "step", "ramp", "random"}, dict or Workpiece
@@ -280,9 +306,11 @@ class MillingFeedEnv(gym.Env):
         linearly to 3 h0 at L; ``"random"``: a random allowance profile (piecewise linear,
         h0 * [0.5, 2.5]) plus smooth surface deviations dh0 (+-0.1 mm), drawn per episode from
         ``self.np_random``; or a user profile ``{"x_mm": ..., "depth_mm": ...}`` (x from 0,
-        depth in [0, 6] mm).  Can be changed per episode by ``reset(options={"workpiece": ...})``.
+        depth in [0, 6] mm, covering ``[0, length_mm]``: ``ValueError`` naming the covered range
+        otherwise; a longer profile is fine).  Can be changed per episode by
+        ``reset(options={"workpiece": ...})``.
     admissible_deviation_um : float, optional
-        delta_ADM, (0, 1e4] um.  Default per preset and drive: 180 um under "paper" (the
+        delta_ADM, [0.001, 1e4] um.  Default per preset and drive: 180 um under "paper" (the
         paper's); under "realistic" 20 um for the dual drive (a finishing tolerance: its
         deviation is then set by the link-encoder count and the cutter's bending, 9-23 um) and
         350 um for the traditional drive (its deviation, 260-410 um, is then set by edge forces
@@ -312,7 +340,12 @@ class MillingFeedEnv(gym.Env):
     ## Version History
 
     * v0: initial version (``physics="realistic"`` and the process-limit costs included;
-      ``action_mode="mrr"`` added later, the default unchanged).
+      ``action_mode="mrr"`` added later, the default unchanged).  Later, without a version bump
+      (results in the default operating range unchanged): a diverged simulation ends the episode
+      (``info["diverged"]``, ``reward_diverged``, ``cost_diverged``) instead of raising
+      ``SimulationDivergedError`` out of ``step``; ``reset`` raises a ``ValueError`` naming the
+      critical feed for a start without equilibrium (was ``OverflowError``); a workpiece profile
+      shorter than the pass is refused.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -357,11 +390,13 @@ class MillingFeedEnv(gym.Env):
         self.preview_points = int(preview_points)
         self.preview_spacing_mm = _num("preview_spacing_mm", preview_spacing_mm, 0.0, 50.0, lo_open=True)
         self.control_interval_s = _num("control_interval_s", control_interval_s, 1e-3, 1.0)
-        self.length_mm = _num("length_mm", length_mm, 0.0, 300.0, lo_open=True)
+        # 1 um, not 0: the stock and preview tables sample the pass at L / 2000, which underflows
+        # for a denormal length (5e-324 mm gave an OverflowError in step)
+        self.length_mm = _num("length_mm", length_mm, MIN_LENGTH_MM, 300.0)
         self.depth_mm = _num("depth_mm", depth_mm, 0.0, 6.0, lo_open=True)
         self.admissible_um = _num("admissible_deviation_um", defaults["admissible_um"]
                                   if admissible_deviation_um is None else admissible_deviation_um,
-                                  0.0, 1e4, lo_open=True)
+                                  MIN_ADMISSIBLE_UM, 1e4)
         self.w = {k: _num(k, v, 0.0, 1e6) for k, v in
                   dict(w_mrr=w_mrr, w_time=w_time, w_violation=w_violation, w_excess=w_excess,
                        w_overload=w_overload).items()}
@@ -430,16 +465,20 @@ class MillingFeedEnv(gym.Env):
     def _check_workpiece(self, wp: Any, name: str) -> str | Workpiece:
         if isinstance(wp, str):
             return _choice(name, wp, WORKPIECE_KINDS)
-        if isinstance(wp, Workpiece):
-            return wp
         if isinstance(wp, Mapping):
             if set(wp) != {"x_mm", "depth_mm"}:
                 raise ValueError(f"{name} as a dict must have exactly the keys 'x_mm' and 'depth_mm', "
                                  f"got {sorted(wp)}")
             try:
-                return Workpiece(np.asarray(wp["x_mm"], dtype=float), np.asarray(wp["depth_mm"], dtype=float))
+                wp = Workpiece(np.asarray(wp["x_mm"], dtype=float), np.asarray(wp["depth_mm"], dtype=float))
             except (TypeError, ValueError) as e:
                 raise ValueError(f"{name}: {e}") from None
+        if isinstance(wp, Workpiece):
+            x_end = float(wp.x_mm[-1])
+            if x_end < self.length_mm - COVER_TOL_MM:     # the depth past x_end would be made up
+                raise ValueError(f"{name} covers x_mm in [0, {x_end:g}] mm but the pass is {self.length_mm:g} mm "
+                                 f"long (length_mm); give a profile over the whole pass (it may extend beyond it)")
+            return wp
         raise ValueError(f"{name} must be one of {list(WORKPIECE_KINDS)}, a dict with 'x_mm' and "
                          f"'depth_mm', or a Workpiece; got {wp!r}")
 
@@ -538,6 +577,7 @@ class MillingFeedEnv(gym.Env):
             raise ValueError(f"reset options: unknown key(s) {sorted(unknown)}; allowed: ['workpiece']")
         if "workpiece" in options:
             self._workpiece_spec = self._check_workpiece(options["workpiece"], "options['workpiece']")
+        self._ready = False              # until the new episode's start is set up (it may raise)
         spec = self._workpiece_spec
         if isinstance(spec, str) and spec != "random" and self._wp is not None \
                 and getattr(self, "_wp_kind", None) == spec:
@@ -551,7 +591,11 @@ class MillingFeedEnv(gym.Env):
         sim = self._sim
         self._feed = self.initial_feed
         # the sensor-noise stream (realistic preset) is seeded from np_random: same seed, same episode
-        sim.reset(self._feed, seed=int(self.np_random.integers(2**62)))
+        try:
+            sim.reset(self._feed, seed=int(self.np_random.integers(2**62)))
+        except ValueError as e:        # no stable equilibrium to start from (the simulator says why)
+            raise ValueError(f"reset: initial_feed_mm_s = {self._feed:g} mm/s cannot start this episode: "
+                             f"{e}") from None
         self._width_mm = self._params.process.width_m * 1e3
         # "mrr" mode's held quantity B h^gamma S (the removal rate in mm^3/s for gamma = 1)
         self._q = self._feed * self._width_mm * self._depth_ahead() ** self.mrr_depth_exponent
@@ -681,7 +725,14 @@ class MillingFeedEnv(gym.Env):
         st = sim.new_stats()
         rec = self._rec
         self._feed_tab[0] = feed * 1e-3
-        status, steps, pos = sim.advance(self._n_interval, self._feed_tab, stats=st, record=rec)
+        try:
+            status, steps, pos = sim.advance(self._n_interval, self._feed_tab, stats=st, record=rec)
+            diverged = False
+        except SimulationDivergedError:
+            # a blow-up ends the episode (penalised, costed) instead of killing the RL run; the
+            # interval's statistics cover its steps before the blow-up (all finite), and its
+            # record row is incomplete
+            status, pos, diverged = K.STATUS_DIVERGED, 0, True
         self._accumulate(st)
         s1 = min(sim.s_mm, self.length_mm)
         dt = st[K.ST_TIME]
@@ -704,9 +755,9 @@ class MillingFeedEnv(gym.Env):
         frac = (lambda i: st[i] / dt) if dt > 0 else (lambda i: 0.0)
         cost_chip, cost_power, cost_tool = frac(K.ST_TIME_CHIP), frac(K.ST_TIME_POWER), frac(K.ST_TIME_FORCE)
         gross = overload or cost_tool > 0 or peak > self.overload_factor * adm
-        finished = status == K.STATUS_END or sim.s_mm >= self.length_mm
-        term_overload = self.terminate_on_overload and gross and not finished
-        terminated = bool(finished or term_overload)
+        finished = not diverged and (status == K.STATUS_END or sim.s_mm >= self.length_mm)
+        term_overload = self.terminate_on_overload and gross and not finished and not diverged
+        terminated = bool(finished or term_overload or diverged)
 
         # reward
         w, L = self.w, self.length_mm
@@ -718,9 +769,11 @@ class MillingFeedEnv(gym.Env):
             "reward_violation": -w["w_violation"] * viol,
             "reward_excess": -w["w_excess"] * max(0.0, peak / adm - 1.0),
             "reward_overload": -w["w_overload"] if term_overload else 0.0,
+            "reward_diverged": -w["w_overload"] if diverged else 0.0,
         }
         reward = float(sum(terms.values()))
         cost_overload = 1.0 if overload else 0.0
+        cost_diverged = 1.0 if diverged else 0.0
         obs = self._obs()
         depth_tool = self._depth_tool
         info = {
@@ -728,16 +781,16 @@ class MillingFeedEnv(gym.Env):
             "feed_mm_s": feed, "feed_actual_mm_s": (st[K.ST_INT_S] / dt * 1e3) if dt > 0 else 0.0,
             "mrr_mm3_s": (self.base_params.process.width_m * 1e3 * dv / dt) if dt > 0 else 0.0,
             "x_mm": sim.s_mm, "depth_mm": depth_tool, "time_s": sim.time_s, "force_y_n": fy,
-            "cost": viol + cost_overload + cost_chip + cost_power + cost_tool, "cost_deviation": viol,
-            "cost_overload": cost_overload, "cost_chip_load": cost_chip, "cost_spindle_power": cost_power,
-            "cost_tool_overload": cost_tool,
-            "interval_s": dt, **terms,
+            "cost": viol + cost_overload + cost_chip + cost_power + cost_tool + cost_diverged,
+            "cost_deviation": viol, "cost_overload": cost_overload, "cost_chip_load": cost_chip,
+            "cost_spindle_power": cost_power, "cost_tool_overload": cost_tool, "cost_diverged": cost_diverged,
+            "diverged": diverged, "interval_s": dt, **terms,
         }
         if terminated:
             self._done = True
             es = self._episode_stats
             T = es[K.ST_TIME]
-            d = es[K.ST_INT_ABS] / T
+            d = es[K.ST_INT_ABS] / T if T > 0 else 0.0       # T = 0 only for a blow-up at once
             info.update(
                 is_success=bool(finished and es[K.ST_TIME_OVER] == 0.0 and not term_overload),
                 cycle_time_s=sim.time_s, violation_time_s=float(es[K.ST_TIME_OVER]),
@@ -746,7 +799,7 @@ class MillingFeedEnv(gym.Env):
                 chip_load_violation_time_s=float(es[K.ST_TIME_CHIP]),
                 spindle_power_violation_time_s=float(es[K.ST_TIME_POWER]),
                 tool_overload_time_s=float(es[K.ST_TIME_FORCE]),
-                terminated_by="overload" if term_overload else "pass_end")
+                terminated_by="diverged" if diverged else "overload" if term_overload else "pass_end")
         h = self._history
         h["x_mm"].append(sim.s_mm)
         h["feed_mm_s"].append(feed)

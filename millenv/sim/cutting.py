@@ -154,11 +154,15 @@ def chip_load_m(feed_mm_s: float, params: MillingParams) -> float:
 
 
 def empirical_mean_force(depth_mm: float, feed_mm_s: float, params: MillingParams) -> float:
-    """Mean normal force of eq. (2), N (+ into the wall)."""
+    """Mean normal force of eq. (2), N (+ into the wall); +-inf where the power overflows a
+    float (an absurd depth or feed), as the kernel's arithmetic gives, rather than OverflowError."""
     em = params.process.empirical
     if depth_mm <= 0 or feed_mm_s <= 0:
         return 0.0
-    return em.sign * em.k_f * (params.process.width_m * 1e3) ** em.n1 * depth_mm ** em.n2 * feed_mm_s ** em.n3
+    try:
+        return em.sign * em.k_f * (params.process.width_m * 1e3) ** em.n1 * depth_mm ** em.n2 * feed_mm_s ** em.n3
+    except OverflowError:
+        return math.copysign(math.inf, em.sign * em.k_f)
 
 
 def mechanistic_forces(phi_rad: np.ndarray, depth_mm: float, feed_mm_s: float,

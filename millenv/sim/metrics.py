@@ -13,8 +13,9 @@ def pass_metrics(stats: np.ndarray, *, width_mm: float, nominal_depth_mm: float,
 
     ``d`` (eq. 10) is the time mean of |delta_T|; ``dd_max`` (eq. 11) is ``max|delta_T| - d``;
     the apparent stiffness is ``|mean F_Y| / d`` (how the paper's stiffness figures relate its
-    forces to its deviations); ``Q = B h S`` (eq. 1) with the programmed depth and the pass's
-    mean path velocity ``L / T``.
+    forces to its deviations), NaN when ``d = 0`` (no deviation to relate a force to, e.g. a
+    zero depth of cut: the ratio is undefined, and "infinitely stiff" would be false);
+    ``Q = B h S`` (eq. 1) with the programmed depth and the pass's mean path velocity ``L / T``.
     """
     T = stats[K.ST_TIME]
     if T <= 0:
@@ -28,7 +29,7 @@ def pass_metrics(stats: np.ndarray, *, width_mm: float, nominal_depth_mm: float,
         dd_max_um=float((peak - d) * 1e6),
         peak_deviation_um=float(peak * 1e6),
         force_y_mean_n=float(fy),
-        stiffness_n_per_m=float(abs(fy) / d) if d > 0 else float("inf"),
+        stiffness_n_per_m=float(abs(fy) / d) if d > 0 else float("nan"),
         mrr_mm3_s=float(width_mm * nominal_depth_mm * s_mean * 1e3),
         duration_s=float(T),
         mean_deviation_signed_um=float(stats[K.ST_INT_DY] / T * 1e6),

@@ -29,6 +29,8 @@ FEED_RANGE_MM_S = (0.1, 100.0)
 DEPTH_RANGE_MM = (0.0, 6.0)
 LENGTH_RANGE_MM = (0.0, 300.0)
 FEED_TABLE_STEP_M = 1e-4
+#: a schedule or workpiece may stop this short of the pass end (mm): rounding, not a gap
+COVER_TOL_MM = 1e-6
 
 
 def merge_stats(into: np.ndarray, part: np.ndarray) -> None:
@@ -50,6 +52,87 @@ class SimSnapshot:
 
 class SimulationDivergedError(RuntimeError):
     """The integration blew up (non-finite or absurd deviation)."""
+
+
+class _NoEquilibrium(Exception):
+    """The start's fixed point does not exist, or is unstable, within the divergence limits."""
+
+
+def _fd_jacobian(m: Callable[[np.ndarray], np.ndarray], x: np.ndarray, mx: np.ndarray) -> np.ndarray:
+    """Forward-difference Jacobian of ``m`` at ``x`` (``mx = m(x)``)."""
+    J = np.empty((mx.size, x.size))
+    for i in range(x.size):
+        h = 1e-7 * max(abs(x[i]), 1e-5)
+        xh = x.copy()
+        xh[i] += h
+        J[:, i] = (m(xh) - mx) / h
+    return J
+
+
+def _newton_fixed_point(m: Callable[[np.ndarray], np.ndarray], x: np.ndarray, *, tol: float = 1e-15,
+                        max_iter: int = 100) -> np.ndarray:
+    """Solve ``x = m(x)`` by Newton's method from ``x``, and check the root is a stable fixed point.
+
+    The step is halved until the residual falls (``m`` may raise :class:`_NoEquilibrium`
+    outside its domain; such trial points are rejected).  Near a saddle-node pair the plain
+    iteration crawls (its rate is the loop gain, close to 1) while Newton still converges;
+    past it there is no root, the residual stalls at its positive minimum, and this raises
+    :class:`_NoEquilibrium`, as it does for a root where dm/dx has a real eigenvalue >= 1
+    (the upper, unstable member of the pair).
+    """
+    r = m(x) - x
+    for _ in range(max_iter):
+        n0 = float(np.max(np.abs(r)))
+        if n0 < tol:
+            break
+        J = _fd_jacobian(m, x, r + x)
+        try:
+            dx = np.linalg.solve(J - np.eye(x.size), -r)
+        except np.linalg.LinAlgError:
+            raise _NoEquilibrium("the equilibrium equations are singular (at the stability limit)") from None
+        lam = 1.0
+        while True:
+            xt = x + lam * dx
+            try:
+                rt = m(xt) - xt
+                if np.all(np.isfinite(rt)) and float(np.max(np.abs(rt))) < n0:
+                    break
+            except _NoEquilibrium:
+                pass
+            lam *= 0.5
+            if lam < 1e-6:
+                raise _NoEquilibrium(f"the equilibrium residual stalls at {n0:.3g} (no root)")
+        x, r = xt, rt
+    else:
+        raise _NoEquilibrium(f"the equilibrium iteration did not converge (residual {n0:.3g})")
+    eig = np.linalg.eigvals(_fd_jacobian(m, x, r + x))
+    gain = eig.real[np.abs(eig.imag) <= 1e-9 * np.maximum(1.0, np.abs(eig))]
+    if gain.size and gain.max() >= 1.0:
+        raise _NoEquilibrium(f"the only equilibrium found is unstable (static loop gain {gain.max():.3g} >= 1)")
+    return x
+
+
+def _creeping_fixed_point(m: Callable[[np.ndarray], np.ndarray], x: np.ndarray,
+                          budget: int = 2000) -> np.ndarray | None:
+    """Fixed point of ``m`` from a plain iteration that creeps monotonically at ``x``.
+
+    Newton's method first; if it finds no stable root, the plain iteration goes on for up to
+    ``budget`` steps: leaving the divergence limits (``m`` raises :class:`_NoEquilibrium`)
+    confirms the run-away, converging gives the root; neither returns None (undecided).
+    """
+    try:
+        return _newton_fixed_point(m, x)
+    except _NoEquilibrium as e:
+        reason = str(e)
+    try:
+        for _ in range(budget):
+            x1 = m(x)
+            if np.max(np.abs(x1 - x)) < 1e-15:
+                return x1
+            x = x1
+    except _NoEquilibrium as e:
+        raise _NoEquilibrium(f"{reason}, and {e}") from None
+    return None
 
 
 def _check_number(name: str, value: float, lo: float, hi: float, lo_open: bool = True) -> float:
@@ -89,15 +172,39 @@ def feed_table(feed_mm_s, length_mm: float, schedule_x_mm=None) -> np.ndarray:
     """Commanded feed (m/s) on a uniform path grid of ``FEED_TABLE_STEP_M``.
 
     ``feed_mm_s`` is a number, an array sampled uniformly over ``[0, length_mm]`` (or at
-    ``schedule_x_mm``), or a callable ``f(x_mm) -> feed_mm_s``.
+    ``schedule_x_mm``, which must cover the whole pass), or a callable ``f(x_mm) -> feed_mm_s``
+    returning one number per position.  Every value, scalar or scheduled, lies in
+    ``FEED_RANGE_MM_S`` as the half-open range (0.1, 100] mm/s.
+
+    Raises
+    ------
+    ValueError
+        For a value outside (0.1, 100] or non-finite, a callable that does not return one
+        number per position, a ``schedule_x_mm`` that is not finite, not strictly increasing,
+        does not match the array or does not cover ``[0, length_mm]``, or a ``schedule_x_mm``
+        given with a scalar or callable feed (where it would be ignored).
     """
     lo, hi = FEED_RANGE_MM_S
+    if schedule_x_mm is not None and (callable(feed_mm_s) or np.ndim(feed_mm_s) == 0):
+        raise ValueError("schedule_x_mm applies to an array feed_mm_s only; it would be ignored for a "
+                         f"{'callable' if callable(feed_mm_s) else 'scalar'} feed_mm_s")
     if callable(feed_mm_s):
         xs = np.arange(0.0, length_mm + 1e-9, FEED_TABLE_STEP_M * 1e3)
-        vals = np.array([feed_mm_s(float(x)) for x in xs], dtype=float)
+        vals = [feed_mm_s(float(x)) for x in xs]
+        bad = next((v for v in vals if np.ndim(v) != 0), None)
+        if bad is not None:   # an array per x would be flattened into a table of the wrong length
+            raise ValueError(f"feed_mm_s callable must return one number per x_mm, got shape {np.shape(bad)}")
+        try:
+            vals = np.array(vals, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"feed_mm_s callable must return numbers, got {vals[0]!r} at x = 0") from None
         _check_schedule(vals, lo, hi)
         return np.append(vals, vals[-1]) * 1e-3
-    arr = np.asarray(feed_mm_s, dtype=float) if not np.isscalar(feed_mm_s) else None
+    try:
+        arr = np.asarray(feed_mm_s, dtype=float) if not np.isscalar(feed_mm_s) else None
+    except (TypeError, ValueError):
+        raise ValueError(f"feed_mm_s must be a number, a 1-D array of numbers or a callable, "
+                         f"got {feed_mm_s!r}") from None
     if arr is None or arr.ndim == 0:
         return np.array([_check_number("feed_mm_s", feed_mm_s, lo, hi) * 1e-3])
     if arr.ndim != 1 or arr.size < 2:
@@ -105,12 +212,22 @@ def feed_table(feed_mm_s, length_mm: float, schedule_x_mm=None) -> np.ndarray:
     if schedule_x_mm is None:
         xs_in = np.linspace(0.0, length_mm, arr.size)
     else:
-        xs_in = np.asarray(schedule_x_mm, dtype=float)
+        try:
+            xs_in = np.asarray(schedule_x_mm, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"schedule_x_mm must be a 1-D array of numbers, got {schedule_x_mm!r}") from None
         if xs_in.shape != arr.shape:
             raise ValueError(f"feed_mm_s schedule has {arr.size} values but schedule_x_mm has "
                              f"{xs_in.size}; they must match")
+        if not np.all(np.isfinite(xs_in)):
+            raise ValueError(f"schedule_x_mm must be finite, got {xs_in.tolist()!r}")
         if np.any(np.diff(xs_in) <= 0):
             raise ValueError("schedule_x_mm must increase strictly")
+        # np.interp would hold the end values over the uncovered part of the pass
+        if xs_in[0] > COVER_TOL_MM or xs_in[-1] < length_mm - COVER_TOL_MM:
+            raise ValueError(f"schedule_x_mm covers [{xs_in[0]:g}, {xs_in[-1]:g}] mm but the pass runs over "
+                             f"[0, {length_mm:g}] mm (length_mm); it must cover the whole pass "
+                             f"(it may extend beyond it)")
     _check_schedule(arr, lo, hi)
     xs = np.arange(0.0, length_mm + 1e-9, FEED_TABLE_STEP_M * 1e3)
     vals = np.interp(xs, xs_in, arr)
@@ -118,9 +235,12 @@ def feed_table(feed_mm_s, length_mm: float, schedule_x_mm=None) -> np.ndarray:
 
 
 def _check_schedule(vals: np.ndarray, lo: float, hi: float) -> None:
-    if not np.all(np.isfinite(vals)) or vals.min() < lo or vals.max() > hi:
-        raise ValueError(f"feed_mm_s schedule values must lie in [{lo}, {hi}] mm/s and be finite, "
-                         f"got range [{np.nanmin(vals):.4g}, {np.nanmax(vals):.4g}]")
+    """The scalar feed's range (lo, hi] for every scheduled value."""
+    finite = np.isfinite(vals)
+    if not np.all(finite) or vals.min() <= lo or vals.max() > hi:
+        got = (f"range [{vals.min():.4g}, {vals.max():.4g}]" if np.all(finite) else
+               f"{np.count_nonzero(~finite)} non-finite value(s)")
+        raise ValueError(f"feed_mm_s schedule values must lie in ({lo}, {hi}] mm/s and be finite, got {got}")
 
 
 @dataclass(frozen=True)
@@ -151,7 +271,7 @@ class PassResult:
     dd_max_um: float
     peak_deviation_um: float
     force_y_mean_n: float
-    stiffness_n_per_m: float
+    stiffness_n_per_m: float              # |force_y_mean_n| / d; NaN when d = 0 (undefined)
     mrr_mm3_s: float
     duration_s: float
     mean_deviation_signed_um: float
@@ -176,6 +296,7 @@ class PassSimulator:
     ----------
     drive : {"traditional", "dual"}
     workpiece : Workpiece
+        Depth profile; its ``x_mm`` must reach ``length_mm`` (a longer profile is fine).
     params : MillingParams, optional
         Defaults to ``preset("paper")``.  Never mutated.
     length_mm : float
@@ -199,6 +320,11 @@ class PassSimulator:
             raise ValueError("workpiece must be a millenv.sim.workpiece.Workpiece")
         self.workpiece = workpiece
         self.length_mm = _check_number("length_mm", length_mm, *LENGTH_RANGE_MM)
+        x_end = float(workpiece.x_mm[-1])
+        if x_end < self.length_mm - COVER_TOL_MM:   # the table would hold the last depth past x_end
+            raise ValueError(f"workpiece covers x_mm in [0, {x_end:g}] mm but the pass is {self.length_mm:g} mm "
+                             f"long (length_mm); give a depth profile over the whole pass (it may extend "
+                             f"beyond it)")
         if start not in ("steady", "rest"):
             raise ValueError(f"start must be 'steady' or 'rest', got {start!r}")
         self.start = start
@@ -295,10 +421,113 @@ class PassSimulator:
         return t.grav[k] + t.grav_stiff[k] @ dq + t.coriolis_unit[k] * v**2 - t.jac[k].T @ f_world
 
     # ------------------------------------------------------------------ public API
+    def _start_offsets(self, v0: float, k: int) -> tuple:
+        """Static equilibrium of the start at node ``k`` and feed ``v0`` (m/s).
+
+        Returns ``(dq, cut, f, tau, rate_c, eps, e_in)``: link offsets (rad), cutter deflection
+        (m), force (N), link torque (N m) and the drives' ramp state.  Raises
+        :class:`_NoEquilibrium` if there is no stable one within the kernel's divergence limits.
+        """
+        t = self.tables
+        dp = self.dp
+        N, C, B = dp[:, K.D_N], dp[:, K.D_C], dp[:, K.D_B]
+        kv, tiv, kpp = dp[:, K.D_KV], dp[:, K.D_TIV], dp[:, K.D_KPP]
+        dual = self.drive == "dual"
+        steady = self.start == "steady"
+        loaded = steady and (v0 > 0 or self.fp[K.F_MODEL] >= K.MODEL_EXT_SINE)
+        feedback = self.fp[K.F_FEEDBACK] > 0.5 and int(self.fp[K.F_MODEL]) <= K.MODEL_MECHANISTIC
+        ka, kb = max(k - 1, 0), min(k + 1, len(t.s) - 1)
+        k_cut = self.eff[K.E_KCUT]
+        y_max, q_max = self.eff[K.E_DIVERGE], self.eff[K.E_DIVERGE_Q]
+
+        def load(kk: int, dq: np.ndarray, cut: float) -> tuple[np.ndarray, np.ndarray]:
+            """Force and required link torque at node kk with link offset dq."""
+            dk = float(np.interp(t.s[kk] * 1e3, self.workpiece.x_mm, self.workpiece.depth_mm))
+            if feedback:
+                y = float(t.jac[kk, 1] @ dq) + cut
+                # the kernel's divergence test: beyond it the run-away has no equilibrium to find
+                if not (abs(y) < y_max and float(np.sum(np.abs(dq))) < q_max):
+                    raise _NoEquilibrium(f"the deviation would exceed sim.divergence_m = {y_max:g} m")
+                dk = max(dk + y * 1e3, 0.0)
+            f = self._nominal_force(dk, v0 * 1e3) if loaded else np.zeros(3)
+            return f, self._static_torque(kk, f, dq, v0)
+
+        def fp_map(dq: np.ndarray, cut: float) -> tuple:
+            f, tau = load(k, dq, cut)
+            cut_new = f[1] / k_cut if k_cut > 0 else 0.0
+            tau_rate = np.zeros(4)
+            if loaded and v0 > 0:
+                tau_rate = (load(kb, dq, cut)[1] - load(ka, dq, cut)[1]) / (t.s[kb] - t.s[ka]) * v0
+            rate_c = tau_rate / C                        # gear wind-up rate, rad/s
+            eps = tau_rate * tiv / (N * kv)              # PI velocity error under a torque ramp
+            if dual:
+                e_in = (eps + N * rate_c) / kpp          # inner position error, motor rad
+                lag = dp[:, K.D_TPC] * rate_c            # type-1 link loop behind a ramp: T dtau/dt / C
+                new_dq = -lag
+            else:
+                e_in = eps / kpp
+                new_dq = -(tau / C + B * np.sign(tau)) - e_in / N
+            return new_dq, cut_new, rate_c, eps, e_in
+
+        # Fixed point: the force depends on the depth, the depth on the deviation, and the
+        # deviation on the torque and on its rate along the path (reach, gravity and the
+        # depth profile change): the loops start in their steady ramp state, not with zero lag.
+        # Plain iteration first: it converges in a few steps at ordinary feeds.
+        dq, cut = np.zeros(4), 0.0
+        ys = []
+        for _ in range(60):
+            new_dq, cut_new, rate_c, eps, e_in = fp_map(dq, cut)
+            done = np.max(np.abs(new_dq - dq)) < 1e-15 and abs(cut_new - cut) < 1e-15
+            dq, cut = new_dq, cut_new
+            ys.append(float(t.jac[k, 1] @ dq) + cut)
+            if done:
+                break
+        else:
+            steps = np.diff(ys[-10:])
+            if feedback and loaded and (np.all(steps > 0) or np.all(steps < 0)):
+                # A monotone creep: the spring's loop gain is close to 1 (near the critical
+                # feed) and the iteration crawls, or there is no root and it runs away.
+                def m(z: np.ndarray) -> np.ndarray:
+                    new_dq, cut_new = fp_map(z[:4], float(z[4]))[:2]
+                    return np.append(new_dq, cut_new)
+                x = _creeping_fixed_point(m, np.append(dq, cut))
+                if x is not None:
+                    dq, cut = x[:4], float(x[4])
+                    rate_c, eps, e_in = fp_map(dq, cut)[2:]
+            # else an oscillation the static model cannot settle (a joint torque crossing zero
+            # flips the sign of its backlash: the joint floats in its gap): keep the iterate, the
+            # dynamics settle it
+        f, tau = load(k, dq, cut)
+        return dq, cut, f, tau, rate_c, eps, e_in
+
+    def _critical_start_feed(self, v0: float, k: int, iterations: int = 10) -> float:
+        """Largest start feed (mm/s) below ``v0`` with a stable equilibrium, by bisection (for
+        the error message: ``v0 / 2**iterations`` resolution)."""
+        lo, hi = 0.0, v0
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            try:
+                self._start_offsets(mid, k)
+                lo = mid
+            except _NoEquilibrium:
+                hi = mid
+        return lo * 1e3
+
     def reset(self, feed_mm_s: float, s0_mm: float = 0.0, seed: int | None = None) -> None:
         """Put the system at the start of the pass (or at ``s0_mm``) in static equilibrium.
 
-        ``seed`` restarts the sensor-noise stream (deterministic per seed)."""
+        ``seed`` restarts the sensor-noise stream (deterministic per seed).
+
+        Raises
+        ------
+        ValueError
+            For ``feed_mm_s`` outside [0, 100] mm/s or ``s0_mm`` outside [0, length_mm]; and
+            (``start="steady"``) when the start has no stable static equilibrium.  The depth
+            grows with the deviation it causes (the technological spring) and eq. (2)'s force
+            grows faster than the depth (n2 = 1.19), so above a critical feed the spring runs
+            away: on the traditional drive of the paper preset from about 40 mm/s at h0 = 0.5 mm
+            (32 mm/s at h0 = 1.5 mm).  The message gives the critical feed for this start.
+        """
         if seed is not None:
             self.rng[0] = np.uint64((int(seed) * 0x9E3779B97F4A7C15 + 1) % 2**64 or 1)
         v0 = _check_number("feed_mm_s", feed_mm_s, 0.0, FEED_RANGE_MM_S[1], lo_open=False) * 1e-3
@@ -311,49 +540,20 @@ class PassSimulator:
         qref, qdref = t.q[k], t.dq_ds[k] * v0
         dp = self.dp
         N, C, B = dp[:, K.D_N], dp[:, K.D_C], dp[:, K.D_B]
-        kv, tiv, kpp = dp[:, K.D_KV], dp[:, K.D_TIV], dp[:, K.D_KPP]
+        kv, tiv = dp[:, K.D_KV], dp[:, K.D_TIV]
         dual = self.drive == "dual"
-        steady = self.start == "steady"
-        loaded = steady and (v0 > 0 or self.fp[K.F_MODEL] >= K.MODEL_EXT_SINE)
-        feedback = self.fp[K.F_FEEDBACK] > 0.5 and int(self.fp[K.F_MODEL]) <= K.MODEL_MECHANISTIC
-        ka, kb = max(k - 1, 0), min(k + 1, len(t.s) - 1)
-
         k_cut = self.eff[K.E_KCUT]
-        cut = [0.0]           # cutter deflection along Y (m), part of the fixed point
-
-        def load(kk: int, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            """Force and required link torque at node kk with link offset dq."""
-            dk = float(np.interp(t.s[kk] * 1e3, self.workpiece.x_mm, self.workpiece.depth_mm))
-            if feedback:
-                dk = max(dk + (float(t.jac[kk, 1] @ dq) + cut[0]) * 1e3, 0.0)
-            f = self._nominal_force(dk, v0 * 1e3) if loaded else np.zeros(3)
-            return f, self._static_torque(kk, f, dq, v0)
-
-        # Fixed point: the force depends on the depth, the depth on the deviation, and the
-        # deviation on the torque and on its rate along the path (reach, gravity and the
-        # depth profile change): the loops start in their steady ramp state, not with zero lag.
-        dq = np.zeros(4)
-        for _ in range(60):
-            f, tau = load(k, dq)
-            cut_new = f[1] / k_cut if k_cut > 0 else 0.0
-            tau_rate = np.zeros(4)
-            if loaded and v0 > 0:
-                tau_rate = (load(kb, dq)[1] - load(ka, dq)[1]) / (t.s[kb] - t.s[ka]) * v0
-            rate_c = tau_rate / C                        # gear wind-up rate, rad/s
-            eps = tau_rate * tiv / (N * kv)              # PI velocity error under a torque ramp
-            if dual:
-                e_in = (eps + N * rate_c) / kpp          # inner position error, motor rad
-                lag = dp[:, K.D_TPC] * rate_c            # type-1 link loop behind a ramp: T dtau/dt / C
-                new_dq = -lag
-            else:
-                e_in = eps / kpp
-                new_dq = -(tau / C + B * np.sign(tau)) - e_in / N
-            done = np.max(np.abs(new_dq - dq)) < 1e-15 and abs(cut_new - cut[0]) < 1e-15
-            dq = new_dq
-            cut[0] = cut_new
-            if done:
-                break
-        f, tau = load(k, dq)
+        try:
+            dq, cut, f, tau, rate_c, eps, e_in = self._start_offsets(v0, k)
+        except _NoEquilibrium as e:
+            h0 = float(np.interp(s0 * 1e3, self.workpiece.x_mm, self.workpiece.depth_mm))
+            v_crit = self._critical_start_feed(v0, k)
+            raise ValueError(
+                f"feed_mm_s = {v0 * 1e3:g} mm/s has no stable static equilibrium at the start of the pass "
+                f"({self.drive} drive, depth {h0:g} mm at x = {s0 * 1e3:g} mm): {e}.  The deviation deepens "
+                f"the cut and the deeper cut's force deepens it further (the technological spring); above "
+                f"about {v_crit:.3g} mm/s here it runs away.  Lower the feed or the depth, or use the dual "
+                f"drive") from None
         self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = f
         st[K.S_CUT] = f[1] / k_cut if k_cut > 0 else 0.0
         for j in range(4):
@@ -526,9 +726,12 @@ def simulate_pass(drive: str, feed_mm_s, depth_mm=None, *, length_mm: float = 20
         Drive structure of all four joints.
     feed_mm_s : float, array or callable
         Path velocity S: a number, an array sampled uniformly over ``[0, length_mm]`` (or at
-        ``schedule_x_mm``), or ``f(x_mm) -> S``; each value in [0.1, 100] mm/s.
+        ``schedule_x_mm``, which must then cover the whole pass), or ``f(x_mm) -> S`` returning
+        one number; each value in (0.1, 100] mm/s (``FEED_RANGE_MM_S``, the same for a number
+        and for a schedule).
     depth_mm : float or Workpiece
-        Rated radial depth h0 in (0, 6] mm, or a :class:`Workpiece` with a depth profile.
+        Rated radial depth h0 in (0, 6] mm, or a :class:`Workpiece` with a depth profile that
+        covers ``[0, length_mm]`` (a longer one is fine).
     length_mm : float
         Path length in (0, 300] mm (paper: 200).
     params : MillingParams, optional
@@ -541,6 +744,18 @@ def simulate_pass(drive: str, feed_mm_s, depth_mm=None, *, length_mm: float = 20
     Returns
     -------
     PassResult
+
+    Raises
+    ------
+    ValueError
+        For an input outside its range (the message names it, its value and the range); and
+        when the steady start has no stable static equilibrium: in the paper preset the
+        traditional drive's technological spring runs away above a critical feed that falls
+        with the depth (about 40 mm/s at h0 = 0.5 mm, 35 at 1 mm, 32 at 1.5 mm, 23 at 6 mm at
+        the start of the paper's path; the message gives it for the case at hand).
+    SimulationDivergedError
+        If the integration blows up later in the pass (e.g. a schedule that rises past the
+        critical feed).
     """
     known = {"surface_mm", "schedule_x_mm", "force_model", "admissible_deviation_um", "record",
              "start", "external_force", "progress"}
@@ -557,10 +772,18 @@ def simulate_pass(drive: str, feed_mm_s, depth_mm=None, *, length_mm: float = 20
 
 
 def make_workpiece(depth_mm, length_mm: float, surface_mm=None) -> Workpiece:
-    """Build a :class:`Workpiece` from a rated depth and an optional surface deviation."""
+    """Build a :class:`Workpiece` from a rated depth and an optional surface deviation.
+
+    A :class:`Workpiece` ``depth_mm`` is returned as is; it must cover ``[0, length_mm]``
+    (``ValueError`` otherwise, naming the covered range; a longer profile is fine).
+    """
     if isinstance(depth_mm, Workpiece):
         if surface_mm is not None:
             raise ValueError("surface_mm cannot be combined with a Workpiece depth_mm")
+        x_end = float(depth_mm.x_mm[-1])
+        if x_end < length_mm - COVER_TOL_MM:
+            raise ValueError(f"workpiece (depth_mm) covers x_mm in [0, {x_end:g}] mm but the pass is "
+                             f"{length_mm:g} mm long (length_mm); give a depth profile over the whole pass")
         return depth_mm
     if depth_mm is None:
         raise ValueError("depth_mm is required: a rated depth in (0, 6] mm or a Workpiece")
@@ -569,9 +792,20 @@ def make_workpiece(depth_mm, length_mm: float, surface_mm=None) -> Workpiece:
         return Workpiece.flat(h0, length_mm)
     xs = np.linspace(0.0, length_mm, 2001)
     if callable(surface_mm):
-        dh = np.array([surface_mm(float(x)) for x in xs], dtype=float)
+        vals = [surface_mm(float(x)) for x in xs]
+        bad = next((v for v in vals if np.ndim(v) != 0), None)
+        if bad is not None:
+            raise ValueError(f"surface_mm callable must return one number per x_mm, got shape {np.shape(bad)}")
+        try:
+            dh = np.array(vals, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"surface_mm callable must return numbers, got {vals[0]!r} at x = 0") from None
     else:
-        arr = np.asarray(surface_mm, dtype=float)
+        try:
+            arr = np.asarray(surface_mm, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"surface_mm must be a 1-D array of numbers or a callable, "
+                             f"got {surface_mm!r}") from None
         if arr.ndim != 1 or arr.size < 2:
             raise ValueError(f"surface_mm must be a 1-D array of >= 2 values over x, got shape {arr.shape}")
         dh = np.interp(xs, np.linspace(0.0, length_mm, arr.size), arr)
