@@ -212,3 +212,17 @@ def test_replace_stays_fast():
     assert len(ch) == 9
     best = min(timeit.repeat(lambda: params.replace(P, ch), number=50, repeat=5)) / 50
     assert best < 1e-3
+
+
+def test_simulator_validates_a_hand_built_parameter_set():
+    import dataclasses
+
+    import pytest
+
+    from millenv import params as P
+    from millenv.sim.simulate import PassSimulator
+    from millenv.sim.workpiece import Workpiece
+    p = P.preset("paper")
+    bad = dataclasses.replace(p, robot=dataclasses.replace(p.robot, shoulder_mass_kg=float("nan")))
+    with pytest.raises(ValueError, match="robot.shoulder_mass_kg"):
+        PassSimulator("traditional", Workpiece.flat(0.5, 10.0), bad, length_mm=10.0)

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..params import MillingParams, preset
 from ..params import replace as replace_params
+from ..params import validate as validate_params
 from . import kernel as K
 from .cutting import (chip_load_m, cutter_overload_force_n, cutter_stiffness_n_per_m, empirical_mean_force,
                       force_array, force_table)
@@ -315,7 +316,8 @@ class PassSimulator:
                  admissible_deviation_um: float = math.inf, external_force: dict | None = None,
                  start: str = "steady"):
         self.drive = check_drive(drive)
-        self.params = preset("paper") if params is None else params
+        # a MillingParams built by hand has not been through replace()/preset(): check its leaves
+        self.params = preset("paper") if params is None else validate_params(params)
         if not isinstance(workpiece, Workpiece):
             raise ValueError("workpiece must be a millenv.sim.workpiece.Workpiece")
         self.workpiece = workpiece
