@@ -1,5 +1,13 @@
 """Learned policies: load an SB3 model (PPO or SAC) with its VecNormalize statistics behind the
-same ``predict`` interface as the baselines."""
+same ``predict`` interface as the baselines, and build the env it was trained for.
+
+A model's metadata (:func:`policy_metadata`) is the shipped ``<stem>.json`` beside it, or the
+run's ``config.yml`` (``python -m train``'s ``{run}/config.yml`` or RL Zoo's
+``{run}/{env_slug}/config.yml``, with the env id from ``run.json`` / ``args.yml``).  From it
+:meth:`SB3Policy.make_env` builds the env with the interface the policy was trained with, and
+:func:`load_policy` refuses a model trained with VecNormalize whose statistics are missing
+(its actions on raw observations would be meaningless: the shipped PPO then mills at S_min).
+"""
 
 from __future__ import annotations
 
@@ -12,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SB3Policy", "load_policy", "find_vecnormalize"]
+__all__ = ["SB3Policy", "load_policy", "find_vecnormalize", "policy_metadata"]
 
 
 def _detect_algo(path: Path) -> str:
@@ -29,19 +37,108 @@ def _detect_algo(path: Path) -> str:
     raise ValueError(f"{path}: cannot tell the algorithm (expected a PPO or SAC model)")
 
 
-def find_vecnormalize(model_path: str | os.PathLike) -> Path | None:
-    """The VecNormalize statistics belonging to a model file, if any: ``<stem>_vecnormalize.pkl``,
-    ``vecnormalize.pkl`` beside it (a run directory), or a checkpoint's
-    ``rl_model_vecnormalize_<N>_steps.pkl``."""
+def _vecnormalize_candidates(model_path: str | os.PathLike) -> list[Path]:
+    """Where :func:`find_vecnormalize` looks, in order."""
     p = Path(model_path)
     cands = [p.with_name(p.stem + "_vecnormalize.pkl")]
     if p.name.startswith("rl_model_") and p.name.endswith("_steps.zip"):
         cands.append(p.with_name(p.name.replace("rl_model_", "rl_model_vecnormalize_").replace(".zip", ".pkl")))
-    cands.append(p.with_name("vecnormalize.pkl"))
-    for c in cands:
+    cands += [p.with_name("vecnormalize.pkl"), p.parent / p.stem / "vecnormalize.pkl"]
+    # RL Zoo's best_model.zip / rl_model_*.zip: the run's single {env_slug}/vecnormalize.pkl
+    zoo = sorted(p.parent.glob("*/vecnormalize.pkl"))
+    if len(zoo) == 1:
+        cands.append(zoo[0])
+    return list(dict.fromkeys(cands))
+
+
+def find_vecnormalize(model_path: str | os.PathLike) -> Path | None:
+    """The VecNormalize statistics belonging to a model file, if any: ``<stem>_vecnormalize.pkl``,
+    a checkpoint's ``rl_model_vecnormalize_<N>_steps.pkl``, ``vecnormalize.pkl`` beside it (a
+    ``python -m train`` run directory), or RL Zoo's ``{run}/{env_slug}/vecnormalize.pkl``."""
+    for c in _vecnormalize_candidates(model_path):
         if c.is_file():
             return c
     return None
+
+
+def _read(path: Path) -> Any:
+    """A JSON or YAML metadata file; RL Zoo dumps its config.yml / args.yml as tagged
+    ``OrderedDict``s, which are read as plain dicts (no other Python tag is accepted)."""
+    import yaml
+
+    class _Loader(yaml.SafeLoader):
+        pass
+
+    def _ordered(loader: yaml.SafeLoader, node: yaml.Node) -> dict:
+        pairs = loader.construct_sequence(node.value[0], deep=True) if node.value else []
+        return {k: v for k, v in pairs}
+
+    _Loader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered)
+    text = path.read_text(encoding="utf-8")
+    return json.loads(text) if path.suffix == ".json" else yaml.load(text, Loader=_Loader)  # noqa: S506
+
+
+def _normalizes_obs(v: Any) -> bool | None:
+    """Whether a ``normalize`` hyperparameter (bool, dict or RL Zoo's ``"dict(...)"`` string)
+    normalises observations; None if absent."""
+    if v is None:
+        return None
+    if isinstance(v, dict):
+        return bool(v.get("norm_obs", True))
+    if isinstance(v, str):
+        t = v.replace(" ", "").lower()
+        return not (t in ("false", "none", "0", "") or "norm_obs=false" in t)
+    return bool(v)
+
+
+def policy_metadata(model_path: str | os.PathLike) -> dict:
+    """What is recorded about a model: its env id, interface and normalisation.
+
+    Parameters
+    ----------
+    model_path : path
+        A model ``.zip``: a shipped policy (``<stem>.json`` beside it), the final or best model
+        of a ``python -m train`` or RL Zoo run, or a checkpoint in ``checkpoints/``.
+
+    Returns
+    -------
+    dict
+        ``source`` (the metadata file, or None if there is none), ``env`` (env id or None),
+        ``env_kwargs`` (the drive and interface kwargs the policy was trained with:
+        ``eval_env_kwargs`` of the JSON, else the run's ``env_kwargs`` restricted to
+        :data:`~millenv.envs.milling_feed.INTERFACE_KWARGS` and ``drive``), ``normalize``
+        (whether observations were normalised: True/False, None if unknown) and ``raw`` (the
+        metadata as read).
+    """
+    from millenv.envs.milling_feed import INTERFACE_KWARGS
+    p = Path(model_path)
+    out: dict = {"source": None, "env": None, "env_kwargs": {}, "normalize": None, "raw": {}}
+    js = p.with_suffix(".json")
+    if js.is_file():
+        meta = _read(js)
+        hp = meta.get("hyperparams") or {}
+        kw = dict(meta.get("eval_env_kwargs") or {})
+        if "drive" in (hp.get("env_kwargs") or {}):
+            kw.setdefault("drive", hp["env_kwargs"]["drive"])
+        return {"source": js, "env": meta.get("env"), "env_kwargs": kw,
+                "normalize": _normalizes_obs(hp.get("normalize")), "raw": meta}
+    run = p.parent.parent if p.parent.name == "checkpoints" else p.parent
+    cands = [run / "config.yml", run / p.stem / "config.yml"]
+    zoo = [c for c in sorted(run.glob("*/config.yml")) if c.with_name("args.yml").is_file()]
+    cands += zoo if len(zoo) == 1 else []             # RL Zoo's {run}/{env_slug}/ (best model, checkpoints)
+    cfg_p = next((c for c in cands if c.is_file()), None)
+    if cfg_p is not None:
+        cfg = _read(cfg_p) or {}
+        args = _read(cfg_p.with_name("args.yml")) or {} if cfg_p.with_name("args.yml").is_file() else {}
+        if not args.get("env") and cfg_p.with_name("run.json").is_file():
+            args = {"env": (_read(cfg_p.with_name("run.json")) or {}).get("env")}
+        kw = dict(cfg.get("env_kwargs") or {})
+        if cfg_p.parent != run and args.get("env_kwargs"):   # RL Zoo: args.yml's env_kwargs replace the config's
+            kw = dict(args["env_kwargs"])
+        return {"source": cfg_p, "env": args.get("env"),
+                "env_kwargs": {k: v for k, v in kw.items() if k in INTERFACE_KWARGS or k == "drive"},
+                "normalize": _normalizes_obs(cfg.get("normalize")), "raw": cfg}
+    return out
 
 
 class SB3Policy:
@@ -58,12 +155,53 @@ class SB3Policy:
     """
 
     def __init__(self, model: Any, obs_rms: Any = None, clip_obs: float = 10.0, epsilon: float = 1e-8,
-                 name: str = "SB3"):
+                 name: str = "SB3", metadata: dict | None = None):
         self.model = model
         self.obs_rms = obs_rms
         self.clip_obs = float(clip_obs)
         self.epsilon = float(epsilon)
         self.name = name
+        self.metadata = dict(metadata or {})
+
+    @property
+    def env_id(self) -> str | None:
+        """The env id the policy was trained on (from its metadata), or None."""
+        return self.metadata.get("env")
+
+    @property
+    def env_kwargs(self) -> dict:
+        """The drive and interface kwargs the policy was trained with (from its metadata)."""
+        return dict(self.metadata.get("env_kwargs") or {})
+
+    def make_env(self, **overrides: Any) -> Any:
+        """A gymnasium env with the interface this policy was trained with.
+
+        Parameters
+        ----------
+        **overrides
+            Further env kwargs (workpiece, ``length_mm``, physics, ...).  An interface kwarg
+            may only repeat its trained value.
+
+        Raises
+        ------
+        ValueError
+            If the metadata names no env id, an override changes an interface kwarg, or the
+            env's spaces do not match the model's.
+        """
+        import gymnasium as gym
+
+        from millenv.envs import spawn_safe_id
+        if not self.env_id:
+            raise ValueError(f"{self.name}: no env id in the policy's metadata "
+                             f"({self.metadata.get('source') or 'none found'}); make the env with gymnasium.make")
+        trained = self.env_kwargs
+        for k, v in overrides.items():
+            if k in trained and v != trained[k]:
+                raise ValueError(f"{self.name}: {k} is part of the policy's interface: it must be "
+                                 f"{trained[k]!r} (as trained), got {v!r}")
+        env = gym.make(spawn_safe_id(self.env_id), **{**trained, **overrides})
+        self.check_env(env)
+        return env
 
     @property
     def observation_space(self):
@@ -112,6 +250,13 @@ def load_policy(path: str | os.PathLike, *, algo: str | None = None,
         (:func:`find_vecnormalize`), ``False`` for none.
     name : str, optional
         Display name (default: the file stem).
+
+    Raises
+    ------
+    ValueError
+        If the file is missing or not a PPO/SAC model, or if the model's metadata
+        (:func:`policy_metadata`) says it was trained with VecNormalize and ``vecnormalize`` is
+        True but no statistics file is found (the message names the files looked for).
     """
     import torch
     from stable_baselines3 import PPO, SAC
@@ -128,7 +273,13 @@ def load_policy(path: str | os.PathLike, *, algo: str | None = None,
         torch.set_num_threads(1)
     model = {"ppo": PPO, "sac": SAC}[algo].load(str(p), device="cpu")
     rms, clip, eps = None, 10.0, 1e-8
+    meta = policy_metadata(p)
     vn = find_vecnormalize(p) if vecnormalize is True else (Path(vecnormalize) if vecnormalize else None)
+    if vecnormalize is True and vn is None and meta["normalize"]:
+        looked = [str(c) for c in _vecnormalize_candidates(p)]
+        raise ValueError(f"{p} was trained with VecNormalize (normalize in {meta['source']}) but its statistics "
+                         f"file is missing: expected {looked[0]} (looked for {', '.join(looked)}); pass "
+                         f"vecnormalize=PATH, or vecnormalize=False to run it on raw observations deliberately")
     if vn is not None:
         if not vn.is_file():
             raise ValueError(f"VecNormalize file not found: {vn}")
@@ -137,4 +288,5 @@ def load_policy(path: str | os.PathLike, *, algo: str | None = None,
         if getattr(v, "norm_obs", True):
             rms = v.obs_rms
         clip, eps = float(v.clip_obs), float(v.epsilon)
-    return SB3Policy(model, rms, clip, eps, name=name or f"{algo.upper()}:{p.stem}")
+    return SB3Policy(model, rms, clip, eps, name=name or f"{algo.upper()}:{p.stem}",
+                     metadata={k: meta[k] for k in ("source", "env", "env_kwargs", "normalize")})

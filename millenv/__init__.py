@@ -2,6 +2,9 @@
 
 >>> import millenv
 >>> r = millenv.simulate_pass("traditional", feed_mm_s=2.0, depth_mm=0.5)   # doctest: +SKIP
+
+Importing the package registers the Gymnasium ids (:mod:`millenv.envs`); a process that has
+not imported it (a spawn or forkserver worker) resolves them as ``"millenv:<id>"``.
 """
 
 from . import params

@@ -8,12 +8,18 @@ Example
         -tb logs/tb -f logs --eval-freq 100000 --save-freq 100000
     python -m train --algo ppo --env millenv/RoboticMilling-Traditional-v0 -f logs --resume
 
-Layout of a run ``{f}/{algo}/{env_slug}_{exp_id}/``: ``{env_slug}.zip`` (final model),
+Layout of a run ``{f}/{algo}/{env_slug}_{exp_id}/`` (RL Zoo's): ``{env_slug}.zip`` (final model),
 ``vecnormalize.pkl`` (if ``normalize``), ``best_model.zip`` (EvalCallback),
 ``checkpoints/rl_model_{N}_steps.zip`` (+ ``rl_model_vecnormalize_{N}_steps.pkl``,
 ``rl_model_replay_buffer_{N}_steps.pkl`` for off-policy algorithms), ``evaluations.npz``,
 ``config.yml`` (the resolved hyperparameters), ``args.yml`` (the command-line arguments),
-``run.json`` (command, wall times, timesteps, versions).
+``run.json`` (command, wall times, timesteps, versions), and ``{env_slug}/config.yml``,
+``{env_slug}/args.yml`` (with the env kwargs in effect), ``{env_slug}/vecnormalize.pkl`` and
+``{env_slug}/command.txt``: the files where RL Zoo's tools look, so ``python -m rl_zoo3.enjoy
+--algo ppo --env ID -f {f} --gym-packages millenv`` replays a run (:mod:`train.zoo`).
+
+The hyperparameter files are RL Zoo's format and RL Zoo reads them as they are; the settings
+only this CLI knows live in their ``train:`` section (:mod:`train.zoo` explains the layout).
 
 ``python -m train.export RUN_DIR --out agents/policies/NAME`` ships a run's model (small zip,
 VecNormalize statistics, JSON metadata with the training command and wall time).
@@ -47,6 +53,8 @@ HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
 #: keys of the YAML entry that are not constructor arguments of the algorithm
 _META_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "env_wrapper",
               "eval_env_wrapper", "vec_env", "eval_episodes", "eval_env_kwargs")
+#: RL Zoo keys this CLI does not implement (refused by name rather than passed to the algorithm)
+_ZOO_ONLY_KEYS = ("frame_stack", "vec_env_wrapper", "callback", "monitor_kwargs", "noise_type", "noise_std")
 
 
 # ---------------------------------------------------------------------------------- parsing
@@ -129,20 +137,29 @@ def _eval_expr(v: Any) -> Any:
 
 
 def load_hyperparams(algo: str, env_id: str, yaml_file: str | os.PathLike | None = None) -> dict:
-    """The YAML entry for ``env_id`` (falling back to ``default``), with ``dict(...)`` strings
-    evaluated.  Raises ``ValueError`` if neither exists."""
+    """The YAML entry for ``env_id`` (falling back to ``default``) merged with the file's
+    ``train:`` section for the same id (:func:`train.zoo.merge_project_section`: the settings
+    RL Zoo does not read), with ``dict(...)`` strings evaluated.
+
+    Raises ``ValueError`` if neither the entry nor ``default`` exists.  Files without a
+    ``train:`` section (project keys inside the entries) are read as they are.
+    """
+    from .zoo import PROJECT_SECTION, merge_project_section
     path = Path(yaml_file) if yaml_file else HYPERPARAMS_DIR / f"{algo}.yml"
     if not path.is_file():
         raise ValueError(f"hyperparameter file not found: {path}")
     with open(path, encoding="utf-8") as f:
         table = yaml.safe_load(f) or {}
-    if env_id in table:
-        hp = dict(table[env_id])
-    elif "default" in table:
-        hp = dict(table["default"])
-    else:
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: expected a mapping of env ids to hyperparameters, got {type(table).__name__}")
+    project = table.pop(PROJECT_SECTION, None) or {}
+    if not isinstance(project, dict) or not all(isinstance(v, dict) for v in project.values()):
+        raise ValueError(f"{path}: the {PROJECT_SECTION!r} section must map env ids to mappings of settings")
+    key = env_id if env_id in table else "default" if "default" in table else None
+    if key is None:
         raise ValueError(f"no hyperparameters for {env_id!r} (nor 'default') in {path}; "
                          f"entries: {sorted(table)}")
+    hp = merge_project_section(table[key], project.get(env_id, project.get("default")))
     return {k: _eval_expr(v) for k, v in hp.items()}
 
 
@@ -341,6 +358,10 @@ class _Run:
         vec_kind = hp.get("vec_env", "dummy")
         if vec_kind not in ("dummy", "subproc"):
             raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_kind!r}")
+        zoo_only = [k for k in _ZOO_ONLY_KEYS if hp.get(k) is not None]
+        if zoo_only:
+            raise ValueError(f"hyperparameters {zoo_only} are RL Zoo keys python -m train does not implement "
+                             f"(it implements {list(_META_KEYS)} and the algorithm's arguments)")
         self.hp = hp
         self.created_dir = not self.run_dir.exists()
         (self.run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
@@ -447,7 +468,7 @@ class _Run:
         meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {"segments": []}
         meta.update(algo=args.algo, env=args.env, seed=args.seed, n_envs=self.n_envs, n_timesteps=self.total,
                     torch_threads=args.n_threads, python=platform.python_version(), run_dir=str(run_dir))
-        seg = {"command": "python -m train " + " ".join(shlex.quote(a) for a in (args._argv or [])),
+        seg = {"command": _command(args),
                "start_timesteps": start_steps, "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
                "applied_overrides": _plain(self.applied)}
         status, error = "finished", None
@@ -476,6 +497,10 @@ class _Run:
             if status == "finished":             # a failed or interrupted run has no "final" model
                 if self.norm is not None:
                     save_vecnormalize(model.get_vec_normalize_env(), run_dir / "vecnormalize.pkl")
+                    # and where RL Zoo's enjoy looks for it
+                    from .zoo import zoo_params_dir
+                    save_vecnormalize(model.get_vec_normalize_env(),
+                                      zoo_params_dir(run_dir, args.env) / "vecnormalize.pkl")
                 save_model(model, run_dir / f"{slug}.zip")
             seg.update(end_timesteps=n, wall_time_s=round(time.time() - t0, 1), status=status,
                        interrupted=status == "interrupted")
@@ -488,6 +513,21 @@ class _Run:
             atomic_write_text(meta_path, json.dumps(_plain(meta), indent=2, sort_keys=True) + "\n")
             self.venv.close()
         print(f"{status}: {run_dir} at {model.num_timesteps} timesteps ({time.time() - t0:.0f} s)")
+
+
+def _args_record(args: argparse.Namespace) -> dict:
+    """The command-line arguments as args.yml records them (``K:V`` lists as mappings, and
+    ``conf_file``, RL Zoo's name for the hyperparameter file)."""
+    rec = {k: v for k, v in vars(args).items() if not k.startswith("_")}
+    for k in ("env_kwargs", "eval_env_kwargs", "hyperparams"):
+        rec[k] = dict(rec.get(k) or []) or None
+    rec["conf_file"] = rec.get("yaml_file")
+    return rec
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The command line as typed (``python -m train ARGS``)."""
+    return "python -m train " + " ".join(shlex.quote(a) for a in (getattr(args, "_argv", None) or []))
 
 
 def _main_thread() -> bool:
@@ -513,8 +553,14 @@ def train(args: argparse.Namespace) -> Path:
     run.setup()
     try:
         _dump_yaml(run.run_dir / "config.yml", run.hp)
-        _dump_yaml(run.run_dir / ("args_resume.yml" if args.resume else "args.yml"),
-                   {k: v for k, v in vars(args).items() if not k.startswith("_")})
+        cli_args = _args_record(args)
+        _dump_yaml(run.run_dir / ("args_resume.yml" if args.resume else "args.yml"), cli_args)
+        from .zoo import write_zoo_params
+        env_kwargs = dict(run.hp.get("env_kwargs") or {})
+        write_zoo_params(run.run_dir, args.env, run.hp,
+                         {**cli_args, "env_kwargs": env_kwargs,
+                          "eval_env_kwargs": dict(run.hp.get("eval_env_kwargs") or env_kwargs)},
+                         _command(args))
         run.build_envs()
         run.build_model()
         callbacks = run.build_callbacks()

@@ -5,19 +5,183 @@ Registered ids (``import millenv`` registers them):
 * ``millenv/RoboticMilling-v0``: :class:`~millenv.envs.milling_feed.MillingFeedEnv`, pass
   ``drive="traditional" | "dual"`` (default traditional);
 * ``millenv/RoboticMilling-Traditional-v0``: the traditional single-motor drives;
-* ``millenv/RoboticMilling-DualMotor-v0``: the precision dual-motor drives.
+* ``millenv/RoboticMilling-DualMotor-v0``: the precision dual-motor drives;
+* interface ids, whose defaults *are* a trained policy's interface (what it observes and how
+  it acts, :data:`~millenv.envs.milling_feed.INTERFACE_KWARGS`), so that tools which cannot
+  carry env kwargs everywhere (RL Zoo builds its evaluation env without the YAML's
+  ``env_kwargs``), and plain SB3 code, get the right spaces from the id alone:
+
+  - ``millenv/RoboticMilling-Traditional-MRR-v0``: traditional drive, ``action_mode="mrr"``,
+    ``max_feed_change=0.04``, ``preview_points=10`` (the shipped ``ppo_traditional`` policy);
+  - ``millenv/RoboticMilling-DualMotor-Relative-v0``: dual drive, ``action_mode="relative"``,
+    ``max_feed_change=0.05`` (the dual-drive recipe of ``train/hyperparams``).
 
 ``max_episode_steps`` lets the default 200 mm pass finish at the slowest feed of the default
 range with 25 % margin (traditional: 0.5 mm/s, 400 s = 8000 steps of 50 ms; dual: 1 mm/s).
+
+The ids resolve without ``import millenv`` in the calling process as ``"millenv:<id>"``
+(Gymnasium imports the module before the lookup), e.g. in spawn or forkserver workers::
+
+    gymnasium.make("millenv:millenv/RoboticMilling-Traditional-v0")
+
+(Gymnasium >= 1.0 no longer loads ``gymnasium.envs`` entry points, so a bare id needs the
+import; an ``EnvSpec``, e.g. ``gymnasium.spec(id)`` pickled to a worker, also works, since its
+entry point imports millenv.)
+
+The entry point, :func:`make_milling_env`, accepts ``params`` as a preset name or a dict of
+overrides as well as a :class:`~millenv.params.MillingParams`, so that ``env.spec`` survives
+``EnvSpec.to_json`` / ``from_json`` (see :func:`resolve_params`).
 """
 
-ENTRY_POINT = "millenv.envs.milling_feed:MillingFeedEnv"
+from __future__ import annotations
 
+import dataclasses
+import inspect
+from typing import Any, Mapping
+
+from .milling_feed import INTERFACE_KWARGS, MillingFeedEnv
+
+__all__ = ["ENV_IDS", "INTERFACE_IDS", "ENTRY_POINT", "register_envs", "make_milling_env", "resolve_params",
+           "interface_env_id", "spawn_safe_id"]
+
+ENTRY_POINT = "millenv.envs:make_milling_env"
+
+#: interface ids -> their kwargs (see the module docstring)
+INTERFACE_IDS = {
+    "millenv/RoboticMilling-Traditional-MRR-v0": {"drive": "traditional", "action_mode": "mrr",
+                                                  "max_feed_change": 0.04, "preview_points": 10},
+    "millenv/RoboticMilling-DualMotor-Relative-v0": {"drive": "dual", "action_mode": "relative",
+                                                     "max_feed_change": 0.05},
+}
+
+#: id -> (registered kwargs, max_episode_steps)
 ENV_IDS = {
     "millenv/RoboticMilling-v0": ({}, 10_000),
     "millenv/RoboticMilling-Traditional-v0": ({"drive": "traditional"}, 10_000),
     "millenv/RoboticMilling-DualMotor-v0": ({"drive": "dual"}, 5_000),
+    "millenv/RoboticMilling-Traditional-MRR-v0": (INTERFACE_IDS["millenv/RoboticMilling-Traditional-MRR-v0"],
+                                                  10_000),
+    "millenv/RoboticMilling-DualMotor-Relative-v0": (INTERFACE_IDS["millenv/RoboticMilling-DualMotor-Relative-v0"],
+                                                     5_000),
 }
+
+
+def _rebuild(template: Any, tree: Mapping, path: str) -> Any:
+    """``template`` (a frozen parameter dataclass) with the values of ``tree``, a nested mapping as
+    ``dataclasses.asdict`` writes it (and JSON gives it back: tuples as lists).  The template
+    supplies the node classes (``asdict`` drops them, e.g. the column's ``ColumnDualParams``)
+    and any value the tree leaves out."""
+    names = [f.name for f in dataclasses.fields(template) if f.init]
+    unknown = sorted(set(tree) - set(names))
+    if unknown:
+        raise ValueError(f"params: unknown field(s) {unknown} at {path or 'the top level'} of "
+                         f"{type(template).__name__} (fields: {names})")
+    kw = {}
+    for name, v in tree.items():
+        t, sub = getattr(template, name), f"{path}{name}"
+        if dataclasses.is_dataclass(t) and isinstance(v, Mapping):
+            kw[name] = _rebuild(t, v, sub + ".")
+        elif isinstance(t, tuple) and isinstance(v, (list, tuple)):
+            if len(v) != len(t):
+                raise ValueError(f"params: {sub} must have {len(t)} items, got {len(v)}")
+            kw[name] = tuple(_rebuild(ti, vi, f"{sub}.{i}.") if dataclasses.is_dataclass(ti) and isinstance(vi, Mapping)
+                             else vi for i, (ti, vi) in enumerate(zip(t, v)))
+        else:
+            kw[name] = v
+    return dataclasses.replace(template, **kw)
+
+
+def resolve_params(params: Any, physics: str = "paper"):
+    """The :class:`~millenv.params.MillingParams` that ``params`` describes.
+
+    Parameters
+    ----------
+    params : None, str, mapping or MillingParams
+        ``None``: none (the env uses ``preset(physics)``); a preset name (``"paper"``,
+        ``"realistic"``); a mapping of dotted-path overrides applied to a preset, the preset
+        given by the optional key ``"preset"`` (default ``physics``), e.g.
+        ``{"preset": "realistic", "joints.*.gear.backlash_rad": 0.0}``; the full tree of a
+        MillingParams as ``dataclasses.asdict`` writes it (what ``EnvSpec.to_json`` stores for
+        a MillingParams object); or a MillingParams itself.
+    physics : str
+        The preset that overrides apply to when the mapping has no ``"preset"``.
+
+    Returns
+    -------
+    MillingParams or None
+
+    Raises
+    ------
+    ValueError
+        For any other type, an unknown preset, path or field, or a value outside its bounds.
+    """
+    from .. import params as P
+    if params is None or isinstance(params, P.MillingParams):
+        return params
+    if isinstance(params, str):
+        return P.preset(params)
+    if isinstance(params, Mapping):
+        top = {f.name for f in dataclasses.fields(P.MillingParams)}
+        if set(params) == top:                       # a whole tree (EnvSpec.to_json of an object)
+            name = params["name"] if params["name"] in P.PRESETS else physics
+            return P.validate(_rebuild(P.preset(name), params, ""))
+        changes = dict(params)
+        base = changes.pop("preset", physics)
+        return P.replace(P.preset(base), changes) if changes else P.preset(base)
+    raise ValueError(f"params must be None, a preset name {list(P.PRESETS)}, a mapping of dotted-path overrides "
+                     f"or a millenv.params.MillingParams, got {type(params).__name__}")
+
+
+def make_milling_env(**kwargs: Any) -> MillingFeedEnv:
+    """Gymnasium entry point of the millenv ids: :class:`MillingFeedEnv` with ``params`` given as
+    anything :func:`resolve_params` accepts (so the kwargs, and ``env.spec``, can be plain JSON).
+
+    A preset name in ``params`` (directly or as ``"preset"``) also sets ``physics``, unless
+    ``physics`` is given and differs (``ValueError``).
+    """
+    from ..params import MillingParams
+    params = kwargs.get("params")
+    if params is not None and not isinstance(params, MillingParams):
+        name = params if isinstance(params, str) else (params.get("preset") if isinstance(params, Mapping) else None)
+        if name is not None:
+            if "physics" in kwargs and kwargs["physics"] != name:
+                raise ValueError(f"physics must be {name!r} (the preset params names) or left out, "
+                                 f"got {kwargs['physics']!r}")
+            kwargs["physics"] = name
+        kwargs["params"] = resolve_params(params, kwargs.get("physics", "paper"))
+    return MillingFeedEnv(**kwargs)
+
+
+# gymnasium.make reads the creator's metadata for its render-mode checks
+make_milling_env.metadata = MillingFeedEnv.metadata  # type: ignore[attr-defined]
+
+
+def _filled(kwargs: Mapping) -> dict:
+    """``kwargs``' drive and interface kwargs with the env's defaults filled in."""
+    sig = inspect.signature(MillingFeedEnv.__init__).parameters
+    keys = ("drive", *INTERFACE_KWARGS)
+    return {k: kwargs.get(k, sig[k].default) for k in keys}
+
+
+def interface_env_id(kwargs: Mapping) -> str | None:
+    """The registered interface id whose defaults equal ``kwargs``' drive and interface kwargs
+    (unspecified ones at the env's defaults), or None.
+
+    >>> interface_env_id({"drive": "traditional", "action_mode": "mrr", "max_feed_change": 0.04,
+    ...                   "preview_points": 10, "w_mrr": 40.0})
+    'millenv/RoboticMilling-Traditional-MRR-v0'
+    """
+    want = _filled(kwargs)
+    for env_id, kw in INTERFACE_IDS.items():
+        if _filled(kw) == want:
+            return env_id
+    return None
+
+
+def spawn_safe_id(env_id: str) -> str:
+    """``"millenv:" + env_id`` for a millenv id (resolvable in a process that never imported
+    millenv); other ids unchanged."""
+    return f"millenv:{env_id}" if env_id.startswith("millenv/") else env_id
 
 
 def register_envs() -> None:

@@ -333,8 +333,12 @@ class MillingFeedEnv(gym.Env):
         16 kHz make d depend on the step: +5 % at 1e-4 s, +13 % at 2e-4 s on the dual drive).
     physics : {"paper", "realistic"}
         Parameter preset when ``params`` is not given (``millenv.params.preset``).
-    params : MillingParams, optional
-        Base parameter set (default ``preset(physics)``); its ``name`` selects the defaults.
+    params : MillingParams, str or mapping, optional
+        Base parameter set (default ``preset(physics)``); its ``name`` selects the defaults.  A
+        preset name, a mapping of dotted-path overrides (``{"preset": "realistic",
+        "joints.*.gear.backlash_rad": 0.0}``) or a ``dataclasses.asdict`` tree are resolved by
+        :func:`millenv.envs.resolve_params` (JSON-friendly, so ``env.spec`` survives
+        ``EnvSpec.to_json``).
     render_mode : {"rgb_array", "human"}, optional
 
     ## Version History
@@ -362,13 +366,14 @@ class MillingFeedEnv(gym.Env):
                  w_excess: float = 0.1, w_overload: float = 100.0,
                  terminate_on_overload: bool = False, overload_factor: float = 5.0,
                  domain_randomization: bool | Mapping = False, fidelity: str | None = None,
-                 physics: str = "paper", params: MillingParams | None = None,
+                 physics: str = "paper", params: MillingParams | str | Mapping | None = None,
                  render_mode: str | None = None):
         super().__init__()
         self.drive = _choice("drive", drive, tuple(DEFAULT_FEED_RANGE_MM_S))
         self.physics = _choice("physics", physics, PHYSICS)
         if params is not None and not isinstance(params, MillingParams):
-            raise ValueError(f"params must be a millenv.params.MillingParams or None, got {type(params).__name__}")
+            from . import resolve_params     # preset name, dotted overrides or an asdict tree
+            params = resolve_params(params, self.physics)
         defaults = PRESET_DEFAULTS.get((params.name if params is not None else self.physics, drive),
                                        PRESET_DEFAULTS[("paper", drive)])
         lo_def, hi_def = defaults["feed"]

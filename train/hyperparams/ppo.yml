@@ -1,6 +1,16 @@
-# PPO hyperparameters per env id (RL Baselines3 Zoo format).  Strings "dict(...)" are evaluated;
-# "lin_X" is a linear schedule from X to 0.  env_wrapper / eval_env_wrapper only pick the
-# workpiece of each episode (train.wrappers.WorkpieceMixture) and shape the training reward
+# PPO hyperparameters per env id, in RL Baselines3 Zoo's format: both
+#   python -m train --algo ppo --env ID
+#   python -m rl_zoo3.train --algo ppo --env ID --gym-packages millenv -conf train/hyperparams/ppo.yml
+# read this file as it is.  Strings "dict(...)" are evaluated; "lin_X" is a linear schedule from X
+# to 0.  An entry keyed by an env id holds RL Zoo's keys only; the policy's interface (action
+# mode, feed-change limit, depth preview) is part of the env id (the interface ids of
+# millenv.envs), and the `train:` section at the end holds what only python -m train reads (the
+# evaluation workpieces, and the interface of the plain ids, so that
+# `python -m train --algo ppo --env millenv/RoboticMilling-Traditional-v0` trains the shipped
+# recipe).  train/zoo.py explains why.
+#
+# env_wrapper / eval_env_wrapper only pick the workpiece of each episode
+# (train.wrappers.WorkpieceMixture) and shape the training reward
 # (train.wrappers.DeviationGapShaping), so the trained policy runs on the plain env and is
 # evaluated on the physical metrics (eval.compare), not on the reward.
 #
@@ -8,7 +18,8 @@
 # measured with eval.compare's suite, is in agents/policies/README.md):
 # * action_mode "mrr" (a removal-rate override: the feed follows the nominal depth ahead, so a
 #   depth step is met before the tool reaches it; the policy corrects the rest), at most 4 % per
-#   50 ms interval, with 10 mm of depth preview;
+#   50 ms interval, with 10 mm of depth preview: the interface of
+#   millenv/RoboticMilling-Traditional-MRR-v0;
 # * reward weights: the env's default puts one fully violating interval on a par with ~2000
 #   intervals of stock removal, so a policy learns to creep at S_min; w_mrr = 40 with a graded
 #   excess penalty (w_excess = 5: 1 % over delta_ADM costs 0.05) pulls it to the limit;
@@ -23,7 +34,7 @@
 #   the suite's deepest flat cut is 1.5 mm, and at 1.6 mm even S_min exceeds
 #   delta_ADM near the start of the path).
 
-millenv/RoboticMilling-Traditional-v0: &traditional
+millenv/RoboticMilling-Traditional-MRR-v0: &traditional
   n_envs: 4
   n_timesteps: !!float 5.4e6
   policy: MlpPolicy
@@ -39,10 +50,7 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   vf_coef: 0.5
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
-  env_kwargs:
-    action_mode: mrr
-    max_feed_change: 0.04
-    preview_points: 10
+  env_kwargs:                 # the reward weights: they change no space
     w_mrr: 40.0
     w_violation: 1.0
     w_excess: 5.0
@@ -54,19 +62,19 @@ millenv/RoboticMilling-Traditional-v0: &traditional
         w_gap: 1.0
         target: 0.975
         w_above: 1.0
-  eval_env_wrapper:
-    - train.wrappers.WorkpieceMixture:
-        kinds: [flat, step, ramp, random]
-        depth_range_mm: [0.15, 1.6]
-        cycle: true
-  eval_episodes: 4
+
+# the plain ids: RL Zoo trains them with the env's default interface; python -m train adds the
+# interface of the train: section below
+millenv/RoboticMilling-Traditional-v0:
+  <<: *traditional
 
 millenv/RoboticMilling-v0:
   <<: *traditional
 
 # Dual drive: the first recipe (relative feed override, no shaping); 300 k steps reach 0.954 of
-# the Oracle with 0.16 % violation time (the figures in agents/policies/README.md).
-millenv/RoboticMilling-DualMotor-v0:
+# the Oracle with 0.16 % violation time (the figures in agents/policies/README.md).  Interface:
+# millenv/RoboticMilling-DualMotor-Relative-v0 (action_mode relative, max_feed_change 0.05).
+millenv/RoboticMilling-DualMotor-Relative-v0: &dual
   n_envs: 4
   n_timesteps: !!float 3e5
   policy: MlpPolicy
@@ -83,8 +91,6 @@ millenv/RoboticMilling-DualMotor-v0:
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
   env_kwargs:
-    action_mode: relative
-    max_feed_change: 0.05
     w_mrr: 40.0
     w_violation: 1.0
     w_excess: 5.0
@@ -92,9 +98,38 @@ millenv/RoboticMilling-DualMotor-v0:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
         depth_range_mm: [0.25, 1.45]
-  eval_env_wrapper:
-    - train.wrappers.WorkpieceMixture:
-        kinds: [flat, step, ramp, random]
-        depth_range_mm: [0.25, 1.45]
-        cycle: true
-  eval_episodes: 4
+
+millenv/RoboticMilling-DualMotor-v0:
+  <<: *dual
+
+# python -m train only (RL Zoo never reads this section): per env id, merged into the entry
+# above (env_kwargs merged key by key).  eval_env_wrapper: the evaluation workpieces (the
+# training families in turn, no reward shaping); eval_episodes: passes per evaluation.
+train:
+  millenv/RoboticMilling-Traditional-MRR-v0: &traditional_train
+    eval_env_wrapper:
+      - train.wrappers.WorkpieceMixture:
+          kinds: [flat, step, ramp, random]
+          depth_range_mm: [0.15, 1.6]
+          cycle: true
+    eval_episodes: 4
+  millenv/RoboticMilling-Traditional-v0: &traditional_plain
+    <<: *traditional_train
+    env_kwargs:               # = the defaults of millenv/RoboticMilling-Traditional-MRR-v0
+      action_mode: mrr
+      max_feed_change: 0.04
+      preview_points: 10
+  millenv/RoboticMilling-v0:
+    <<: *traditional_plain
+  millenv/RoboticMilling-DualMotor-Relative-v0: &dual_train
+    eval_env_wrapper:
+      - train.wrappers.WorkpieceMixture:
+          kinds: [flat, step, ramp, random]
+          depth_range_mm: [0.25, 1.45]
+          cycle: true
+    eval_episodes: 4
+  millenv/RoboticMilling-DualMotor-v0:
+    <<: *dual_train
+    env_kwargs:               # = the defaults of millenv/RoboticMilling-DualMotor-Relative-v0
+      action_mode: relative
+      max_feed_change: 0.05

@@ -1,10 +1,13 @@
-# SAC hyperparameters per env id (RL Baselines3 Zoo format); see ppo.yml for the reward weights,
-# the mrr action mode, the deviation-gap shaping and the workpiece mixture (the traditional entry
-# uses PPO's shipped recipe: 200 k steps, 642 s on one core, reach 0.89 of the Oracle with
-# 0.03 % violation time; the first recipe, relative override without shaping, reached 0.40).
+# SAC hyperparameters per env id, in RL Baselines3 Zoo's format (read as they are by
+# `python -m train --algo sac` and `python -m rl_zoo3.train --algo sac ... -conf
+# train/hyperparams/sac.yml`; the layout, interface ids and the `train:` section, as in ppo.yml;
+# train/zoo.py explains why).  See ppo.yml for the reward weights, the mrr action mode, the
+# deviation-gap shaping and the workpiece mixture (the traditional entry uses PPO's shipped
+# recipe: 200 k steps, 642 s on one core, reach 0.89 of the Oracle with 0.03 % violation time;
+# the first recipe, relative override without shaping, reached 0.40).
 # One env, a gradient step every other env step (CPU budget).
 
-millenv/RoboticMilling-Traditional-v0: &traditional
+millenv/RoboticMilling-Traditional-MRR-v0: &traditional
   n_envs: 1
   n_timesteps: !!float 2e5
   policy: MlpPolicy
@@ -19,10 +22,7 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   gradient_steps: 2
   ent_coef: auto
   policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-2.0)"
-  env_kwargs:
-    action_mode: mrr
-    max_feed_change: 0.04
-    preview_points: 10
+  env_kwargs:                 # the reward weights: they change no space
     w_mrr: 40.0
     w_violation: 1.0
     w_excess: 5.0
@@ -34,22 +34,43 @@ millenv/RoboticMilling-Traditional-v0: &traditional
         w_gap: 1.0
         target: 0.975
         w_above: 1.0
-  eval_env_wrapper:
-    - train.wrappers.WorkpieceMixture:
-        kinds: [flat, step, ramp, random]
-        depth_range_mm: [0.15, 1.6]
-        cycle: true
-  eval_episodes: 4
+
+# the plain ids: RL Zoo trains them with the env's default interface; python -m train adds the
+# interface of the train: section below
+millenv/RoboticMilling-Traditional-v0:
+  <<: *traditional
 
 millenv/RoboticMilling-v0:
   <<: *traditional
 
-millenv/RoboticMilling-DualMotor-v0:
+millenv/RoboticMilling-DualMotor-Relative-v0: &dual
   <<: *traditional
   n_timesteps: !!float 1e5
-  env_kwargs:
-    action_mode: relative
-    max_feed_change: 0.05
-    w_mrr: 40.0
-    w_violation: 1.0
-    w_excess: 5.0
+
+millenv/RoboticMilling-DualMotor-v0:
+  <<: *dual
+
+# python -m train only (RL Zoo never reads this section): per env id, merged into the entry
+# above (env_kwargs merged key by key)
+train:
+  millenv/RoboticMilling-Traditional-MRR-v0: &traditional_train
+    eval_env_wrapper:
+      - train.wrappers.WorkpieceMixture:
+          kinds: [flat, step, ramp, random]
+          depth_range_mm: [0.15, 1.6]
+          cycle: true
+    eval_episodes: 4
+  millenv/RoboticMilling-Traditional-v0: &traditional_plain
+    <<: *traditional_train
+    env_kwargs:               # = the defaults of millenv/RoboticMilling-Traditional-MRR-v0
+      action_mode: mrr
+      max_feed_change: 0.04
+      preview_points: 10
+  millenv/RoboticMilling-v0:
+    <<: *traditional_plain
+  millenv/RoboticMilling-DualMotor-Relative-v0: *traditional_train
+  millenv/RoboticMilling-DualMotor-v0:
+    <<: *traditional_train
+    env_kwargs:               # = the defaults of millenv/RoboticMilling-DualMotor-Relative-v0
+      action_mode: relative
+      max_feed_change: 0.05
