@@ -40,6 +40,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from millenv.validation import check_number
+
 __all__ = ["PredictiveSafetyFilter", "GreedyTwin", "ConstantAction", "SafetyFilterWrapper"]
 
 
@@ -107,28 +109,13 @@ class PredictiveSafetyFilter:
         if not hasattr(policy, "predict"):
             raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
         self.env = _millenv_env(env)
-        try:
-            horizon_s = float(horizon_s)
-            margin = float(margin)
-            adapt_rate = float(adapt_rate)
-        except (TypeError, ValueError):
-            raise ValueError(f"horizon_s, margin and adapt_rate must be numbers, got {horizon_s!r}, {margin!r}, "
-                             f"{adapt_rate!r}") from None
-        if not (math.isfinite(horizon_s) and 0 < horizon_s <= 10.0):
-            raise ValueError(f"horizon_s must lie in (0, 10] s, got {horizon_s!r}")
-        if not (math.isfinite(margin) and 0 < margin <= 1):
-            raise ValueError(f"margin must lie in (0, 1], got {margin!r}")
+        horizon_s = check_number("horizon_s", horizon_s, 0.0, 10.0, lo_open=True)
+        margin = check_number("margin", margin, 0.0, 1.0, lo_open=True)
         if isinstance(bisection_steps, bool) or not isinstance(bisection_steps, (int, np.integer)) \
                 or not 1 <= bisection_steps <= 20:
             raise ValueError(f"bisection_steps must be an integer in [1, 20], got {bisection_steps!r}")
-        if not (math.isfinite(adapt_rate) and 0 < adapt_rate <= 1):
-            raise ValueError(f"adapt_rate must lie in (0, 1], got {adapt_rate!r}")
-        try:
-            fallback_decel = float(fallback_decel)
-        except (TypeError, ValueError):
-            raise ValueError(f"fallback_decel must be a number in (0, 1], got {fallback_decel!r}") from None
-        if not (math.isfinite(fallback_decel) and 0 < fallback_decel <= 1):
-            raise ValueError(f"fallback_decel must lie in (0, 1], got {fallback_decel!r}")
+        adapt_rate = check_number("adapt_rate", adapt_rate, 0.0, 1.0, lo_open=True)
+        fallback_decel = check_number("fallback_decel", fallback_decel, 0.0, 1.0, lo_open=True)
         self.fallback_decel = fallback_decel
         self.policy = policy
         self.horizon_s, self.margin = horizon_s, margin

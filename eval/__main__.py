@@ -1,8 +1,10 @@
 """The main job: ``python -m eval --out DIR``.
 
 Runs the paper reproduction (``eval.reproduce``) and, when the agents layer is installed, the
-policy comparison (``eval.compare``) with the shipped PPO policy, so a new user sees the whole
-story in one command.  Results land in ``DIR/reproduction`` and ``DIR/compare``.
+policy comparison (``eval.compare``) with the shipped policies behind and without the predictive
+safety filter, on the training families and on the held-out ones, so a new user sees the whole
+story in one command.  Results land in ``DIR/reproduction``, ``DIR/compare`` and
+``DIR/compare_heldout``; the comparisons use both cores (``--workers 2``).
 """
 
 from __future__ import annotations
@@ -20,20 +22,26 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="small comparison suite")
     a = ap.parse_args(argv)
     out = Path(a.out)
-    print("== 1/2 reproduction of the paper's fixed-feed results ==")
+    print("== 1/3 reproduction of the paper's fixed-feed results ==")
     reproduce.main(["--out", str(out / "reproduction")])
     print(f"   report: {out / 'reproduction' / 'report.md'}")
     if importlib.util.find_spec("eval.compare") is not None:
         from agents import POLICIES_DIR
 
         from . import compare
-        print("== 2/2 policies: shipped PPO vs fixed feed, adaptive control, oracle ==")
-        args = ["--out", str(out / "compare")] + (["--quick"] if a.quick else [])
-        shipped = POLICIES_DIR / "ppo_traditional.zip"
-        if shipped.exists():
-            args += ["--model", f"PPO={shipped}@traditional"]
-        compare.main(args)
+        models = []
+        for name, file in (("PPOLag", "ppo_lag_traditional.zip"), ("PPO", "ppo_traditional.zip")):
+            if (POLICIES_DIR / file).exists():
+                models += ["--model", f"{name}={POLICIES_DIR / file}@traditional"]
+        common = ["--filter", "0.98", "--workers", "2", "--oracle-cache", str(out / "oracle_cache")] + models
+        print("== 2/3 policies on the training families: shipped policies vs fixed feed, adaptive control, "
+              "GreedyTwin, oracle ==")
+        compare.main(["--out", str(out / "compare")] + (["--quick"] if a.quick else []) + common)
         print(f"   report: {out / 'compare' / 'compare.md'}")
+        print("== 3/3 the same on held-out workpiece families (never drawn in training) ==")
+        compare.main(["--out", str(out / "compare_heldout"), "--suite", "heldout", "--drives", "traditional",
+                      "--seeds", "0"] + common)
+        print(f"   report: {out / 'compare_heldout' / 'compare.md'}")
     return 0
 
 

@@ -243,3 +243,11 @@ def test_filter_wrapper_reports_in_info_and_pickles(step_env):
     w2 = pickle.loads(pickle.dumps(w))
     w2.reset(seed=1)
     assert "filter_intervened" in w2.step(np.array([1.0], np.float32))[-1]
+
+
+def test_ppo_lag_bad_input():
+    from train.lagrangian import PPOLag
+    for kw, name in (({"cost_limit": -1.0}, "cost_limit"), ({"lagrangian_ki": float("nan")}, "lagrangian_ki"),
+                     ({"lambda_max": 0.0}, "lambda_max"), ({"lagrangian_error_clip": "x"}, "lagrangian_error_clip")):
+        with pytest.raises(ValueError, match=name):
+            PPOLag("MlpPolicy", "Pendulum-v1", **kw)

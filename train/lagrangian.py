@@ -33,6 +33,8 @@ import numpy as np
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
+from millenv.validation import check_number
+
 __all__ = ["PPOLag", "LagrangianCostPenalty", "pid_lagrangian_update"]
 
 
@@ -120,11 +122,9 @@ class PPOLag(PPO):
         for nm, v in (("cost_limit", cost_limit), ("lagrangian_kp", lagrangian_kp),
                       ("lagrangian_ki", lagrangian_ki), ("lagrangian_kd", lagrangian_kd),
                       ("lambda_init", lambda_init)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{nm} must be a finite number >= 0, got {v!r}")
+            check_number(nm, v, 0.0, math.inf, hi_open=True)
         for nm, v in (("lambda_max", lambda_max), ("lagrangian_error_clip", lagrangian_error_clip)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{nm} must be a finite number > 0, got {v!r}")
+            check_number(nm, v, 0.0, math.inf, lo_open=True, hi_open=True)
         self.lagrangian_error_clip = float(lagrangian_error_clip)
         self.cost_limit = float(cost_limit)
         self.lagrangian_kp, self.lagrangian_ki, self.lagrangian_kd = (float(lagrangian_kp), float(lagrangian_ki),

@@ -13,7 +13,7 @@ from typing import Any, Sequence
 import gymnasium as gym
 import numpy as np
 
-from millenv.envs.milling_feed import _num
+from millenv.validation import check_number
 
 __all__ = ["WorkpieceMixture", "DeviationGapShaping", "make_profile", "PROFILE_KINDS"]
 
@@ -161,9 +161,9 @@ class DeviationGapShaping(gym.Wrapper):
 
     def __init__(self, env: gym.Env, w_gap: float = 1.0, target: float = 1.0, w_above: float = 0.0):
         super().__init__(env)
-        self.w_gap = _num("w_gap", w_gap, 0.0, 1e3)
-        self.target = _num("target", target, 0.0, 1.0, lo_open=True)
-        self.w_above = _num("w_above", w_above, 0.0, 1e3)
+        self.w_gap = check_number("w_gap", w_gap, 0.0, 1e3)
+        self.target = check_number("target", target, 0.0, 1.0, lo_open=True)
+        self.w_above = check_number("w_above", w_above, 0.0, 1e3)
         self._adm = float(env.unwrapped.admissible_um)
 
     def step(self, action: Any):

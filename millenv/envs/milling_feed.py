@@ -20,6 +20,7 @@ from ..params import MillingParams
 from ..sim import kernel as K
 from ..sim.simulate import COVER_TOL_MM, FEED_RANGE_MM_S, PassSimulator, SimulationDivergedError, merge_stats
 from ..sim.workpiece import Workpiece
+from ..validation import check_choice, check_number
 
 __all__ = ["MillingFeedEnv", "FORCE_SCALE_N", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS", "FIDELITIES", "DR_DEFAULT_RANGES",
            "INTERFACE_KWARGS"]
@@ -86,26 +87,6 @@ _DEPTH_BOUND = 6.0     # mm (cutter diameter)
 def _slog(x: np.ndarray | float, x0: float) -> np.ndarray | float:
     """Signed log10 compression ``sign(x) log10(1 + |x|/x0)``."""
     return np.sign(x) * np.log10(1.0 + np.abs(x) / x0)
-
-
-def _num(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False,
-         hi_open: bool = False) -> float:
-    """Validate a real kwarg; the error names the kwarg and its allowed range."""
-    rng = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number in {rng}, got {value!r}") from None
-    ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
-    if not ok:
-        raise ValueError(f"{name} must lie in {rng}, got {value!r}")
-    return v
-
-
-def _choice(name: str, value: Any, allowed: tuple) -> Any:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {list(allowed)}, got {value!r}")
-    return value
 
 
 class MillingFeedEnv(gym.Env):
@@ -369,8 +350,8 @@ class MillingFeedEnv(gym.Env):
                  physics: str = "paper", params: MillingParams | str | Mapping | None = None,
                  render_mode: str | None = None):
         super().__init__()
-        self.drive = _choice("drive", drive, tuple(DEFAULT_FEED_RANGE_MM_S))
-        self.physics = _choice("physics", physics, PHYSICS)
+        self.drive = check_choice("drive", drive, tuple(DEFAULT_FEED_RANGE_MM_S))
+        self.physics = check_choice("physics", physics, PHYSICS)
         if params is not None and not isinstance(params, MillingParams):
             from . import resolve_params     # preset name, dotted overrides or an asdict tree
             params = resolve_params(params, self.physics)
@@ -378,45 +359,45 @@ class MillingFeedEnv(gym.Env):
                                        PRESET_DEFAULTS[("paper", drive)])
         lo_def, hi_def = defaults["feed"]
         flo, fhi = FEED_RANGE_MM_S
-        self.feed_min = _num("feed_min_mm_s", lo_def if feed_min_mm_s is None else feed_min_mm_s, flo, fhi)
-        self.feed_max = _num("feed_max_mm_s", hi_def if feed_max_mm_s is None else feed_max_mm_s,
+        self.feed_min = check_number("feed_min_mm_s", lo_def if feed_min_mm_s is None else feed_min_mm_s, flo, fhi)
+        self.feed_max = check_number("feed_max_mm_s", hi_def if feed_max_mm_s is None else feed_max_mm_s,
                              self.feed_min, fhi, lo_open=True)
-        self.action_mode = _choice("action_mode", action_mode, ACTION_MODES)
-        self.max_feed_change = _num("max_feed_change", max_feed_change, 0.0, 1.0, lo_open=True)
-        self.mrr_depth_exponent = _num("mrr_depth_exponent", mrr_depth_exponent, 0.0, 3.0)
-        self.initial_feed = _num("initial_feed_mm_s",
+        self.action_mode = check_choice("action_mode", action_mode, ACTION_MODES)
+        self.max_feed_change = check_number("max_feed_change", max_feed_change, 0.0, 1.0, lo_open=True)
+        self.mrr_depth_exponent = check_number("mrr_depth_exponent", mrr_depth_exponent, 0.0, 3.0)
+        self.initial_feed = check_number("initial_feed_mm_s",
                                  self.feed_min if initial_feed_mm_s is None else initial_feed_mm_s,
                                  self.feed_min, self.feed_max)
-        self.observation_mode = _choice("observation_mode", observation_mode, OBSERVATION_MODES)
-        self.force_sensor = _choice("force_sensor", force_sensor, (True, False))
+        self.observation_mode = check_choice("observation_mode", observation_mode, OBSERVATION_MODES)
+        self.force_sensor = check_choice("force_sensor", force_sensor, (True, False))
         if isinstance(preview_points, bool) or not isinstance(preview_points, (int, np.integer)) \
                 or not 0 <= preview_points <= 20:
             raise ValueError(f"preview_points must be an integer in [0, 20], got {preview_points!r}")
         self.preview_points = int(preview_points)
-        self.preview_spacing_mm = _num("preview_spacing_mm", preview_spacing_mm, 0.0, 50.0, lo_open=True)
-        self.control_interval_s = _num("control_interval_s", control_interval_s, 1e-3, 1.0)
+        self.preview_spacing_mm = check_number("preview_spacing_mm", preview_spacing_mm, 0.0, 50.0, lo_open=True)
+        self.control_interval_s = check_number("control_interval_s", control_interval_s, 1e-3, 1.0)
         # 1 um, not 0: the stock and preview tables sample the pass at L / 2000, which underflows
         # for a denormal length (5e-324 mm gave an OverflowError in step)
-        self.length_mm = _num("length_mm", length_mm, MIN_LENGTH_MM, 300.0)
-        self.depth_mm = _num("depth_mm", depth_mm, 0.0, 6.0, lo_open=True)
-        self.admissible_um = _num("admissible_deviation_um", defaults["admissible_um"]
+        self.length_mm = check_number("length_mm", length_mm, MIN_LENGTH_MM, 300.0)
+        self.depth_mm = check_number("depth_mm", depth_mm, 0.0, 6.0, lo_open=True)
+        self.admissible_um = check_number("admissible_deviation_um", defaults["admissible_um"]
                                   if admissible_deviation_um is None else admissible_deviation_um,
                                   MIN_ADMISSIBLE_UM, 1e4)
-        self.w = {k: _num(k, v, 0.0, 1e6) for k, v in
+        self.w = {k: check_number(k, v, 0.0, 1e6) for k, v in
                   dict(w_mrr=w_mrr, w_time=w_time, w_violation=w_violation, w_excess=w_excess,
                        w_overload=w_overload).items()}
-        self.terminate_on_overload = _choice("terminate_on_overload", terminate_on_overload, (True, False))
-        self.overload_factor = _num("overload_factor", overload_factor, 1.0, 1000.0)
+        self.terminate_on_overload = check_choice("terminate_on_overload", terminate_on_overload, (True, False))
+        self.overload_factor = check_number("overload_factor", overload_factor, 1.0, 1000.0)
         self.dr_ranges = self._check_dr(domain_randomization)
         preset_name = params.name if params is not None else self.physics
         if fidelity is None:        # "fast" is validated for the paper preset only (eval.bench_env)
             fidelity = "fast" if preset_name == "paper" else "reference"
-        self.fidelity = _choice("fidelity", fidelity, tuple(FIDELITIES))
+        self.fidelity = check_choice("fidelity", fidelity, tuple(FIDELITIES))
         base = P.preset(self.physics) if params is None else params
         if FIDELITIES[self.fidelity] is not None:
             base = P.replace(base, {"sim.dt_s": FIDELITIES[self.fidelity]})
         self.base_params = base
-        self.render_mode = _choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
+        self.render_mode = check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
         self._workpiece_spec = self._check_workpiece(workpiece, "workpiece")
 
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
@@ -462,14 +443,14 @@ class MillingFeedEnv(gym.Env):
                 raise ValueError(f"domain_randomization[{k!r}] must be a (low, high) pair, got {v!r}") from None
             lo, hi = limits[k]
             name = f"domain_randomization[{k!r}]"
-            _num(name + " low", a, lo, hi)
-            _num(name + " high", b, a, hi)
+            check_number(name + " low", a, lo, hi)
+            check_number(name + " high", b, a, hi)
             out[k] = (a, b)
         return out
 
     def _check_workpiece(self, wp: Any, name: str) -> str | Workpiece:
         if isinstance(wp, str):
-            return _choice(name, wp, WORKPIECE_KINDS)
+            return check_choice(name, wp, WORKPIECE_KINDS)
         if isinstance(wp, Mapping):
             if set(wp) != {"x_mm", "depth_mm"}:
                 raise ValueError(f"{name} as a dict must have exactly the keys 'x_mm' and 'depth_mm', "

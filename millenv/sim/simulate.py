@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from ..params import MillingParams, preset
+from ..validation import check_number
 from ..params import replace as replace_params
 from ..params import validate as validate_params
 from . import kernel as K
@@ -136,17 +137,6 @@ def _creeping_fixed_point(m: Callable[[np.ndarray], np.ndarray], x: np.ndarray,
     return None
 
 
-def _check_number(name: str, value: float, lo: float, hi: float, lo_open: bool = True) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number in {'(' if lo_open else '['}{lo}, {hi}], got {value!r}") from None
-    ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi
-    if not ok:
-        raise ValueError(f"{name} must lie in {'(' if lo_open else '['}{lo}, {hi}], got {value!r}")
-    return v
-
-
 @functools.lru_cache(maxsize=16)
 def _robot_and_tables(robot_params, cell_params, length_m: float, ds: float) -> tuple[Robot, PathTables]:
     robot = Robot(replace_params(preset("paper"), {"robot": robot_params, "cell": cell_params}))
@@ -207,7 +197,7 @@ def feed_table(feed_mm_s, length_mm: float, schedule_x_mm=None) -> np.ndarray:
         raise ValueError(f"feed_mm_s must be a number, a 1-D array of numbers or a callable, "
                          f"got {feed_mm_s!r}") from None
     if arr is None or arr.ndim == 0:
-        return np.array([_check_number("feed_mm_s", feed_mm_s, lo, hi) * 1e-3])
+        return np.array([check_number("feed_mm_s", feed_mm_s, lo, hi, lo_open=True) * 1e-3])
     if arr.ndim != 1 or arr.size < 2:
         raise ValueError(f"feed_mm_s schedule must be a 1-D array of >= 2 values over x, got shape {arr.shape}")
     if schedule_x_mm is None:
@@ -321,7 +311,7 @@ class PassSimulator:
         if not isinstance(workpiece, Workpiece):
             raise ValueError("workpiece must be a millenv.sim.workpiece.Workpiece")
         self.workpiece = workpiece
-        self.length_mm = _check_number("length_mm", length_mm, *LENGTH_RANGE_MM)
+        self.length_mm = check_number("length_mm", length_mm, *LENGTH_RANGE_MM, lo_open=True)
         x_end = float(workpiece.x_mm[-1])
         if x_end < self.length_mm - COVER_TOL_MM:   # the table would hold the last depth past x_end
             raise ValueError(f"workpiece covers x_mm in [0, {x_end:g}] mm but the pass is {self.length_mm:g} mm "
@@ -334,7 +324,7 @@ class PassSimulator:
         if math.isnan(adm) or adm <= 0:
             raise ValueError(f"admissible_deviation_um must be > 0, got {admissible_deviation_um!r}")
         p = self.params
-        self.dt = _check_number("sim.dt_s", p.sim.dt_s, 0.0, 1e-3)
+        self.dt = check_number("sim.dt_s", p.sim.dt_s, 0.0, 1e-3, lo_open=True)
         self.rec_n = max(1, int(round(p.sim.record_dt_s / self.dt)))
         self.robot, self.tables = _robot_and_tables(p.robot, p.cell, self.length_mm * 1e-3 + 2e-3,
                                                     p.sim.node_spacing_m)
@@ -362,7 +352,8 @@ class PassSimulator:
         self.eff[K.E_ENC_NOISE] = e.sensor_noise_counts * enc
         self.eff[K.E_OBS_W] = 2 * math.pi * e.observer_hz
         self.eff[K.E_LOBS_W] = 2 * math.pi * e.link_observer_hz
-        self.eff[K.E_SENSOR_DT] = 1.0 / _check_number("effects.sensor_rate_hz", e.sensor_rate_hz, 0.0, 1e7)
+        self.eff[K.E_SENSOR_DT] = 1.0 / check_number("effects.sensor_rate_hz", e.sensor_rate_hz, 0.0, 1e7,
+                                                     lo_open=True)
         self.eff[K.E_CUR_A] = (1.0 - math.exp(-2 * math.pi * e.current_loop_hz * self.dt)
                                if e.current_loop_hz > 0 else 1.0)
         self.eff[K.E_SAT] = 1.0 if e.torque_saturation else 0.0
@@ -396,7 +387,7 @@ class PassSimulator:
         self.fp[K.F_MODEL] = K.MODEL_EXT_SINE if wf == "sine" else K.MODEL_EXT_SQUARE
         self.fp[K.F_EXT_X], self.fp[K.F_EXT_Y], self.fp[K.F_EXT_Z] = f
         self.fp[K.F_EXT_AMP] = float(ext.get("amplitude_n", 0.0))
-        self.fp[K.F_EXT_HZ] = _check_number("external_force['frequency_hz']",
+        self.fp[K.F_EXT_HZ] = check_number("external_force['frequency_hz']",
                                             ext.get("frequency_hz", 0.0), 0.0, 1e4, lo_open=False)
 
     def _nominal_force(self, depth_mm: float, feed_mm_s: float) -> np.ndarray:
@@ -532,8 +523,8 @@ class PassSimulator:
         """
         if seed is not None:
             self.rng[0] = np.uint64((int(seed) * 0x9E3779B97F4A7C15 + 1) % 2**64 or 1)
-        v0 = _check_number("feed_mm_s", feed_mm_s, 0.0, FEED_RANGE_MM_S[1], lo_open=False) * 1e-3
-        s0 = _check_number("s0_mm", s0_mm, 0.0, self.length_mm, lo_open=False) * 1e-3
+        v0 = check_number("feed_mm_s", feed_mm_s, 0.0, FEED_RANGE_MM_S[1], lo_open=False) * 1e-3
+        s0 = check_number("s0_mm", s0_mm, 0.0, self.length_mm, lo_open=False) * 1e-3
         t = self.tables
         k = int(round(s0 / t.ds))
         st = np.zeros(K.STATE_SIZE)
@@ -614,7 +605,7 @@ class PassSimulator:
         """Scale the cutting-force coefficients (material coefficient k_f of eq. 2, or every
         coefficient of the mechanistic model) by ``scale`` relative to the parameter set: what an
         online estimate of the material changes in a digital twin.  ``scale`` in (0, 100]."""
-        scale = _check_number("force scale", scale, 0.0, 100.0)
+        scale = check_number("force scale", scale, 0.0, 100.0, lo_open=True)
         base = getattr(self, "_ftab_base", None)
         if base is None:
             self._ftab_base, self._kf_base = self.ftab, float(self.fp[K.F_KF])
@@ -764,7 +755,7 @@ def simulate_pass(drive: str, feed_mm_s, depth_mm=None, *, length_mm: float = 20
     unknown = set(options) - known
     if unknown:
         raise ValueError(f"unknown option(s) {sorted(unknown)}; allowed: {sorted(known)}")
-    length_mm = _check_number("length_mm", length_mm, *LENGTH_RANGE_MM)
+    length_mm = check_number("length_mm", length_mm, *LENGTH_RANGE_MM, lo_open=True)
     wp = make_workpiece(depth_mm, length_mm, options.get("surface_mm"))
     sim = PassSimulator(drive, wp, params, length_mm=length_mm, force_model=options.get("force_model"),
                         admissible_deviation_um=options.get("admissible_deviation_um", math.inf),
@@ -789,7 +780,7 @@ def make_workpiece(depth_mm, length_mm: float, surface_mm=None) -> Workpiece:
         return depth_mm
     if depth_mm is None:
         raise ValueError("depth_mm is required: a rated depth in (0, 6] mm or a Workpiece")
-    h0 = _check_number("depth_mm", depth_mm, *DEPTH_RANGE_MM)
+    h0 = check_number("depth_mm", depth_mm, *DEPTH_RANGE_MM, lo_open=True)
     if surface_mm is None:
         return Workpiece.flat(h0, length_mm)
     xs = np.linspace(0.0, length_mm, 2001)
@@ -832,7 +823,7 @@ def simulate_fixed_pose(drive: str, force_n=(0.0, 0.0, 0.0), *, x_mm: float = 10
                         external_force={"force_n": force_n, "amplitude_n": amplitude_n,
                                         "frequency_hz": frequency_hz, "waveform": waveform})
     sim.reset(0.0, s0_mm=x_mm)
-    duration_s = _check_number("duration_s", duration_s, 0.0, 1e4)
+    duration_s = check_number("duration_s", duration_s, 0.0, 1e4, lo_open=True)
     n = int(round(duration_s / sim.dt))
     buf = np.zeros((n // sim.rec_n + 1, K.REC_SIZE))
     _, done, pos = sim.advance(n, np.array([0.0]), record=buf, s_end_mm=1e9)
