@@ -43,7 +43,7 @@ import numpy as np
 from millenv.envs.milling_feed import DR_DEFAULT_RANGES
 from millenv.sim.workpiece import HELDOUT_KINDS, heldout_profile
 
-from millenv.io import atomic_write, atomic_write_text
+from millenv.io import atomic_write, atomic_write_text, prepare_out_dir
 
 __all__ = ["main", "run_compare", "SCENARIOS", "CSV_COLUMNS", "scenario_workpiece"]
 
@@ -212,8 +212,9 @@ def _validate(out: Any, drives: Sequence[str], scenarios: Sequence[str], seeds: 
               length_mm: float) -> None:
     if not out:
         raise ValueError("--out is required (an output directory)")
-    if Path(out).exists() and not Path(out).is_dir():
-        raise ValueError(f"--out {out} exists and is not a directory")
+    for q in (Path(out), *Path(out).parents):
+        if q.exists() and not q.is_dir():
+            raise ValueError(f"--out {out}: {q} exists and is not a directory")
     bad = [d for d in drives if d not in DRIVES]
     if not drives or bad:
         raise ValueError(f"drives must be a non-empty subset of {list(DRIVES)}, got {list(drives)}")
@@ -332,8 +333,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         raise ValueError(f"model names must be unique and differ from the baselines: {names}")
     for s in specs:
         _policy(s)                      # fail early on a model that does not load
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out_dir(out)
     job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
                Path(oracle_cache) if oracle_cache else out / ".oracle_cache", out, plots,
                tuple((s.name, str(s.path), s.drives, dict(s.env_overrides)) for s in specs))

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import paper
-from millenv.io import atomic_write, atomic_write_text
+from millenv.io import atomic_write, atomic_write_text, prepare_out_dir
 
 COLUMNS = ["drive", "feed_mm_s", "depth_mm", "d_um", "dd_max_um", "peak_deviation_um",
            "force_y_mean_n", "stiffness_n_per_m", "mrr_mm3_s", "duration_s", "mean_deviation_signed_um",
@@ -370,7 +370,10 @@ def main(argv=None) -> int:
         ap.error("--workers must be >= 1")
     if not 0 < a.length_mm <= 200:
         ap.error("--length-mm must lie in (0, 200]")
-    out = Path(a.out)
+    try:
+        out = prepare_out_dir(a.out)          # before the grid: a bad --out fails at once
+    except ValueError as e:
+        ap.error(str(e))
     t0 = time.perf_counter()
     rows = run_grid(paper.FEEDS_MM_S, paper.DEPTHS_MM, ("traditional", "dual"), a.length_mm, a.workers,
                     progress=not a.no_progress)

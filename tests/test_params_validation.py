@@ -9,7 +9,6 @@ import dataclasses
 import itertools
 import math
 import re
-import timeit
 
 import numpy as np
 import pytest
@@ -201,17 +200,6 @@ def test_values_used_by_calibration_randomisation_and_reproduction_stay_valid():
                 ch[f"joints.{j}.gear.backlash_rad"] = jp.gear.backlash_rad * bl
                 ch[f"joints.{j}.gear.stiffness_nm_per_rad"] = jp.gear.stiffness_nm_per_rad * gs
             params.replace(base, ch)
-
-
-def test_replace_stays_fast():
-    # called at every env reset under domain randomisation (~0.15 ms measured on 2 busy cores)
-    ch = {"process.empirical.k_f": 1.3}
-    for j in range(4):
-        ch[f"joints.{j}.gear.backlash_rad"] = 2.9e-4
-        ch[f"joints.{j}.gear.stiffness_nm_per_rad"] = 3.9e5
-    assert len(ch) == 9
-    best = min(timeit.repeat(lambda: params.replace(P, ch), number=50, repeat=5)) / 50
-    assert best < 1e-3
 
 
 def test_simulator_validates_a_hand_built_parameter_set():

@@ -189,3 +189,21 @@ def test_env_lower_bounds_that_overflowed():
     env.reset(seed=0)
     _, r, term, _, info = env.step(np.array([1.0], np.float32))
     assert term and math.isfinite(r) and math.isfinite(info["cost"])
+
+
+def test_out_dir_inside_a_file_fails_before_any_work(tmp_path, capsys, monkeypatch):
+    import pytest
+
+    from eval import reproduce
+    from eval.compare import run_compare
+    f = tmp_path / "a_file"
+    f.write_text("x")
+
+    def no_grid(*a, **k):
+        raise AssertionError("the grid ran before --out was checked")
+    monkeypatch.setattr(reproduce, "run_grid", no_grid)
+    with pytest.raises(SystemExit):
+        reproduce.main(["--out", str(f / "sub"), "--no-progress"])
+    assert "a_file exists and is not a directory" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="not a directory"):
+        run_compare(f / "sub", progress=False)
