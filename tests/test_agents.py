@@ -214,7 +214,7 @@ def test_shipped_policy_loads_and_acts():
                                preview_points=meta["eval_env_kwargs"].get("preview_points", 5) + 1))
     r = run_episode(env, pol, seed=0)
     assert r.finished and r.steps > 10
-    assert np.all(np.isfinite(r.feed_mm_s)) and np.ptp(r.feed_mm_s) >= 0
+    assert np.all(np.isfinite(r.feed_mm_s)) and np.ptp(r.feed_mm_s) > 0.1   # it adapts the feed
     assert 0.5 <= r.feed_mm_s.mean() <= 8.0
     obs, _ = env.reset(seed=0)
     a, _ = pol.predict(obs, deterministic=True)

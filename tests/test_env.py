@@ -159,8 +159,17 @@ def test_dummy_vec_env():
     from stable_baselines3.common.env_util import make_vec_env
     venv = make_vec_env("millenv/RoboticMilling-DualMotor-v0", n_envs=2, seed=0,
                         env_kwargs=dict(length_mm=2.0))
-    venv.reset()
-    venv.step(np.zeros((2, 1), np.float32))
+    obs = venv.reset()
+    assert obs.shape == (2, venv.observation_space.shape[0]) and np.all(np.isfinite(obs))
+    finished = np.zeros(2, bool)
+    for _ in range(400):                          # 2 mm at S_min..S_max ends in < 400 steps
+        obs, rew, done, infos = venv.step(np.zeros((2, 1), np.float32))
+        assert rew.shape == (2,) and np.all(np.isfinite(rew)) and all("cost" in i for i in infos)
+        finished |= done
+        if finished.all():
+            break
+    assert finished.all()                         # both copies reached the pass end and auto-reset
+    assert all("terminal_observation" in i for i, d in zip(infos, done) if d)
     venv.close()
 
 
@@ -309,9 +318,14 @@ def test_workpieces_and_reset_option(wp):
         assert obs[3] == pytest.approx(0.5)
     if wp == "step":
         assert env._wp.depth_mm.max() == pytest.approx(2 * env.depth_mm)
-    # the choice persists to later resets
+    # the choice persists to later resets: the same profile (a random one is drawn anew)
+    before = env.workpiece
     env.reset()
-    assert env._wp_kind is env._workpiece_spec
+    if wp == "random":
+        assert not np.array_equal(env.workpiece.depth_mm, before.depth_mm)
+    else:
+        assert np.array_equal(env.workpiece.depth_mm, before.depth_mm)
+        assert np.array_equal(env.workpiece.x_mm, before.x_mm)
 
 
 def test_domain_randomization_changes_params():
@@ -368,7 +382,11 @@ def test_render_human_headless():
     env = MillingFeedEnv(render_mode="human", **SHORT)
     env.reset(seed=0)
     env.step(np.array([0.0], np.float32))
+    fig = env._fig                                # drawn on reset and step, headless
+    assert fig is not None and len(fig.axes) == 3
+    assert len(fig.axes[0].lines) == 1 and len(fig.axes[0].lines[0].get_xdata()) == 2   # reset + 1 step
     env.close()
+    assert env._fig is None
 
 
 # ---------------------------------------------------------------------------------- bad input

@@ -81,8 +81,13 @@ def test_mechanistic_model_runs_and_pushes_out():
 
 def test_down_milling_selectable():
     p = params.replace(params.preset(), {"process.up_milling": False})
-    r = simulate_pass("traditional", 3.0, 0.5, length_mm=3.0, force_model="mechanistic", params=p)
-    assert np.isfinite(r.d_um)
+    down = simulate_pass("traditional", 3.0, 0.5, length_mm=3.0, force_model="mechanistic", params=p)
+    up = simulate_pass("traditional", 3.0, 0.5, length_mm=3.0, force_model="mechanistic")
+    assert np.isfinite(down.d_um) and np.isfinite(up.d_um)
+    # the engagement moves to the exit side: the feed-direction force changes sign (Altintas:
+    # up-milling pulls against the feed, down-milling pushes with it), the pass differs
+    assert np.sign(down.force_x_n.mean()) != np.sign(up.force_x_n.mean())
+    assert abs(down.d_um - up.d_um) > 1e-3
 
 
 @pytest.mark.parametrize("drive,feed,depth", [("traditional", 2.0, 0.5), ("traditional", 7.0, 1.5),
