@@ -43,7 +43,7 @@ import numpy as np
 from millenv.envs.milling_feed import DR_DEFAULT_RANGES
 from millenv.sim.workpiece import HELDOUT_KINDS, heldout_profile
 
-from millenv.io import atomic_write, atomic_write_text, prepare_out_dir
+from millenv.io import atomic_write, atomic_write_text, check_out_dir, prepare_out_dir
 
 __all__ = ["main", "run_compare", "SCENARIOS", "CSV_COLUMNS", "scenario_workpiece"]
 
@@ -77,7 +77,6 @@ class ModelSpec:
     path: Path
     drives: tuple[str, ...]
     env_overrides: dict = field(default_factory=dict)
-    policy: Any = field(default=None, repr=False)
 
 
 def _metadata(path: Path) -> dict:
@@ -212,9 +211,7 @@ def _validate(out: Any, drives: Sequence[str], scenarios: Sequence[str], seeds: 
               length_mm: float) -> None:
     if not out:
         raise ValueError("--out is required (an output directory)")
-    for q in (Path(out), *Path(out).parents):
-        if q.exists() and not q.is_dir():
-            raise ValueError(f"--out {out}: {q} exists and is not a directory")
+    check_out_dir(out)
     bad = [d for d in drives if d not in DRIVES]
     if not drives or bad:
         raise ValueError(f"drives must be a non-empty subset of {list(DRIVES)}, got {list(drives)}")

@@ -39,13 +39,19 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
 
 
-def prepare_out_dir(path: str | os.PathLike, name: str = "--out") -> Path:
-    """Create the output directory ``path`` (and its parents) before any work starts, or raise a
-    ValueError naming ``name`` when that is impossible (a file in the way, no permission)."""
+def check_out_dir(path: str | os.PathLike, name: str = "--out") -> Path:
+    """ValueError naming ``name`` if ``path`` or one of its parents is a file (nothing created)."""
     p = Path(path)
     for q in (p, *p.parents):
         if q.exists() and not q.is_dir():
             raise ValueError(f"{name} {p}: {q} exists and is not a directory")
+    return p
+
+
+def prepare_out_dir(path: str | os.PathLike, name: str = "--out") -> Path:
+    """Create the output directory ``path`` (and its parents) before any work starts, or raise a
+    ValueError naming ``name`` when that is impossible (a file in the way, no permission)."""
+    p = check_out_dir(path, name)
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as e:

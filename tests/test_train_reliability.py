@@ -31,7 +31,7 @@ def test_resume_falls_back_to_the_newest_intact_checkpoint(tmp_path, capsys):
     assert main(["--algo", "ppo", *SHORT, "-n", "512", "--save-freq", "256", "-f", str(logs)]) == 0
     ck = _run(logs) / "checkpoints"
     assert (ck / "rl_model_512_steps.zip").is_file() and (ck / "rl_model_256_steps.zip").is_file()
-    assert not list(ck.glob(".*tmp*"))                                  # atomic writes leave no temp files
+    assert not list(ck.glob(".*"))                                       # atomic writes leave no temp files
     data = (ck / "rl_model_512_steps.zip").read_bytes()
     (ck / "rl_model_512_steps.zip").write_bytes(data[: len(data) // 2])  # truncated by a kill
     capsys.readouterr()

@@ -19,24 +19,18 @@ from typing import Any, Callable
 
 from stable_baselines3.common.callbacks import BaseCallback
 
+from millenv.io import atomic_write
+
 __all__ = ["atomic_save", "save_model", "save_vecnormalize", "save_replay_buffer", "checkpoint_files",
            "checkpoint_intact", "intact_checkpoints", "AtomicCheckpointCallback", "SaveBestWithStats"]
 
 
 def atomic_save(path: str | os.PathLike, writer: Callable[[str], None]) -> Path:
-    """``writer(tmp)`` writes the file; it is then renamed onto ``path`` (same suffix kept, as SB3
-    appends ``.zip``/``.pkl`` to names without one)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    try:
-        writer(str(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        if tmp.exists():
-            tmp.unlink()
-        raise
-    return path
+    """``writer(tmp)`` writes the file, which is then renamed onto ``path``
+    (:func:`millenv.io.atomic_write`: the temporary name keeps the suffix, as SB3 appends
+    ``.zip``/``.pkl`` to names without one)."""
+    atomic_write(path, writer)
+    return Path(path)
 
 
 def save_model(model: Any, path: str | os.PathLike) -> Path:
