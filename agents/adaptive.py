@@ -1,9 +1,11 @@
 """Classical adaptive feed control (AFC) of the kind CNCs ship: Heidenhain AFC, Siemens
 adaptive control, Caron TMAC.
 
-The controller regulates a measured load (here the cutting force F_Y, interval mean, from the
-observation: the privileged ``force_y`` or a wrist force sensor in the sensors mode) to a
-reference F_ref by a feed override, within override limits FMIN/FMAX of the programmed feed.
+The controller regulates a measured load to a reference by a feed override, within override
+limits FMIN/FMAX of the programmed feed.  The load (``signal``) is the cutting force F_Y
+(interval mean: the privileged ``force_y`` or a wrist force sensor in the sensors mode) or,
+as shipped CNC adaptive controls measure it, the spindle power (the spindle drive's load
+reading, ``spindle_power`` in the sensors mode): F below stands for either.
 
 Choice of the reference (why the deviation stays admissible)
 -------------------------------------------------------------
@@ -46,10 +48,18 @@ from .fixed import FixedFeed
 __all__ = ["AdaptiveFeedPI", "force_reference"]
 
 _FREF_CACHE: dict[tuple, dict] = {}
+#: load signals: observation name, its scale to physical units, the info key of the same load
+SIGNALS = {"force": ("force_y", None, "force_y_n"), "spindle_power": ("spindle_power", None, "spindle_power_w")}
+
+
+def _signal_scale(signal: str, spec: FeedEnvSpec) -> float:
+    """Observation -> load units (N or W) of ``signal``."""
+    return FORCE_SCALE_N if signal == "force" else spec.spindle_power_w
 
 
 def force_reference(env_kwargs: Mapping | None = None, *, depth_mm: float = 0.5, margin: float = 0.02,
-                    calib_mm: float = 5.0, tol_mm_s: float = 0.01, full_output: bool = False) -> float | dict:
+                    calib_mm: float = 5.0, tol_mm_s: float = 0.01, signal: str = "force",
+                    full_output: bool = False) -> float | dict:
     """Force reference F_ref (N) that keeps |delta_T| <= delta_ADM (1 - margin) at the pass's
     largest reach (its start), found with calibration cuts (see the module docstring).
 
@@ -71,6 +81,8 @@ def force_reference(env_kwargs: Mapping | None = None, *, depth_mm: float = 0.5,
         Length of each calibration cut (mm), from the start of the pass.
     tol_mm_s : float
         Bisection tolerance on the calibration feed.
+    signal : {"force", "spindle_power"}
+        The load the reference is for: mean |F_Y| (N) or mean spindle power (W) of the cut.
     full_output : bool
         Return ``{"force_ref_n", "feed_mm_s", "target_um", "cuts"}``.
     """
@@ -78,10 +90,13 @@ def force_reference(env_kwargs: Mapping | None = None, *, depth_mm: float = 0.5,
         raise ValueError(f"margin must lie in [0, 1), got {margin!r}")
     if not calib_mm > 0:
         raise ValueError(f"calib_mm must be > 0, got {calib_mm!r}")
+    if signal not in SIGNALS:
+        raise ValueError(f"signal must be one of {list(SIGNALS)}, got {signal!r}")
+    info_key = SIGNALS[signal][2]
     kw = dict(env_kwargs or {})
     kw["depth_mm"] = float(depth_mm)
     kw.pop("initial_feed_mm_s", None)
-    key = (kwargs_key(kw), float(margin), float(calib_mm), float(tol_mm_s))
+    key = (kwargs_key(kw), float(margin), float(calib_mm), float(tol_mm_s), signal)
     if key not in _FREF_CACHE:
         cuts: dict[float, tuple[float, float]] = {}
 
@@ -92,7 +107,7 @@ def force_reference(env_kwargs: Mapping | None = None, *, depth_mm: float = 0.5,
                 forces: list[float] = []
 
                 def stop(info: dict) -> bool:
-                    forces.append(abs(float(info["force_y_n"])))
+                    forces.append(abs(float(info[info_key])))
                     return float(info["x_mm"]) >= calib_mm
 
                 r = run_episode(env, FixedFeed(FeedEnvSpec.from_env(env), s), stop=stop)
@@ -159,6 +174,12 @@ class AdaptiveFeedPI(FeedPolicy):
         F_ref = factor * mean teach-in force.
     ref_margin : float
         Margin for the default reference (see :func:`force_reference`).
+    ref_depth_mm : float
+        Depth of the default reference's calibration cuts (mm): the deepest cut the part holds
+        keeps the reference admissible on every depth where the deviation grows with the load.
+    signal : {"force", "spindle_power"}
+        The regulated load: the cutting force F_Y (privileged, or a wrist force sensor) or the
+        spindle power (sensors mode), which is what shipped CNC adaptive controls measure.
     """
 
     name = "AdaptiveFeedPI"
@@ -168,14 +189,20 @@ class AdaptiveFeedPI(FeedPolicy):
                  fmin: float | None = None, fmax: float | None = None, kp: float = 0.3,
                  ki: float = 0.5, max_rise_per_step: float = 0.05, overload_ratio: float = 1.3,
                  overload_action: str = "fmin", hold_s: float = 0.25, teach_in: bool = False,
-                 teach_in_mm: float = 3.0, teach_in_factor: float = 1.0, ref_margin: float = 0.02):
+                 teach_in_mm: float = 3.0, teach_in_factor: float = 1.0, ref_margin: float = 0.02,
+                 ref_depth_mm: float = 0.5, signal: str = "force"):
         super().__init__(spec)
         sp = self.spec
+        if signal not in SIGNALS:
+            raise ValueError(f"signal must be one of {list(SIGNALS)}, got {signal!r}")
+        self.signal = signal
         try:
-            self._i_force = sp.index("force_y")
+            self._i_force = sp.index(SIGNALS[signal][0])
         except ValueError:
-            raise ValueError("AdaptiveFeedPI needs a force measurement: use observation_mode="
-                             "'privileged' or 'sensors' with force_sensor=True") from None
+            raise ValueError("AdaptiveFeedPI needs a force measurement: use observation_mode='privileged' or "
+                             "'sensors' with force_sensor=True" if signal == "force" else
+                             "AdaptiveFeedPI(signal='spindle_power') needs observation_mode='sensors'") from None
+        self._load_scale = _signal_scale(signal, sp)
         self._i_feed = sp.index("feed_cmd")
         lo, hi = sp.feed_min_mm_s, sp.feed_max_mm_s
         self.programmed = float(programmed_feed_mm_s) if programmed_feed_mm_s else math.sqrt(lo * hi)
@@ -208,7 +235,7 @@ class AdaptiveFeedPI(FeedPolicy):
             kw.setdefault("feed_min_mm_s", lo)
             kw.setdefault("feed_max_mm_s", hi)
             kw.setdefault("control_interval_s", sp.control_interval_s)
-            force_ref_n = force_reference(kw, margin=ref_margin)
+            force_ref_n = force_reference(kw, margin=ref_margin, depth_mm=ref_depth_mm, signal=signal)
         self.force_ref_configured = None if force_ref_n is None else float(force_ref_n)
         if self.force_ref_configured is not None and not self.force_ref_configured > 0:
             raise ValueError(f"force_ref_n must be > 0, got {force_ref_n!r}")
@@ -235,7 +262,7 @@ class AdaptiveFeedPI(FeedPolicy):
     def feed(self, obs: np.ndarray, row: int = 0) -> float:
         st = self._state(row)
         x = float(obs[self._i_progress]) * self.spec.length_mm
-        force = abs(float(obs[self._i_force])) * FORCE_SCALE_N
+        force = abs(float(obs[self._i_force])) * self._load_scale
         if not st["started"]:            # first call: no interval measured yet
             st["started"] = True
             if self.teach_in and st["fref"] is None:     # teach-in cut at the programmed feed
@@ -272,4 +299,5 @@ class AdaptiveFeedPI(FeedPolicy):
 
     def __repr__(self) -> str:
         ref = self.force_ref_configured
-        return f"AdaptiveFeedPI(F_ref={'teach-in' if ref is None else f'{ref:.1f} N'})"
+        unit = "N" if self.signal == "force" else "W"
+        return f"AdaptiveFeedPI(ref={'teach-in' if ref is None else f'{ref:.1f} {unit}'}, signal={self.signal})"

@@ -34,6 +34,8 @@ class FeedEnvSpec:
     admissible_um : float
         delta_ADM (um).
     control_interval_s : float
+    spindle_power_w : float
+        The spindle's rating (the scale of the ``spindle_power`` observation).
     """
 
     drive: str
@@ -45,6 +47,7 @@ class FeedEnvSpec:
     length_mm: float
     admissible_um: float
     control_interval_s: float
+    spindle_power_w: float = 2000.0
 
     @classmethod
     def from_env(cls, env: Any) -> "FeedEnvSpec":
@@ -53,7 +56,8 @@ class FeedEnvSpec:
         try:
             return cls(u.drive, float(u.feed_min), float(u.feed_max), u.action_mode,
                        float(u.max_feed_change), tuple(u.obs_names), float(u.length_mm),
-                       float(u.admissible_um), float(u.control_interval_s))
+                       float(u.admissible_um), float(u.control_interval_s),
+                       float(u.base_params.process.spindle_power_w))
         except AttributeError as e:
             raise ValueError(f"env must be a millenv MillingFeedEnv (or a wrapper of one): {e}") from None
 

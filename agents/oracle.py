@@ -27,7 +27,11 @@ controller with the same full knowledge does better.  The Oracle therefore also 
 with the exact twin, in the "mrr" interface ``GREEDY_INTERFACE``, to the same target), and
 acts as whichever of the two plans is admissible and removes stock faster
 (``schedule["method"]``).  If neither is admissible the result says so
-(``schedule["admissible"] = False``) and the faster one is kept as the reference.
+(``schedule["admissible"] = False``) and the faster one is kept as the reference.  A workpiece
+that the env's feasibility probe finds infeasible even at S_min is not planned at all:
+``schedule["feasible"] = False``, ``method = "infeasible"``, ``infeasible_reason`` names the depth
+and the deviation, and :attr:`Oracle.feasible` is False (``eval.compare`` then reports the
+case as infeasible and rates no policy against it).
 
 Results are cached per (env kwargs, workpiece, settings, the env's parameter set and
 ``ORACLE_VERSION``), in memory and optionally in ``cache_dir`` (JSON): a changed parameter or
@@ -51,7 +55,7 @@ from .base import FeedEnvSpec, FeedPolicy, run_episode
 __all__ = ["Oracle", "ScheduleFeed", "oracle_schedule", "ORACLE_VERSION", "GREEDY_INTERFACE"]
 
 #: bump when the planner changes: it is part of the cache key
-ORACLE_VERSION = 2
+ORACLE_VERSION = 3
 #: env interface the GreedyTwin candidate acts through (the "mrr" mode's depth feed-forward; 10 %
 #: removal-rate change per interval at most)
 GREEDY_INTERFACE = {"action_mode": "mrr", "max_feed_change": 0.1}
@@ -154,6 +158,22 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
     spec = FeedEnvSpec.from_env(env)
     target = spec.admissible_um * (1.0 - margin)
     xk = _knots(spec.length_mm, knot_spacing_mm, workpiece_dict(wp))
+    env.reset(seed=seed)
+    feas = getattr(env.unwrapped, "feasibility", None)
+    if feas is not None and not feas.feasible:
+        # nothing to plan: even S_min violates; report it, with what S_min gives, instead of a plan
+        r = run_episode(env, ScheduleFeed(spec, xk, np.full(len(xk), spec.feed_min_mm_s), lookahead_mm),
+                        seed=seed, on_diverge="stop")
+        env.close()
+        res = {"x_mm": xk, "feed_mm_s": np.full(len(xk), spec.feed_min_mm_s),
+               "peak_deviation_um": float(r.peak_deviation_um), "violation_time_s": float(r.violation_time_s),
+               "cycle_time_s": float(r.cycle_time_s), "mrr_mm3_s": float(r.mrr_mm3_s), "simulations": 1,
+               "lookahead_mm": float(lookahead_mm), "method": "infeasible", "admissible": False,
+               "feasible": False, "infeasible_reason": feas.message()}
+        _CACHE[key] = res
+        if path is not None:
+            atomic_write_json(path, {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in res.items()})
+        return res
     edges = np.concatenate([[-np.inf], 0.5 * (xk[1:] + xk[:-1]), [np.inf]])
     n_sim = 0
 
@@ -225,7 +245,8 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
     res = {"x_mm": xk, "feed_mm_s": feeds, "peak_deviation_um": float(r.peak_deviation_um),
            "violation_time_s": float(r.violation_time_s), "cycle_time_s": float(r.cycle_time_s),
            "mrr_mm3_s": float(r.mrr_mm3_s), "simulations": n_sim, "lookahead_mm": float(lookahead_mm),
-           "method": "schedule", "admissible": bool(sched_ok), "schedule_mrr_mm3_s": float(r.mrr_mm3_s)}
+           "method": "schedule", "admissible": bool(sched_ok), "schedule_mrr_mm3_s": float(r.mrr_mm3_s),
+           "feasible": None if feas is None else True}
     g = _greedy_rollout(kw, wp, margin, seed)
     g_ok = g.finished and g.violation_time_s == 0.0 and g.peak_deviation_um <= adm
     res["greedy_mrr_mm3_s"] = float(g.mrr_mm3_s)
@@ -285,6 +306,8 @@ class Oracle(ScheduleFeed):
                                         polish_rounds=polish_rounds, lookahead_mm=lookahead_mm, seed=seed,
                                         cache_dir=cache_dir)
         self.method = self.schedule.get("method", "schedule")
+        #: False when even S_min violates on this workpiece (no plan; see ``schedule["infeasible_reason"]``)
+        self.feasible = self.schedule.get("feasible") is not False
         self.margin = float(margin)
         self.env_overrides = dict(GREEDY_INTERFACE) if self.method == "greedy_twin" else {}
         env = model_env(kw, workpiece)

@@ -2,7 +2,7 @@
 
 ``python -m eval.bench [--seconds S]`` runs full 200 mm passes at the paper's high corner
 (S = 7 mm/s, h0 = 1.5 mm) on one core after compilation and prints, for each drive and force
-model, the real-time factor (machine seconds simulated per wall second), ns per step and the
+model (and the realistic preset with and without its cutter runout), the real-time factor (machine seconds simulated per wall second), ns per step and the
 wall time of the paper's 36-pass sweep estimated from it.  Goal >= 300x; the issue's floor is 100x.
 """
 
@@ -18,8 +18,8 @@ from . import paper
 
 
 def rtf(drive: str, force_model: str | None = None, min_seconds: float = 2.0,
-        preset: str = "paper") -> tuple[float, float]:
-    p = params.preset(preset)
+        preset: str = "paper", changes: dict | None = None) -> tuple[float, float]:
+    p = params.replace(params.preset(preset), changes) if changes else params.preset(preset)
     simulate_pass(drive, 7.0, 1.5, length_mm=2.0, record=False, force_model=force_model, params=p)  # compile
     sim_t = wall = 0.0
     steps = 0
@@ -46,10 +46,13 @@ def main(argv=None) -> int:
     sweep_machine_s = sum(200.0 / s for s in paper.FEEDS_MM_S) * len(paper.DEPTHS_MM) * 2
     print(f"one core, dt = {dt:g} s (converged step), full 200 mm pass at S = 7 mm/s, h0 = 1.5 mm")
     base = {}
-    for preset, model in (("paper", None), ("paper", "mechanistic"), ("realistic", None)):
+    # the realistic preset with its runout switched off: the cost of the runout table, side by side
+    cases = (("paper", None, None, ""), ("paper", "mechanistic", None, ""), ("realistic", None, None, ""),
+             ("realistic", None, {"cutter.radial_runout_m": 0.0}, "-no-runout"))
+    for preset, model, changes, tag in cases:
         for drive in ("traditional", "dual"):
-            f, ns = rtf(drive, model, a.seconds, preset)
-            label = preset + (f"+{model}" if model else "")
+            f, ns = rtf(drive, model, a.seconds, preset, changes)
+            label = preset + tag + (f"+{model}" if model else "")
             if label == "paper":
                 base[drive] = f
             verdict = "meets the 300x goal" if f >= 300 else ("above the 100x floor" if f >= 100 else "BELOW the 100x floor")

@@ -55,10 +55,16 @@ SCENARIOS = {"flat_h0.5": ("flat", 0.5), "flat_h1.0": ("flat", 1.0), "flat_h1.5"
 #: held-out suite: families the training mixture never draws (millenv.sim.workpiece.HELDOUT_KINDS),
 #: depths 0.3-1.5 mm, one profile per family and seed
 HELDOUT_SCENARIOS = {f"heldout_{k}": ("heldout", k) for k in HELDOUT_KINDS}
-SUITES = {"standard": tuple(SCENARIOS), "heldout": tuple(HELDOUT_SCENARIOS)}
+#: realistic suite (``physics="realistic"``): each drive's task of ``millenv.envs.REALISTIC_TASKS``,
+#: its own random stock and the held-out families, all in the task's depth range
+REALISTIC_SCENARIOS = {"realistic_random": ("realistic", "random"),
+                       **{f"realistic_{k}": ("realistic", k) for k in HELDOUT_KINDS}}
+SUITES = {"standard": tuple(SCENARIOS), "heldout": tuple(HELDOUT_SCENARIOS), "realistic": tuple(REALISTIC_SCENARIOS)}
 #: scenarios drawn per seed (the others are deterministic and use seed 0)
-SEEDED = ("random", *HELDOUT_SCENARIOS)
-DEPTH_VARYING = ("step", "ramp", "random", *HELDOUT_SCENARIOS)
+SEEDED = ("random", *HELDOUT_SCENARIOS, *REALISTIC_SCENARIOS)
+DEPTH_VARYING = ("step", "ramp", "random", *HELDOUT_SCENARIOS, *REALISTIC_SCENARIOS)
+#: the task kwargs that define the plant and the problem (the rest of a task is its interface)
+TASK_KEYS = ("physics", "depth_mm", "admissible_deviation_um", "feed_min_mm_s", "feed_max_mm_s")
 CSV_COLUMNS = ["policy", "drive", "scenario", "seed", "mrr_mm3_s", "cycle_time_s", "peak_deviation_um",
                "violation_time_s", "is_success", "violation_fraction", "d_um", "mrr_ratio_oracle",
                "finished", "diverged", "error", "mean_feed_mm_s", "wall_time_s", "intervention_fraction",
@@ -156,6 +162,19 @@ def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -
     :func:`millenv.sim.workpiece.heldout_profile` of its family drawn from ``(seed, family)``.
     """
     from millenv.envs.milling_feed import MillingFeedEnv
+    if scenario in REALISTIC_SCENARIOS:
+        task = realistic_task(drive)
+        kw = {"drive": drive, "length_mm": float(length_mm), **{k: task[k] for k in TASK_KEYS}}
+        kind = REALISTIC_SCENARIOS[scenario][1]
+        if kind == "random":
+            env = MillingFeedEnv(**kw, workpiece="random", depth_range_mm=task["depth_range_mm"])
+            env.reset(seed=int(seed))
+            wp = env.unwrapped.workpiece
+            env.close()
+        else:
+            wp = heldout_profile(kind, np.random.default_rng([int(seed), HELDOUT_KINDS.index(kind), 11]),
+                                 length_mm, task["depth_range_mm"])
+        return kw, {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
     if scenario in HELDOUT_SCENARIOS:
         kind = HELDOUT_SCENARIOS[scenario][1]
         wp = heldout_profile(kind, np.random.default_rng([int(seed), HELDOUT_KINDS.index(kind)]), length_mm)
@@ -168,6 +187,12 @@ def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -
     wp = env.unwrapped.workpiece     # the drawn (or built) profile
     env.close()
     return kw, {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
+
+
+def realistic_task(drive: str) -> dict:
+    """The kwargs of ``drive``'s realistic task id (``millenv.envs.REALISTIC_TASKS``)."""
+    from millenv.envs import REALISTIC_TASKS
+    return next(kw for kw in REALISTIC_TASKS.values() if kw["drive"] == drive)
 
 
 def parse_mismatch(items: Sequence[str] | dict | None) -> dict:
@@ -215,7 +240,7 @@ def _validate(out: Any, drives: Sequence[str], scenarios: Sequence[str], seeds: 
     bad = [d for d in drives if d not in DRIVES]
     if not drives or bad:
         raise ValueError(f"drives must be a non-empty subset of {list(DRIVES)}, got {list(drives)}")
-    known = [*SCENARIOS, *HELDOUT_SCENARIOS]
+    known = [*SCENARIOS, *HELDOUT_SCENARIOS, *REALISTIC_SCENARIOS]
     bad = [s for s in scenarios if s not in known]
     if not scenarios or bad:
         raise ValueError(f"scenarios must be a non-empty subset of {known}, got {list(scenarios)}")
@@ -228,6 +253,7 @@ def _validate(out: Any, drives: Sequence[str], scenarios: Sequence[str], seeds: 
 def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_start: str,
                     cache_dir: Path | None, env: Any) -> list[tuple[str, Any, dict]]:
     from agents import AdaptiveFeedPI, FixedFeed, Oracle, best_fixed_feed
+    from agents._sim import model_env
     out = []
     for b in which:
         if b == "Oracle":
@@ -239,7 +265,16 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
             p = FixedFeed(env, s, steady_start=steady)
             out.append(("FixedFeed", p, p.env_overrides))
         elif b == "AdaptiveFeedPI":
-            out.append(("AdaptiveFeedPI", AdaptiveFeedPI(env, env_kwargs={"drive": drive, "length_mm": kw["length_mm"]}), {}))
+            if kw.get("physics") == "realistic":     # a real AFC's load signal: the spindle power
+                sensors = {"observation_mode": "sensors", "force_sensor": False}
+                afc_env = model_env({**kw, **sensors}, "flat")
+                depth_max = float(np.max(wp["depth_mm"]))
+                afc = AdaptiveFeedPI(afc_env, env_kwargs={**kw, **sensors}, signal="spindle_power",
+                                     ref_depth_mm=depth_max)
+                afc_env.close()
+                out.append(("AdaptiveFeedPI", afc, sensors))
+            else:
+                out.append(("AdaptiveFeedPI", AdaptiveFeedPI(env, env_kwargs={"drive": drive, "length_mm": kw["length_mm"]}), {}))
         elif b == "GreedyTwin":
             from agents import GreedyTwin
             out.append(("GreedyTwin", _PerEnv(GreedyTwin), {}))
@@ -429,7 +464,8 @@ def _run_case(job: _Job, case: tuple) -> list[dict]:
     plant = plant_kwargs(job.mismatch)
     kw, wp = scenario_workpiece(sc, drive, seed, job.length_mm)
     env_id = ENV_IDS[drive]
-    probe = gym.make(env_id, length_mm=kw["length_mm"], depth_mm=kw["depth_mm"], workpiece=wp)
+    base = {k: v for k, v in kw.items() if k != "drive"}       # plant and task (length, depth, physics...)
+    probe = gym.make(env_id, **base, workpiece=wp)
     spec_adm = float(probe.unwrapped.admissible_um)
     pols = _make_baselines(drive, kw, wp, job.baselines, job.fixed_start, job.cache, probe)
     probe.close()
@@ -440,7 +476,7 @@ def _run_case(job: _Job, case: tuple) -> list[dict]:
         pols.append((name, pol, overrides))
         if job.shield:
             from agents import DeviationShield
-            senv = gym.make(env_id, length_mm=kw["length_mm"], **overrides)
+            senv = gym.make(env_id, **{**base, **overrides})
             pols.append((f"{name}+shield", DeviationShield(pol, senv, threshold=job.shield), overrides))
             senv.close()
         if job.safety_filter is not None:
@@ -449,14 +485,15 @@ def _run_case(job: _Job, case: tuple) -> list[dict]:
                 _p, e, margin=float(job.safety_filter))), overrides))
     rows, traces = [], {}
     for name, pol, overrides in pols:
-        env = gym.make(env_id, length_mm=kw["length_mm"], depth_mm=kw["depth_mm"], workpiece=wp,
-                       **overrides, **plant)
+        env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
         if isinstance(pol, _PerEnv):
             pol = pol(env)
         if hasattr(pol, "check_env"):
             pol.check_env(env)
         t0 = time.perf_counter()
         err = ""
+        if getattr(pol, "feasible", True) is False:     # the Oracle found nothing admissible
+            err = f"infeasible: {pol.schedule['infeasible_reason']}"
         try:
             r = run_episode(env, pol, seed=seed, on_diverge="stop")
             if r.diverged:
@@ -480,7 +517,8 @@ def _run_case(job: _Job, case: tuple) -> list[dict]:
             traces[(drive, sc, seed, name)] = {"x": r.x_mm, "S": r.feed_mm_s, "dev": r.deviation_um,
                                                 "h": r.depth_mm}
         rows.append(row)
-    o = next((rw for rw in rows if rw["policy"] == "Oracle" and rw.get("mrr_mm3_s")), None)
+    o = next((rw for rw in rows if rw["policy"] == "Oracle" and rw.get("mrr_mm3_s")
+              and not rw["error"].startswith("infeasible")), None)
     for rw in rows:
         rw["mrr_ratio_oracle"] = (rw["mrr_mm3_s"] / o["mrr_mm3_s"]) if o and "mrr_mm3_s" in rw else float("nan")
     if job.plots:

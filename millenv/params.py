@@ -328,6 +328,21 @@ class CutterParams:
                                   bounds=POS)
     max_chip_load_m: float = _p(4e-5, "m", "datasheet:typical end-mill maker feed tables, D6 carbide in aluminium (0.03-0.06 mm/tooth)",
                                 bounds=POS)
+    radial_runout_m: float = _p(0.0, "m", "datasheet:tool-holder makers' runout specs: ER collet chucks "
+                                "5-10 um TIR, shrink-fit and hydraulic chucks <= 3 um TIR",
+                                "radial runout of the cutting edges (total indicated runout, TIR): tooth j "
+                                "sits at R + TIR/2 cos(2 pi j / Z - runout_angle); 0 in the paper preset",
+                                bounds=NONNEG)
+    runout_angle_deg: float = _p(0.0, "deg", "assumed",
+                                 "direction of the cutter's eccentricity from tooth 0", bounds=FINITE)
+    edge_radius_m: float = _p(8e-6, "m", "assumed",
+                              "cutting-edge radius of a sharp (unhoned) carbide end mill for aluminium, "
+                              "typically 3-10 um", bounds=POS)
+    min_chip_ratio: float = _p(0.35, "-",
+                               "datasheet:Liu, DeVor & Kapoor, J. Manuf. Sci. Eng. 128 (2006) 474 "
+                               "(h_min / r_e about 0.3-0.4 in aluminium alloys)",
+                               "minimum chip thickness / edge radius: below it the edge ploughs and rubs "
+                               "instead of forming a chip", bounds="(0, 1]")
 
 
 @dataclass(frozen=True)
@@ -465,7 +480,8 @@ def preset(name: str = "paper") -> MillingParams:
     name : {"paper", "realistic"}
         ``"paper"``: the paper's idealised computing experiment (ideal sensors and current loop,
         eq. (2) force law, calibrated unknowns).  ``"realistic"``: the same robot and drives
-        with the effects that bind on a real cell, each switchable in ``effects``: the paper's
+        with the effects that bind on a real cell, each switchable in ``effects``, and a cutter with
+        5 um radial runout (TIR, ``REALISTIC_RUNOUT_M``): the paper's
         resolver (2047 counts/rev) and link encoder (250 000 counts/rev) with 0.1-count noise
         and tracking speed observers, a 1.6 kHz current loop (PWM 16 kHz / 10), torque and
         speed saturation, the cutter's cantilever compliance, and the mechanistic force model
@@ -485,10 +501,13 @@ def preset(name: str = "paper") -> MillingParams:
     )
     if name == "realistic":
         p = dataclasses.replace(p, name="realistic", effects=REALISTIC_EFFECTS,
-                                process=dataclasses.replace(p.process, force_model="mechanistic"))
+                                process=dataclasses.replace(p.process, force_model="mechanistic"),
+                                cutter=dataclasses.replace(p.cutter, radial_runout_m=REALISTIC_RUNOUT_M))
     return validate(p)
 
 
+#: the realistic preset's cutter runout (TIR, m): an ER collet chuck's 5-10 um class, at its good end
+REALISTIC_RUNOUT_M = 5e-6
 # paper's sensor resolutions; 1.6 kHz ~ PWM/10; noise and observers assumed (see the fields)
 REALISTIC_EFFECTS = EffectParams(backlash=True, resolver_counts=2047, encoder_counts=250000,
                                  torque_saturation=True, speed_saturation=True,
@@ -498,9 +517,11 @@ REALISTIC_EFFECTS = EffectParams(backlash=True, resolver_counts=2047, encoder_co
 
 
 def effects_off(p: MillingParams) -> MillingParams:
-    """``p`` with every switchable effect as in the paper (and the paper's force model)."""
+    """``p`` with every switchable effect as in the paper (and the paper's force model and
+    runout-free cutter)."""
     return validate(dataclasses.replace(p, effects=EffectParams(),
-                                        process=dataclasses.replace(p.process, force_model="empirical")))
+                                        process=dataclasses.replace(p.process, force_model="empirical"),
+                                        cutter=dataclasses.replace(p.cutter, radial_runout_m=0.0)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -633,6 +654,11 @@ def validate(p: Any) -> Any:
     if not dataclasses.is_dataclass(p) or isinstance(p, type):
         raise ValueError(f"expected a millenv parameter dataclass, got {p!r}")
     _validate(p, "")
+    cutter = p.cutter if isinstance(p, MillingParams) else p if isinstance(p, CutterParams) else None
+    if cutter is not None and cutter.radial_runout_m > cutter.diameter_m / 2:
+        pre = "cutter." if isinstance(p, MillingParams) else ""
+        raise ValueError(f"{pre}radial_runout_m must lie in [0, cutter radius = {cutter.diameter_m / 2:g} m], "
+                         f"got {cutter.radial_runout_m!r}")
     return p
 
 

@@ -79,6 +79,9 @@ def test_check_env_relative_random_dr():
                          domain_randomization=True, observation_mode="sensors", **SHORT)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        # a randomised plant (k_f x 1.2, backlash x 1.5) makes some random stock infeasible even at
+        # S_min; the env says so (tested in test_realistic_tasks) and that is not a checker failure
+        warnings.filterwarnings("ignore", message=".*random workpieces in a row were infeasible")
         check_env(env, skip_render_check=True)
 
 
@@ -156,20 +159,57 @@ def test_make_vec_async():
 
 
 def test_dummy_vec_env():
+    """SB3's DummyVecEnv over the registered id is n independent copies of the env: each row is
+    step for step what a single env with the same seed returns for the same actions, and a
+    finished copy hands its last observation over as ``terminal_observation`` and restarts."""
     from stable_baselines3.common.env_util import make_vec_env
-    venv = make_vec_env("millenv/RoboticMilling-DualMotor-v0", n_envs=2, seed=0,
-                        env_kwargs=dict(length_mm=2.0))
+    env_id, kw = "millenv/RoboticMilling-DualMotor-v0", dict(length_mm=3.0)
+    # different feeds per copy (dual S = 1..30 mm/s): 3.9 mm/s finishes in ~16 steps, 19.9 in ~4
+    actions = np.array([[-0.8], [0.3]], np.float32)
+    # the reference: one plain env per copy, seeded as make_vec_env seeds them (seed + rank)
+    ref = []
+    for i in range(2):
+        e = gym.make(env_id, **kw)
+        o0, _ = e.reset(seed=i)
+        rows, term = [], False
+        while not term:
+            o, r, term, trunc, info = e.step(actions[i])
+            assert not trunc and len(rows) < 200
+            rows.append((o, r, term, info["cost"]))
+        ref.append((o0, rows))
+        e.close()
+    n0, n1 = len(ref[0][1]), len(ref[1][1])
+    assert n0 > n1 + 5 and n1 >= 2                # the copies really run different episodes
+
+    venv = make_vec_env(env_id, n_envs=2, seed=0, env_kwargs=kw)
+    space = venv.observation_space
     obs = venv.reset()
-    assert obs.shape == (2, venv.observation_space.shape[0]) and np.all(np.isfinite(obs))
-    finished = np.zeros(2, bool)
-    for _ in range(400):                          # 2 mm at S_min..S_max ends in < 400 steps
-        obs, rew, done, infos = venv.step(np.zeros((2, 1), np.float32))
-        assert rew.shape == (2,) and np.all(np.isfinite(rew)) and all("cost" in i for i in infos)
-        finished |= done
-        if finished.all():
-            break
-    assert finished.all()                         # both copies reached the pass end and auto-reset
-    assert all("terminal_observation" in i for i, d in zip(infos, done) if d)
+    assert obs.shape == (2, *space.shape) and obs.dtype == space.dtype == np.float32
+    for i in range(2):
+        np.testing.assert_array_equal(obs[i], ref[i][0])
+    assert not np.array_equal(ref[0][0], np.zeros_like(ref[0][0]))
+    ended = [None, None]                          # step index at which each copy first finished
+    for k in range(n0):
+        obs, rew, done, infos = venv.step(actions)
+        assert obs.shape == (2, *space.shape) and obs.dtype == np.float32
+        assert rew.shape == (2,) and done.shape == (2,) and np.all(np.isfinite(rew))
+        assert all("cost" in i and np.isfinite(i["cost"]) for i in infos)
+        for i in range(2):
+            if ended[i] is not None:
+                continue
+            o_ref, r_ref, term_ref, cost_ref = ref[i][1][k]
+            assert rew[i] == pytest.approx(r_ref, rel=1e-6, abs=1e-12)
+            assert infos[i]["cost"] == pytest.approx(cost_ref, rel=1e-6, abs=1e-12)
+            assert bool(done[i]) == term_ref
+            if done[i]:                           # auto-reset: the pass's last obs is kept aside
+                ended[i] = k
+                np.testing.assert_array_equal(infos[i]["terminal_observation"], o_ref)
+                np.testing.assert_array_equal(obs[i], ref[i][0])        # back at the start
+                assert obs[i][2] == 0.0 and o_ref[2] == pytest.approx(1.0)   # progress s / L
+            else:
+                np.testing.assert_array_equal(obs[i], o_ref)
+                assert "terminal_observation" not in infos[i]
+    assert ended == [n0 - 1, n1 - 1]              # each copy ended exactly when its reference did
     venv.close()
 
 
@@ -310,22 +350,65 @@ def test_mrr_mode_does_not_wind_up_at_the_feed_limits():
 @pytest.mark.parametrize("wp", ["flat", "step", "ramp", "random",
                                 {"x_mm": [0.0, 5.0, 10.0], "depth_mm": [0.5, 1.2, 0.8]}])
 def test_workpieces_and_reset_option(wp):
-    env = MillingFeedEnv(**SHORT)
-    obs, _ = env.reset(seed=0, options={"workpiece": wp})
-    assert env.observation_space.contains(obs)
+    """The reset option's workpiece is the depth the env then reports along the pass: in
+    ``info["depth_mm"]`` and in the observation (tool depth and preview), equal to the profile
+    the docstring defines for the kind (or the user's knots) at ``info["x_mm"]``; it persists to
+    later resets (a random one is drawn anew)."""
+    L = SHORT["length_mm"]
+    env = MillingFeedEnv(**SHORT)                 # default workpiece "flat": the option overrides it
+    h0, P, dx = env.depth_mm, env.preview_points, env.preview_spacing_mm
+    knots = {"flat": ([0.0, L], [h0, h0]),
+             "step": ([0.0, L / 2, L / 2 + 1e-3, L], [h0, h0, 2 * h0, 2 * h0]),
+             "ramp": ([0.0, L], [h0, 3 * h0])}
     if isinstance(wp, dict):
-        assert env._wp.depth_mm[1] == 1.2
-        assert obs[3] == pytest.approx(0.5)
-    if wp == "step":
-        assert env._wp.depth_mm.max() == pytest.approx(2 * env.depth_mm)
-    # the choice persists to later resets: the same profile (a random one is drawn anew)
-    before = env.workpiece
-    env.reset()
+        knots[None] = (wp["x_mm"], wp["depth_mm"])
+    expected = knots.get(wp if isinstance(wp, str) else None)
+
+    def episode(**reset_kw):
+        """(x, depth from info, obs) along a full pass at S_max (the depth does not depend on S)."""
+        obs, info = env.reset(**reset_kw)
+        assert env.observation_space.contains(obs)
+        xs, hs, os_ = [info["x_mm"]], [info["depth_mm"]], [obs]
+        term = False
+        while not term:
+            obs, _, term, trunc, info = env.step(np.array([1.0], np.float32))
+            assert not trunc and len(xs) < 500
+            xs.append(info["x_mm"])
+            hs.append(info["depth_mm"])
+            os_.append(obs)
+        return np.array(xs), np.array(hs), np.array(os_)
+
+    x, h, obs = episode(seed=0, options={"workpiece": wp})
+    assert x[0] == 0.0 and x[-1] >= L and len(x) > 10
+    np.testing.assert_allclose(obs[:, 3], h, rtol=1e-6)            # obs index 3 = the tool's depth
+    if expected is not None:
+        np.testing.assert_allclose(h, np.interp(x, *expected), rtol=1e-9, atol=1e-12)
+        for k in (1, P):                                            # the preview looks ahead
+            np.testing.assert_allclose(obs[:, 3 + k], np.interp(x + k * dx, *expected), rtol=1e-6)
+    if wp == "flat":
+        assert np.all(h == h0)
+    elif wp == "step":
+        assert np.all(h[x < L / 2] == h0) and np.all(h[x > L / 2 + 1e-3] == 2 * h0)
+        assert (h == h0).sum() >= 3 and (h == 2 * h0).sum() >= 3
+    elif wp == "ramp":
+        assert np.all(np.diff(h) > 0) and h[-1] == pytest.approx(3 * h0, rel=0.02)
+    elif wp == "random":                          # h0 * [0.5, 2.5] +- 0.1 mm, not flat
+        assert np.all((h >= 0.5 * h0 - 0.1) & (h <= 2.5 * h0 + 0.1)) and np.ptp(h) > 0.05
+    else:                                          # the user's knots: 0.5 -> 1.2 at 5 mm -> 0.8
+        assert obs[0, 3] == pytest.approx(0.5) and h.max() == pytest.approx(1.2, abs=0.05)
+    # the choice persists to later resets without the option: the same depth along the pass
+    # (a random one is reproduced by the seed, and drawn anew by an unseeded reset)
+    x2, h2, _ = episode(seed=0)
+    np.testing.assert_array_equal(x2, x)
+    np.testing.assert_array_equal(h2, h)
+    x3, h3, _ = episode()
     if wp == "random":
-        assert not np.array_equal(env.workpiece.depth_mm, before.depth_mm)
+        assert np.ptp(h3) > 0.05 and not np.allclose(np.interp(x, x3, h3), h, atol=1e-3)
     else:
-        assert np.array_equal(env.workpiece.depth_mm, before.depth_mm)
-        assert np.array_equal(env.workpiece.x_mm, before.x_mm)
+        np.testing.assert_array_equal(h3, h)
+    # and a later option switches it: back to the constructor's "flat"
+    _, hf, _ = episode(seed=0, options={"workpiece": "flat"})
+    assert np.all(hf == h0)
 
 
 def test_domain_randomization_changes_params():
@@ -372,19 +455,52 @@ def test_render_rgb_array():
     img = env.render()
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
     assert img.std() > 0
+    w, h = env._fig.get_size_inches() * env._fig.dpi
+    assert img.shape == (round(h), round(w), 3)
+    for _ in range(3):
+        env.step(np.array([1.0], np.float32))
+    img2 = env.render()
+    assert img2.shape == img.shape and not np.array_equal(img2, img)   # the frame shows the new steps
     pickle.loads(pickle.dumps(env))       # a figure does not break pickling
     env.close()
 
 
 def test_render_human_headless():
+    """render_mode="human" under the non-interactive Agg backend: reset and step draw the
+    episode so far (feed, peak deviation, depth over x) without a warning or an error, and
+    ``render()`` returns None (gymnasium's contract for "human")."""
     import matplotlib
     matplotlib.use("Agg")
     env = MillingFeedEnv(render_mode="human", **SHORT)
-    env.reset(seed=0)
-    env.step(np.array([0.0], np.float32))
-    fig = env._fig                                # drawn on reset and step, headless
-    assert fig is not None and len(fig.axes) == 3
-    assert len(fig.axes[0].lines) == 1 and len(fig.axes[0].lines[0].get_xdata()) == 2   # reset + 1 step
+    actions = (-1.0, 0.0, 1.0, 1.0)               # a rising feed: S_min .. S_max
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")            # e.g. "FigureCanvasAgg is non-interactive"
+        _, info0 = env.reset(seed=0)
+        assert env._fig is not None               # reset drew the start
+        x, feed, dev, depth = [info0["x_mm"]], [info0["feed_mm_s"]], [np.nan], [info0["depth_mm"]]
+        for a in actions:
+            _, _, _, _, info = env.step(np.array([a], np.float32))
+            x.append(info["x_mm"])
+            feed.append(info["feed_mm_s"])
+            dev.append(info["deviation_um"])
+            depth.append(info["depth_mm"])
+        assert env.render() is None
+    fig = env._fig
+    assert len(fig.axes) == 3
+    ax_feed, ax_dev, ax_depth = fig.axes
+    # each panel holds the whole history: the start plus one point per step, as info reports it
+    (lf,), (ld,), (lh,) = ax_feed.lines, [ln for ln in ax_dev.lines if ln.get_color() == "C3"], ax_depth.lines
+    for line, y in ((lf, feed), (ld, dev), (lh, depth)):
+        np.testing.assert_allclose(line.get_xdata(), x)
+        np.testing.assert_allclose(line.get_ydata(), y)
+    assert x[-1] > x[1] > 0 and feed[-1] == pytest.approx(env.feed_max) and feed[1] == pytest.approx(env.feed_min)
+    assert np.all(np.asarray(dev[1:]) > 0)
+    assert ax_dev.lines[-1].get_ydata()[0] == pytest.approx(env.admissible_um)   # the limit line
+    # the figure is really drawn (Agg canvas): a frame of the figure's size, not a blank one
+    img = np.asarray(fig.canvas.buffer_rgba())
+    w, h = fig.get_size_inches() * fig.dpi
+    assert img.shape == (round(h), round(w), 4) and img.dtype == np.uint8
+    assert len(np.unique(img[..., :3].reshape(-1, 3), axis=0)) > 10
     env.close()
     assert env._fig is None
 

@@ -116,14 +116,16 @@ def test_best_model_carries_its_own_statistics(tmp_path):
 def test_sigterm_saves_a_checkpoint_and_records_the_interruption(tmp_path):
     logs = tmp_path / "logs"
     cmd = [sys.executable, "-m", "train", "--algo", "ppo", *SHORT, "-n", "10000000", "--save-freq", "1000000",
-           "-f", str(logs)]
+           "-f", str(logs), "-tb", str(tmp_path / "tb")]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          env={**os.environ, "PYTHONPATH": str(ROOT)})
-    run = _run(logs)
+    # SB3 opens the TensorBoard event file when learn() starts: signal only then (a fixed sleep
+    # raced the set-up on a loaded machine)
     t0 = time.time()
-    while not (run / "config.yml").is_file() and time.time() - t0 < 120:
+    while not list((tmp_path / "tb").rglob("events.out.tfevents*")) and time.time() - t0 < 180:
         time.sleep(0.2)
-    time.sleep(4.0)                                   # into learn()
+    run = _run(logs)
+    time.sleep(1.0)                                   # a few rollouts into learn()
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err.decode()[-2000:]

@@ -13,6 +13,7 @@ from typing import Any, Sequence
 import gymnasium as gym
 import numpy as np
 
+from millenv.sim.workpiece import random_profile
 from millenv.validation import check_number
 
 __all__ = ["WorkpieceMixture", "DeviationGapShaping", "make_profile", "PROFILE_KINDS"]
@@ -56,16 +57,8 @@ def make_profile(kind: str, rng: np.random.Generator, length_mm: float,
         h1, h2 = rng.uniform(lo, hi, 2)
         return {"x_mm": np.array([0.0, L]), "depth_mm": np.array([h1, h2])}
     if kind == "random":
-        n = int(rng.integers(2, 7))
-        xk = np.linspace(0.0, L, n)
-        hk = rng.uniform(lo, hi, n)
-        xs = np.linspace(0.0, L, 401)
-        h = np.interp(xs, xk, hk)
-        amp = rng.uniform(0.0, 0.1, 4) / 2.0
-        wl = rng.uniform(2.0, 40.0, 4)
-        ph = rng.uniform(0.0, 2 * np.pi, 4)
-        h = h + np.sum(amp[:, None] * np.sin(2 * np.pi * xs[None, :] / wl[:, None] + ph[:, None]), axis=0)
-        return {"x_mm": xs, "depth_mm": np.clip(h, 0.05, 6.0)}
+        wp = random_profile(rng, L, (lo, hi))
+        return {"x_mm": wp.x_mm, "depth_mm": wp.depth_mm}
     raise ValueError(f"kind must be one of {list(PROFILE_KINDS)}, got {kind!r}")
 
 

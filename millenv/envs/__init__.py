@@ -16,6 +16,14 @@ Registered ids (``import millenv`` registers them):
   - ``millenv/RoboticMilling-DualMotor-Relative-v0``: dual drive, ``action_mode="relative"``,
     ``max_feed_change=0.05`` (the dual-drive recipe of ``train/hyperparams``).
 
+* realistic tasks (:data:`REALISTIC_TASKS`): ``physics="realistic"`` with
+  ``observation_mode="sensors"`` (no delta_T, no force), the feed range of the cutter (minimum
+  chip thickness to chip-load limit), and a depth range and delta_ADM per drive where the feed
+  governs the deviation, every random workpiece feasible at S_min:
+
+  - ``millenv/RoboticMilling-Traditional-Realistic-v0``: radial depths 2-3 mm, delta_ADM 400 um;
+  - ``millenv/RoboticMilling-DualMotor-Realistic-v0``: radial depths 3-4 mm, delta_ADM 50 um.
+
 ``max_episode_steps`` lets the default 200 mm pass finish at the slowest feed of the default
 range with 25 % margin (traditional: 0.5 mm/s, 400 s = 8000 steps of 50 ms; dual: 1 mm/s).
 
@@ -41,7 +49,7 @@ from typing import Any, Mapping
 
 from .milling_feed import INTERFACE_KWARGS, MillingFeedEnv
 
-__all__ = ["ENV_IDS", "INTERFACE_IDS", "ENTRY_POINT", "register_envs", "make_milling_env", "resolve_params",
+__all__ = ["ENV_IDS", "INTERFACE_IDS", "REALISTIC_TASKS", "ENTRY_POINT", "register_envs", "make_milling_env", "resolve_params",
            "interface_env_id", "spawn_safe_id"]
 
 ENTRY_POINT = "millenv.envs:make_milling_env"
@@ -54,6 +62,38 @@ INTERFACE_IDS = {
                                                      "max_feed_change": 0.05},
 }
 
+def _realistic_feed_range() -> tuple[float, float]:
+    from ..params import preset
+    from ..sim.cutting import feed_range_mm_s
+    lo, hi = feed_range_mm_s(preset("realistic"))
+    return round(lo, 3), round(hi, 3)
+
+
+_S_MIN, _S_MAX = _realistic_feed_range()
+#: kwargs shared by the realistic tasks: the realistic preset (quantised noisy sensors, current
+#: loop, saturation, cutter compliance, Altintas' mechanistic forces), the feeds at which the
+#: cutter forms a chip (minimum chip thickness 0.35 x 8 um edge radius = 2.8 um/tooth:
+#: 2.333 mm/s) up to its chip-load limit (0.04 mm/tooth: 33.333 mm/s), what a cell measures
+#: (``observation_mode="sensors"``, no wrist force sensor: set ``force_sensor=True`` for that
+#: option), the removal-rate interface over the CAM stock model's depth preview, random stock in
+#: the task's depth range, feasible by construction of the range and checked at every reset
+REALISTIC_COMMON = {"physics": "realistic", "observation_mode": "sensors", "force_sensor": False,
+                    "feed_min_mm_s": _S_MIN, "feed_max_mm_s": _S_MAX, "action_mode": "mrr",
+                    "max_feed_change": 0.1, "preview_points": 10, "workpiece": "random",
+                    "check_feasibility": True}
+#: realistic task ids -> kwargs.  Radial depths where the feed governs delta_T: in up-milling the
+#: tangential chip force's normal component grows with f_z and, past about a third of the
+#: cutter's diameter, outweighs the radial edge force (measured, traditional drive, 60 mm
+#: passes: h = 3 mm, S = 2.3 -> 33 mm/s: peak 310 -> 1445 um; at h = 1 mm only 413 -> 377 um).
+REALISTIC_TASKS = {
+    "millenv/RoboticMilling-Traditional-Realistic-v0": {
+        **REALISTIC_COMMON, "drive": "traditional", "depth_mm": 2.5, "depth_range_mm": (2.0, 3.0),
+        "admissible_deviation_um": 400.0},
+    "millenv/RoboticMilling-DualMotor-Realistic-v0": {
+        **REALISTIC_COMMON, "drive": "dual", "depth_mm": 3.5, "depth_range_mm": (3.0, 4.0),
+        "admissible_deviation_um": 50.0},
+}
+
 #: id -> (registered kwargs, max_episode_steps)
 ENV_IDS = {
     "millenv/RoboticMilling-v0": ({}, 10_000),
@@ -63,6 +103,8 @@ ENV_IDS = {
                                                   10_000),
     "millenv/RoboticMilling-DualMotor-Relative-v0": (INTERFACE_IDS["millenv/RoboticMilling-DualMotor-Relative-v0"],
                                                      5_000),
+    # a 200 mm pass at S_min (85.7 s, 1714 steps of 50 ms) with 25 % margin
+    **{k: (v, 2_200) for k, v in REALISTIC_TASKS.items()},
 }
 
 

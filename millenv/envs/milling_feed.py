@@ -19,7 +19,8 @@ from .. import params as P
 from ..params import MillingParams
 from ..sim import kernel as K
 from ..sim.simulate import COVER_TOL_MM, FEED_RANGE_MM_S, PassSimulator, SimulationDivergedError, merge_stats
-from ..sim.workpiece import Workpiece
+from ..sim.feasibility import FeasibilityReport, probe_feasibility
+from ..sim.workpiece import Workpiece, random_profile
 from ..validation import check_choice, check_number
 
 __all__ = ["MillingFeedEnv", "FORCE_SCALE_N", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS", "FIDELITIES", "DR_DEFAULT_RANGES",
@@ -67,6 +68,8 @@ OBSERVATION_MODES = ("privileged", "sensors")
 INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "observation_mode", "force_sensor",
                     "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
 
+#: ``workpiece="random"`` redraws an infeasible profile up to this many times, then raises
+MAX_FEASIBLE_DRAWS = 20
 #: shortest pass (mm): 1 um (the tables of the nominal stock are sampled at L / 2000)
 MIN_LENGTH_MM = 1e-3
 #: smallest delta_ADM (um): 1 nm, below the paper's smallest deviation (0.01 um); the deviation
@@ -81,6 +84,7 @@ _FORCE_BOUND = 20.0
 _SLOG_X0_RAD = 1e-9    # signed-log scale of encoder errors
 _SLOG_BOUND = 12.0
 _TORQUE_BOUND = 10.0   # motor torque / rated torque
+_POWER_BOUND = 5.0     # spindle power / rating
 _DEPTH_BOUND = 6.0     # mm (cutter diameter)
 
 
@@ -157,7 +161,9 @@ class MillingFeedEnv(gym.Env):
     8+P .. 11+P     link encoder error q - q_ref per joint, slog (rad); 0 on the          [-12, 12]
                     traditional drive (it has no link encoders)
     12+P .. 15+P    motor torque / rated torque per joint (motor-current proxy)          [-10, 10]
-    16+P            wrist force sensor F_Y / 100 N (only if ``force_sensor=True``)        [-20, 20]
+    16+P            spindle power / rating (``process.spindle_power_w``), the spindle    [0, 5]
+                    drive's load reading (0 before the first interval)
+    17+P            wrist force sensor F_Y / 100 N (only if ``force_sensor=True``)        [-20, 20]
     last            reach (m)                                                            [0, 2]
     ==============  ===================================================================  ===========
 
@@ -219,6 +225,21 @@ class MillingFeedEnv(gym.Env):
     ``initial_feed_mm_s`` that high meets it (lower with a deeper start or a k_f raised by
     domain randomisation); the env is then not ready until a successful ``reset``.
 
+    **Feasibility.**  With ``check_feasibility=True`` (default) ``reset`` probes, on the episode's
+    plant, whether the workpiece can be cut with ``|delta_T| <= delta_ADM`` at S_min, the last
+    resort of any feed controller (:func:`millenv.sim.feasibility.probe_feasibility`: short
+    steady cuts at S_min at each eighth of the pass's deepest point and at its shallowest
+    point, cached per depth and position; tens of ms for a new workpiece, nothing for a repeated
+    one).  ``info["feasible"]`` (bool; None unchecked), ``info["feasibility_peak_um"]`` and
+    ``info["feasibility_depth_mm"]`` report it, and ``env.feasibility`` holds the report.  An
+    infeasible ``"random"`` draw is redrawn (up to ``MAX_FEASIBLE_DRAWS`` = 20 times, then a
+    warning, or with ``require_feasible=True`` a ``ValueError``); an infeasible user workpiece
+    with ``require_feasible=True`` gets a ``ValueError`` naming the depth and the deviation at
+    S_min.  The probe is a steady-cut bound: it does not see the transient of a depth step, nor a
+    long pass's rarest noise peaks (on the realistic dual drive, whose deviation is dithered by
+    the link encoder's count, a full pass at S_min peaks up to 1.7x the probe's value; the
+    realistic task sets delta_ADM above that, see ``millenv.envs.REALISTIC_TASKS``).
+
     ## Episode End
 
     * ``terminated``: the tool reached the end of the pass (s >= L); or, with
@@ -242,7 +263,8 @@ class MillingFeedEnv(gym.Env):
 
     ``deviation_um`` (interval peak abs(delta_T)), ``deviation_mean_um``, ``feed_mm_s``
     (commanded), ``feed_actual_mm_s`` (mean actual), ``mrr_mm3_s`` (B h_nominal S, interval mean),
-    ``x_mm``, ``depth_mm`` (nominal at the tool), ``time_s``, ``force_y_n``, ``cost``,
+    ``x_mm``, ``depth_mm`` (nominal at the tool), ``time_s``, ``force_y_n``, ``spindle_power_w``
+    (interval mean), ``cost``,
     ``cost_deviation``, ``cost_overload``, ``cost_chip_load``, ``cost_spindle_power``,
     ``cost_tool_overload``, ``cost_diverged``, ``diverged`` (bool), ``interval_s``, ``reward_*``.
 
@@ -282,10 +304,13 @@ class MillingFeedEnv(gym.Env):
         Path length [0.001, 300] mm (paper 200).  Short lengths make fast tests.
     depth_mm : float
         Rated depth h0 (0, 6] mm (default 0.5, the paper's).
+    depth_range_mm : (float, float), optional
+        ``workpiece="random"``: the range of the stock's knot depths, and the profile is clipped
+        to it (mm, ``0 < low <= high <= 6``); default ``h0 * (0.5, 2.5)``, clipped to [0, 6].
     workpiece : {"flat", "step", "ramp", "random"}, dict or Workpiece
         ``"flat"``: constant h0; ``"step"``: h0, jumping to 2 h0 at L/2; ``"ramp"``: h0 rising
         linearly to 3 h0 at L; ``"random"``: a random allowance profile (piecewise linear,
-        h0 * [0.5, 2.5]) plus smooth surface deviations dh0 (+-0.1 mm), drawn per episode from
+        ``depth_range_mm``) plus smooth surface deviations dh0 (+-0.1 mm), drawn per episode from
         ``self.np_random``; or a user profile ``{"x_mm": ..., "depth_mm": ...}`` (x from 0,
         depth in [0, 6] mm, covering ``[0, length_mm]``: ``ValueError`` naming the covered range
         otherwise; a longer profile is fine).  Can be changed per episode by
@@ -296,6 +321,11 @@ class MillingFeedEnv(gym.Env):
         deviation is then set by the link-encoder count and the cutter's bending, 9-23 um) and
         350 um for the traditional drive (its deviation, 260-410 um, is then set by edge forces
         pushing the tool out of the wall and barely depends on S).
+    check_feasibility : bool
+        Probe at every reset whether the workpiece can be cut admissibly at S_min (see Starting
+        State); ``info["feasible"]``.
+    require_feasible : bool
+        An infeasible workpiece raises ``ValueError`` at ``reset`` (needs ``check_feasibility``).
     w_mrr, w_time, w_violation, w_excess, w_overload : float
         Reward weights, each in [0, 1e6] (defaults 1, 1, 1, 0.1, 100).
     terminate_on_overload : bool
@@ -330,7 +360,11 @@ class MillingFeedEnv(gym.Env):
       (``info["diverged"]``, ``reward_diverged``, ``cost_diverged``) instead of raising
       ``SimulationDivergedError`` out of ``step``; ``reset`` raises a ``ValueError`` naming the
       critical feed for a start without equilibrium (was ``OverflowError``); a workpiece profile
-      shorter than the pass is refused.
+      shorter than the pass is refused.  Then: the feasibility probe at reset
+      (``info["feasible"]``, ``check_feasibility``, ``require_feasible``; random draws are
+      feasible), ``depth_range_mm``, ``info["spindle_power_w"]``, and the sensors observation
+      gained ``spindle_power`` (before the optional force sensor: a sensors-mode policy trained
+      before this has one input fewer).  The realistic preset's cutter has 5 um runout.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -342,7 +376,9 @@ class MillingFeedEnv(gym.Env):
                  observation_mode: str = "privileged", force_sensor: bool = True,
                  preview_points: int = 5, preview_spacing_mm: float = 1.0,
                  control_interval_s: float = 0.05, length_mm: float = 200.0, depth_mm: float = 0.5,
-                 workpiece: str | Mapping | Workpiece = "flat", admissible_deviation_um: float | None = None,
+                 workpiece: str | Mapping | Workpiece = "flat", depth_range_mm: tuple[float, float] | None = None,
+                 admissible_deviation_um: float | None = None, check_feasibility: bool = True,
+                 require_feasible: bool = False,
                  w_mrr: float = 1.0, w_time: float = 1.0, w_violation: float = 1.0,
                  w_excess: float = 0.1, w_overload: float = 100.0,
                  terminate_on_overload: bool = False, overload_factor: float = 5.0,
@@ -380,6 +416,19 @@ class MillingFeedEnv(gym.Env):
         # for a denormal length (5e-324 mm gave an OverflowError in step)
         self.length_mm = check_number("length_mm", length_mm, MIN_LENGTH_MM, 300.0)
         self.depth_mm = check_number("depth_mm", depth_mm, 0.0, 6.0, lo_open=True)
+        if depth_range_mm is None:
+            self.depth_range_mm = None
+        else:
+            try:
+                lo_h, hi_h = (float(v) for v in depth_range_mm)
+            except (TypeError, ValueError):
+                raise ValueError(f"depth_range_mm must be a (low, high) pair in mm, got {depth_range_mm!r}") from None
+            lo_h = check_number("depth_range_mm low", lo_h, 0.0, 6.0, lo_open=True)
+            self.depth_range_mm = (lo_h, check_number("depth_range_mm high", hi_h, lo_h, 6.0))
+        self.check_feasibility = check_choice("check_feasibility", check_feasibility, (True, False))
+        self.require_feasible = check_choice("require_feasible", require_feasible, (True, False))
+        if self.require_feasible and not self.check_feasibility:
+            raise ValueError("require_feasible=True needs check_feasibility=True")
         self.admissible_um = check_number("admissible_deviation_um", defaults["admissible_um"]
                                   if admissible_deviation_um is None else admissible_deviation_um,
                                   MIN_ADMISSIBLE_UM, 1e4)
@@ -410,6 +459,8 @@ class MillingFeedEnv(gym.Env):
         self._feed, self._q = self.initial_feed, math.nan
         self._params = base
         self._wp: Workpiece | None = None
+        #: the last reset's :class:`~millenv.sim.feasibility.FeasibilityReport` (None if unchecked)
+        self.feasibility: FeasibilityReport | None = None
         self._fig = None
         self._history: dict[str, list] = {}
         self._ready = False
@@ -482,6 +533,7 @@ class MillingFeedEnv(gym.Env):
             rows += [(f"motor_error_{j}", -_SLOG_BOUND, _SLOG_BOUND) for j in range(4)]
             rows += [(f"link_error_{j}", -_SLOG_BOUND, _SLOG_BOUND) for j in range(4)]
             rows += [(f"motor_torque_{j}", -_TORQUE_BOUND, _TORQUE_BOUND) for j in range(4)]
+            rows.append(("spindle_power", 0.0, _POWER_BOUND))
             if self.force_sensor:
                 rows.append(("force_y", -_FORCE_BOUND, _FORCE_BOUND))
         rows.append(("reach_m", 0.0, 2.0))
@@ -501,18 +553,33 @@ class MillingFeedEnv(gym.Env):
         if spec == "ramp":
             return Workpiece(np.array([0.0, L]), np.clip(np.array([h0, 3 * h0]), 0.0, 6.0))
         # random allowance: piecewise linear knots + smooth surface deviations dh0
-        rng = self.np_random
-        n_knots = int(rng.integers(2, 7))
-        xk = np.linspace(0.0, L, n_knots)
-        hk = h0 * rng.uniform(0.5, 2.5, n_knots)
-        xs = np.linspace(0.0, L, 401)
-        h = np.interp(xs, xk, hk)
-        n_modes = 4
-        amp = rng.uniform(0.0, 0.1, n_modes) / math.sqrt(n_modes)
-        wl = rng.uniform(2.0, 40.0, n_modes)       # wavelengths (mm)
-        ph = rng.uniform(0.0, 2 * math.pi, n_modes)
-        dh = np.sum(amp[:, None] * np.sin(2 * math.pi * xs[None, :] / wl[:, None] + ph[:, None]), axis=0)
-        return Workpiece(xs, np.clip(h + dh, 0.0, 6.0))
+        if self.depth_range_mm is None:
+            return random_profile(self.np_random, L, (0.5 * h0, min(2.5 * h0, 6.0)), clip_mm=(0.0, 6.0))
+        return random_profile(self.np_random, L, self.depth_range_mm, clip_mm=self.depth_range_mm)
+
+    def _feasible_workpiece(self, spec: Any, wp: Workpiece) -> tuple[Workpiece, FeasibilityReport | None]:
+        """Probe ``wp`` at S_min on this episode's plant; redraw an infeasible random one."""
+        if not self.check_feasibility:
+            return wp, None
+        probe = lambda w: probe_feasibility(self.drive, w, self._params, feed_mm_s=self.feed_min,   # noqa: E731
+                                            admissible_um=self.admissible_um, length_mm=self.length_mm)
+        rep = probe(wp)
+        draws = 1
+        while not rep.feasible and spec == "random" and draws < MAX_FEASIBLE_DRAWS:
+            wp = self._make_workpiece(spec)
+            rep, draws = probe(wp), draws + 1
+        if not rep.feasible and (spec == "random" or self.require_feasible):
+            what = (f"{MAX_FEASIBLE_DRAWS} random workpieces in a row were infeasible on this episode's plant "
+                    f"(depth_range_mm = {self.depth_range_mm or (0.5 * self.depth_mm, 2.5 * self.depth_mm)}); "
+                    f"the last one: " if spec == "random" else "")
+            msg = (f"reset: {what}{rep.message()}.  Lower the depth or feed_min_mm_s, or raise "
+                   f"admissible_deviation_um")
+            if self.require_feasible:
+                raise ValueError(msg)
+            # a randomised plant may make every draw infeasible: say so, and let the episode run
+            # (info["feasible"] is False) rather than kill a training run
+            gym.logger.warn(msg)
+        return wp, rep
 
     def _draw_params(self) -> tuple[MillingParams, dict]:
         if self.dr_ranges is None:
@@ -570,8 +637,9 @@ class MillingFeedEnv(gym.Env):
             wp = self._wp                      # deterministic profile: reuse (and its simulator)
         else:
             wp = self._make_workpiece(spec)
-        self._wp, self._wp_kind = wp, spec
         self._params, self._domain = self._draw_params()
+        wp, self.feasibility = self._feasible_workpiece(spec, wp)
+        self._wp, self._wp_kind = wp, spec
         self._build_sim(self._params, wp)
         self._set_workpiece_tables(wp)
         sim = self._sim
@@ -586,7 +654,7 @@ class MillingFeedEnv(gym.Env):
         # "mrr" mode's held quantity B h^gamma S (the removal rate in mm^3/s for gamma = 1)
         self._q = self._feed * self._width_mm * self._depth_ahead() ** self.mrr_depth_exponent
         self._episode_stats = sim.new_stats()
-        self._last = {"peak": 0.0, "mean": 0.0, "signed": 0.0, "viol": 0.0, "fy": 0.0,
+        self._last = {"peak": 0.0, "mean": 0.0, "signed": 0.0, "viol": 0.0, "fy": 0.0, "power": 0.0,
                       "motor": np.zeros(4), "link": np.zeros(4), "torque": np.zeros(4)}
         self._init_sensors_from_state()
         self._done = False
@@ -595,6 +663,10 @@ class MillingFeedEnv(gym.Env):
                          "depth_mm": [float(np.interp(0.0, self._wp_x, self._wp_h))]}
         info = {"x_mm": 0.0, "time_s": 0.0, "feed_mm_s": self._feed,
                 "depth_mm": self._history["depth_mm"][0], "domain": dict(self._domain)}
+        f = self.feasibility
+        info.update(feasible=None if f is None else f.feasible,
+                    feasibility_peak_um=math.nan if f is None else f.peak_deviation_um,
+                    feasibility_depth_mm=math.nan if f is None else f.depth_mm)
         if self.render_mode == "human":
             self.render()
         return self._obs(), info
@@ -737,6 +809,7 @@ class MillingFeedEnv(gym.Env):
                 lst["motor"][j] = r[ra + K.RJ_MOTOR_ERR]
                 lst["link"][j] = r[ra + K.RJ_LINK_ERR] if self.drive == "dual" else 0.0
                 lst["torque"][j] = r[ra + K.RJ_TAU_M] / self._rated[j]
+            lst["power"] = r[K.R_POWER]
         overload = st[K.ST_MAX_TORQ] > 1.0
         frac = (lambda i: st[i] / dt) if dt > 0 else (lambda i: 0.0)
         cost_chip, cost_power, cost_tool = frac(K.ST_TIME_CHIP), frac(K.ST_TIME_POWER), frac(K.ST_TIME_FORCE)
@@ -767,6 +840,7 @@ class MillingFeedEnv(gym.Env):
             "feed_mm_s": feed, "feed_actual_mm_s": (st[K.ST_INT_S] / dt * 1e3) if dt > 0 else 0.0,
             "mrr_mm3_s": (self.base_params.process.width_m * 1e3 * dv / dt) if dt > 0 else 0.0,
             "x_mm": sim.s_mm, "depth_mm": depth_tool, "time_s": sim.time_s, "force_y_n": fy,
+            "spindle_power_w": float(self._last["power"]),
             "cost": viol + cost_overload + cost_chip + cost_power + cost_tool + cost_diverged,
             "cost_deviation": viol, "cost_overload": cost_overload, "cost_chip_load": cost_chip,
             "cost_spindle_power": cost_power, "cost_tool_overload": cost_tool, "cost_diverged": cost_diverged,
@@ -820,7 +894,7 @@ class MillingFeedEnv(gym.Env):
             tail = [lst["peak"], lst["mean"], lst["signed"], lst["viol"], lst["fy"] / _FORCE_SCALE_N]
         else:
             tail = list(_slog(lst["motor"], _SLOG_X0_RAD)) + list(_slog(lst["link"], _SLOG_X0_RAD)) \
-                + list(lst["torque"])
+                + list(lst["torque"]) + [lst["power"] / self._params.process.spindle_power_w]
             if self.force_sensor:
                 tail.append(lst["fy"] / _FORCE_SCALE_N)
         reach = self._sim.tables.reach

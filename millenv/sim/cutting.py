@@ -119,6 +119,90 @@ def force_table(params: MillingParams, max_depth_m: float | None = None) -> np.n
     return tab
 
 
+def runout_offsets_m(params: MillingParams) -> np.ndarray:
+    """Chip-thickness increment of each tooth from radial runout (m), ``(teeth,)``.
+
+    Tooth j's edge sits at ``R + TIR/2 cos(2 pi j / Z - runout_angle)``; it cuts the surface that
+    the tooth ahead of it (j + 1 in the kernel's angle convention) left, so its chip is thicker
+    by ``r_j - r_{j+1}`` (Kline & DeVor's runout model, one tooth of memory).  The increments
+    sum to zero: runout moves load between teeth and leaves the mean force unchanged.
+    """
+    cu = params.cutter
+    z = cu.teeth
+    r = 0.5 * cu.radial_runout_m * np.cos(2 * math.pi * np.arange(z) / z - math.radians(cu.runout_angle_deg))
+    return r - np.roll(r, -1)
+
+
+def runout_table(params: MillingParams, max_depth_m: float | None = None) -> np.ndarray:
+    """Runout part of the force, ``T[depth, angle, channel]`` over one spindle revolution.
+
+    Channels (``kernel.RT_*``): ``RT_SHAPE``, the empirical model's chip-area increment over the
+    chip area per unit feed per tooth (m: the kernel divides by f_z and adds it to the shape
+    ``g``); and the mechanistic model's feed, normal, axial and tangential force increments (N).
+    Both are linear superpositions ``sum_j dr_j U_j(phi)`` with ``U_j`` tooth j's engaged edge
+    per unit of constant chip thickness (:func:`runout_offsets_m`); a tooth whose chip would
+    turn negative (``f_z sin(phi) < -dr_j``) is not clipped, so the model holds for runout
+    below about the feed per tooth.  Averaged over one integration step, as
+    :func:`force_table`.  All zeros without runout.
+    """
+    cu, pr = params.cutter, params.process
+    R = cu.diameter_m / 2
+    max_depth_m = cu.diameter_m if max_depth_m is None else max_depth_m
+    depths = np.arange(0.0, max_depth_m + 2 * RIPPLE_DEPTH_STEP_M, RIPPLE_DEPTH_STEP_M)
+    z = cu.teeth
+    n_ang = z * RIPPLE_ANGLE_POINTS
+    tab = np.zeros((depths.size, n_ang, K.RUNOUT_CHANNELS))
+    dr = runout_offsets_m(params)
+    if not np.any(dr):
+        return tab
+    two_pi = 2 * math.pi
+    pitch = two_pi / z
+    fine = 4 * n_ang                 # 4 points per table step (0.003 rad), < the step's window
+    phis = np.arange(fine) * two_pi / fine
+    tanb = math.tan(math.radians(cu.helix_deg))
+    up = 1.0 if pr.up_milling else -1.0
+    me = pr.mechanistic
+    ktc, krc, kac = me.ktc_n_mm2 * 1e6, me.krc_n_mm2 * 1e6, me.kac_n_mm2 * 1e6
+    nsl_f = nsl_m = pr.axial_slices                               # as the kernel slices the flute
+    window = (cu.spindle_rpm * two_pi / 60.0) * params.sim.dt_s
+    starts = np.arange(n_ang) * two_pi / n_ang
+    grid = np.arange(fine + 1) * two_pi / fine
+
+    def box_average(row: np.ndarray) -> np.ndarray:
+        cum = np.concatenate([[0.0], np.cumsum(row) * (two_pi / fine)])
+
+        def G(x: np.ndarray) -> np.ndarray:
+            n, r = np.divmod(x, two_pi)
+            return n * cum[-1] + np.interp(r, grid, cum)
+        return (G(starts + window) - G(starts)) / window
+
+    def tooth_angles(nsl: int) -> np.ndarray:
+        """Angles (fine, teeth, slices) of every slice of every tooth; slice k lags (k + 1/2) dz tan(b) / R."""
+        dz = pr.width_m / nsl
+        lag = (np.arange(nsl) + 0.5) * dz * tanb / R
+        return (phis[:, None, None] + np.arange(z)[None, :, None] * pitch - lag[None, None, :]) % two_pi
+
+    p_m = tooth_angles(nsl_m)
+    dz = pr.width_m / nsl_m
+    s_, c_ = np.sin(p_m), np.cos(p_m)
+    drw = dr[None, :, None] * dz
+    ux, uy = drw * (-ktc * c_ - krc * s_), drw * (ktc * s_ - krc * c_) * (1.0 if up > 0 else -1.0)
+    for i, h in enumerate(depths):
+        if h <= 0:
+            continue
+        st, ex = K.engagement(h, R, up)
+        eng = (p_m >= st) & (p_m <= ex)
+        area_fz = (s_ * eng).sum(axis=(1, 2)) * dz                   # chip area per unit f_z
+        if area_fz.mean() <= 0:
+            continue
+        w = (eng * drw).sum(axis=(1, 2))                             # sum_j dr_j x engaged edge
+        tab[i, :, K.RT_SHAPE] = box_average(w / area_fz.mean())
+        for ch, row in ((K.RT_X, (ux * eng).sum(axis=(1, 2))), (K.RT_Y, (uy * eng).sum(axis=(1, 2))),
+                        (K.RT_A, kac * w), (K.RT_T, ktc * w)):
+            tab[i, :, ch] = box_average(row)
+    return tab
+
+
 def ripple_table(params: MillingParams, max_depth_m: float | None = None) -> np.ndarray:
     """The empirical model's tooth-passing shape ``g[depth, angle]`` (mean 1 per row)."""
     return force_table(params, max_depth_m)[:, :, K.T_SHAPE]
@@ -148,9 +232,28 @@ def cutter_overload_force_n(params: MillingParams) -> float:
 
 
 def chip_load_m(feed_mm_s: float, params: MillingParams) -> float:
-    """Feed per tooth f_z (m) at a path velocity."""
+    """Feed per tooth f_z (m) at a path velocity (the one feed-per-tooth formula)."""
     cu = params.cutter
     return feed_mm_s * 1e-3 / (cu.teeth * cu.spindle_rpm / 60.0)
+
+
+def feed_for_chip_load_mm_s(chip_load: float, params: MillingParams) -> float:
+    """Path velocity (mm/s) at a feed per tooth ``chip_load`` (m): the inverse of :func:`chip_load_m`."""
+    cu = params.cutter
+    return chip_load * (cu.teeth * cu.spindle_rpm / 60.0) * 1e3
+
+
+def min_chip_thickness_m(params: MillingParams) -> float:
+    """Minimum chip thickness h_min = ``min_chip_ratio`` x ``edge_radius_m`` (m): a feed per tooth
+    below it ploughs and rubs rather than cuts, so it bounds a realistic feed range from below."""
+    return params.cutter.min_chip_ratio * params.cutter.edge_radius_m
+
+
+def feed_range_mm_s(params: MillingParams) -> tuple[float, float]:
+    """The feeds at which the cutter forms a chip and is not overloaded: from the minimum chip
+    thickness to the chip-load limit (``cutter.max_chip_load_m``), mm/s."""
+    return (feed_for_chip_load_mm_s(min_chip_thickness_m(params), params),
+            feed_for_chip_load_mm_s(params.cutter.max_chip_load_m, params))
 
 
 def empirical_mean_force(depth_mm: float, feed_mm_s: float, params: MillingParams) -> float:
@@ -169,5 +272,5 @@ def mechanistic_forces(phi_rad: np.ndarray, depth_mm: float, feed_mm_s: float,
                        params: MillingParams) -> np.ndarray:
     """Mechanistic force on the cutter ``(n, 3)``: (feed, normal, axial), N, at spindle angles."""
     fp = force_array(params, "mechanistic")
-    fz = feed_mm_s * 1e-3 / (params.cutter.teeth * params.cutter.spindle_rpm / 60.0)
+    fz = chip_load_m(feed_mm_s, params)
     return np.array([K.mechanistic_force(float(p), depth_mm * 1e-3, fz, fp)[:3] for p in np.atleast_1d(phi_rad)])

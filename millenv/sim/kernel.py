@@ -46,6 +46,9 @@ MODEL_EMPIRICAL, MODEL_MECHANISTIC, MODEL_EXT_SINE, MODEL_EXT_SQUARE = 0, 1, 2, 
 # ---- force table channels (per immersion row, per angle over one tooth pitch) --------------------
 T_SHAPE, T_CX, T_CY, T_CA, T_EX, T_EY, T_EA, T_CT, T_ET = range(9)
 TABLE_CHANNELS = 9
+# ---- runout table channels (per immersion row, per angle over one revolution) ------------------
+RT_SHAPE, RT_X, RT_Y, RT_A, RT_T = range(5)
+RUNOUT_CHANNELS = 5
 
 # ---- effects -----------------------------------------------------------------------------------
 (E_RES_STEP, E_ENC_STEP, E_SAT, E_AMAX, E_DIVERGE, E_ADM, E_RES_NOISE, E_ENC_NOISE, E_OBS_W,
@@ -200,7 +203,7 @@ def _rand_unit(rng: np.ndarray) -> float:
 @njit(cache=True)
 def run(st, n_steps, dt, dp, fp, eff,
         node_ds, q_n, dq_n, minv_n, jac_n, g_n, cm_n, cor_n,
-        wp_tab, wp_ds, feed_tab, feed_ds, ftab, tab_dh, tab_np, rng,
+        wp_tab, wp_ds, feed_tab, feed_ds, ftab, tab_dh, tab_np, rtab, rng,
         s_end, stats, out, rec_n, rec_pos):
     """Advance the system; returns ``(status, steps_done, records_written)``.
 
@@ -238,6 +241,9 @@ def run(st, n_steps, dt, dp, fp, eff,
     n_wp = wp_tab.shape[0]
     n_feed = feed_tab.shape[0]
     n_rh = ftab.shape[0]
+    runout = rtab.shape[0] > 1                    # a (1, 1, RUNOUT_CHANNELS) table: no runout
+    rt_np = rtab.shape[1]
+    r_c = np.zeros(RUNOUT_CHANNELS)
     max_rec = out.shape[0]
     k_b = fp[F_SIGN] * fp[F_KF] * fp[F_BMM] ** fp[F_N1]
     fz_per_v = 2.0 * math.pi / (teeth * omega)       # feed per tooth per unit path speed
@@ -380,6 +386,16 @@ def run(st, n_steps, dt, dp, fp, eff,
                 w01 = (1 - fh) * fpp
                 w10 = fh * (1 - fpp)
                 w11 = fh * fpp
+                if runout:                  # per-revolution table, same immersion rows
+                    ur = phi * (rt_np / (2.0 * math.pi))
+                    kr = int(ur)
+                    fra = ur - kr
+                    if kr >= rt_np:
+                        kr -= rt_np
+                    kr1 = kr + 1 if kr + 1 < rt_np else 0
+                    for ch in range(RUNOUT_CHANNELS):
+                        r_c[ch] = ((1 - fh) * ((1 - fra) * rtab[kh, kr, ch] + fra * rtab[kh, kr1, ch])
+                                   + fh * ((1 - fra) * rtab[kh + 1, kr, ch] + fra * rtab[kh + 1, kr1, ch]))
                 if model == MODEL_EMPIRICAL:
                     if v != v_pow_at:          # the feed is constant most of the time
                         v_pow_at = v
@@ -387,6 +403,8 @@ def run(st, n_steps, dt, dp, fp, eff,
                     fmean = k_b * (depth * 1e3) ** fp[F_N2] * v_pow
                     g = (w00 * ftab[kh, kp, T_SHAPE] + w01 * ftab[kh, kp1, T_SHAPE]
                          + w10 * ftab[kh + 1, kp, T_SHAPE] + w11 * ftab[kh + 1, kp1, T_SHAPE])
+                    if runout:              # chip-area increment / (area per unit f_z) / f_z
+                        g += r_c[RT_SHAPE] / (v * fz_per_v)
                     fn = fmean * (1.0 + env * fp[F_RIPPLE] * (g - 1.0))
                     fyw = fn
                     fxw = fp[F_RATIO_FEED] * abs(fn)   # opposes travel (travel is -X)
@@ -400,10 +418,14 @@ def run(st, n_steps, dt, dp, fp, eff,
                     f_feed = fz_tooth * c[T_CX] + c[T_EX]
                     f_norm = fz_tooth * c[T_CY] + c[T_EY]
                     f_ax = fz_tooth * c[T_CA] + c[T_EA]
+                    if runout:              # faded in with the tooth-passing part (env below)
+                        f_feed += r_c[RT_X]
+                        f_norm += r_c[RT_Y]
+                        f_ax += r_c[RT_A]
                     fxw = (1.0 - env) * fp[F_INIT_X] - env * f_feed
                     fyw = (1.0 - env) * fp[F_INIT_Y] + env * f_norm
                     fzw = (1.0 - env) * fp[F_INIT_Z] + env * f_ax
-                    power = (fz_tooth * c[T_CT] + c[T_ET]) * v_cut
+                    power = (fz_tooth * c[T_CT] + c[T_ET] + r_c[RT_T]) * v_cut
         else:
             fxw = fp[F_EXT_X]
             fzw = fp[F_EXT_Z]

@@ -21,7 +21,7 @@ from ..params import replace as replace_params
 from ..params import validate as validate_params
 from . import kernel as K
 from .cutting import (chip_load_m, cutter_overload_force_n, cutter_stiffness_n_per_m, empirical_mean_force,
-                      force_array, force_table)
+                      force_array, force_table, runout_table)
 from .drives import check_drive, drive_array
 from .metrics import pass_metrics
 from .robot import PathTables, Robot, path_tables
@@ -157,6 +157,26 @@ def _force_table_cached(cutter, width_m: float, up_milling: bool, axial_slices: 
                                          "process.up_milling": up_milling, "process.mechanistic": mech,
                                          "process.axial_slices": axial_slices, "sim.dt_s": dt_s})
     return force_table(p)
+
+
+_NO_RUNOUT = np.zeros((1, 1, K.RUNOUT_CHANNELS))
+
+
+def _runout_table(p: MillingParams) -> np.ndarray:
+    """The runout part of the force table, or a (1, 1, n) placeholder that switches it off."""
+    if p.cutter.radial_runout_m == 0.0:
+        return _NO_RUNOUT
+    pr = p.process
+    return _runout_table_cached(p.cutter, pr.width_m, pr.up_milling, pr.axial_slices, pr.mechanistic, p.sim.dt_s)
+
+
+@functools.lru_cache(maxsize=16)
+def _runout_table_cached(cutter, width_m: float, up_milling: bool, axial_slices: int, mech,
+                         dt_s: float) -> np.ndarray:
+    p = replace_params(preset("paper"), {"cutter": cutter, "process.width_m": width_m,
+                                         "process.up_milling": up_milling, "process.mechanistic": mech,
+                                         "process.axial_slices": axial_slices, "sim.dt_s": dt_s})
+    return runout_table(p)
 
 
 def feed_table(feed_mm_s, length_mm: float, schedule_x_mm=None) -> np.ndarray:
@@ -334,6 +354,7 @@ class PassSimulator:
         if external_force is not None:
             self._set_external(external_force)
         self.ftab = _force_table(p)
+        self.rtab = _runout_table(p)
         self.tab_dh = 5e-5
         self._ftab_means = self.ftab.mean(axis=1)            # tooth-period means per depth row
         self._ftab_depths = np.arange(self.ftab.shape[0]) * self.tab_dh
@@ -608,7 +629,7 @@ class PassSimulator:
         scale = check_number("force scale", scale, 0.0, 100.0, lo_open=True)
         base = getattr(self, "_ftab_base", None)
         if base is None:
-            self._ftab_base, self._kf_base = self.ftab, float(self.fp[K.F_KF])
+            self._ftab_base, self._kf_base, self._rtab_base = self.ftab, float(self.fp[K.F_KF]), self.rtab
             base = self.ftab
         self.fp[K.F_KF] = self._kf_base * scale
         if int(self.fp[K.F_MODEL]) == K.MODEL_MECHANISTIC:
@@ -616,6 +637,10 @@ class PassSimulator:
             tab[..., K.T_CX:] *= scale        # the coefficient channels; T_SHAPE is geometry
             self.ftab = tab
             self._ftab_means = tab.mean(axis=1)
+            if self._rtab_base.shape[0] > 1:
+                rtab = self._rtab_base.copy()
+                rtab[..., K.RT_X:] *= scale
+                self.rtab = rtab
         self._force_scale = scale
 
     @staticmethod
@@ -650,7 +675,7 @@ class PassSimulator:
         s_end = (self.length_mm if s_end_mm is None else s_end_mm) * 1e-3
         status, done, pos = K.run(self.state, int(n_steps), self.dt, self.dp, self.fp, self.eff,
                                   *self._nodes, self.wp_tab, self.wp_ds, feed_tab, FEED_TABLE_STEP_M,
-                                  self.ftab, self.tab_dh, self.ftab.shape[1], self.rng, s_end, stats, out,
+                                  self.ftab, self.tab_dh, self.ftab.shape[1], self.rtab, self.rng, s_end, stats, out,
                                   rec_n, rec_pos)
         if status == K.STATUS_DIVERGED:
             raise SimulationDivergedError(

@@ -125,3 +125,40 @@ def heldout_profile(kind: str, rng: np.random.Generator, length_mm: float = 200.
     else:
         raise ValueError(f"kind must be one of {list(HELDOUT_KINDS)}, got {kind!r}")
     return Workpiece(xs, np.clip(h, lo, hi))
+
+
+def random_profile(rng: np.random.Generator, length_mm: float, depth_range_mm: tuple[float, float], *,
+                   clip_mm: tuple[float, float] = (0.05, 6.0)) -> Workpiece:
+    """Draw a random stock profile: the one recipe of the env's ``"random"`` workpiece and of the
+    training mixture's ``random`` family.
+
+    Piecewise linear over 2-6 equally spaced knots with depths uniform in ``depth_range_mm``,
+    plus smooth surface deviations dh0 (four sinusoids, wavelengths 2-40 mm, amplitudes up to
+    0.05 mm each), clipped to ``clip_mm``.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    length_mm : float
+        Pass length (mm).
+    depth_range_mm : (float, float)
+        Knot depths are drawn uniformly in this range (mm), ``0 <= low <= high <= 6``.
+    clip_mm : (float, float)
+        The profile is clipped to this range (mm); a task whose feasibility depends on its depth
+        range passes the same range here.
+    """
+    lo, hi = (float(v) for v in depth_range_mm)
+    if not 0.0 <= lo <= hi <= 6.0:
+        raise ValueError(f"depth_range_mm must satisfy 0 <= low <= high <= 6, got {depth_range_mm!r}")
+    L = float(length_mm)
+    n_knots = int(rng.integers(2, 7))
+    xk = np.linspace(0.0, L, n_knots)
+    hk = rng.uniform(lo, hi, n_knots)
+    xs = np.linspace(0.0, L, 401)
+    h = np.interp(xs, xk, hk)
+    n_modes = 4
+    amp = rng.uniform(0.0, 0.1, n_modes) / np.sqrt(n_modes)
+    wl = rng.uniform(2.0, 40.0, n_modes)       # wavelengths (mm)
+    ph = rng.uniform(0.0, 2 * np.pi, n_modes)
+    dh = np.sum(amp[:, None] * np.sin(2 * np.pi * xs[None, :] / wl[:, None] + ph[:, None]), axis=0)
+    return Workpiece(xs, np.clip(h + dh, *clip_mm))

@@ -102,6 +102,52 @@ millenv/RoboticMilling-DualMotor-Relative-v0: &dual
 millenv/RoboticMilling-DualMotor-v0:
   <<: *dual
 
+# Realistic tasks (millenv.envs.REALISTIC_TASKS): sensor-only observation (resolver, link-encoder
+# and motor-current means per joint, spindle power; no delta_T, no force), the removal-rate
+# interface over the CAM stock model's depth preview.  The stock families of the traditional
+# recipe, drawn in each task's depth range; the gap shaping reads info["deviation_um"] (the
+# reward may use what the policy cannot see) and tracks 95 % of delta_ADM: without a deviation
+# measurement the policy needs a margin for its estimate.
+millenv/RoboticMilling-Traditional-Realistic-v0: &realistic_traditional
+  n_envs: 4
+  n_timesteps: !!float 1e6
+  policy: MlpPolicy
+  normalize: "dict(norm_obs=True, norm_reward=True)"
+  n_steps: 512
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: lin_3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
+  env_kwargs:
+    w_mrr: 40.0
+    w_violation: 1.0
+    w_excess: 5.0
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [2.0, 3.0]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 0.95
+        w_above: 1.0
+
+millenv/RoboticMilling-DualMotor-Realistic-v0:
+  <<: *realistic_traditional
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [3.0, 4.0]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 0.95
+        w_above: 1.0
+
 # python -m train only (RL Zoo never reads this section): per env id, merged into the entry
 # above (env_kwargs merged key by key).  eval_env_wrapper: the evaluation workpieces (the
 # training families in turn, no reward shaping); eval_episodes: passes per evaluation.
@@ -133,3 +179,17 @@ train:
     env_kwargs:               # = the defaults of millenv/RoboticMilling-DualMotor-Relative-v0
       action_mode: relative
       max_feed_change: 0.05
+  millenv/RoboticMilling-Traditional-Realistic-v0:
+    eval_env_wrapper:
+      - train.wrappers.WorkpieceMixture:
+          kinds: [flat, step, ramp, random]
+          depth_range_mm: [2.0, 3.0]
+          cycle: true
+    eval_episodes: 4
+  millenv/RoboticMilling-DualMotor-Realistic-v0:
+    eval_env_wrapper:
+      - train.wrappers.WorkpieceMixture:
+          kinds: [flat, step, ramp, random]
+          depth_range_mm: [3.0, 4.0]
+          cycle: true
+    eval_episodes: 4

@@ -1,0 +1,154 @@
+"""Feasibility, the realistic task ids, the minimum-chip-thickness feed range, the spindle-power AFC."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import millenv  # noqa: F401
+from millenv import params as P
+from millenv.envs import REALISTIC_TASKS
+from millenv.envs.milling_feed import MillingFeedEnv
+from millenv.sim.cutting import chip_load_m, feed_range_mm_s, min_chip_thickness_m
+from millenv.sim.feasibility import probe_feasibility
+from millenv.sim.simulate import simulate_pass
+from millenv.sim.workpiece import Workpiece, random_profile
+
+
+# ------------------------------------------------------------------ feasibility
+@pytest.mark.parametrize("depth_mm, feasible", [(0.5, True), (6.0, False)])
+def test_feasible_flag_matches_a_full_pass_at_s_min(depth_mm, feasible):
+    """A case built feasible (0.5 mm) and one built infeasible (6 mm, paper traditional drive):
+    the probe's verdict, the env's info and a full 60 mm pass at S_min agree."""
+    L = 60.0
+    env = MillingFeedEnv("traditional", depth_mm=depth_mm, length_mm=L)
+    _, info = env.reset(seed=0)
+    assert info["feasible"] is feasible
+    full = simulate_pass("traditional", env.feed_min, depth_mm, length_mm=L,
+                         params=env.simulator.params, record=False,
+                         admissible_deviation_um=env.admissible_um)
+    assert (full.violation_time_s == 0.0) is feasible
+    # the probe's peak is the steady cut's: within 10 % of the full pass's at a flat depth
+    assert info["feasibility_peak_um"] == pytest.approx(full.peak_deviation_um, rel=0.10)
+
+
+def test_require_feasible_names_depth_and_deviation():
+    env = MillingFeedEnv("traditional", depth_mm=6.0, length_mm=30.0, require_feasible=True)
+    with pytest.raises(ValueError, match=r"depth 6 mm.*peak deviation there is \d+(\.\d+)? um against "
+                                         r"delta_ADM = 180 um"):
+        env.reset(seed=0)
+    with pytest.raises(ValueError, match="require_feasible=True needs check_feasibility=True"):
+        MillingFeedEnv("traditional", require_feasible=True, check_feasibility=False)
+
+
+def test_random_generator_draws_only_feasible_work():
+    # every draw of 0.3-1.5 mm stock is feasible at 0.5 mm/s; the env reports it
+    env = MillingFeedEnv("traditional", workpiece="random", depth_range_mm=(0.3, 1.5), length_mm=40.0)
+    for s in range(3):
+        _, info = env.reset(seed=s)
+        assert info["feasible"] is True and info["feasibility_peak_um"] <= env.admissible_um
+        assert env.workpiece.depth_mm.min() >= 0.3 and env.workpiece.depth_mm.max() <= 1.5
+    # a range where nothing is feasible: a clear error (require_feasible) or warning, never a hang
+    # or a silent pass
+    env = MillingFeedEnv("traditional", workpiece="random", depth_range_mm=(5.5, 6.0), length_mm=40.0,
+                         require_feasible=True)
+    with pytest.raises(ValueError, match="20 random workpieces in a row were infeasible"):
+        env.reset(seed=0)
+    env = MillingFeedEnv("traditional", workpiece="random", depth_range_mm=(5.5, 6.0), length_mm=40.0)
+    with pytest.warns(UserWarning, match="20 random workpieces in a row were infeasible"):
+        _, info = env.reset(seed=0)
+    assert info["feasible"] is False and info["feasibility_peak_um"] > env.admissible_um
+
+
+def test_unchecked_env_reports_none():
+    _, info = MillingFeedEnv("traditional", length_mm=5.0, check_feasibility=False).reset(seed=0)
+    assert info["feasible"] is None and np.isnan(info["feasibility_peak_um"])
+
+
+def test_probe_finds_the_deep_spot():
+    """A narrow deep band in shallow stock: the probe reports the band's depth as the worst."""
+    x = np.array([0.0, 100.0, 100.2, 110.0, 110.2, 200.0])
+    h = np.array([0.5, 0.5, 3.0, 3.0, 0.5, 0.5])
+    rep = probe_feasibility("traditional", Workpiece(x, h), P.preset("paper"), feed_mm_s=0.5,
+                            admissible_um=180.0)
+    assert not rep.feasible
+    assert rep.depth_mm == pytest.approx(3.0) and 100.0 <= rep.x_mm <= 110.2
+    assert "cannot be cut admissibly" in rep.message()
+
+
+@pytest.mark.parametrize("bad", [(-1.0, 2.0), (2.0, 1.0), (1.0, 7.0), "x"])
+def test_depth_range_validated(bad):
+    with pytest.raises(ValueError, match="depth_range_mm"):
+        MillingFeedEnv("traditional", workpiece="random", depth_range_mm=bad)
+
+
+def test_random_profile_is_the_one_recipe():
+    from train.wrappers import make_profile
+    a = random_profile(np.random.default_rng(3), 200.0, (0.25, 1.6))
+    b = make_profile("random", np.random.default_rng(3), 200.0, (0.25, 1.6))
+    np.testing.assert_array_equal(a.depth_mm, b["depth_mm"])
+    c = random_profile(np.random.default_rng(3), 200.0, (2.0, 3.0), clip_mm=(2.0, 3.0))
+    assert c.depth_mm.min() >= 2.0 and c.depth_mm.max() <= 3.0 and np.ptp(c.depth_mm) > 0.2
+
+
+# ------------------------------------------------------------------ feed range from the cutter
+def test_feed_range_from_min_chip_thickness_and_chip_load():
+    p = P.preset("realistic")
+    lo, hi = feed_range_mm_s(p)
+    assert min_chip_thickness_m(p) == pytest.approx(0.35 * 8e-6)
+    assert chip_load_m(lo, p) == pytest.approx(min_chip_thickness_m(p))
+    assert chip_load_m(hi, p) == pytest.approx(p.cutter.max_chip_load_m)
+    assert lo == pytest.approx(2.3333, abs=1e-3) and hi == pytest.approx(33.333, abs=1e-3)
+    with pytest.raises(ValueError, match="min_chip_ratio"):
+        P.replace(p, {"cutter.min_chip_ratio": 1.5})
+
+
+# ------------------------------------------------------------------ the realistic ids
+@pytest.mark.parametrize("env_id", list(REALISTIC_TASKS))
+def test_realistic_ids_see_only_sensors(env_id):
+    env = gym.make(env_id, length_mm=20.0)
+    u = env.unwrapped
+    names = u.obs_names
+    assert u.physics == "realistic" and u.observation_mode == "sensors" and not u.force_sensor
+    assert not any(n.startswith(("dev_", "violation", "force_y")) for n in names)
+    assert "spindle_power" in names and "motor_torque_0" in names
+    _, info = env.reset(seed=0)
+    assert info["feasible"] is True
+    lo, hi = REALISTIC_TASKS[env_id]["depth_range_mm"]
+    assert lo <= u.workpiece.depth_mm.min() and u.workpiece.depth_mm.max() <= hi
+    obs, *_ , info = env.step(np.array([0.5], np.float32))
+    i = names.index("spindle_power")
+    assert obs[i] == pytest.approx(info["spindle_power_w"] / u.base_params.process.spindle_power_w, rel=1e-5)
+    assert 0.2 < obs[i] < 2.0          # a real cut's load, not a zero placeholder
+
+
+def test_spindle_power_afc_needs_the_sensor_and_regulates_power():
+    from agents import AdaptiveFeedPI
+    kw = {k: v for k, v in REALISTIC_TASKS["millenv/RoboticMilling-Traditional-Realistic-v0"].items()
+          if k not in ("workpiece",)}
+    kw.update(length_mm=30.0, workpiece="flat", depth_mm=2.5, action_mode="absolute")
+    priv = MillingFeedEnv(**{**kw, "observation_mode": "privileged"})
+    with pytest.raises(ValueError, match="signal='spindle_power'"):
+        AdaptiveFeedPI(priv, signal="spindle_power", force_ref_n=1000.0)
+    env = MillingFeedEnv(**kw)
+    afc = AdaptiveFeedPI(env, signal="spindle_power", force_ref_n=1500.0)
+    obs, _ = env.reset(seed=0)
+    powers = []
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(afc.predict(obs, deterministic=True)[0])
+        powers.append(info["spindle_power_w"])
+        done = term or trunc
+    # settled on the reference within 3 % over the last third of the pass
+    assert np.mean(powers[2 * len(powers) // 3:]) == pytest.approx(1500.0, rel=0.03)
+
+
+def test_oracle_reports_an_infeasible_case():
+    from agents import Oracle
+    o = Oracle({"drive": "traditional", "length_mm": 10.0, "depth_mm": 6.0})
+    assert o.feasible is False and o.method == "infeasible" and not o.schedule["admissible"]
+    assert "depth 6 mm" in o.schedule["infeasible_reason"]
+    assert o.schedule["simulations"] == 1          # no planning on a case nothing can cut
+    ok = Oracle({"drive": "traditional", "length_mm": 10.0, "depth_mm": 0.5})
+    assert ok.feasible is True and ok.schedule["feasible"] is True and ok.schedule["admissible"]
