@@ -219,7 +219,24 @@ def test_shipped_policy_loads_and_acts():
     obs, _ = env.reset(seed=0)
     a, _ = pol.predict(obs, deterministic=True)
     a2, _ = pol.predict(obs, deterministic=True)
-    assert a.shape == (1,) and np.all(np.abs(a) <= 1) and np.array_equal(a, a2)
+    assert a.shape == (1,) and a.dtype == np.float32 and np.all(np.isfinite(a))
+    assert np.all(np.abs(a) <= 1) and np.array_equal(a, a2)
+    # it reacts to what it sees: the same mid-pass state with the last interval's deviation well
+    # inside the limit (0.3 delta_ADM) or well over it (1.5 delta_ADM, all the interval over):
+    # it raises the removal rate in the first and cuts it in the second (measured: +1 and -1)
+    spec = FeedEnvSpec.from_env(env)
+    for _ in range(10):
+        obs, *_ = env.step(np.array([0.0], np.float32))
+    safe, over = obs.copy(), obs.copy()
+    for name in ("dev_peak", "dev_mean", "dev_signed_mean"):
+        safe[spec.index(name)], over[spec.index(name)] = 0.3, 1.5
+    safe[spec.index("violation_fraction")], over[spec.index("violation_fraction")] = 0.0, 1.0
+    a_safe, _ = pol.predict(safe, deterministic=True)
+    a_over, _ = pol.predict(over, deterministic=True)
+    assert a_safe[0] > 0.5 and a_over[0] < -0.5
+    # a batch is acted on row by row, deterministically
+    ab, _ = pol.predict(np.stack([safe, over]), deterministic=True)
+    assert ab.shape == (2, 1) and np.array_equal(ab[:, 0], [a_safe[0], a_over[0]])
     with pytest.raises(ValueError, match="observation shape"):
         pol.predict(obs[:-1])
 

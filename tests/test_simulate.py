@@ -84,10 +84,22 @@ def test_down_milling_selectable():
     down = simulate_pass("traditional", 3.0, 0.5, length_mm=3.0, force_model="mechanistic", params=p)
     up = simulate_pass("traditional", 3.0, 0.5, length_mm=3.0, force_model="mechanistic")
     assert np.isfinite(down.d_um) and np.isfinite(up.d_um)
+    # compare the settled second half of the pass (the down-milling start transient has died out)
+    su, sd = up.x_mm >= 1.5, down.x_mm >= 1.5
+    fx_u, fx_d = up.force_x_n[su].mean(), down.force_x_n[sd].mean()
+    fy_u, fy_d = up.force_y_n[su].mean(), down.force_y_n[sd].mean()
+    dev_u, dev_d = up.deviation_um[su].mean(), down.deviation_um[sd].mean()
     # the engagement moves to the exit side: the feed-direction force changes sign (Altintas:
-    # up-milling pulls against the feed, down-milling pushes with it), the pass differs
-    assert np.sign(down.force_x_n.mean()) != np.sign(up.force_x_n.mean())
-    assert abs(down.d_um - up.d_um) > 1e-3
+    # up-milling pulls against the feed, down-milling pushes with it), each clearly nonzero
+    # (measured over x >= 1.5 mm: up +110 N, down -69 N)
+    assert fx_u > 30.0 and fx_d < -30.0
+    # at this small radial immersion (0.5 mm of a 6 mm cutter) the normal force pushes the tool
+    # out of the wall in both, but more in down milling: its tangential force adds to the radial
+    # one, in up milling it partly cancels it (measured: -72 N and -90 N, 1.26x; the deviation
+    # -312 um and -358 um, 1.14x; d over the whole pass 313 and 353 um, 1.13x)
+    assert fy_u < -20.0 and fy_d < -20.0 and abs(fy_d) > 1.12 * abs(fy_u)
+    assert dev_u < 0 and dev_d < 0 and abs(dev_d) > 1.06 * abs(dev_u)
+    assert down.mean_deviation_signed_um < 0 and down.d_um > 1.06 * up.d_um
 
 
 @pytest.mark.parametrize("drive,feed,depth", [("traditional", 2.0, 0.5), ("traditional", 7.0, 1.5),
