@@ -101,8 +101,8 @@ def best_fixed_feed(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
         raise ValueError(f"tol_mm_s must be > 0, got {tol_mm_s!r}")
     kw = dict(env_kwargs or {})
     wp = workpiece if workpiece is not None else kw.get("workpiece", "flat")
-    key = (kwargs_key(kw), workpiece_key(wp), float(margin), float(tol_mm_s), bool(steady_start),
-           seed if wp == "random" else 0)
+    # the seed is part of the pass: it draws a random workpiece and the sensor-noise stream
+    key = (kwargs_key(kw), workpiece_key(wp), float(margin), float(tol_mm_s), bool(steady_start), int(seed))
     if key not in _CACHE:
         env = model_env(kw, wp)
         spec = FeedEnvSpec.from_env(env)

@@ -33,7 +33,7 @@ that the env's feasibility probe finds infeasible even at S_min is not planned a
 and the deviation, and :attr:`Oracle.feasible` is False (``eval.compare`` then reports the
 case as infeasible and rates no policy against it).
 
-Results are cached per (env kwargs, workpiece, settings, the env's parameter set and
+Results are cached per (env kwargs, workpiece, settings, seed (the pass's noise stream), the env's parameter set and
 ``ORACLE_VERSION``), in memory and optionally in ``cache_dir`` (JSON): a changed parameter or
 calibration file, or a new version of this code, never reuses a stale plan.
 """
@@ -135,8 +135,7 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
     import hashlib
     params_key = hashlib.sha1(repr(env.base_params).encode()).hexdigest()[:16]
     key = (kwargs_key(kw), workpiece_key(wp), float(margin), float(knot_spacing_mm), int(iterations),
-           int(verify_rounds), int(polish_rounds), float(lookahead_mm), seed if wp == "random" else 0,
-           params_key, ORACLE_VERSION)
+           int(verify_rounds), int(polish_rounds), float(lookahead_mm), int(seed), params_key, ORACLE_VERSION)
     if key in _CACHE:
         env.close()
         return _CACHE[key]

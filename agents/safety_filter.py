@@ -151,6 +151,7 @@ class PredictiveSafetyFilter:
                                        admissible_deviation_um=env.admissible_um)
             self._twin_for = plant
             self._scale, self._bias, self._n_meas = 1.0, 0.0, 0
+            self._rollouts = 0
             self._last_action = None
             self._pending = None                 # (predicted mean |F|, predicted peak) of the interval applied
         return self._twin
@@ -182,6 +183,10 @@ class PredictiveSafetyFilter:
         from millenv.sim.simulate import SimulationDivergedError
         env = self.env
         twin.restore(snap)
+        # the snapshot carries the plant's sensor-noise stream; a real twin cannot know the noise
+        # to come, so it draws its own (no effect on noise-free presets)
+        self._rollouts += 1
+        twin.rng[0] = np.uint64((0x2545F4914F6CDD1D + self._rollouts * 0x9E3779B97F4A7C15) % 2**64 or 1)
         n_int = max(1, int(round(env.control_interval_s / twin.dt)))
         n_total = max(1, int(round(self.horizon_s / env.control_interval_s)))
         feed, q = env.feed_for_action(action)

@@ -102,10 +102,33 @@ def _metadata(path: Path) -> dict:
     return {}
 
 
-def _env_overrides(meta: dict) -> dict:
-    """The interface env kwargs a model was trained with (``eval_env_kwargs`` or ``env_kwargs``)."""
+def _env_id(path: Path, meta: dict) -> str | None:
+    """The env id a model was trained on: its metadata's ``env``, else the run's ``args.yml``."""
+    if meta.get("env"):
+        return str(meta["env"])
+    import yaml
+    for args in (path.with_name("args.yml"), path.parent.parent / "args.yml"):
+        if args.is_file():
+            try:
+                d = yaml.safe_load(args.read_text())
+            except Exception:   # noqa: BLE001 - metadata is optional
+                continue
+            if isinstance(d, dict) and d.get("env"):
+                return str(d["env"])
+    return None
+
+
+def _env_overrides(meta: dict, env_id: str | None = None) -> dict:
+    """The interface env kwargs a model was trained with: those its env id registers (an
+    interface or realistic-task id), updated by ``eval_env_kwargs`` or ``env_kwargs``."""
+    import gymnasium as gym
+
+    import millenv  # noqa: F401
     from millenv.envs.milling_feed import INTERFACE_KWARGS
-    kw = meta.get("eval_env_kwargs") or meta.get("env_kwargs") or {}
+    kw = {}
+    if env_id and env_id in gym.registry:
+        kw.update(gym.spec(env_id).kwargs)
+    kw.update(meta.get("eval_env_kwargs") or meta.get("env_kwargs") or {})
     return {k: v for k, v in kw.items() if k in INTERFACE_KWARGS}
 
 
@@ -151,7 +174,7 @@ def parse_model(arg: str) -> ModelSpec:
         stem = path.stem if path.stem not in ("best_model",) else path.parent.name
         algo = "SAC" if "sac" in str(path).lower() else "PPO"
         name = stem if stem.lower().startswith(("ppo", "sac")) else f"{algo}:{stem}"
-    return ModelSpec(name, path, drives, _env_overrides(meta))
+    return ModelSpec(name, path, drives, _env_overrides(meta, _env_id(path, meta)))
 
 
 def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -> tuple[dict, dict]:
@@ -251,17 +274,20 @@ def _validate(out: Any, drives: Sequence[str], scenarios: Sequence[str], seeds: 
 
 
 def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_start: str,
-                    cache_dir: Path | None, env: Any) -> list[tuple[str, Any, dict]]:
+                    cache_dir: Path | None, env: Any, seed: int = 0) -> list[tuple[str, Any, dict]]:
+    """The baselines of one case.  The Oracle and the best fixed feed are planned for the pass as
+    it will run, its seed included (which draws the realistic preset's sensor noise): upper
+    references in hindsight."""
     from agents import AdaptiveFeedPI, FixedFeed, Oracle, best_fixed_feed
     from agents._sim import model_env
     out = []
     for b in which:
         if b == "Oracle":
-            o = Oracle(kw, wp, cache_dir=cache_dir)
+            o = Oracle(kw, wp, cache_dir=cache_dir, seed=seed)
             out.append(("Oracle", o, o.env_overrides))
         elif b == "FixedFeed":
             steady = fixed_start == "steady"
-            s = best_fixed_feed(kw, wp, steady_start=steady)
+            s = best_fixed_feed(kw, wp, steady_start=steady, seed=seed)
             p = FixedFeed(env, s, steady_start=steady)
             out.append(("FixedFeed", p, p.env_overrides))
         elif b == "AdaptiveFeedPI":
@@ -467,7 +493,7 @@ def _run_case(job: _Job, case: tuple) -> list[dict]:
     base = {k: v for k, v in kw.items() if k != "drive"}       # plant and task (length, depth, physics...)
     probe = gym.make(env_id, **base, workpiece=wp)
     spec_adm = float(probe.unwrapped.admissible_um)
-    pols = _make_baselines(drive, kw, wp, job.baselines, job.fixed_start, job.cache, probe)
+    pols = _make_baselines(drive, kw, wp, job.baselines, job.fixed_start, job.cache, probe, seed)
     probe.close()
     for name, path, drives, overrides in job.models:
         if drive not in drives:

@@ -305,7 +305,16 @@ def report_md(rows, wall_s: float, gain_curve, realistic_rows=None) -> str:
           "12 mm: the helix lag of 83 deg exceeds the 72 deg pitch, so the chip area varies by only "
           "+/-16 % at h0 = 0.5 mm and +/-9 % at 1.5 mm). No free parameter of the model sets it, so it "
           "is left out of the calibration and reported as a prediction. Matching the paper would need "
-          "a tool-point mass of ~14 kg or a ripple several times the geometric one.\n")
+          "a tool-point mass of ~14 kg or a ripple several times the geometric one.\n\n"
+          "Cutter runout (`cutter.radial_runout_m`, a once-per-revolution chip-thickness modulation) "
+          "was tried as that ripple. Full 200 mm passes, dual drive (low corner / high corner): TIR "
+          "0.05 um gives dd_max 0.0085 / 0.0378 um (-15 % / -21 %) with d at the low corner +9 %; "
+          "0.07 um gives 0.0100 / 0.0420 um (0 % / -12 %) but d +35 %; 0.1 um gives 0.0120 / 0.0484 um "
+          "(+20 % / +1 %) and d +79 %. No runout meets all three tolerances at once, and every value "
+          "that comes close is at least 10 times below what real tool holders achieve (precision "
+          "chucks ~1 um, shrink-fit <= 3 um, collets 5-10 um TIR): a realistic runout of 2 um would raise the low corner's dd_max to 0.14 "
+          "um (14x the paper's) and d to 0.17 um (33x). The paper's computing experiment evidently had "
+          "no runout, so the paper preset keeps 0 (the realistic preset has 5 um).\n")
     w("\n## Calibrated parameters\n\n")
     cal = json.loads(resources.files("millenv").joinpath("data/calibration_paper.json").read_text())
     w("Fitted once by `python -m eval.calibrate` (scipy least_squares on the four corner passes) and "

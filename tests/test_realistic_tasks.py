@@ -152,3 +152,19 @@ def test_oracle_reports_an_infeasible_case():
     assert o.schedule["simulations"] == 1          # no planning on a case nothing can cut
     ok = Oracle({"drive": "traditional", "length_mm": 10.0, "depth_mm": 0.5})
     assert ok.feasible is True and ok.schedule["feasible"] is True and ok.schedule["admissible"]
+
+
+def test_compare_reads_a_task_ids_interface_for_its_models(tmp_path):
+    """A run trained on a realistic id keeps its interface (sensors, mrr...) in eval.compare."""
+    import yaml
+
+    from eval.compare import _env_id, _env_overrides
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "args.yml").write_text(yaml.safe_dump({"env": "millenv/RoboticMilling-DualMotor-Realistic-v0"}))
+    eid = _env_id(run / "best_model.zip", {})
+    assert eid == "millenv/RoboticMilling-DualMotor-Realistic-v0"
+    kw = _env_overrides({"env_kwargs": {"w_mrr": 40.0}}, eid)
+    assert kw["observation_mode"] == "sensors" and kw["force_sensor"] is False
+    assert kw["action_mode"] == "mrr" and kw["preview_points"] == 10
+    assert "w_mrr" not in kw and "physics" not in kw          # reward and plant are not interface
