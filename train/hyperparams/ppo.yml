@@ -106,8 +106,11 @@ millenv/RoboticMilling-DualMotor-v0:
 # and motor-current means per joint, spindle power; no delta_T, no force), the removal-rate
 # interface over the CAM stock model's depth preview.  The stock families of the traditional
 # recipe, drawn in each task's depth range; the gap shaping reads info["deviation_um"] (the
-# reward may use what the policy cannot see) and tracks 95 % of delta_ADM: without a deviation
-# measurement the policy needs a margin for its estimate.
+# reward may use what the policy cannot see) and tracks 90 % of delta_ADM: without a deviation
+# measurement the policy needs a margin for its estimate.  Violations cost 10x and excess 4x
+# the paper recipe's: with its weights (w_violation 1, w_excess 5, target 0.95, w_above 1) the
+# first seed spent 5.9 % (traditional) and 4.0 % (dual) of its cycle above delta_ADM on the
+# realistic suite, trading overcut for the discounted removal reward.
 millenv/RoboticMilling-Traditional-Realistic-v0: &realistic_traditional
   n_envs: 4
   n_timesteps: !!float 1e6
@@ -126,16 +129,16 @@ millenv/RoboticMilling-Traditional-Realistic-v0: &realistic_traditional
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
   env_kwargs:
     w_mrr: 40.0
-    w_violation: 1.0
-    w_excess: 5.0
+    w_violation: 10.0
+    w_excess: 20.0
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
         depth_range_mm: [2.0, 3.0]
     - train.wrappers.DeviationGapShaping:
         w_gap: 1.0
-        target: 0.95
-        w_above: 1.0
+        target: 0.9
+        w_above: 3.0
 
 millenv/RoboticMilling-DualMotor-Realistic-v0:
   <<: *realistic_traditional
@@ -145,8 +148,8 @@ millenv/RoboticMilling-DualMotor-Realistic-v0:
         depth_range_mm: [3.0, 4.0]
     - train.wrappers.DeviationGapShaping:
         w_gap: 1.0
-        target: 0.95
-        w_above: 1.0
+        target: 0.9
+        w_above: 3.0
 
 # python -m train only (RL Zoo never reads this section): per env id, merged into the entry
 # above (env_kwargs merged key by key).  eval_env_wrapper: the evaluation workpieces (the
