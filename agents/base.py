@@ -3,7 +3,8 @@
 Every policy has SB3's ``predict(obs, state=None, episode_start=None, deterministic=True) ->
 (action, state)``, so the environment loop (and :mod:`eval.compare`) treats them alike.  The
 baselines think in feeds (mm/s); :class:`FeedEnvSpec` converts a desired feed into the env's
-normalised action, for the absolute and the relative action modes.
+normalised action, for the absolute and the relative action modes (with the env's own action
+types, :mod:`millenv.envs.actions`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
+
+from millenv.envs.actions import ActionState, ActionType, action_type
 
 __all__ = ["FeedEnvSpec", "FeedPolicy", "run_episode", "EpisodeResult"]
 
@@ -61,6 +64,13 @@ class FeedEnvSpec:
         except AttributeError as e:
             raise ValueError(f"env must be a millenv MillingFeedEnv (or a wrapper of one): {e}") from None
 
+    @property
+    def action_type(self) -> ActionType:
+        """The env's :class:`~millenv.envs.actions.ActionType`.  The spec does not know the width
+        of cut, so an "mrr" one has a unit cross-section (``B h^gamma = 1``): with the depth
+        ahead unchanged, the held quantity is then the feed itself."""
+        return action_type(self.action_mode, self.feed_min_mm_s, self.feed_max_mm_s, self.max_feed_change)
+
     def index(self, name: str) -> int:
         """Index of observation entry ``name``; ``ValueError`` if the layout lacks it."""
         try:
@@ -75,19 +85,16 @@ class FeedEnvSpec:
         In the relative mode the change is taken from the commanded feed in ``obs``
         (``feed_cmd * S_max``) and limited to one step's ``max_feed_change``.
         """
-        lo, hi = self.feed_min_mm_s, self.feed_max_mm_s
-        s = min(hi, max(lo, float(feed_mm_s)))
+        s = min(self.feed_max_mm_s, max(self.feed_min_mm_s, float(feed_mm_s)))
         if self.action_mode == "mrr":
             raise ValueError("feed policies act in the 'absolute' or 'relative' action mode; the 'mrr' mode's "
                              "action depends on the depth ahead, which the observation does not determine")
-        if self.action_mode == "absolute":
-            a = 2.0 * (s - lo) / (hi - lo) - 1.0
-        else:
+        state = ActionState()
+        if self.action_mode == "relative":
             if obs is None:
                 raise ValueError("relative action mode: obs is needed to convert a feed to an action")
-            cur = float(np.asarray(obs).reshape(-1)[self.index("feed_cmd")]) * hi
-            a = (s - cur) / (self.max_feed_change * (hi - lo))
-        return np.array([min(1.0, max(-1.0, a))], dtype=np.float32)
+            state = ActionState(float(np.asarray(obs).reshape(-1)[self.index("feed_cmd")]) * self.feed_max_mm_s)
+        return np.array([self.action_type.to_action(s, state)], dtype=np.float32)
 
 
 class FeedPolicy:

@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from millenv.envs.actions import ActionState
+
 from .base import FeedEnvSpec
 
 __all__ = ["DeviationShield"]
@@ -42,6 +44,7 @@ class DeviationShield:
         self.threshold, self.gain = float(threshold), float(gain)
         self._i_dev = self.spec.index("dev_peak")
         self._i_feed = self.spec.index("feed_cmd")
+        self._actions = self.spec.action_type
         self.name = name or f"{getattr(policy, 'name', type(policy).__name__)}+shield"
         self.interventions = 0
 
@@ -49,16 +52,18 @@ class DeviationShield:
         if hasattr(self.policy, "check_env"):
             self.policy.check_env(env)
 
+    def _state(self, obs: np.ndarray, q_min: float = 0.0) -> ActionState:
+        """The action state the observation gives: the commanded feed; for "mrr" the depth ahead
+        is taken as unchanged (the spec's unit cross-section: the held quantity is the feed)."""
+        cur = float(obs[self._i_feed]) * self.spec.feed_max_mm_s
+        return ActionState(cur, max(cur, q_min), 1.0)
+
     def _feed_of(self, action: np.ndarray, obs: np.ndarray) -> float:
-        sp = self.spec
+        """The feed ``action`` asks for (not clipped to the feed range: compared with the cap)."""
         a = float(np.clip(np.asarray(action, float).reshape(-1)[0], -1, 1))
-        span = sp.feed_max_mm_s - sp.feed_min_mm_s
-        if sp.action_mode == "absolute":
-            return sp.feed_min_mm_s + 0.5 * (a + 1) * span
-        cur = float(obs[self._i_feed]) * sp.feed_max_mm_s
-        if sp.action_mode == "mrr":       # at an unchanged depth ahead
-            return cur * (1.0 + a * sp.max_feed_change)
-        return cur + a * sp.max_feed_change * span
+        if a != a:                        # NaN asks for no feed: never capped (the env rejects it)
+            return a
+        return self._actions.to_feed(a, self._state(obs), clip=False)[0]
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
@@ -75,7 +80,7 @@ class DeviationShield:
                 cap = cur * max(0.0, 1.0 - self.gain * (dev - self.threshold))
                 if self._feed_of(act[i], o) > cap:
                     if self.spec.action_mode == "mrr":     # cap the removal rate's change instead
-                        act[i] = max(-1.0, (cap / max(cur, 1e-12) - 1.0) / self.spec.max_feed_change)
+                        act[i] = max(-1.0, self._actions.to_action(cap, self._state(o, 1e-12), clip=False))
                     else:
                         act[i] = self.spec.feed_to_action(cap, o)
                     self.interventions += 1

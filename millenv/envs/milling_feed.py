@@ -17,14 +17,14 @@ from gymnasium import spaces
 
 from .. import params as P
 from ..params import MillingParams
-from ..sim import kernel as K
-from ..sim.simulate import COVER_TOL_MM, FEED_RANGE_MM_S, PassSimulator, SimulationDivergedError, merge_stats
+from ..sim.simulate import COVER_TOL_MM, FEED_RANGE_MM_S, IntervalStats, PassSimulator
 from ..sim.feasibility import FeasibilityReport, probe_feasibility
 from ..sim.workpiece import Workpiece, random_profile
 from ..validation import check_choice, check_number
+from .actions import ACTION_TYPES, ActionState, ActionType, action_type, held_quantity
 
-__all__ = ["MillingFeedEnv", "FORCE_SCALE_N", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS", "FIDELITIES", "DR_DEFAULT_RANGES",
-           "INTERFACE_KWARGS"]
+__all__ = ["MillingFeedEnv", "FORCE_SCALE_N", "SLOG_X0_RAD", "slog", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS",
+           "FIDELITIES", "DR_DEFAULT_RANGES", "INTERFACE_KWARGS", "ACTION_MODES"]
 
 #: default action range [S_min, S_max] (mm/s) per drive: wide enough for the 180 um constraint to bind
 DEFAULT_FEED_RANGE_MM_S = {"traditional": (0.5, 8.0), "dual": (1.0, 30.0)}
@@ -57,7 +57,8 @@ DR_DEFAULT_RANGES = {
 DR_REACH_GRID_M = 0.005
 
 WORKPIECE_KINDS = ("flat", "step", "ramp", "random")
-ACTION_MODES = ("absolute", "relative", "mrr")
+#: the action modes (``millenv.envs.actions``: one class per mode)
+ACTION_MODES = tuple(ACTION_TYPES)
 #: "mrr" mode: the feed is set for the deepest nominal cut over the interval's travel at S_max
 #: plus this much (mm), so a depth rise is met by the lower feed before the tool reaches it
 #: (assumed: the same 0.5 mm as the Oracle's ``lookahead_mm``)
@@ -79,17 +80,18 @@ MIN_ADMISSIBLE_UM = 1e-3
 _DEV_BOUND = 20.0      # deviation / delta_ADM
 #: the force observations are F / FORCE_SCALE_N
 FORCE_SCALE_N = 100.0
-_FORCE_SCALE_N = FORCE_SCALE_N
 _FORCE_BOUND = 20.0
-_SLOG_X0_RAD = 1e-9    # signed-log scale of encoder errors
+#: the encoder-error observations are slog(error, SLOG_X0_RAD) (see :func:`slog`)
+SLOG_X0_RAD = 1e-9
 _SLOG_BOUND = 12.0
 _TORQUE_BOUND = 10.0   # motor torque / rated torque
 _POWER_BOUND = 5.0     # spindle power / rating
 _DEPTH_BOUND = 6.0     # mm (cutter diameter)
 
 
-def _slog(x: np.ndarray | float, x0: float) -> np.ndarray | float:
-    """Signed log10 compression ``sign(x) log10(1 + |x|/x0)``."""
+def slog(x: np.ndarray | float, x0: float = SLOG_X0_RAD) -> np.ndarray | float:
+    """Signed log10 compression ``sign(x) log10(1 + |x|/x0)`` of the sensors observation's
+    encoder errors."""
     return np.sign(x) * np.log10(1.0 + np.abs(x) / x0)
 
 
@@ -106,7 +108,8 @@ class MillingFeedEnv(gym.Env):
 
     ## Action Space
 
-    ``Box(-1, 1, (1,), float32)``.
+    ``Box(-1, 1, (1,), float32)``.  One class per mode in :mod:`millenv.envs.actions`
+    (``env.action_type``), shared with the feed policies and the shield:
 
     * ``action_mode="absolute"`` (default): ``S = S_min + (a + 1)/2 (S_max - S_min)``.
     * ``action_mode="relative"``: a feed-override change, as on a CNC override knob with a
@@ -458,6 +461,7 @@ class MillingFeedEnv(gym.Env):
         self._sim_key: tuple | None = None
         self._feed, self._q = self.initial_feed, math.nan
         self._params = base
+        self._actions = self._make_action_type(base)
         self._wp: Workpiece | None = None
         #: the last reset's :class:`~millenv.sim.feasibility.FeasibilityReport` (None if unchecked)
         self.feasibility: FeasibilityReport | None = None
@@ -603,13 +607,7 @@ class MillingFeedEnv(gym.Env):
         self._sim = PassSimulator(self.drive, wp, params, length_mm=self.length_mm,
                                   admissible_deviation_um=self.admissible_um)
         self._sim_key = params
-        sim = self._sim
-        self._n_interval = max(1, int(round(self.control_interval_s / sim.dt)))
-        sim.rec_n = self._n_interval          # one record row (interval means) per step
-        self._rec = np.zeros((1, K.REC_SIZE))
-        self._feed_tab = np.zeros(1)
-        self._rated = np.array([jp.motor.rated_torque_nm for jp in params.joints])
-        self._gear_n = sim.dp[:, K.D_N].copy()
+        self._n_interval = max(1, int(round(self.control_interval_s / self._sim.dt)))
 
     def _set_workpiece_tables(self, wp: Workpiece) -> None:
         xs = np.linspace(0.0, self.length_mm, max(2001, int(self.length_mm * 20) + 1))
@@ -651,9 +649,9 @@ class MillingFeedEnv(gym.Env):
             raise ValueError(f"reset: initial_feed_mm_s = {self._feed:g} mm/s cannot start this episode: "
                              f"{e}") from None
         self._width_mm = self._params.process.width_m * 1e3
+        self._actions = self._make_action_type(self._params)
         # "mrr" mode's held quantity B h^gamma S (the removal rate in mm^3/s for gamma = 1)
-        self._q = self._feed * self._width_mm * self._depth_ahead() ** self.mrr_depth_exponent
-        self._episode_stats = sim.new_stats()
+        self._q = held_quantity(self._feed, self._width_mm, self._depth_ahead(), self.mrr_depth_exponent)
         self._last = {"peak": 0.0, "mean": 0.0, "signed": 0.0, "viol": 0.0, "fy": 0.0, "power": 0.0,
                       "motor": np.zeros(4), "link": np.zeros(4), "torque": np.zeros(4)}
         self._init_sensors_from_state()
@@ -674,11 +672,8 @@ class MillingFeedEnv(gym.Env):
     def _init_sensors_from_state(self) -> None:
         """Initial readings at the equilibrium start: a zero-length "interval" (force from
         one kernel step would move the state, so the first obs uses the static values)."""
-        st = self._sim.state
-        for j in range(4):
-            b = K.S_JOINT0 + j * K.S_JSTRIDE
-            tau_m = st[b + K.J_IV] * self._sim.dp[j, K.D_KV] / self._sim.dp[j, K.D_TIV]
-            self._last["torque"][j] = tau_m / self._rated[j]
+        sim = self._sim
+        self._last["torque"][:] = sim.integrator_torque_nm / sim.rated_torque_nm
 
     def _map_action(self, action: Any) -> float:
         a = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -700,6 +695,13 @@ class MillingFeedEnv(gym.Env):
 
     #: the force observations (``force_y``) are F_Y / force_scale_n
     force_scale_n = FORCE_SCALE_N
+    #: the encoder-error observations are ``slog(error, slog_x0_rad)``
+    slog_x0_rad = SLOG_X0_RAD
+
+    @property
+    def spindle_power_scale_w(self) -> float:
+        """The ``spindle_power`` observation is P / spindle_power_scale_w (the spindle's rating)."""
+        return self._params.process.spindle_power_w
 
     @property
     def feed_mm_s(self) -> float:
@@ -710,6 +712,21 @@ class MillingFeedEnv(gym.Env):
     def held_quantity(self) -> float:
         """"mrr" mode: the held quantity ``B h^gamma S`` (mm^3/s for gamma = 1)."""
         return self._q
+
+    @property
+    def action_type(self) -> ActionType:
+        """The :class:`~millenv.envs.actions.ActionType` of ``action_mode`` (the episode's B for "mrr")."""
+        return self._actions
+
+    def _make_action_type(self, params: MillingParams) -> ActionType:
+        return action_type(self.action_mode, self.feed_min, self.feed_max, self.max_feed_change,
+                           width_mm=params.process.width_m * 1e3, depth_exponent=self.mrr_depth_exponent)
+
+    def _action_state(self, s_mm: float | None = None, feed_mm_s: float | None = None,
+                      q: float | None = None) -> ActionState:
+        """The action mapping's state: the given values, else the env's current ones."""
+        return ActionState(self._feed if feed_mm_s is None else float(feed_mm_s), self._q if q is None else float(q),
+                           self._depth_ahead(s_mm) if self._actions.needs_depth else math.nan)
 
     def feed_for_action(self, action: float, *, s_mm: float | None = None, feed_mm_s: float | None = None,
                         q: float | None = None) -> tuple[float, float]:
@@ -727,35 +744,21 @@ class MillingFeedEnv(gym.Env):
         -------
         (feed_mm_s, q)
         """
-        a0 = min(1.0, max(-1.0, float(action)))
-        span = self.feed_max - self.feed_min
-        if self.action_mode == "absolute":
-            return self.feed_min + 0.5 * (a0 + 1.0) * span, self._q
+        action = float(action)
+        at = self._actions
+        if not at.needs_state:           # absolute: works before the first reset
+            return at.to_feed(action, ActionState())[0], self._q
         if not self._ready and (s_mm is None or feed_mm_s is None or q is None):
             raise RuntimeError("call reset() before mapping a relative or mrr action")
-        cur = self._feed if feed_mm_s is None else float(feed_mm_s)
-        q = self._q if q is None else float(q)
-        if self.action_mode == "mrr":
-            area = self._width_mm * self._depth_ahead(s_mm) ** self.mrr_depth_exponent
-            feed = min(self.feed_max, max(self.feed_min, q * (1.0 + a0 * self.max_feed_change) / area))
-            return feed, feed * area
-        else:
-            feed = min(self.feed_max, max(self.feed_min, cur + a0 * self.max_feed_change * span))
-        return feed, q
+        feed, state = at.to_feed(action, self._action_state(s_mm, feed_mm_s, q))
+        return feed, state.q
 
     def action_for_feed(self, feed_mm_s: float) -> float:
         """The action in [-1, 1] whose feed is closest to ``feed_mm_s`` from the current state
         (the inverse of :meth:`feed_for_action`, saturated at the action's reach)."""
-        s = min(self.feed_max, max(self.feed_min, float(feed_mm_s)))
-        span = self.feed_max - self.feed_min
-        if self.action_mode == "absolute":
-            a = 2.0 * (s - self.feed_min) / span - 1.0
-        elif self.action_mode == "mrr":
-            area = self._width_mm * self._depth_ahead() ** self.mrr_depth_exponent
-            a = (s * area / self._q - 1.0) / self.max_feed_change
-        else:
-            a = (s - self._feed) / (self.max_feed_change * span)
-        return min(1.0, max(-1.0, a))
+        feed_mm_s = float(feed_mm_s)
+        at = self._actions
+        return at.to_action(feed_mm_s, self._action_state() if at.needs_state else ActionState())
 
     def _depth_ahead(self, s_mm: float | None = None) -> float:
         """Largest nominal depth (mm, >= 0.01) over the next interval's travel at S_max plus
@@ -775,99 +778,108 @@ class MillingFeedEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if self._done:
             raise RuntimeError("episode is over: call reset()")
-        feed = self._map_action(action)
-        self._feed = feed
-        sim = self._sim
-        s0 = min(sim.s_mm, self.length_mm)
-        t0 = sim.time_s
-        st = sim.new_stats()
-        rec = self._rec
-        self._feed_tab[0] = feed * 1e-3
-        try:
-            status, steps, pos = sim.advance(self._n_interval, self._feed_tab, stats=st, record=rec)
-            diverged = False
-        except SimulationDivergedError:
-            # a blow-up ends the episode (penalised, costed) instead of killing the RL run; the
-            # interval's statistics cover its steps before the blow-up (all finite), and its
-            # record row is incomplete
-            status, pos, diverged = K.STATUS_DIVERGED, 0, True
-        self._accumulate(st)
-        s1 = min(sim.s_mm, self.length_mm)
-        dt = st[K.ST_TIME]
-        adm = self.admissible_um * 1e-6
-        peak = st[K.ST_MAX_ABS]
-        mean_abs = st[K.ST_INT_ABS] / dt if dt > 0 else 0.0
-        viol = st[K.ST_TIME_OVER] / dt if dt > 0 else 0.0
-        fy = st[K.ST_INT_FY] / dt if dt > 0 else 0.0
-        lst = self._last
-        lst["peak"], lst["mean"], lst["viol"], lst["fy"] = peak / adm, mean_abs / adm, viol, fy
-        lst["signed"] = (st[K.ST_INT_DY] / dt / adm) if dt > 0 else 0.0
-        if pos > 0:                              # a full interval was recorded: sensor means
-            r = rec[0]
-            for j in range(4):
-                ra = K.R_JOINT0 + j * K.R_JSTRIDE
-                lst["motor"][j] = r[ra + K.RJ_MOTOR_ERR]
-                lst["link"][j] = r[ra + K.RJ_LINK_ERR] if self.drive == "dual" else 0.0
-                lst["torque"][j] = r[ra + K.RJ_TAU_M] / self._rated[j]
-            lst["power"] = r[K.R_POWER]
-        overload = st[K.ST_MAX_TORQ] > 1.0
-        frac = (lambda i: st[i] / dt) if dt > 0 else (lambda i: 0.0)
-        cost_chip, cost_power, cost_tool = frac(K.ST_TIME_CHIP), frac(K.ST_TIME_POWER), frac(K.ST_TIME_FORCE)
-        gross = overload or cost_tool > 0 or peak > self.overload_factor * adm
-        finished = not diverged and (status == K.STATUS_END or sim.s_mm >= self.length_mm)
-        term_overload = self.terminate_on_overload and gross and not finished and not diverged
-        terminated = bool(finished or term_overload or diverged)
-
-        # reward
-        w, L = self.w, self.length_mm
-        dv = self._cum_at(s1) - self._cum_at(s0)
-        frac_v = dv / self._area_total if self._area_total > 0 else (s1 - s0) / L
-        terms = {
-            "reward_mrr": w["w_mrr"] * frac_v,
-            "reward_time": -w["w_time"] * dt * self.feed_max / L,
-            "reward_violation": -w["w_violation"] * viol,
-            "reward_excess": -w["w_excess"] * max(0.0, peak / adm - 1.0),
-            "reward_overload": -w["w_overload"] if term_overload else 0.0,
-            "reward_diverged": -w["w_overload"] if diverged else 0.0,
-        }
+        self._feed = feed = self._map_action(action)
+        iv = self._simulate(feed)
+        terminated, term_overload = self._is_terminated(iv)
+        dv, frac_v = self._stock_removed(iv)
+        terms = self._rewards(iv, frac_v, term_overload)
         reward = float(sum(terms.values()))
-        cost_overload = 1.0 if overload else 0.0
-        cost_diverged = 1.0 if diverged else 0.0
         obs = self._obs()
-        depth_tool = self._depth_tool
-        info = {
-            "deviation_um": peak * 1e6, "deviation_mean_um": mean_abs * 1e6,
-            "feed_mm_s": feed, "feed_actual_mm_s": (st[K.ST_INT_S] / dt * 1e3) if dt > 0 else 0.0,
-            "mrr_mm3_s": (self.base_params.process.width_m * 1e3 * dv / dt) if dt > 0 else 0.0,
-            "x_mm": sim.s_mm, "depth_mm": depth_tool, "time_s": sim.time_s, "force_y_n": fy,
-            "spindle_power_w": float(self._last["power"]),
-            "cost": viol + cost_overload + cost_chip + cost_power + cost_tool + cost_diverged,
-            "cost_deviation": viol, "cost_overload": cost_overload, "cost_chip_load": cost_chip,
-            "cost_spindle_power": cost_power, "cost_tool_overload": cost_tool, "cost_diverged": cost_diverged,
-            "diverged": diverged, "interval_s": dt, **terms,
-        }
+        info = self._info(iv, feed, dv, terms)
         if terminated:
             self._done = True
-            es = self._episode_stats
-            T = es[K.ST_TIME]
-            d = es[K.ST_INT_ABS] / T if T > 0 else 0.0       # T = 0 only for a blow-up at once
-            info.update(
-                is_success=bool(finished and es[K.ST_TIME_OVER] == 0.0 and not term_overload),
-                cycle_time_s=sim.time_s, violation_time_s=float(es[K.ST_TIME_OVER]),
-                d_um=float(d * 1e6), dd_max_um=float((es[K.ST_MAX_ABS] - d) * 1e6),
-                peak_deviation_um=float(es[K.ST_MAX_ABS] * 1e6),
-                chip_load_violation_time_s=float(es[K.ST_TIME_CHIP]),
-                spindle_power_violation_time_s=float(es[K.ST_TIME_POWER]),
-                tool_overload_time_s=float(es[K.ST_TIME_FORCE]),
-                terminated_by="diverged" if diverged else "overload" if term_overload else "pass_end")
-        h = self._history
-        h["x_mm"].append(sim.s_mm)
-        h["feed_mm_s"].append(feed)
-        h["dev_um"].append(peak * 1e6)
-        h["depth_mm"].append(depth_tool)
+            info.update(self._episode_info(iv, term_overload))
+        self._log(iv, feed)
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, False, info
+
+    # ------------------------------------------------------------------ step parts
+    def _simulate(self, feed: float) -> IntervalStats:
+        """Advance one control interval at ``feed`` and update the readings the next observation
+        shows.  A divergence ends the interval (``iv.diverged``) instead of killing the RL run."""
+        iv = self._sim.run_interval(self._n_interval, feed)
+        adm = self.admissible_um * 1e-6
+        lst = self._last
+        lst["peak"], lst["mean"] = iv.peak_abs_deviation_m / adm, iv.mean_abs_deviation_m / adm
+        lst["viol"], lst["fy"] = iv.fraction(iv.time_over_adm_s), iv.mean_force_y_n
+        lst["signed"] = iv.mean_deviation_m / adm
+        if iv.recorded:                  # a full interval was recorded: sensor means (else keep the last)
+            lst["motor"][:] = iv.motor_error_rad
+            # the traditional drive has no link encoders
+            lst["link"][:] = iv.link_error_rad if self.drive == "dual" else 0.0
+            lst["torque"][:] = iv.motor_torque_ratio
+            lst["power"] = iv.spindle_power_w
+        return iv
+
+    def _is_terminated(self, iv: IntervalStats) -> tuple[bool, bool]:
+        """``(terminated, terminated by a gross overload)`` after interval ``iv``."""
+        gross = (iv.max_torque_ratio > 1.0 or iv.fraction(iv.tool_force_over_s) > 0
+                 or iv.peak_abs_deviation_m > self.overload_factor * self.admissible_um * 1e-6)
+        term_overload = self.terminate_on_overload and gross and not iv.finished and not iv.diverged
+        return bool(iv.finished or term_overload or iv.diverged), term_overload
+
+    def _stock_removed(self, iv: IntervalStats) -> tuple[float, float]:
+        """The nominal stock area removed in ``iv`` (mm^2 per mm of width) and its fraction of
+        the pass's (of the path, for a pass without stock)."""
+        L = self.length_mm
+        s0, s1 = min(iv.s_start_mm, L), min(iv.s_end_mm, L)
+        dv = self._cum_at(s1) - self._cum_at(s0)
+        return dv, dv / self._area_total if self._area_total > 0 else (s1 - s0) / L
+
+    def _rewards(self, iv: IntervalStats, frac_v: float, term_overload: bool) -> dict[str, float]:
+        """The reward terms of interval ``iv`` (see Rewards); the reward is their sum."""
+        w, adm = self.w, self.admissible_um * 1e-6
+        return {
+            "reward_mrr": w["w_mrr"] * frac_v,
+            "reward_time": -w["w_time"] * iv.duration_s * self.feed_max / self.length_mm,
+            "reward_violation": -w["w_violation"] * iv.fraction(iv.time_over_adm_s),
+            "reward_excess": -w["w_excess"] * max(0.0, iv.peak_abs_deviation_m / adm - 1.0),
+            "reward_overload": -w["w_overload"] if term_overload else 0.0,
+            "reward_diverged": -w["w_overload"] if iv.diverged else 0.0,
+        }
+
+    def _info(self, iv: IntervalStats, feed: float, dv: float, terms: dict[str, float]) -> dict[str, Any]:
+        """The per-step ``info`` (see Info and Cost); call after :meth:`_obs` (the depth at the tool)."""
+        dt = iv.duration_s
+        viol = iv.fraction(iv.time_over_adm_s)
+        cost_overload = 1.0 if iv.max_torque_ratio > 1.0 else 0.0
+        cost_chip, cost_power = iv.fraction(iv.chip_load_over_s), iv.fraction(iv.spindle_power_over_s)
+        cost_tool = iv.fraction(iv.tool_force_over_s)
+        cost_diverged = 1.0 if iv.diverged else 0.0
+        return {
+            "deviation_um": iv.peak_abs_deviation_m * 1e6, "deviation_mean_um": iv.mean_abs_deviation_m * 1e6,
+            "feed_mm_s": feed, "feed_actual_mm_s": iv.mean_speed_mm_s,
+            "mrr_mm3_s": (self.base_params.process.width_m * 1e3 * dv / dt) if dt > 0 else 0.0,
+            "x_mm": iv.s_end_mm, "depth_mm": self._depth_tool, "time_s": self._sim.time_s,
+            "force_y_n": iv.mean_force_y_n, "spindle_power_w": float(self._last["power"]),
+            "cost": viol + cost_overload + cost_chip + cost_power + cost_tool + cost_diverged,
+            "cost_deviation": viol, "cost_overload": cost_overload, "cost_chip_load": cost_chip,
+            "cost_spindle_power": cost_power, "cost_tool_overload": cost_tool, "cost_diverged": cost_diverged,
+            "diverged": iv.diverged, "interval_s": dt, **terms,
+        }
+
+    def _episode_info(self, iv: IntervalStats, term_overload: bool) -> dict[str, Any]:
+        """The end-of-episode ``info`` entries (paper eqs. 10-11 over the pass, full rate)."""
+        ps = self._sim.pass_stats
+        d = ps.mean_abs_deviation_m            # 0 only for a blow-up at once (an empty pass)
+        return dict(
+            is_success=bool(iv.finished and ps.time_over_adm_s == 0.0 and not term_overload),
+            cycle_time_s=self._sim.time_s, violation_time_s=float(ps.time_over_adm_s),
+            d_um=float(d * 1e6), dd_max_um=float((ps.peak_abs_deviation_m - d) * 1e6),
+            peak_deviation_um=float(ps.peak_abs_deviation_m * 1e6),
+            chip_load_violation_time_s=float(ps.chip_load_over_s),
+            spindle_power_violation_time_s=float(ps.spindle_power_over_s),
+            tool_overload_time_s=float(ps.tool_force_over_s),
+            terminated_by="diverged" if iv.diverged else "overload" if term_overload else "pass_end")
+
+    def _log(self, iv: IntervalStats, feed: float) -> None:
+        """Append the step to the rendered history."""
+        h = self._history
+        h["x_mm"].append(iv.s_end_mm)
+        h["feed_mm_s"].append(feed)
+        h["dev_um"].append(iv.peak_abs_deviation_m * 1e6)
+        h["depth_mm"].append(self._depth_tool)
 
     def _cum_at(self, x: float) -> float:
         """Nominal stock area removed from 0 to x (mm^2 per mm of width), linear on the grid."""
@@ -879,27 +891,21 @@ class MillingFeedEnv(gym.Env):
         f = u - k
         return float(cv[k] * (1.0 - f) + cv[k + 1] * f)
 
-    def _accumulate(self, st: np.ndarray) -> None:
-        merge_stats(self._episode_stats, st)
-
     def _obs(self) -> np.ndarray:
         sim = self._sim
         s = sim.s_mm
         lst = self._last
         depth = np.interp(s + self._preview_off, self._wp_x, self._wp_h)
         self._depth_tool = float(depth[0])
-        parts = [self._feed / self.feed_max, sim.state[K.S_V] * 1e3 / self.feed_max,
-                 min(s / self.length_mm, 1.0)]
+        parts = [self._feed / self.feed_max, sim.path_speed_mm_s / self.feed_max, min(s / self.length_mm, 1.0)]
         if self.observation_mode == "privileged":
-            tail = [lst["peak"], lst["mean"], lst["signed"], lst["viol"], lst["fy"] / _FORCE_SCALE_N]
+            tail = [lst["peak"], lst["mean"], lst["signed"], lst["viol"], lst["fy"] / FORCE_SCALE_N]
         else:
-            tail = list(_slog(lst["motor"], _SLOG_X0_RAD)) + list(_slog(lst["link"], _SLOG_X0_RAD)) \
-                + list(lst["torque"]) + [lst["power"] / self._params.process.spindle_power_w]
+            tail = list(slog(lst["motor"], SLOG_X0_RAD)) + list(slog(lst["link"], SLOG_X0_RAD)) \
+                + list(lst["torque"]) + [lst["power"] / self.spindle_power_scale_w]
             if self.force_sensor:
-                tail.append(lst["fy"] / _FORCE_SCALE_N)
-        reach = self._sim.tables.reach
-        k = min(int(s / (self._sim.tables.ds * 1e3)), len(reach) - 1)
-        obs = np.concatenate([parts, depth, tail, [reach[k]]])
+                tail.append(lst["fy"] / FORCE_SCALE_N)
+        obs = np.concatenate([parts, depth, tail, [sim.reach_m_at(s)]])
         if not np.isfinite(obs).all():    # defensive: never hand out NaN/inf
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
         return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)

@@ -1,4 +1,6 @@
-"""Time-domain simulation of a milling pass: :func:`simulate_pass` and :class:`PassSimulator`.
+"""Time-domain simulation of a milling pass: :func:`simulate_pass` and :class:`PassSimulator`
+(a whole pass, or one control interval at a time with named statistics,
+:meth:`PassSimulator.run_interval` -> :class:`IntervalStats`).
 
 The pass starts in the cut at static equilibrium (cutter engaged, robot moving at the initial
 feed), as the paper's computing experiment implies: its dual-drive Delta d_max of 0.01-0.05 um
@@ -11,7 +13,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -52,12 +54,88 @@ class SimSnapshot:
     init_force: np.ndarray
 
 
+def _span_fields(st: np.ndarray) -> dict:
+    """The :class:`SpanStats` fields of a kernel statistics vector (means 0 over an empty span)."""
+    dt = float(st[K.ST_TIME])
+    mean = (lambda i: float(st[i] / dt)) if dt > 0 else (lambda i: 0.0)
+    return dict(duration_s=dt, peak_abs_deviation_m=float(st[K.ST_MAX_ABS]),
+                mean_abs_deviation_m=mean(K.ST_INT_ABS), mean_deviation_m=mean(K.ST_INT_DY),
+                time_over_adm_s=float(st[K.ST_TIME_OVER]), mean_force_y_n=mean(K.ST_INT_FY),
+                mean_speed_mm_s=float(st[K.ST_INT_S] / dt * 1e3) if dt > 0 else 0.0,
+                max_torque_ratio=float(st[K.ST_MAX_TORQ]), chip_load_over_s=float(st[K.ST_TIME_CHIP]),
+                spindle_power_over_s=float(st[K.ST_TIME_POWER]), tool_force_over_s=float(st[K.ST_TIME_FORCE]))
+
+
+@dataclass(frozen=True)
+class SpanStats:
+    """Named full-rate statistics of a span of the pass: one control interval
+    (:meth:`PassSimulator.run_interval`) or the pass so far (:attr:`PassSimulator.pass_stats`).
+
+    Deviations are delta_T normal to the path (along Y, + into the wall) in metres; means are
+    time means over the span, 0 for an empty span.
+    """
+
+    duration_s: float
+    peak_abs_deviation_m: float
+    mean_abs_deviation_m: float
+    mean_deviation_m: float           # signed
+    time_over_adm_s: float            # |delta_T| > delta_ADM (``admissible_deviation_um``)
+    mean_force_y_n: float
+    mean_speed_mm_s: float            # actual path speed (after the path-acceleration limit)
+    max_torque_ratio: float           # largest motor torque demand / peak torque (> 1: overload)
+    chip_load_over_s: float           # feed per tooth above ``cutter.max_chip_load_m``
+    spindle_power_over_s: float       # above ``process.spindle_power_w``
+    tool_force_over_s: float          # |F| above the cutter's bending limit
+
+    @classmethod
+    def from_stats(cls, st: np.ndarray) -> "SpanStats":
+        """Name the entries of a statistics vector (:meth:`PassSimulator.new_stats` layout)."""
+        return cls(**_span_fields(st))
+
+    def fraction(self, time_s: float) -> float:
+        """``time_s`` (e.g. ``time_over_adm_s``) as a fraction of the span (0 for an empty span)."""
+        return time_s / self.duration_s if self.duration_s > 0 else 0.0
+
+
+@dataclass(frozen=True, eq=False)     # eq=False: a generated __eq__ would ask arrays for a truth value
+class IntervalStats(SpanStats):
+    """One control interval at a constant commanded feed (:meth:`PassSimulator.run_interval`).
+
+    The sensor readings are the interval's means (one record row at the full rate); they are
+    NaN when the interval was not recorded whole (``recorded`` False: the pass ended or the
+    simulation diverged inside it).
+    """
+
+    s_start_mm: float
+    s_end_mm: float
+    finished: bool                    # the tool reached the end of the pass
+    diverged: bool                    # the integration blew up; the statistics cover the steps before
+    recorded: bool
+    motor_error_rad: np.ndarray       # (4,) theta_primary/N - q_ref (true; a motor resolver's quantity)
+    link_error_rad: np.ndarray        # (4,) q - q_ref (true; only the dual drive has link encoders)
+    motor_torque_nm: np.ndarray       # (4,) primary motor torque
+    motor_torque_ratio: np.ndarray    # (4,) motor torque / rated torque (a motor-current reading)
+    spindle_power_w: float
+
+
 class SimulationDivergedError(RuntimeError):
     """The integration blew up (non-finite or absurd deviation)."""
 
 
 class _NoEquilibrium(Exception):
     """The start's fixed point does not exist, or is unstable, within the divergence limits."""
+
+
+class _Equilibrium(NamedTuple):
+    """The static equilibrium of a start (see :meth:`PassSimulator._start_offsets`)."""
+
+    dq: np.ndarray        # (4,) link offsets from the reference (rad)
+    cut: float            # cutter deflection (m)
+    force_n: np.ndarray   # (3,) cutting force, world axes (N)
+    tau: np.ndarray       # (4,) link torque (N m)
+    rate_c: np.ndarray    # (4,) gear wind-up rate (rad/s)
+    eps: np.ndarray       # (4,) PI velocity error under the torque ramp
+    e_in: np.ndarray      # (4,) inner position error (motor rad)
 
 
 def _fd_jacobian(m: Callable[[np.ndarray], np.ndarray], x: np.ndarray, mx: np.ndarray) -> np.ndarray:
@@ -396,6 +474,10 @@ class PassSimulator:
         self.state = np.zeros(K.STATE_SIZE)
         self.stats = np.zeros(K.STATS_SIZE)
         self._force_scale = 1.0
+        self._rated = np.array([jp.motor.rated_torque_nm for jp in p.joints])
+        # run_interval's reused buffers: the constant feed table and its one record row
+        self._iv_feed = np.zeros(1)
+        self._iv_rec = np.zeros((1, K.REC_SIZE))
 
     # ------------------------------------------------------------------ set-up helpers
     def _set_external(self, ext: dict) -> None:
@@ -546,19 +628,24 @@ class PassSimulator:
             self.rng[0] = np.uint64((int(seed) * 0x9E3779B97F4A7C15 + 1) % 2**64 or 1)
         v0 = check_number("feed_mm_s", feed_mm_s, 0.0, FEED_RANGE_MM_S[1], lo_open=False) * 1e-3
         s0 = check_number("s0_mm", s0_mm, 0.0, self.length_mm, lo_open=False) * 1e-3
-        t = self.tables
-        k = int(round(s0 / t.ds))
-        st = np.zeros(K.STATE_SIZE)
-        st[K.S_S] = s0
-        st[K.S_V] = v0
-        qref, qdref = t.q[k], t.dq_ds[k] * v0
-        dp = self.dp
-        N, C, B = dp[:, K.D_N], dp[:, K.D_C], dp[:, K.D_B]
-        kv, tiv = dp[:, K.D_KV], dp[:, K.D_TIV]
-        dual = self.drive == "dual"
-        k_cut = self.eff[K.E_KCUT]
+        k = int(round(s0 / self.tables.ds))
+        eq = self._equilibrium(v0, s0, k)          # may raise: the state is then left as it was
+        self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = eq.force_n
+        self.state = self._initial_state(v0, s0, k, eq)
+        self.stats = self.new_stats()
+
+    def _equilibrium(self, v0: float, s0: float, k: int) -> "_Equilibrium":
+        """The static equilibrium the pass starts in at node ``k`` (path position ``s0``, m) and
+        feed ``v0`` (m/s).
+
+        Raises
+        ------
+        ValueError
+            When there is none that is stable (see :meth:`reset`); the message names the
+            critical start feed.
+        """
         try:
-            dq, cut, f, tau, rate_c, eps, e_in = self._start_offsets(v0, k)
+            return _Equilibrium(*self._start_offsets(v0, k))
         except _NoEquilibrium as e:
             h0 = float(np.interp(s0 * 1e3, self.workpiece.x_mm, self.workpiece.depth_mm))
             v_crit = self._critical_start_feed(v0, k)
@@ -568,7 +655,22 @@ class PassSimulator:
                 f"the cut and the deeper cut's force deepens it further (the technological spring); above "
                 f"about {v_crit:.3g} mm/s here it runs away.  Lower the feed or the depth, or use the dual "
                 f"drive") from None
-        self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = f
+
+    def _initial_state(self, v0: float, s0: float, k: int, eq: "_Equilibrium") -> np.ndarray:
+        """The state vector of the equilibrium ``eq`` at node ``k``, path position ``s0`` (m) and
+        feed ``v0`` (m/s): links at their offsets, gears wound up to carry the load, motors,
+        PI integrators and observers on the steady values (no start transient)."""
+        t = self.tables
+        st = np.zeros(K.STATE_SIZE)
+        st[K.S_S] = s0
+        st[K.S_V] = v0
+        qref, qdref = t.q[k], t.dq_ds[k] * v0
+        dp = self.dp
+        N, C, B = dp[:, K.D_N], dp[:, K.D_C], dp[:, K.D_B]
+        kv, tiv = dp[:, K.D_KV], dp[:, K.D_TIV]
+        dual = self.drive == "dual"
+        k_cut = self.eff[K.E_KCUT]
+        dq, f, tau, rate_c, eps, e_in = eq.dq, eq.force_n, eq.tau, eq.rate_c, eq.eps, eq.e_in
         st[K.S_CUT] = f[1] / k_cut if k_cut > 0 else 0.0
         for j in range(4):
             b = K.S_JOINT0 + j * K.S_JSTRIDE
@@ -597,8 +699,7 @@ class PassSimulator:
             st[b + K.J_OME] = st[b + K.J_OMP]
             st[b + K.J_QE] = st[b + K.J_Q]
             st[b + K.J_QDE] = st[b + K.J_QD]
-        self.state = st
-        self.stats = self.new_stats()
+        return st
 
     def snapshot(self) -> "SimSnapshot":
         """A copy of the dynamic state (state vector, statistics, noise stream and the start
@@ -661,8 +762,11 @@ class PassSimulator:
 
     def advance(self, n_steps: int, feed_tab: np.ndarray, *, stats: np.ndarray | None = None,
                 record: np.ndarray | None = None, rec_pos: int = 0,
-                s_end_mm: float | None = None) -> tuple[int, int, int]:
+                s_end_mm: float | None = None, record_n: int | None = None) -> tuple[int, int, int]:
         """Advance up to ``n_steps``; returns ``(status, steps_done, records_written_until)``.
+
+        ``record`` rows are means over ``record_n`` steps (default ``rec_n``, the
+        ``sim.record_dt_s`` window).
 
         Raises
         ------
@@ -671,7 +775,7 @@ class PassSimulator:
         """
         stats = self.stats if stats is None else stats
         out = np.zeros((0, K.REC_SIZE)) if record is None else record
-        rec_n = self.rec_n if record is not None else 0
+        rec_n = (self.rec_n if record_n is None else int(record_n)) if record is not None else 0
         s_end = (self.length_mm if s_end_mm is None else s_end_mm) * 1e-3
         status, done, pos = K.run(self.state, int(n_steps), self.dt, self.dp, self.fp, self.eff,
                                   *self._nodes, self.wp_tab, self.wp_ds, feed_tab, FEED_TABLE_STEP_M,
@@ -685,6 +789,93 @@ class PassSimulator:
                 f"or a value became non-finite; reduce sim.dt_s or check the gains "
                 f"(millenv.sim.linear.LinearModel.closed_loop_poles)")
         return status, done, pos
+
+    def run_interval(self, n_steps: int, feed_mm_s: float) -> IntervalStats:
+        """Advance one control interval of ``n_steps`` steps at a constant commanded feed.
+
+        The interval's statistics are also folded into the pass's (:attr:`pass_stats`).  A
+        divergence does not raise: the interval ends there with ``diverged`` True and its
+        statistics cover the steps before the blow-up (all finite), so an RL run survives it.
+
+        Parameters
+        ----------
+        n_steps : int
+            Integration steps (>= 1); the interval ends early at the end of the pass.
+        feed_mm_s : float
+            Commanded path velocity, [0, 100] mm/s.
+
+        Returns
+        -------
+        IntervalStats
+
+        Raises
+        ------
+        ValueError
+            For ``n_steps < 1`` or a feed outside [0, 100] mm/s (or not finite).
+        """
+        if not n_steps >= 1:
+            raise ValueError(f"n_steps must be >= 1, got {n_steps!r}")
+        if not 0.0 <= feed_mm_s <= FEED_RANGE_MM_S[1]:
+            raise ValueError(f"feed_mm_s must lie in [0, {FEED_RANGE_MM_S[1]:g}] mm/s, got {feed_mm_s!r}")
+        s0 = self.s_mm
+        part = self.new_stats()
+        self._iv_feed[0] = feed_mm_s * 1e-3
+        try:
+            # one record row of n_steps: the interval's means
+            status, _, pos = self.advance(n_steps, self._iv_feed, stats=part, record=self._iv_rec,
+                                          record_n=n_steps)
+            diverged = False
+        except SimulationDivergedError:
+            status, pos, diverged = K.STATUS_DIVERGED, 0, True   # the record row is incomplete
+        merge_stats(self.stats, part)
+        if pos > 0:
+            r = self._iv_rec[0]
+            jcol = lambda c: r[[K.R_JOINT0 + j * K.R_JSTRIDE + c for j in range(4)]]   # noqa: E731
+            motor, link, torque = jcol(K.RJ_MOTOR_ERR), jcol(K.RJ_LINK_ERR), jcol(K.RJ_TAU_M)
+            power = float(r[K.R_POWER])
+        else:
+            motor = link = torque = np.full(4, np.nan)
+            power = math.nan
+        return IntervalStats(
+            **_span_fields(part), s_start_mm=float(s0), s_end_mm=float(self.s_mm),
+            finished=not diverged and (status == K.STATUS_END or self.s_mm >= self.length_mm),
+            diverged=diverged, recorded=pos > 0, motor_error_rad=motor, link_error_rad=link,
+            motor_torque_nm=torque, motor_torque_ratio=torque / self._rated, spindle_power_w=power)
+
+    @property
+    def pass_stats(self) -> SpanStats:
+        """Statistics of the pass since :meth:`reset` (every :meth:`run_interval`, and every
+        :meth:`advance` that used the default ``stats``)."""
+        return SpanStats.from_stats(self.stats)
+
+    @property
+    def path_speed_mm_s(self) -> float:
+        """Actual path speed (mm/s), after the CNC's path-acceleration limit."""
+        return self.state[K.S_V] * 1e3
+
+    def reach_m_at(self, s_mm: float) -> float:
+        """Horizontal reach from the column axis to the tool (m) at path position ``s_mm`` (the
+        path table's node at or before it; the last node beyond the table)."""
+        reach = self.tables.reach
+        k = min(int(s_mm / (self.tables.ds * 1e3)), len(reach) - 1)
+        return float(reach[k])
+
+    @property
+    def rated_torque_nm(self) -> np.ndarray:
+        """(4,) rated motor torques (N m), the scale of a motor-current reading."""
+        return self._rated.copy()
+
+    @property
+    def integrator_torque_nm(self) -> np.ndarray:
+        """(4,) the motor torque each velocity PI's integrator holds, ``K_v i_v / T_iv`` (N m).
+
+        In a steady state (such as the equilibrium start of :meth:`reset`) it is the motor
+        torque a current reading shows, without the proportional part's ripple; the first
+        sensors observation of a pass, before any interval has been recorded, uses it.
+        """
+        dp = self.dp
+        iv = self.state[[K.S_JOINT0 + j * K.S_JSTRIDE + K.J_IV for j in range(4)]]
+        return iv * dp[:, K.D_KV] / dp[:, K.D_TIV]
 
     def run_pass(self, feed_mm_s, *, schedule_x_mm=None, record: bool = True,
                  max_time_s: float | None = None,
