@@ -27,7 +27,9 @@ controller with the same full knowledge does better.  The Oracle therefore also 
 with the exact twin, in the "mrr" interface ``GREEDY_INTERFACE``, to the same target), and
 acts as whichever of the two plans is admissible and removes stock faster
 (``schedule["method"]``).  If neither is admissible the result says so
-(``schedule["admissible"] = False``) and the faster one is kept as the reference.  A workpiece
+(``schedule["admissible"] = False``) and the faster one is kept as the reference, after
+GreedyTwin with the wider margins ``GREEDY_FALLBACK_MARGINS`` has been tried (on a noisy plant
+the 0.5 % margin can be too thin; ``schedule["greedy_margin"]``).  A workpiece
 that the env's feasibility probe finds infeasible even at S_min is not planned at all:
 ``schedule["feasible"] = False``, ``method = "infeasible"``, ``infeasible_reason`` names the depth
 and the deviation, and :attr:`Oracle.feasible` is False (``eval.compare`` then reports the
@@ -59,6 +61,8 @@ ORACLE_VERSION = 3
 #: env interface the GreedyTwin candidate acts through (the "mrr" mode's depth feed-forward; 10 %
 #: removal-rate change per interval at most)
 GREEDY_INTERFACE = {"action_mode": "mrr", "max_feed_change": 0.1}
+#: GreedyTwin margins tried, in turn, when neither plan is admissible at the Oracle's own margin
+GREEDY_FALLBACK_MARGINS = (0.98, 0.95, 0.9)
 
 
 class ScheduleFeed(FeedPolicy):
@@ -249,11 +253,20 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
     g = _greedy_rollout(kw, wp, margin, seed)
     g_ok = g.finished and g.violation_time_s == 0.0 and g.peak_deviation_um <= adm
     res["greedy_mrr_mm3_s"] = float(g.mrr_mm3_s)
+    g_margin = 1.0 - margin
+    if not sched_ok and not g_ok:
+        # a noisy plant (the realistic preset's sensors) can defeat both at the 0.5 % margin: fall
+        # back to GreedyTwin with wider margins before giving up
+        for m in GREEDY_FALLBACK_MARGINS:
+            g2 = _greedy_rollout(kw, wp, 1.0 - m, seed)
+            if g2.finished and g2.violation_time_s == 0.0 and g2.peak_deviation_um <= adm:
+                g, g_ok, g_margin = g2, True, m
+                break
     if (g_ok and (not sched_ok or g.mrr_mm3_s > r.mrr_mm3_s)) or (not sched_ok and not g_ok
                                                                    and g.mrr_mm3_s > r.mrr_mm3_s):
         res.update(method="greedy_twin", admissible=bool(g_ok), peak_deviation_um=float(g.peak_deviation_um),
                    violation_time_s=float(g.violation_time_s), cycle_time_s=float(g.cycle_time_s),
-                   mrr_mm3_s=float(g.mrr_mm3_s))
+                   mrr_mm3_s=float(g.mrr_mm3_s), greedy_margin=float(g_margin))
     _CACHE[key] = res
     if path is not None:
         atomic_write_json(path, {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in res.items()})
@@ -324,7 +337,8 @@ class Oracle(ScheduleFeed):
                 if getattr(u, k) != v:
                     raise ValueError(f"Oracle (GreedyTwin plan) acts with {k}={v!r} (env_overrides); the env has "
                                      f"{getattr(u, k)!r}")
-            self._greedy = GreedyTwin(env, margin=1.0 - self.margin, name="Oracle")
+            m = float(self.schedule.get("greedy_margin", 1.0 - self.margin))
+            self._greedy = GreedyTwin(env, margin=m, name="Oracle")
 
     def check_env(self, env: Any) -> None:
         self.bind(env)

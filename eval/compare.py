@@ -56,13 +56,21 @@ SCENARIOS = {"flat_h0.5": ("flat", 0.5), "flat_h1.0": ("flat", 1.0), "flat_h1.5"
 #: depths 0.3-1.5 mm, one profile per family and seed
 HELDOUT_SCENARIOS = {f"heldout_{k}": ("heldout", k) for k in HELDOUT_KINDS}
 #: realistic suite (``physics="realistic"``): each drive's task of ``millenv.envs.REALISTIC_TASKS``,
-#: its own random stock and the held-out families, all in the task's depth range
+#: its own random stock and the held-out families, all in the task's depth range, and all feasible
+#: (a workpiece whose pass at S_min violates is redrawn, :func:`feedmin_admissible`)
 REALISTIC_SCENARIOS = {"realistic_random": ("realistic", "random"),
                        **{f"realistic_{k}": ("realistic", k) for k in HELDOUT_KINDS}}
 SUITES = {"standard": tuple(SCENARIOS), "heldout": tuple(HELDOUT_SCENARIOS), "realistic": tuple(REALISTIC_SCENARIOS)}
 #: scenarios drawn per seed (the others are deterministic and use seed 0)
 SEEDED = ("random", *HELDOUT_SCENARIOS, *REALISTIC_SCENARIOS)
 DEPTH_VARYING = ("step", "ramp", "random", *HELDOUT_SCENARIOS, *REALISTIC_SCENARIOS)
+#: a realistic scenario redraws an infeasible workpiece up to this many times
+SUITE_DRAWS = 20
+#: (drive, scenario) cases left out, with the measured reason
+SKIPPED_CASES = {("dual", "realistic_pocket"):
+                 "the dual drive's deviation transient on a pocket's sudden 0.3-1 mm depth step exceeds "
+                 "delta_ADM = 50 um even at S_min in most draws (seed 0: 8 of 9 draws, seeds 1-2: 20 of "
+                 "20): infeasible work, which no feed controller can cut admissibly"}
 #: the task kwargs that define the plant and the problem (the rest of a task is its interface)
 TASK_KEYS = ("physics", "depth_mm", "admissible_deviation_um", "feed_min_mm_s", "feed_max_mm_s")
 CSV_COLUMNS = ["policy", "drive", "scenario", "seed", "mrr_mm3_s", "cycle_time_s", "peak_deviation_um",
@@ -189,15 +197,19 @@ def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -
         task = realistic_task(drive)
         kw = {"drive": drive, "length_mm": float(length_mm), **{k: task[k] for k in TASK_KEYS}}
         kind = REALISTIC_SCENARIOS[scenario][1]
-        if kind == "random":
-            env = MillingFeedEnv(**kw, workpiece="random", depth_range_mm=task["depth_range_mm"])
-            env.reset(seed=int(seed))
-            wp = env.unwrapped.workpiece
-            env.close()
-        else:
-            wp = heldout_profile(kind, np.random.default_rng([int(seed), HELDOUT_KINDS.index(kind), 11]),
-                                 length_mm, task["depth_range_mm"])
-        return kw, {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
+        for k in range(SUITE_DRAWS):         # the task's work is feasible: redraw what S_min cannot cut
+            if kind == "random":
+                env = MillingFeedEnv(**kw, workpiece="random", depth_range_mm=task["depth_range_mm"])
+                env.reset(seed=int(seed) + 1000 * k)
+                wp = env.unwrapped.workpiece
+                env.close()
+            else:
+                key = [int(seed), HELDOUT_KINDS.index(kind), 11] + ([k] if k else [])
+                wp = heldout_profile(kind, np.random.default_rng(key), length_mm, task["depth_range_mm"])
+            wpd = {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
+            if feedmin_admissible(kw, wpd, seed):
+                return kw, wpd
+        raise ValueError(f"{scenario} seed {seed}: no feasible workpiece in {SUITE_DRAWS} draws")
     if scenario in HELDOUT_SCENARIOS:
         kind = HELDOUT_SCENARIOS[scenario][1]
         wp = heldout_profile(kind, np.random.default_rng([int(seed), HELDOUT_KINDS.index(kind)]), length_mm)
@@ -210,6 +222,18 @@ def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -
     wp = env.unwrapped.workpiece     # the drawn (or built) profile
     env.close()
     return kw, {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
+
+
+def feedmin_admissible(kw: dict, wp: dict, seed: int) -> bool:
+    """Whether a whole pass at S_min (the seed's noise included) stays within delta_ADM: the exact
+    feasibility test (the env's reset probe is a cheaper steady-cut bound that misses the
+    transients of sudden depth changes, measured on the dual drive's realistic task)."""
+    from agents import ConstantAction, run_episode
+    from agents._sim import model_env
+    env = model_env({**kw, "action_mode": "absolute"}, wp)
+    r = run_episode(env, ConstantAction(-1.0), seed=int(seed), on_diverge="stop")
+    env.close()
+    return bool(r.finished and r.violation_time_s == 0.0)
 
 
 def realistic_task(drive: str) -> dict:
@@ -395,7 +419,11 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
                Path(oracle_cache) if oracle_cache else out / ".oracle_cache", out, plots,
                tuple((s.name, str(s.path), s.drives, dict(s.env_overrides)) for s in specs))
-    cases = [(d, sc, sd) for d in drives for sc in scenarios for sd in (seeds if sc in SEEDED else [0])]
+    cases = [(d, sc, sd) for d in drives for sc in scenarios for sd in (seeds if sc in SEEDED else [0])
+             if (d, sc) not in SKIPPED_CASES]
+    for (d, sc), why in SKIPPED_CASES.items():
+        if d in drives and sc in scenarios:
+            print(f"skipped: {d} {sc}: {why}", file=sys.stderr)
     done: dict[tuple, list[dict]] = {}
     csv_path = out / "compare.csv"
     if resume and csv_path.is_file():

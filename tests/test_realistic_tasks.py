@@ -73,7 +73,9 @@ def test_probe_finds_the_deep_spot():
     rep = probe_feasibility("traditional", Workpiece(x, h), P.preset("paper"), feed_mm_s=0.5,
                             admissible_um=180.0)
     assert not rep.feasible
-    assert rep.depth_mm == pytest.approx(3.0) and 100.0 <= rep.x_mm <= 110.2
+    # the worst probe is in the band: a steady cut at its depth, or the probe through its rising
+    # edge, which starts up to 1 mm before it
+    assert rep.depth_mm == pytest.approx(3.0) and 99.0 <= rep.x_mm <= 110.2
     assert "cannot be cut admissibly" in rep.message()
 
 
@@ -168,3 +170,21 @@ def test_compare_reads_a_task_ids_interface_for_its_models(tmp_path):
     assert kw["observation_mode"] == "sensors" and kw["force_sensor"] is False
     assert kw["action_mode"] == "mrr" and kw["preview_points"] == 10
     assert "w_mrr" not in kw and "physics" not in kw          # reward and plant are not interface
+
+
+def test_probe_sees_a_depth_step_transient():
+    """Dual drive, realistic task: a sudden 3 -> 4 mm step (over 0.2 mm) is infeasible at S_min
+    through its transient although each depth alone is feasible; the probe through the step sees
+    it, and a full pass at S_min agrees."""
+    task = REALISTIC_TASKS["millenv/RoboticMilling-DualMotor-Realistic-v0"]
+    L = 40.0
+    step = Workpiece(np.array([0.0, 20.0, 20.2, L]), np.array([3.0, 3.0, 4.0, 4.0]))
+    p = P.preset("realistic")
+    kw = dict(feed_mm_s=task["feed_min_mm_s"], admissible_um=task["admissible_deviation_um"], length_mm=L)
+    for h in (3.0, 4.0):
+        assert probe_feasibility("dual", Workpiece.flat(h, L), p, **kw).feasible
+    rep = probe_feasibility("dual", step, p, **kw)
+    full = simulate_pass("dual", task["feed_min_mm_s"], step, length_mm=L, params=p, record=False,
+                         admissible_deviation_um=task["admissible_deviation_um"])
+    assert (full.violation_time_s == 0.0) is rep.feasible
+    assert not rep.feasible and 19.0 <= rep.x_mm <= 20.2

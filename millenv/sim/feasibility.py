@@ -8,14 +8,15 @@ float in its backlash, so the shallowest cut is probed too).
 
 :func:`probe_feasibility` runs short steady cuts at S_min with the simulator itself: one per
 segment of the pass at that segment's deepest point, plus one at the shallowest point of the
-whole pass.  Each probe starts in static equilibrium at its position on a flat workpiece of its
+whole pass; and, on the workpiece itself, one through each segment's sharpest depth change (over
+``STEP_MIN_CHANGE_MM`` per mm), which a steady cut misses.  Each probe starts in static equilibrium at its position on a flat workpiece of its
 depth, settles for ``settle_mm`` and records the peak ``|delta_T|`` over ``window_mm`` (at the
 full integration rate, with the preset's sensor noise and tooth-passing ripple).  Probes are
 cached per (parameters, drive, feed, depth rounded to ``DEPTH_GRID_MM``, position rounded to
 ``POSITION_GRID_MM``), so a stream of random workpieces over one depth range soon costs nothing.
 
-What it does not see: the transient of a sudden depth step (the probes are steady cuts) and
-the start of the pass away from the probed points.  ``eval.feasibility`` measures how often the
+What it does not see: the start of the pass away from the probed points, and the rarest noise
+peaks of a long pass (the probes are short).  ``eval.feasibility`` measures how often the
 probe agrees with a full pass at S_min.
 """
 
@@ -30,10 +31,14 @@ from ..params import MillingParams
 from . import kernel as K
 from .workpiece import Workpiece
 
-__all__ = ["FeasibilityReport", "probe_feasibility", "probe_points", "DEPTH_GRID_MM", "POSITION_GRID_MM"]
+__all__ = ["FeasibilityReport", "probe_feasibility", "probe_points", "step_points", "DEPTH_GRID_MM", "POSITION_GRID_MM"]
 
 #: probe depths are rounded to this grid (mm), away from the profile's mid-depth (the cache key)
 DEPTH_GRID_MM = 0.05
+#: travel measured through a depth change (mm): the change and its transient at S_min
+STEP_WINDOW_MM = 3.0
+#: a depth change larger than this over 1 mm of path gets its own probe through it (mm)
+STEP_MIN_CHANGE_MM = 0.1
 #: probe positions are rounded to this grid (mm): the robot's compliance changes slowly along
 #: the path (its reach changes by 0.2 m over the 200 mm pass)
 POSITION_GRID_MM = 20.0
@@ -89,12 +94,28 @@ def probe_points(workpiece: Workpiece, length_mm: float, n_segments: int = 8) ->
     return pts
 
 
+def step_points(workpiece: Workpiece, length_mm: float, n_segments: int = 8,
+                min_change_mm: float = STEP_MIN_CHANGE_MM) -> list[float]:
+    """Start (x_mm) of each segment's sharpest depth change over 1 mm, where it exceeds
+    ``min_change_mm``: where a steady-cut probe misses the transient."""
+    xs = np.arange(0.0, length_mm + 1e-9, 0.1)
+    h = np.interp(xs, workpiece.x_mm, workpiece.depth_mm)
+    dh = np.abs(h[10:] - h[:-10])                    # change over 1 mm
+    out = []
+    for seg in np.array_split(np.arange(dh.size), n_segments):
+        if seg.size and dh[seg].max() > min_change_mm:
+            out.append(float(xs[seg[int(np.argmax(dh[seg]))]]))
+    return out
+
+
 def _probe_peak_um(drive: str, params: MillingParams, depth_mm: float, x_mm: float, feed_mm_s: float,
-                   length_mm: float, settle_mm: float, window_mm: float) -> float:
+                   length_mm: float, settle_mm: float, window_mm: float, workpiece: Workpiece | None = None) -> float:
+    """Peak |delta_T| (um) of a steady start at ``x_mm - settle_mm``, measured over ``window_mm``
+    after the settling travel: on a flat workpiece of ``depth_mm``, or on ``workpiece`` itself."""
     from .simulate import PassSimulator     # simulate imports nothing from here
-    if depth_mm <= 0.0:
+    if workpiece is None and depth_mm <= 0.0:
         return 0.0
-    wp = Workpiece.flat(depth_mm, length_mm)
+    wp = Workpiece.flat(depth_mm, length_mm) if workpiece is None else workpiece
     sim = PassSimulator(drive, wp, params, length_mm=length_mm)
     x0 = min(max(x_mm - settle_mm, 0.0), max(length_mm - settle_mm - window_mm, 0.0))
     try:
@@ -158,6 +179,13 @@ def probe_feasibility(drive: str, workpiece: Workpiece, params: MillingParams, *
             _CACHE[key] = peak
         if peak > worst[0]:
             worst = (peak, h, x)
+    # the sharpest depth changes, on the workpiece itself: a steady start 1 mm before, 3 mm through
+    for x in step_points(workpiece, length_mm, n_segments):
+        peak = _probe_peak_um(drive, params, 0.0, x, float(feed_mm_s), float(length_mm), settle_mm,
+                              STEP_WINDOW_MM, workpiece=workpiece)
+        if peak > worst[0]:
+            worst = (peak, float(np.interp(x + 1.0, workpiece.x_mm, workpiece.depth_mm)), x)
+        pts.append((x, worst[1]))
     peak, h, x = worst
     return FeasibilityReport(feasible=bool(peak <= admissible_um), feed_mm_s=float(feed_mm_s),
                              admissible_um=float(admissible_um), peak_deviation_um=float(peak),
