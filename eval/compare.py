@@ -110,7 +110,7 @@ def _metadata(path: Path) -> dict:
     return {}
 
 
-def _env_id(path: Path, meta: dict) -> str | None:
+def model_env_id(path: Path, meta: dict) -> str | None:
     """The env id a model was trained on: its metadata's ``env``, else the run's ``args.yml``."""
     if meta.get("env"):
         return str(meta["env"])
@@ -126,7 +126,7 @@ def _env_id(path: Path, meta: dict) -> str | None:
     return None
 
 
-def _env_overrides(meta: dict, env_id: str | None = None) -> dict:
+def interface_overrides(meta: dict, env_id: str | None = None) -> dict:
     """The interface env kwargs a model was trained with: those its env id registers (an
     interface or realistic-task id), updated by ``eval_env_kwargs`` or ``env_kwargs``."""
     import gymnasium as gym
@@ -182,7 +182,7 @@ def parse_model(arg: str) -> ModelSpec:
         stem = path.stem if path.stem not in ("best_model",) else path.parent.name
         algo = "SAC" if "sac" in str(path).lower() else "PPO"
         name = stem if stem.lower().startswith(("ppo", "sac")) else f"{algo}:{stem}"
-    return ModelSpec(name, path, drives, _env_overrides(meta, _env_id(path, meta)))
+    return ModelSpec(name, path, drives, interface_overrides(meta, model_env_id(path, meta)))
 
 
 def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -> tuple[dict, dict]:
@@ -228,8 +228,7 @@ def feedmin_admissible(kw: dict, wp: dict, seed: int) -> bool:
     """Whether a whole pass at S_min (the seed's noise included) stays within delta_ADM: the exact
     feasibility test (the env's reset probe is a cheaper steady-cut bound that misses the
     transients of sudden depth changes, measured on the dual drive's realistic task)."""
-    from agents import ConstantAction, run_episode
-    from agents._sim import model_env
+    from agents import ConstantAction, model_env, run_episode
     env = model_env({**kw, "action_mode": "absolute"}, wp)
     r = run_episode(env, ConstantAction(-1.0), seed=int(seed), on_diverge="stop")
     env.close()
@@ -302,8 +301,7 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
     """The baselines of one case.  The Oracle and the best fixed feed are planned for the pass as
     it will run, its seed included (which draws the realistic preset's sensor noise): upper
     references in hindsight."""
-    from agents import AdaptiveFeedPI, FixedFeed, Oracle, best_fixed_feed
-    from agents._sim import model_env
+    from agents import AdaptiveFeedPI, FixedFeed, Oracle, best_fixed_feed, model_env
     out = []
     for b in which:
         if b == "Oracle":

@@ -11,7 +11,7 @@ import pytest
 import millenv  # noqa: F401
 from agents import (POLICIES_DIR, AdaptiveFeedPI, FeedEnvSpec, FixedFeed, Oracle, ScheduleFeed,
                     best_fixed_feed, force_reference, load_policy, oracle_schedule, run_episode)
-from agents._sim import model_env
+from agents import model_env
 
 SHORT = {"drive": "traditional", "length_mm": 15.0}
 

@@ -55,14 +55,22 @@ def test_frequency_response_matches_linear_model(drive, freq):
     assert td == pytest.approx(lin, rel=0.05)
 
 
+def _square_load_response(drive: str, f: float, period_s: float):
+    """Deviation under a +-f square load along Y (two periods, 1 ms records): the mean deviation
+    over the last 0.5 s of the second period's + half and of its - half, and the result."""
+    p = params.replace(P, {"sim.record_dt_s": 1e-3})
+    r = simulate_fixed_pose(drive, (0.0, f, 0.0), waveform="square", frequency_hz=1.0 / period_s,
+                            duration_s=2 * period_s, x_mm=X_MM, params=p)
+    t, y = r.time_s, r.deviation_um * 1e-6
+    half = period_s / 2
+    plus = y[(t > period_s + half - 0.5) & (t < period_s + half)].mean()    # F = +f in [T, T + T/2)
+    minus = y[(t > 2 * period_s - 0.5) & (t < 2 * period_s)].mean()         # F = -f in [T + T/2, 2T)
+    return plus, minus, r
+
+
 def test_backlash_lost_motion_traditional_equals_play_times_reach():
     f = 40.0
-    p = params.replace(P, {"sim.record_dt_s": 1e-3})
-    r = simulate_fixed_pose("traditional", (0.0, f, 0.0), waveform="square", frequency_hz=0.5,
-                            duration_s=4.0, x_mm=X_MM, params=p)
-    t, y = r.time_s, r.deviation_um * 1e-6
-    plus = y[(t > 2.5) & (t < 3.0)].mean()       # F = +f during [0,1) s, [2,3) s
-    minus = y[(t > 3.5) & (t < 4.0)].mean()      # F = -f during [1,2) s, [3,4) s
+    plus, minus, _ = _square_load_response("traditional", f, 2.0)
     elastic = 2 * f * REACH**2 / P.joints[0].gear.stiffness_nm_per_rad
     lost = (plus - minus) - elastic
     assert lost == pytest.approx(P.joints[0].gear.backlash_rad * REACH, rel=0.03)
@@ -70,13 +78,8 @@ def test_backlash_lost_motion_traditional_equals_play_times_reach():
 
 def test_backlash_no_lost_motion_dual_preloaded():
     f = 40.0
-    p = params.replace(P, {"sim.record_dt_s": 1e-3})
     # 2 s per half-period: the integral link loop settles (~20 T) after each reversal
-    r = simulate_fixed_pose("dual", (0.0, f, 0.0), waveform="square", frequency_hz=0.25,
-                            duration_s=8.0, x_mm=X_MM, params=p)
-    t, y = r.time_s, r.deviation_um * 1e-6
-    plus = y[(t > 5.5) & (t < 6.0)].mean()       # F = +f during [4, 6) s
-    minus = y[(t > 7.5) & (t < 8.0)].mean()      # F = -f during [6, 8) s
+    plus, minus, r = _square_load_response("dual", f, 4.0)
     play = P.joints[0].gear.backlash_rad * REACH
     assert abs(plus - minus) < 1e-3 * play
     # the loader keeps the primary gear on one flank: its torque never changes sign

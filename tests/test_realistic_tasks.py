@@ -160,13 +160,13 @@ def test_compare_reads_a_task_ids_interface_for_its_models(tmp_path):
     """A run trained on a realistic id keeps its interface (sensors, mrr...) in eval.compare."""
     import yaml
 
-    from eval.compare import _env_id, _env_overrides
+    from eval.compare import model_env_id, interface_overrides
     run = tmp_path / "run"
     run.mkdir()
     (run / "args.yml").write_text(yaml.safe_dump({"env": "millenv/RoboticMilling-DualMotor-Realistic-v0"}))
-    eid = _env_id(run / "best_model.zip", {})
+    eid = model_env_id(run / "best_model.zip", {})
     assert eid == "millenv/RoboticMilling-DualMotor-Realistic-v0"
-    kw = _env_overrides({"env_kwargs": {"w_mrr": 40.0}}, eid)
+    kw = interface_overrides({"env_kwargs": {"w_mrr": 40.0}}, eid)
     assert kw["observation_mode"] == "sensors" and kw["force_sensor"] is False
     assert kw["action_mode"] == "mrr" and kw["preview_points"] == 10
     assert "w_mrr" not in kw and "physics" not in kw          # reward and plant are not interface

@@ -64,6 +64,17 @@ def force_array(params: MillingParams, model: str | None = None) -> np.ndarray:
     return fp
 
 
+def _box_average(row: np.ndarray, period: float, starts: np.ndarray, window: float) -> np.ndarray:
+    """Mean of the periodic ``row`` (samples on a uniform grid over ``period``) over each
+    ``[start, start + window]``: what one integration step starting at that angle sees."""
+    fine = row.size
+    grid = np.arange(fine + 1) * period / fine
+    cum = np.concatenate([[0.0], np.cumsum(row) * (period / fine)])
+    n, r = np.divmod(starts + window, period)
+    n0, r0 = np.divmod(starts, period)
+    return ((n * cum[-1] + np.interp(r, grid, cum)) - (n0 * cum[-1] + np.interp(r0, grid, cum))) / window
+
+
 def force_table(params: MillingParams, max_depth_m: float | None = None) -> np.ndarray:
     """Step-averaged force table ``T[depth, angle, channel]`` over one tooth pitch.
 
@@ -88,7 +99,6 @@ def force_table(params: MillingParams, max_depth_m: float | None = None) -> np.n
     up = 1.0 if pr.up_milling else -1.0
     window = (cu.spindle_rpm * 2 * math.pi / 60.0) * params.sim.dt_s     # rad per step
     starts = np.arange(RIPPLE_ANGLE_POINTS) * pitch / RIPPLE_ANGLE_POINTS
-    grid = np.arange(fine + 1) * pitch / fine
     fp_c = force_array(params, "mechanistic")
     fp_c[[K.F_KTE, K.F_KRE, K.F_KAE]] = 0.0      # cutting part only ...
     fp_e = force_array(params, "mechanistic")
@@ -97,12 +107,7 @@ def force_table(params: MillingParams, max_depth_m: float | None = None) -> np.n
     tab[:, :, K.T_SHAPE] = 1.0
 
     def box_average(row: np.ndarray) -> np.ndarray:
-        cum = np.concatenate([[0.0], np.cumsum(row) * (pitch / fine)])
-
-        def G(x: np.ndarray) -> np.ndarray:
-            n, r = np.divmod(x, pitch)
-            return n * cum[-1] + np.interp(r, grid, cum)
-        return (G(starts + window) - G(starts)) / window
+        return _box_average(row, pitch, starts, window)
 
     for i, h in enumerate(depths):
         if h <= 0:
@@ -166,15 +171,9 @@ def runout_table(params: MillingParams, max_depth_m: float | None = None) -> np.
     nsl_f = nsl_m = pr.axial_slices                               # as the kernel slices the flute
     window = (cu.spindle_rpm * two_pi / 60.0) * params.sim.dt_s
     starts = np.arange(n_ang) * two_pi / n_ang
-    grid = np.arange(fine + 1) * two_pi / fine
 
     def box_average(row: np.ndarray) -> np.ndarray:
-        cum = np.concatenate([[0.0], np.cumsum(row) * (two_pi / fine)])
-
-        def G(x: np.ndarray) -> np.ndarray:
-            n, r = np.divmod(x, two_pi)
-            return n * cum[-1] + np.interp(r, grid, cum)
-        return (G(starts + window) - G(starts)) / window
+        return _box_average(row, two_pi, starts, window)
 
     def tooth_angles(nsl: int) -> np.ndarray:
         """Angles (fine, teeth, slices) of every slice of every tooth; slice k lags (k + 1/2) dz tan(b) / R."""

@@ -224,17 +224,7 @@ def _robot_and_tables(robot_params, cell_params, length_m: float, ds: float) -> 
 def _force_table(p: MillingParams) -> np.ndarray:
     """The force table depends on geometry, the mechanistic coefficients and the step only (not
     on the empirical law's coefficients, which domain randomisation varies)."""
-    pr = p.process
-    return _force_table_cached(p.cutter, pr.width_m, pr.up_milling, pr.axial_slices, pr.mechanistic, p.sim.dt_s)
-
-
-@functools.lru_cache(maxsize=16)
-def _force_table_cached(cutter, width_m: float, up_milling: bool, axial_slices: int, mech,
-                        dt_s: float) -> np.ndarray:
-    p = replace_params(preset("paper"), {"cutter": cutter, "process.width_m": width_m,
-                                         "process.up_milling": up_milling, "process.mechanistic": mech,
-                                         "process.axial_slices": axial_slices, "sim.dt_s": dt_s})
-    return force_table(p)
+    return _table_cached("force", *_table_key(p))
 
 
 _NO_RUNOUT = np.zeros((1, 1, K.RUNOUT_CHANNELS))
@@ -244,17 +234,22 @@ def _runout_table(p: MillingParams) -> np.ndarray:
     """The runout part of the force table, or a (1, 1, n) placeholder that switches it off."""
     if p.cutter.radial_runout_m == 0.0:
         return _NO_RUNOUT
+    return _table_cached("runout", *_table_key(p))
+
+
+def _table_key(p: MillingParams) -> tuple:
+    """What the cutting tables depend on (hashable: the cache key)."""
     pr = p.process
-    return _runout_table_cached(p.cutter, pr.width_m, pr.up_milling, pr.axial_slices, pr.mechanistic, p.sim.dt_s)
+    return p.cutter, pr.width_m, pr.up_milling, pr.axial_slices, pr.mechanistic, p.sim.dt_s
 
 
-@functools.lru_cache(maxsize=16)
-def _runout_table_cached(cutter, width_m: float, up_milling: bool, axial_slices: int, mech,
-                         dt_s: float) -> np.ndarray:
+@functools.lru_cache(maxsize=32)
+def _table_cached(kind: str, cutter, width_m: float, up_milling: bool, axial_slices: int, mech,
+                  dt_s: float) -> np.ndarray:
     p = replace_params(preset("paper"), {"cutter": cutter, "process.width_m": width_m,
                                          "process.up_milling": up_milling, "process.mechanistic": mech,
                                          "process.axial_slices": axial_slices, "sim.dt_s": dt_s})
-    return runout_table(p)
+    return force_table(p) if kind == "force" else runout_table(p)
 
 
 def feed_table(feed_mm_s, length_mm: float, schedule_x_mm=None) -> np.ndarray:
