@@ -57,7 +57,7 @@ from .base import FeedEnvSpec, FeedPolicy, run_episode
 __all__ = ["Oracle", "ScheduleFeed", "oracle_schedule", "ORACLE_VERSION", "GREEDY_INTERFACE"]
 
 #: bump when the planner changes: it is part of the cache key
-ORACLE_VERSION = 3
+ORACLE_VERSION = 4
 #: env interface the GreedyTwin candidate acts through (the "mrr" mode's depth feed-forward; 10 %
 #: removal-rate change per interval at most)
 GREEDY_INTERFACE = {"action_mode": "mrr", "max_feed_change": 0.1}
@@ -277,7 +277,7 @@ def _greedy_rollout(env_kwargs: Mapping, workpiece: Any, margin: float, seed: in
     """GreedyTwin on the nominal model in ``GREEDY_INTERFACE``, to ``delta_ADM (1 - margin)``."""
     from .safety_filter import GreedyTwin
     env = model_env({**env_kwargs, **GREEDY_INTERFACE}, workpiece)
-    g = GreedyTwin(env, margin=1.0 - margin)
+    g = GreedyTwin(env, margin=1.0 - margin, twin_noise="plant")
     r = run_episode(env, g, seed=seed, on_diverge="stop")
     env.close()
     return r
@@ -338,7 +338,7 @@ class Oracle(ScheduleFeed):
                     raise ValueError(f"Oracle (GreedyTwin plan) acts with {k}={v!r} (env_overrides); the env has "
                                      f"{getattr(u, k)!r}")
             m = float(self.schedule.get("greedy_margin", 1.0 - self.margin))
-            self._greedy = GreedyTwin(env, margin=m, name="Oracle")
+            self._greedy = GreedyTwin(env, margin=m, name="Oracle", twin_noise="plant")
 
     def check_env(self, env: Any) -> None:
         self.bind(env)

@@ -40,7 +40,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from millenv.validation import check_number
+from millenv.validation import check_choice, check_number
 
 __all__ = ["PredictiveSafetyFilter", "GreedyTwin", "ConstantAction", "SafetyFilterWrapper"]
 
@@ -92,6 +92,10 @@ class PredictiveSafetyFilter:
         The fallback's largest relative feed cut per interval, (0, 1] (default 20 %): braking
         to S_min at once excites a deceleration transient of delta_T that can itself violate,
         so the fallback brakes no harder than this, and no harder than the action space allows.
+    twin_noise : {"own", "plant"}
+        The twin's sensor noise (presets with noisy sensors only): ``"own"`` (default) draws
+        its own, as a real twin must, since it cannot know the noise to come; ``"plant"`` replays
+        the plant's stream from the snapshot, a hindsight prediction that only the Oracle uses.
     name : str, optional
 
     Attributes
@@ -105,7 +109,7 @@ class PredictiveSafetyFilter:
 
     def __init__(self, policy: Any, env: Any, horizon_s: float = 0.5, margin: float = 0.98,
                  bisection_steps: int = 8, adapt: bool = True, adapt_rate: float = 0.3,
-                 fallback_decel: float = 0.2, name: str | None = None):
+                 fallback_decel: float = 0.2, twin_noise: str = "own", name: str | None = None):
         if not hasattr(policy, "predict"):
             raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
         self.env = _millenv_env(env)
@@ -117,6 +121,7 @@ class PredictiveSafetyFilter:
         adapt_rate = check_number("adapt_rate", adapt_rate, 0.0, 1.0, lo_open=True)
         fallback_decel = check_number("fallback_decel", fallback_decel, 0.0, 1.0, lo_open=True)
         self.fallback_decel = fallback_decel
+        self.twin_noise = check_choice("twin_noise", twin_noise, ("own", "plant"))
         self.policy = policy
         self.horizon_s, self.margin = horizon_s, margin
         self.bisection_steps = int(bisection_steps)
@@ -186,7 +191,8 @@ class PredictiveSafetyFilter:
         # the snapshot carries the plant's sensor-noise stream; a real twin cannot know the noise
         # to come, so it draws its own (no effect on noise-free presets)
         self._rollouts += 1
-        twin.rng[0] = np.uint64((0x2545F4914F6CDD1D + self._rollouts * 0x9E3779B97F4A7C15) % 2**64 or 1)
+        if self.twin_noise == "own":
+            twin.rng[0] = np.uint64((0x2545F4914F6CDD1D + self._rollouts * 0x9E3779B97F4A7C15) % 2**64 or 1)
         n_int = max(1, int(round(env.control_interval_s / twin.dt)))
         n_total = max(1, int(round(self.horizon_s / env.control_interval_s)))
         feed, q = env.feed_for_action(action)

@@ -188,3 +188,20 @@ def test_probe_sees_a_depth_step_transient():
                          admissible_deviation_um=task["admissible_deviation_um"])
     assert (full.violation_time_s == 0.0) is rep.feasible
     assert not rep.feasible and 19.0 <= rep.x_mm <= 20.2
+
+
+def test_twin_noise_choice():
+    """The filter's twin draws its own sensor noise unless told to replay the plant's (the
+    Oracle's hindsight); the two differ on the realistic preset's noisy sensors."""
+    from agents import GreedyTwin, run_episode
+    kw = dict(REALISTIC_TASKS["millenv/RoboticMilling-Traditional-Realistic-v0"], length_mm=8.0,
+              workpiece="flat", depth_mm=2.5)
+    with pytest.raises(ValueError, match="twin_noise"):
+        GreedyTwin(MillingFeedEnv(**kw), twin_noise="future")
+    peaks = {}
+    for mode in ("own", "plant"):
+        env = MillingFeedEnv(**kw)
+        g = GreedyTwin(env, twin_noise=mode)
+        r = run_episode(env, g, seed=0)
+        peaks[mode] = [round(float(x), 9) for x in g.last.values() if isinstance(x, float)], r.peak_deviation_um
+    assert peaks["own"] != peaks["plant"]
