@@ -29,7 +29,9 @@ acts as whichever of the two plans is admissible and removes stock faster
 (``schedule["method"]``).  If neither is admissible the result says so
 (``schedule["admissible"] = False``) and the faster one is kept as the reference, after
 GreedyTwin with the wider margins ``GREEDY_FALLBACK_MARGINS`` has been tried (on a noisy plant
-the 0.5 % margin can be too thin; ``schedule["greedy_margin"]``).  A workpiece
+the 0.5 % margin can be too thin; ``schedule["greedy_margin"]``), and then a rescue of the
+schedule (``RESCUE_ROUNDS`` rollouts, each cutting the feed by 10 % around every region that
+still exceeds).  A workpiece
 that the env's feasibility probe finds infeasible even at S_min is not planned at all:
 ``schedule["feasible"] = False``, ``method = "infeasible"``, ``infeasible_reason`` names the depth
 and the deviation, and :attr:`Oracle.feasible` is False (``eval.compare`` then reports the
@@ -63,6 +65,8 @@ ORACLE_VERSION = 4
 GREEDY_INTERFACE = {"action_mode": "mrr", "max_feed_change": 0.1}
 #: GreedyTwin margins tried, in turn, when neither plan is admissible at the Oracle's own margin
 GREEDY_FALLBACK_MARGINS = (0.98, 0.95, 0.9)
+#: rounds of the schedule rescue that follows them (each a rollout)
+RESCUE_ROUNDS = 25
 
 
 class ScheduleFeed(FeedPolicy):
@@ -242,26 +246,38 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
                     step = np.where(bad, 0.5 * step, step)
                 if verbose:
                     print(f"oracle polish: {r.mrr_mm3_s:.3f} mm3/s, peak {r.peak_deviation_um:.1f} um")
-    env.close()
     adm = spec.admissible_um         # admissible: no violation of delta_ADM (the target adds the margin)
     sched_ok = r.finished and r.violation_time_s == 0.0 and r.peak_deviation_um <= adm
-    res = {"x_mm": xk, "feed_mm_s": feeds, "peak_deviation_um": float(r.peak_deviation_um),
-           "violation_time_s": float(r.violation_time_s), "cycle_time_s": float(r.cycle_time_s),
-           "mrr_mm3_s": float(r.mrr_mm3_s), "simulations": n_sim, "lookahead_mm": float(lookahead_mm),
-           "method": "schedule", "admissible": bool(sched_ok), "schedule_mrr_mm3_s": float(r.mrr_mm3_s),
-           "feasible": None if feas is None else True}
     g = _greedy_rollout(kw, wp, margin, seed)
     g_ok = g.finished and g.violation_time_s == 0.0 and g.peak_deviation_um <= adm
-    res["greedy_mrr_mm3_s"] = float(g.mrr_mm3_s)
     g_margin = 1.0 - margin
     if not sched_ok and not g_ok:
         # a noisy plant (the realistic preset's sensors) can defeat both at the 0.5 % margin: fall
-        # back to GreedyTwin with wider margins before giving up
+        # back to GreedyTwin with wider margins, then rescue the schedule (10 % cuts of the
+        # regions that still exceed and their neighbours) before giving up
         for m in GREEDY_FALLBACK_MARGINS:
             g2 = _greedy_rollout(kw, wp, 1.0 - m, seed)
             if g2.finished and g2.violation_time_s == 0.0 and g2.peak_deviation_um <= adm:
                 g, g_ok, g_margin = g2, True, m
                 break
+        else:
+            rescue = feeds.copy()
+            for _ in range(RESCUE_ROUNDS):
+                r2, reg2 = rollout(rescue)
+                if r2.finished and r2.violation_time_s == 0.0 and r2.peak_deviation_um <= adm:
+                    feeds, r, sched_ok = rescue, r2, True
+                    break
+                bad = reg2 > target
+                for _k in range(2):
+                    bad = bad | np.roll(bad, 1) | np.roll(bad, -1)
+                rescue = np.where(bad, np.maximum(lo_s, rescue * 0.9), rescue)
+    env.close()
+    res = {"x_mm": xk, "feed_mm_s": feeds, "peak_deviation_um": float(r.peak_deviation_um),
+           "violation_time_s": float(r.violation_time_s), "cycle_time_s": float(r.cycle_time_s),
+           "mrr_mm3_s": float(r.mrr_mm3_s), "simulations": n_sim, "lookahead_mm": float(lookahead_mm),
+           "method": "schedule", "admissible": bool(sched_ok), "schedule_mrr_mm3_s": float(r.mrr_mm3_s),
+           "feasible": None if feas is None else True}
+    res["greedy_mrr_mm3_s"] = float(g.mrr_mm3_s)
     if (g_ok and (not sched_ok or g.mrr_mm3_s > r.mrr_mm3_s)) or (not sched_ok and not g_ok
                                                                    and g.mrr_mm3_s > r.mrr_mm3_s):
         res.update(method="greedy_twin", admissible=bool(g_ok), peak_deviation_um=float(g.peak_deviation_um),

@@ -205,3 +205,29 @@ def test_twin_noise_choice():
         r = run_episode(env, g, seed=0)
         peaks[mode] = [round(float(x), 9) for x in g.last.values() if isinstance(x, float)], r.peak_deviation_um
     assert peaks["own"] != peaks["plant"]
+
+
+@pytest.mark.parametrize("name, env_id", [("ppo_realistic_traditional", "millenv/RoboticMilling-Traditional-Realistic-v0"),
+                                          ("ppo_realistic_dual", "millenv/RoboticMilling-DualMotor-Realistic-v0")])
+def test_shipped_sensor_policies_act_on_their_task(name, env_id):
+    """The shipped sensor-only policies load with their metadata, fit their id's spaces, and
+    change the removal rate along a pass with a depth step (a constant output fails)."""
+    import json
+
+    from agents import POLICIES_DIR, load_policy
+    meta = json.loads((POLICIES_DIR / f"{name}.json").read_text())
+    assert meta["env"] == env_id and meta["eval_env_kwargs"]["observation_mode"] == "sensors"
+    assert not any("/work/" in c or "/tmp/" in c for c in meta["commands"])
+    pol = load_policy(POLICIES_DIR / f"{name}.zip")
+    lo, hi = REALISTIC_TASKS[env_id]["depth_range_mm"]
+    env = gym.make(env_id, length_mm=30.0,
+                   workpiece={"x_mm": [0.0, 15.0, 15.2, 30.0], "depth_mm": [lo, lo, hi, hi]})
+    obs, _ = env.reset(seed=0)
+    actions, done = [], False
+    while not done:
+        a, _ = pol.predict(obs, deterministic=True)
+        assert a.shape == (1,) and np.isfinite(a).all() and -1.0 <= a[0] <= 1.0
+        actions.append(float(a[0]))
+        obs, _, term, trunc, _ = env.step(a)
+        done = term or trunc
+    assert term and np.ptp(actions) > 0.1
