@@ -675,7 +675,11 @@ def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length
     compatibility; the learned policies are the rows that are not baselines)."""
     from millenv.envs.milling_feed import PRESET_DEFAULTS
 
+    realistic = any(r["scenario"] in REALISTIC_SCENARIOS for r in rows)
+
     def adm_of(drive: str) -> float:
+        if realistic:                    # the realistic suite's delta_ADM is its task's
+            return float(realistic_task(drive)["admissible_deviation_um"])
         return float(PRESET_DEFAULTS[("paper", drive)]["admissible_um"])
     policies = list(dict.fromkeys(r["policy"] for r in rows))
     drives = list(dict.fromkeys(r["drive"] for r in rows))
