@@ -425,7 +425,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     done: dict[tuple, list[dict]] = {}
     csv_path = out / "compare.csv"
     if resume and csv_path.is_file():
-        for r in _read_csv(csv_path):
+        for r in read_csv(csv_path):
             done.setdefault((r["drive"], r["scenario"], int(r["seed"])), []).append(r)
         done = {c: rs for c, rs in done.items() if c in cases and {r["policy"] for r in rs} == set(job.policy_names(c[0]))
                 and all(r.get("mismatch", "") == job.mismatch_text for r in rs)}
@@ -439,7 +439,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
 
     def finished(case: tuple, case_rows: list[dict]) -> None:
         done[case] = case_rows
-        _write_csv(csv_path, [r for c in cases if c in done for r in done[c]])     # grows as cases finish
+        write_csv(csv_path, [r for c in cases if c in done for r in done[c]])     # grows as cases finish
         bar.update(1)
 
     if workers == 1 or len(todo) <= 1:
@@ -583,7 +583,7 @@ _BOOL_COLS = ("is_success", "finished", "diverged")
 _TEXT_COLS = ("policy", "drive", "scenario", "error", "mismatch")
 
 
-def _read_csv(path: Path) -> list[dict]:
+def read_csv(path: Path) -> list[dict]:
     """Rows of a ``compare.csv`` with their types back (empty cells are absent keys)."""
     out = []
     with open(path, newline="", encoding="utf-8") as f:
@@ -620,7 +620,7 @@ def merge_results(csvs: Sequence[str | os.PathLike], out: str | os.PathLike) -> 
         path = path / "compare.csv" if path.is_dir() else path
         if not path.is_file():
             raise ValueError(f"merge: {path} not found")
-        for r in _read_csv(path):
+        for r in read_csv(path):
             key = (r["policy"], r["drive"], r["scenario"], r["seed"], r.get("mismatch", ""))
             if key not in seen:
                 seen.add(key)
@@ -631,7 +631,7 @@ def merge_results(csvs: Sequence[str | os.PathLike], out: str | os.PathLike) -> 
         o = oracle.get((r["drive"], r["scenario"], r["seed"], r.get("mismatch", "")))
         r["mrr_ratio_oracle"] = r["mrr_mm3_s"] / o["mrr_mm3_s"] if o and "mrr_mm3_s" in r else float("nan")
     out = Path(out)
-    _write_csv(out / "compare.csv", rows)
+    write_csv(out / "compare.csv", rows)
     atomic_write_text(out / "compare.md", markdown_report(rows))
     return rows
 
@@ -644,7 +644,7 @@ def _fmt(v: Any) -> Any:
     return v
 
 
-def _write_csv(path: Path, rows: list[dict]) -> None:
+def write_csv(path: Path, rows: list[dict]) -> None:
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore")
     w.writeheader()

@@ -137,16 +137,16 @@ def test_curves_mean_and_band_over_runs(tmp_path):
 
 
 def test_merge_results_recomputes_ratios(tmp_path):
-    from eval.compare import _read_csv, _write_csv, merge_results
+    from eval.compare import read_csv, write_csv, merge_results
     base = {"drive": "traditional", "scenario": "step", "seed": 0, "error": "", "mismatch": "",
             "cycle_time_s": 10.0, "violation_time_s": 0.0, "peak_deviation_um": 170.0, "is_success": True,
             "violation_fraction": 0.0}
-    _write_csv(tmp_path / "a.csv", [{**base, "policy": "Oracle", "mrr_mm3_s": 20.0},
+    write_csv(tmp_path / "a.csv", [{**base, "policy": "Oracle", "mrr_mm3_s": 20.0},
                                     {**base, "policy": "P-s0", "mrr_mm3_s": 19.0}])
-    _write_csv(tmp_path / "b.csv", [{**base, "policy": "Oracle", "mrr_mm3_s": 99.0},     # duplicate: dropped
+    write_csv(tmp_path / "b.csv", [{**base, "policy": "Oracle", "mrr_mm3_s": 99.0},     # duplicate: dropped
                                     {**base, "policy": "P-s1", "mrr_mm3_s": 18.0}])
     rows = merge_results([tmp_path / "a.csv", tmp_path / "b.csv"], tmp_path / "m")
-    got = {r["policy"]: r["mrr_ratio_oracle"] for r in _read_csv(tmp_path / "m" / "compare.csv")}
+    got = {r["policy"]: r["mrr_ratio_oracle"] for r in read_csv(tmp_path / "m" / "compare.csv")}
     assert got == {"Oracle": 1.0, "P-s0": pytest.approx(0.95), "P-s1": pytest.approx(0.9)} and len(rows) == 3
     assert "Over training seeds" in (tmp_path / "m" / "compare.md").read_text()
     with pytest.raises(ValueError, match="not found"):

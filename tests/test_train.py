@@ -12,7 +12,7 @@ import yaml
 
 import millenv  # noqa: F401  (registers the env ids)
 
-from train.cli import _kv, env_slug, last_checkpoint, load_hyperparams, main, parse_args
+from train.cli import parse_kv, env_slug, last_checkpoint, load_hyperparams, main, parse_args
 from train.wrappers import WorkpieceMixture, make_profile
 
 ENV = "millenv/RoboticMilling-Traditional-v0"
@@ -44,9 +44,9 @@ def test_hyperparams_files_have_the_zoo_keys():
 
 
 def test_cli_parsing():
-    assert _kv("depth_mm:1.0") == ("depth_mm", 1.0)
-    assert _kv("drive:dual") == ("drive", "dual")
-    assert _kv("kinds:[flat, step]") == ("kinds", ["flat", "step"])
+    assert parse_kv("depth_mm:1.0") == ("depth_mm", 1.0)
+    assert parse_kv("drive:dual") == ("drive", "dual")
+    assert parse_kv("kinds:[flat, step]") == ("kinds", ["flat", "step"])
     assert env_slug(ENV) == "millenv-RoboticMilling-Traditional-v0"
     with pytest.raises(SystemExit):
         parse_args(["--algo", "dqn"])

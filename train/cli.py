@@ -58,7 +58,7 @@ _ZOO_ONLY_KEYS = ("frame_stack", "vec_env_wrapper", "callback", "monitor_kwargs"
 
 
 # ---------------------------------------------------------------------------------- parsing
-def _kv(s: str) -> tuple[str, Any]:
+def parse_kv(s: str) -> tuple[str, Any]:
     if ":" not in s:
         raise argparse.ArgumentTypeError(f"expected key:value, got {s!r}")
     k, v = s.split(":", 1)
@@ -82,16 +82,16 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", required=True, choices=ALGOS, help="RL algorithm")
     p.add_argument("--env", default="millenv/RoboticMilling-Traditional-v0", help="Gymnasium env id")
-    p.add_argument("--env-kwargs", type=_kv, nargs="+", default=[], metavar="K:V",
+    p.add_argument("--env-kwargs", type=parse_kv, nargs="+", default=[], metavar="K:V",
                    help="env kwargs overriding the YAML's (values parsed as YAML: depth_mm:1.0 drive:dual)")
-    p.add_argument("-params", "--hyperparams", type=_kv, nargs="+", default=[], metavar="K:V",
+    p.add_argument("-params", "--hyperparams", type=parse_kv, nargs="+", default=[], metavar="K:V",
                    help="hyperparameters overriding the YAML's (e.g. learning_rate:1e-4 n_envs:2); with "
                         "--resume they override the run's saved config for the continued part")
     p.add_argument("-yaml", "-conf", "--yaml-file", "--conf-file", dest="yaml_file", default=None,
                    help="hyperparameter YAML (default train/hyperparams/{algo}.yml); -conf as in RL Zoo")
     p.add_argument("--gym-packages", nargs="+", default=[], metavar="MODULE",
                    help="modules to import before making the env (RL Zoo's flag; millenv registers its ids)")
-    p.add_argument("--eval-env-kwargs", type=_kv, nargs="+", default=[], metavar="K:V",
+    p.add_argument("--eval-env-kwargs", type=parse_kv, nargs="+", default=[], metavar="K:V",
                    help="kwargs of the evaluation env (default: the training env's)")
     p.add_argument("--vec-env", choices=("dummy", "subproc"), default=None,
                    help="vector env class (default: the YAML's vec_env, else dummy)")
