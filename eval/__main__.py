@@ -2,9 +2,10 @@
 
 Runs the paper reproduction (``eval.reproduce``) and, when the agents layer is installed, the
 policy comparison (``eval.compare``) with the shipped policies behind and without the predictive
-safety filter, on the training families and on the held-out ones, so a new user sees the whole
-story in one command.  Results land in ``DIR/reproduction``, ``DIR/compare`` and
-``DIR/compare_heldout``; the comparisons use both cores (``--workers 2``).
+safety filter, on the training families and on the held-out ones, and the sensor-only policies
+on the realistic tasks (one seed), so a new user sees the whole story in one command.  Results
+land in ``DIR/reproduction``, ``DIR/compare``, ``DIR/compare_heldout`` and
+``DIR/compare_realistic``; the comparisons use both cores (``--workers 2``).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="small comparison suite")
     a = ap.parse_args(argv)
     out = Path(a.out)
-    print("== 1/3 reproduction of the paper's fixed-feed results ==")
+    print("== 1/4 reproduction of the paper's fixed-feed results ==")
     reproduce.main(["--out", str(out / "reproduction")])
     print(f"   report: {out / 'reproduction' / 'report.md'}")
     if importlib.util.find_spec("eval.compare") is not None:
@@ -34,14 +35,24 @@ def main(argv=None) -> int:
             if (POLICIES_DIR / file).exists():
                 models += ["--model", f"{name}={POLICIES_DIR / file}@traditional"]
         common = ["--filter", "0.98", "--workers", "2", "--oracle-cache", str(out / "oracle_cache")] + models
-        print("== 2/3 policies on the training families: shipped policies vs fixed feed, adaptive control, "
+        print("== 2/4 policies on the training families: shipped policies vs fixed feed, adaptive control, "
               "GreedyTwin, oracle ==")
         compare.main(["--out", str(out / "compare")] + (["--quick"] if a.quick else []) + common)
         print(f"   report: {out / 'compare' / 'compare.md'}")
-        print("== 3/3 the same on held-out workpiece families (never drawn in training) ==")
+        print("== 3/4 the same on held-out workpiece families (never drawn in training) ==")
         compare.main(["--out", str(out / "compare_heldout"), "--suite", "heldout", "--drives", "traditional",
                       "--seeds", "0"] + common)
         print(f"   report: {out / 'compare_heldout' / 'compare.md'}")
+        realistic = []
+        for name, file, drive in (("PPO-sensors", "ppo_realistic_traditional.zip", "traditional"),
+                                  ("PPO-sensors-dual", "ppo_realistic_dual.zip", "dual")):
+            if (POLICIES_DIR / file).exists():
+                realistic += ["--model", f"{name}={POLICIES_DIR / file}@{drive}"]
+        print("== 4/4 the realistic tasks: sensor-only policies vs fixed feed, spindle-power adaptive control, "
+              "GreedyTwin, oracle ==")
+        compare.main(["--out", str(out / "compare_realistic"), "--suite", "realistic", "--seeds", "0",
+                      "--workers", "2", "--oracle-cache", str(out / "oracle_cache"), "--no-plots"] + realistic)
+        print(f"   report: {out / 'compare_realistic' / 'compare.md'}")
     return 0
 
 
