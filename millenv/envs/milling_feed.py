@@ -574,7 +574,7 @@ class MillingFeedEnv(gym.Env):
             rep, draws = probe(wp), draws + 1
         if not rep.feasible and (spec == "random" or self.require_feasible):
             what = (f"{MAX_FEASIBLE_DRAWS} random workpieces in a row were infeasible on this episode's plant "
-                    f"(depth_range_mm = {self.depth_range_mm or (0.5 * self.depth_mm, 2.5 * self.depth_mm)}); "
+                    f"(depth_range_mm = {self.depth_range_mm or (0.5 * self.depth_mm, min(2.5 * self.depth_mm, 6.0))}); "
                     f"the last one: " if spec == "random" else "")
             msg = (f"reset: {what}{rep.message()}.  Lower the depth or feed_min_mm_s, or raise "
                    f"admissible_deviation_um")
