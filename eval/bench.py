@@ -3,7 +3,9 @@
 ``python -m eval.bench [--seconds S]`` runs full 200 mm passes at the paper's high corner
 (S = 7 mm/s, h0 = 1.5 mm) on one core after compilation and prints, for each drive and force
 model (and the realistic preset with and without its cutter runout), the real-time factor (machine seconds simulated per wall second), ns per step and the
-wall time of the paper's 36-pass sweep estimated from it.  Goal >= 300x; the issue's floor is 100x.
+wall time of the paper's 36-pass sweep estimated from it.  ``--against CHECKOUT [--repeats N]``
+compares this checkout with another one (e.g. ``git worktree add /tmp/old COMMIT``) in
+interleaved single-core runs, best of N.  Goal >= 300x; the issue's floor is 100x.
 """
 
 from __future__ import annotations
@@ -32,12 +34,60 @@ def rtf(drive: str, force_model: str | None = None, min_seconds: float = 2.0,
     return sim_t / wall, wall / steps * 1e9
 
 
+_AB_CODE = r"""
+import json, os, sys
+try:
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+except (AttributeError, OSError):
+    pass
+from eval.bench import rtf
+print(json.dumps({f"{p}/{d}": rtf(d, None, float(sys.argv[1]), p)[0]
+                  for p in ("paper", "realistic") for d in ("traditional", "dual")}))
+"""
+
+
+def compare_against(other: str, repeats: int, seconds: float) -> None:
+    """Interleave ``repeats`` runs of this checkout and of ``other`` (another checkout of the
+    project, e.g. ``git worktree add /tmp/old COMMIT``), each in a fresh process pinned to one
+    core, and print the best real-time factor of each and their ratio: on a machine whose
+    timings drift, the best of interleaved runs is the least disturbed comparison."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+    here = str(Path(__file__).resolve().parents[1])
+    other = str(Path(other).resolve())
+    if not (Path(other) / "eval" / "bench.py").is_file():
+        raise SystemExit(f"--against: {other} is not a checkout of this project (no eval/bench.py)")
+    runs: dict[str, list[dict]] = {"against": [], "this": []}
+    for k in range(repeats):
+        for tag, root in (("against", other), ("this", here)):
+            r = subprocess.run([sys.executable, "-c", _AB_CODE, str(seconds)], cwd=root, capture_output=True,
+                               text=True, env={**os.environ, "PYTHONPATH": root})
+            if r.returncode != 0:
+                raise SystemExit(f"benchmark in {root} failed: {r.stderr[-500:]}")
+            runs[tag].append(json.loads(r.stdout.strip().splitlines()[-1]))
+            print(f"  run {k + 1}/{repeats} {tag}: " + ", ".join(f"{c} {v:.0f}x" for c, v in runs[tag][-1].items()),
+                  flush=True)
+    for case in runs["this"][0]:
+        a, b = max(x[case] for x in runs["against"]), max(x[case] for x in runs["this"])
+        print(f"  {case:24s} best of {repeats}: against {a:6.0f}x, this {b:6.0f}x, this / against {b / a:.3f}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=2.0, help="minimum wall time per case")
+    ap.add_argument("--against", default=None, metavar="CHECKOUT",
+                    help="compare with another checkout (interleaved runs, best of --repeats)")
+    ap.add_argument("--repeats", type=int, default=4, help="interleaved runs per checkout (--against)")
     a = ap.parse_args(argv)
     if not a.seconds > 0:
         ap.error("--seconds must be > 0")
+    if a.against is not None:
+        if a.repeats < 1:
+            ap.error("--repeats must be >= 1")
+        compare_against(a.against, a.repeats, a.seconds)
+        return 0
     try:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     except (AttributeError, OSError):
