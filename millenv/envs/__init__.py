@@ -84,7 +84,8 @@ REALISTIC_COMMON = {"physics": "realistic", "observation_mode": "sensors", "forc
 #: realistic task ids -> kwargs.  Radial depths where the feed governs delta_T: in up-milling the
 #: tangential chip force's normal component grows with f_z and, past about a third of the
 #: cutter's diameter, outweighs the radial edge force (measured, traditional drive, 60 mm
-#: passes: h = 3 mm, S = 2.3 -> 33 mm/s: peak 310 -> 1445 um; at h = 1 mm only 413 -> 377 um).
+#: passes, `python -m eval.authority`: h = 3 mm, S = 2.3 -> 33 mm/s: peak 319 -> 1472 um; at h = 1 mm only
+#: 413 -> 380 um).
 REALISTIC_TASKS = {
     "millenv/RoboticMilling-Traditional-Realistic-v0": {
         **REALISTIC_COMMON, "drive": "traditional", "depth_mm": 2.5, "depth_range_mm": (2.0, 3.0),
