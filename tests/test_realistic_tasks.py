@@ -231,3 +231,15 @@ def test_shipped_sensor_policies_act_on_their_task(name, env_id):
         obs, _, term, trunc, _ = env.step(a)
         done = term or trunc
     assert term and np.ptp(actions) > 0.1
+
+
+def test_feed_authority_grows_with_the_radial_depth():
+    """Realistic preset, traditional drive: at a finishing depth the feed barely moves the peak
+    deviation (edge forces dominate); past a third of the diameter it multiplies it."""
+    from eval.authority import grid
+    rows = {(r["depth_mm"], r["feed_mm_s"]): r for r in grid("traditional", [1.0, 3.0], [2.333, 33.333],
+                                                               length_mm=20.0)}
+    shallow = rows[(1.0, 33.333)]["peak_um"] / rows[(1.0, 2.333)]["peak_um"]
+    deep = rows[(3.0, 33.333)]["peak_um"] / rows[(3.0, 2.333)]["peak_um"]
+    assert 0.8 < shallow < 1.1 and deep > 3.0
+    assert rows[(3.0, 33.333)]["power_kw"] > rows[(3.0, 2.333)]["power_kw"]
