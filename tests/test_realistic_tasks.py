@@ -243,3 +243,25 @@ def test_feed_authority_grows_with_the_radial_depth():
     deep = rows[(3.0, 33.333)]["peak_um"] / rows[(3.0, 2.333)]["peak_um"]
     assert 0.8 < shallow < 1.1 and deep > 3.0
     assert rows[(3.0, 33.333)]["power_kw"] > rows[(3.0, 2.333)]["power_kw"]
+
+
+@pytest.mark.parametrize("tir", [-1e-6, 3.5e-3])
+def test_runout_outside_zero_to_radius_is_refused(tir):
+    with pytest.raises(ValueError, match=r"cutter\.radial_runout_m must lie in \[0, "):
+        P.replace(P.preset("paper"), {"cutter.radial_runout_m": tir})
+
+
+def test_runout_modulates_once_per_revolution_and_keeps_the_mean():
+    """5 um TIR (realistic preset): zero-mean per-revolution table, teeth's increments sum to 0,
+    the mean force unchanged within 1 %, the dual drive's ripple raised."""
+    from millenv.sim.cutting import runout_offsets_m, runout_table
+    p = P.preset("realistic")
+    dr = runout_offsets_m(p)
+    assert dr.shape == (5,) and abs(dr.sum()) < 1e-18 and np.abs(dr).max() > 2e-6
+    tab = runout_table(p)
+    assert tab.shape[1] == 5 * 96 and np.abs(tab[:, :, 1:].mean(axis=1)).max() < 1e-6 * np.abs(tab).max() + 1e-9
+    off = P.replace(p, {"cutter.radial_runout_m": 0.0})
+    a = simulate_pass("dual", 5.0, 2.5, length_mm=10.0, params=p, record=False)
+    b = simulate_pass("dual", 5.0, 2.5, length_mm=10.0, params=off, record=False)
+    assert a.force_y_mean_n == pytest.approx(b.force_y_mean_n, rel=0.01)
+    assert a.dd_max_um > b.dd_max_um
