@@ -17,7 +17,7 @@ Every policy has SB3's ``predict(obs, state=None, episode_start=None, determinis
 """
 
 from .adaptive import AdaptiveFeedPI, force_reference
-from ._sim import model_env
+from ._sim import model_env, workpiece_dict
 from .base import EpisodeResult, FeedEnvSpec, FeedPolicy, run_episode
 from .fixed import FixedFeed, FixedFeedSearch, best_fixed_feed
 from .oracle import Oracle, ScheduleFeed, oracle_schedule
@@ -28,7 +28,8 @@ from .shield import DeviationShield
 __all__ = ["AdaptiveFeedPI", "force_reference", "EpisodeResult", "FeedEnvSpec", "FeedPolicy",
            "run_episode", "FixedFeed", "FixedFeedSearch", "best_fixed_feed", "Oracle", "ScheduleFeed",
            "oracle_schedule", "SB3Policy", "load_policy", "DeviationShield", "PredictiveSafetyFilter",
-           "SafetyFilterWrapper", "GreedyTwin", "ConstantAction", "POLICIES_DIR", "model_env"]
+           "SafetyFilterWrapper", "GreedyTwin", "ConstantAction", "POLICIES_DIR", "model_env",
+           "workpiece_dict"]
 
 from pathlib import Path as _Path
 

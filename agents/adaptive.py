@@ -40,6 +40,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from millenv.envs.milling_feed import FORCE_SCALE_N
+from millenv.validation import check_choice
 
 from ._sim import kwargs_key, model_env
 from .base import FeedEnvSpec, FeedPolicy, run_episode
@@ -48,8 +49,8 @@ from .fixed import FixedFeed
 __all__ = ["AdaptiveFeedPI", "force_reference"]
 
 _FREF_CACHE: dict[tuple, dict] = {}
-#: load signals: observation name, its scale to physical units, the info key of the same load
-SIGNALS = {"force": ("force_y", None, "force_y_n"), "spindle_power": ("spindle_power", None, "spindle_power_w")}
+#: load signals: observation name, the info key of the same load (its scale: :func:`_signal_scale`)
+SIGNALS = {"force": ("force_y", "force_y_n"), "spindle_power": ("spindle_power", "spindle_power_w")}
 
 
 def _signal_scale(signal: str, spec: FeedEnvSpec) -> float:
@@ -90,9 +91,7 @@ def force_reference(env_kwargs: Mapping | None = None, *, depth_mm: float = 0.5,
         raise ValueError(f"margin must lie in [0, 1), got {margin!r}")
     if not calib_mm > 0:
         raise ValueError(f"calib_mm must be > 0, got {calib_mm!r}")
-    if signal not in SIGNALS:
-        raise ValueError(f"signal must be one of {list(SIGNALS)}, got {signal!r}")
-    info_key = SIGNALS[signal][2]
+    info_key = SIGNALS[check_choice("signal", signal, tuple(SIGNALS))][1]
     kw = dict(env_kwargs or {})
     kw["depth_mm"] = float(depth_mm)
     kw.pop("initial_feed_mm_s", None)
@@ -193,9 +192,7 @@ class AdaptiveFeedPI(FeedPolicy):
                  ref_depth_mm: float = 0.5, signal: str = "force"):
         super().__init__(spec)
         sp = self.spec
-        if signal not in SIGNALS:
-            raise ValueError(f"signal must be one of {list(SIGNALS)}, got {signal!r}")
-        self.signal = signal
+        self.signal = check_choice("signal", signal, tuple(SIGNALS))
         try:
             self._i_force = sp.index(SIGNALS[signal][0])
         except ValueError:

@@ -177,10 +177,7 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
                "cycle_time_s": float(r.cycle_time_s), "mrr_mm3_s": float(r.mrr_mm3_s), "simulations": 1,
                "lookahead_mm": float(lookahead_mm), "method": "infeasible", "admissible": False,
                "feasible": False, "infeasible_reason": feas.message()}
-        _CACHE[key] = res
-        if path is not None:
-            atomic_write_json(path, {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in res.items()})
-        return res
+        return _store(key, path, res)
     edges = np.concatenate([[-np.inf], 0.5 * (xk[1:] + xk[:-1]), [np.inf]])
     n_sim = 0
 
@@ -222,7 +219,7 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
             bad = reg > target
             if not bad.any() and r.violation_time_s == 0.0 and r.finished:
                 break
-            bad = bad | np.roll(bad, 1) | np.roll(bad, -1)
+            bad = _widen(bad)
             feeds = np.where(bad, np.maximum(lo_s, feeds * 0.97), feeds)
         else:
             r, reg = rollout(feeds)
@@ -242,14 +239,14 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
                     feeds, r, reg = prop, r2, reg2
                 else:
                     bad = reg2 > target
-                    bad = bad | np.roll(bad, 1) | np.roll(bad, -1) if bad.any() else np.ones(len(xk), bool)
+                    bad = _widen(bad) if bad.any() else np.ones(len(xk), bool)
                     step = np.where(bad, 0.5 * step, step)
                 if verbose:
                     print(f"oracle polish: {r.mrr_mm3_s:.3f} mm3/s, peak {r.peak_deviation_um:.1f} um")
     adm = spec.admissible_um         # admissible: no violation of delta_ADM (the target adds the margin)
-    sched_ok = r.finished and r.violation_time_s == 0.0 and r.peak_deviation_um <= adm
+    sched_ok = _admissible(r, adm)
     g = _greedy_rollout(kw, wp, margin, seed)
-    g_ok = g.finished and g.violation_time_s == 0.0 and g.peak_deviation_um <= adm
+    g_ok = _admissible(g, adm)
     g_margin = 1.0 - margin
     if not sched_ok and not g_ok:
         # a noisy plant (the realistic preset's sensors) can defeat both at the 0.5 % margin: fall
@@ -257,20 +254,17 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
         # regions that still exceed and their neighbours) before giving up
         for m in GREEDY_FALLBACK_MARGINS:
             g2 = _greedy_rollout(kw, wp, 1.0 - m, seed)
-            if g2.finished and g2.violation_time_s == 0.0 and g2.peak_deviation_um <= adm:
+            if _admissible(g2, adm):
                 g, g_ok, g_margin = g2, True, m
                 break
         else:
             rescue = feeds.copy()
             for _ in range(RESCUE_ROUNDS):
                 r2, reg2 = rollout(rescue)
-                if r2.finished and r2.violation_time_s == 0.0 and r2.peak_deviation_um <= adm:
+                if _admissible(r2, adm):
                     feeds, r, sched_ok = rescue, r2, True
                     break
-                bad = reg2 > target
-                for _k in range(2):
-                    bad = bad | np.roll(bad, 1) | np.roll(bad, -1)
-                rescue = np.where(bad, np.maximum(lo_s, rescue * 0.9), rescue)
+                rescue = np.where(_widen(reg2 > target, 2), np.maximum(lo_s, rescue * 0.9), rescue)
     env.close()
     res = {"x_mm": xk, "feed_mm_s": feeds, "peak_deviation_um": float(r.peak_deviation_um),
            "violation_time_s": float(r.violation_time_s), "cycle_time_s": float(r.cycle_time_s),
@@ -283,10 +277,27 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
         res.update(method="greedy_twin", admissible=bool(g_ok), peak_deviation_um=float(g.peak_deviation_um),
                    violation_time_s=float(g.violation_time_s), cycle_time_s=float(g.cycle_time_s),
                    mrr_mm3_s=float(g.mrr_mm3_s), greedy_margin=float(g_margin))
+    return _store(key, path, res)
+
+
+def _store(key: tuple, path: Path | None, res: dict) -> dict:
+    """Keep a plan in the memory cache and, with a cache folder, on disk; return it."""
     _CACHE[key] = res
     if path is not None:
         atomic_write_json(path, {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in res.items()})
     return res
+
+
+def _admissible(r: Any, adm: float) -> bool:
+    """A finished rollout with no violation time and its peak within delta_ADM."""
+    return bool(r.finished and r.violation_time_s == 0.0 and r.peak_deviation_um <= adm)
+
+
+def _widen(bad: np.ndarray, knots: int = 1) -> np.ndarray:
+    """``bad`` knots and their ``knots`` neighbours on each side."""
+    for _ in range(knots):
+        bad = bad | np.roll(bad, 1) | np.roll(bad, -1)
+    return bad
 
 
 def _greedy_rollout(env_kwargs: Mapping, workpiece: Any, margin: float, seed: int):

@@ -30,10 +30,13 @@ def main(argv=None) -> int:
         from agents import POLICIES_DIR
 
         from . import compare
-        models = []
-        for name, file in (("PPOLag", "ppo_lag_traditional.zip"), ("PPO", "ppo_traditional.zip")):
-            if (POLICIES_DIR / file).exists():
-                models += ["--model", f"{name}={POLICIES_DIR / file}@traditional"]
+
+        def shipped(*entries: tuple[str, str, str]) -> list[str]:
+            """``--model NAME=PATH@DRIVE`` for each shipped policy file that exists."""
+            return [a for name, file, drive in entries if (POLICIES_DIR / file).exists()
+                    for a in ("--model", f"{name}={POLICIES_DIR / file}@{drive}")]
+        models = shipped(("PPOLag", "ppo_lag_traditional.zip", "traditional"),
+                         ("PPO", "ppo_traditional.zip", "traditional"))
         common = ["--filter", "0.98", "--workers", "2", "--oracle-cache", str(out / "oracle_cache")] + models
         print("== 2/4 policies on the training families: shipped policies vs fixed feed, adaptive control, "
               "GreedyTwin, oracle ==")
@@ -43,11 +46,8 @@ def main(argv=None) -> int:
         compare.main(["--out", str(out / "compare_heldout"), "--suite", "heldout", "--drives", "traditional",
                       "--seeds", "0"] + common)
         print(f"   report: {out / 'compare_heldout' / 'compare.md'}")
-        realistic = []
-        for name, file, drive in (("PPO-sensors", "ppo_realistic_traditional.zip", "traditional"),
-                                  ("PPO-sensors-dual", "ppo_realistic_dual.zip", "dual")):
-            if (POLICIES_DIR / file).exists():
-                realistic += ["--model", f"{name}={POLICIES_DIR / file}@{drive}"]
+        realistic = shipped(("PPO-sensors", "ppo_realistic_traditional.zip", "traditional"),
+                            ("PPO-sensors-dual", "ppo_realistic_dual.zip", "dual"))
         print("== 4/4 the realistic tasks: sensor-only policies vs fixed feed, spindle-power adaptive control, "
               "GreedyTwin, oracle ==")
         compare.main(["--out", str(out / "compare_realistic"), "--suite", "realistic", "--seeds", "0",

@@ -192,6 +192,7 @@ def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -
     so every policy (and the Oracle) mills the same one; a held-out one is
     :func:`millenv.sim.workpiece.heldout_profile` of its family drawn from ``(seed, family)``.
     """
+    from agents import workpiece_dict
     from millenv.envs.milling_feed import MillingFeedEnv
     if scenario in REALISTIC_SCENARIOS:
         task = realistic_task(drive)
@@ -206,7 +207,7 @@ def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -
             else:
                 key = [int(seed), HELDOUT_KINDS.index(kind), 11] + ([k] if k else [])
                 wp = heldout_profile(kind, np.random.default_rng(key), length_mm, task["depth_range_mm"])
-            wpd = {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
+            wpd = workpiece_dict(wp)
             if feedmin_admissible(kw, wpd, seed):
                 return kw, wpd
         raise ValueError(f"{scenario} seed {seed}: no feasible workpiece in {SUITE_DRAWS} draws")
@@ -214,14 +215,14 @@ def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -
         kind = HELDOUT_SCENARIOS[scenario][1]
         wp = heldout_profile(kind, np.random.default_rng([int(seed), HELDOUT_KINDS.index(kind)]), length_mm)
         kw = {"drive": drive, "length_mm": float(length_mm), "depth_mm": 0.5}
-        return kw, {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
+        return kw, workpiece_dict(wp)
     kind, h0 = SCENARIOS[scenario]
     kw = {"drive": drive, "length_mm": float(length_mm), "depth_mm": h0}
     env = MillingFeedEnv(**kw, workpiece=kind)
     env.reset(seed=int(seed))
     wp = env.unwrapped.workpiece     # the drawn (or built) profile
     env.close()
-    return kw, {"x_mm": np.asarray(wp.x_mm, float), "depth_mm": np.asarray(wp.depth_mm, float)}
+    return kw, workpiece_dict(wp)
 
 
 def feedmin_admissible(kw: dict, wp: dict, seed: int) -> bool:

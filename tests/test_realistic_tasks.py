@@ -265,3 +265,12 @@ def test_runout_modulates_once_per_revolution_and_keeps_the_mean():
     b = simulate_pass("dual", 5.0, 2.5, length_mm=10.0, params=off, record=False)
     assert a.force_y_mean_n == pytest.approx(b.force_y_mean_n, rel=0.01)
     assert a.dd_max_um > b.dd_max_um
+
+
+def test_unknown_afc_signal_is_refused():
+    from agents import AdaptiveFeedPI, force_reference
+    env = MillingFeedEnv("traditional", length_mm=5.0)
+    for call in (lambda: AdaptiveFeedPI(env, signal="torque", force_ref_n=50.0),
+                 lambda: force_reference({"drive": "traditional"}, signal="torque")):
+        with pytest.raises(ValueError, match=r"signal must be one of \['force', 'spindle_power'\], got 'torque'"):
+            call()

@@ -557,9 +557,15 @@ class MillingFeedEnv(gym.Env):
         if spec == "ramp":
             return Workpiece(np.array([0.0, L]), np.clip(np.array([h0, 3 * h0]), 0.0, 6.0))
         # random allowance: piecewise linear knots + smooth surface deviations dh0
-        if self.depth_range_mm is None:
-            return random_profile(self.np_random, L, (0.5 * h0, min(2.5 * h0, 6.0)), clip_mm=(0.0, 6.0))
-        return random_profile(self.np_random, L, self.depth_range_mm, clip_mm=self.depth_range_mm)
+        clip = (0.0, 6.0) if self.depth_range_mm is None else self.depth_range_mm
+        return random_profile(self.np_random, L, self._random_depth_range, clip_mm=clip)
+
+    @property
+    def _random_depth_range(self) -> tuple[float, float]:
+        """Knot depths of ``workpiece="random"``: ``depth_range_mm``, else h0 * (0.5, 2.5) within 6 mm."""
+        if self.depth_range_mm is not None:
+            return self.depth_range_mm
+        return 0.5 * self.depth_mm, min(2.5 * self.depth_mm, 6.0)
 
     def _feasible_workpiece(self, spec: Any, wp: Workpiece) -> tuple[Workpiece, FeasibilityReport | None]:
         """Probe ``wp`` at S_min on this episode's plant; redraw an infeasible random one."""
@@ -574,7 +580,7 @@ class MillingFeedEnv(gym.Env):
             rep, draws = probe(wp), draws + 1
         if not rep.feasible and (spec == "random" or self.require_feasible):
             what = (f"{MAX_FEASIBLE_DRAWS} random workpieces in a row were infeasible on this episode's plant "
-                    f"(depth_range_mm = {self.depth_range_mm or (0.5 * self.depth_mm, min(2.5 * self.depth_mm, 6.0))}); "
+                    f"(depth_range_mm = {self._random_depth_range}); "
                     f"the last one: " if spec == "random" else "")
             msg = (f"reset: {what}{rep.message()}.  Lower the depth or feed_min_mm_s, or raise "
                    f"admissible_deviation_um")

@@ -64,6 +64,13 @@ def force_array(params: MillingParams, model: str | None = None) -> np.ndarray:
     return fp
 
 
+def _table_depths(params: MillingParams, max_depth_m: float | None) -> np.ndarray:
+    """Immersion rows of the force tables (m): every ``RIPPLE_DEPTH_STEP_M`` up to the cutter
+    diameter (or ``max_depth_m``) and one step beyond."""
+    max_depth_m = params.cutter.diameter_m if max_depth_m is None else max_depth_m
+    return np.arange(0.0, max_depth_m + 2 * RIPPLE_DEPTH_STEP_M, RIPPLE_DEPTH_STEP_M)
+
+
 def _box_average(row: np.ndarray, period: float, starts: np.ndarray, window: float) -> np.ndarray:
     """Mean of the periodic ``row`` (samples on a uniform grid over ``period``) over each
     ``[start, start + window]``: what one integration step starting at that angle sees."""
@@ -90,8 +97,7 @@ def force_table(params: MillingParams, max_depth_m: float | None = None) -> np.n
     """
     cu, pr = params.cutter, params.process
     R = cu.diameter_m / 2
-    max_depth_m = cu.diameter_m if max_depth_m is None else max_depth_m
-    depths = np.arange(0.0, max_depth_m + 2 * RIPPLE_DEPTH_STEP_M, RIPPLE_DEPTH_STEP_M)
+    depths = _table_depths(params, max_depth_m)
     pitch = 2 * math.pi / cu.teeth
     fine = 8 * RIPPLE_ANGLE_POINTS
     phis = np.arange(fine) * pitch / fine
@@ -152,8 +158,7 @@ def runout_table(params: MillingParams, max_depth_m: float | None = None) -> np.
     """
     cu, pr = params.cutter, params.process
     R = cu.diameter_m / 2
-    max_depth_m = cu.diameter_m if max_depth_m is None else max_depth_m
-    depths = np.arange(0.0, max_depth_m + 2 * RIPPLE_DEPTH_STEP_M, RIPPLE_DEPTH_STEP_M)
+    depths = _table_depths(params, max_depth_m)
     z = cu.teeth
     n_ang = z * RIPPLE_ANGLE_POINTS
     tab = np.zeros((depths.size, n_ang, K.RUNOUT_CHANNELS))
@@ -168,21 +173,17 @@ def runout_table(params: MillingParams, max_depth_m: float | None = None) -> np.
     up = 1.0 if pr.up_milling else -1.0
     me = pr.mechanistic
     ktc, krc, kac = me.ktc_n_mm2 * 1e6, me.krc_n_mm2 * 1e6, me.kac_n_mm2 * 1e6
-    nsl_f = nsl_m = pr.axial_slices                               # as the kernel slices the flute
     window = (cu.spindle_rpm * two_pi / 60.0) * params.sim.dt_s
     starts = np.arange(n_ang) * two_pi / n_ang
 
     def box_average(row: np.ndarray) -> np.ndarray:
         return _box_average(row, two_pi, starts, window)
 
-    def tooth_angles(nsl: int) -> np.ndarray:
-        """Angles (fine, teeth, slices) of every slice of every tooth; slice k lags (k + 1/2) dz tan(b) / R."""
-        dz = pr.width_m / nsl
-        lag = (np.arange(nsl) + 0.5) * dz * tanb / R
-        return (phis[:, None, None] + np.arange(z)[None, :, None] * pitch - lag[None, None, :]) % two_pi
-
-    p_m = tooth_angles(nsl_m)
-    dz = pr.width_m / nsl_m
+    # angles (fine, teeth, slices) of every slice of every tooth, sliced as the kernel slices the
+    # flute: slice k lags (k + 1/2) dz tan(b) / R
+    dz = pr.width_m / pr.axial_slices
+    lag = (np.arange(pr.axial_slices) + 0.5) * dz * tanb / R
+    p_m = (phis[:, None, None] + np.arange(z)[None, :, None] * pitch - lag[None, None, :]) % two_pi
     s_, c_ = np.sin(p_m), np.cos(p_m)
     drw = dr[None, :, None] * dz
     ux, uy = drw * (-ktc * c_ - krc * s_), drw * (ktc * s_ - krc * c_) * (1.0 if up > 0 else -1.0)

@@ -108,15 +108,11 @@ def step_points(workpiece: Workpiece, length_mm: float, n_segments: int = 8,
     return out
 
 
-def _probe_peak_um(drive: str, params: MillingParams, depth_mm: float, x_mm: float, feed_mm_s: float,
-                   length_mm: float, settle_mm: float, window_mm: float, workpiece: Workpiece | None = None) -> float:
-    """Peak |delta_T| (um) of a steady start at ``x_mm - settle_mm``, measured over ``window_mm``
-    after the settling travel: on a flat workpiece of ``depth_mm``, or on ``workpiece`` itself."""
-    from .simulate import PassSimulator     # simulate imports nothing from here
-    if workpiece is None and depth_mm <= 0.0:
-        return 0.0
-    wp = Workpiece.flat(depth_mm, length_mm) if workpiece is None else workpiece
-    sim = PassSimulator(drive, wp, params, length_mm=length_mm)
+def _probe_peak_um(sim, x_mm: float, feed_mm_s: float, settle_mm: float, window_mm: float) -> float:
+    """Peak |delta_T| (um) of ``sim`` (a PassSimulator) started steady at ``x_mm - settle_mm``,
+    measured over ``window_mm`` after the settling travel."""
+    from .simulate import SimulationDivergedError     # simulate imports nothing from here
+    length_mm = sim.length_mm
     x0 = min(max(x_mm - settle_mm, 0.0), max(length_mm - settle_mm - window_mm, 0.0))
     try:
         sim.reset(feed_mm_s, s0_mm=x0, seed=0)
@@ -125,7 +121,6 @@ def _probe_peak_um(drive: str, params: MillingParams, depth_mm: float, x_mm: flo
     ftab = np.array([feed_mm_s * 1e-3])   # constant command (the env's own S_min, 0.1 mm/s included)
     v = feed_mm_s * 1e-3
     steps = lambda mm: max(1, int(round(mm * 1e-3 / v / sim.dt)))     # noqa: E731
-    from .simulate import SimulationDivergedError
     st = sim.new_stats()
     try:
         sim.advance(steps(settle_mm), ftab, stats=sim.new_stats())
@@ -161,6 +156,7 @@ def probe_feasibility(drive: str, workpiece: Workpiece, params: MillingParams, *
     -------
     FeasibilityReport
     """
+    from .simulate import PassSimulator
     worst = (-1.0, 0.0, 0.0)
     pts = probe_points(workpiece, length_mm, n_segments)
     h_mid = 0.5 * (min(h for _, h in pts) + max(h for _, h in pts))
@@ -173,20 +169,23 @@ def probe_feasibility(drive: str, workpiece: Workpiece, params: MillingParams, *
         key = (params, drive, float(feed_mm_s), round(hq, 6), xq, float(length_mm), settle_mm, window_mm)
         peak = _CACHE.get(key)
         if peak is None:
-            peak = _probe_peak_um(drive, params, hq, xq, float(feed_mm_s), float(length_mm), settle_mm, window_mm)
+            peak = 0.0 if hq <= 0.0 else _probe_peak_um(
+                PassSimulator(drive, Workpiece.flat(hq, length_mm), params, length_mm=length_mm), xq,
+                float(feed_mm_s), settle_mm, window_mm)
             if len(_CACHE) >= _CACHE_MAX:
                 _CACHE.clear()
             _CACHE[key] = peak
         if peak > worst[0]:
             worst = (peak, h, x)
-    # the sharpest depth changes, on the workpiece itself: a steady start 1 mm before, 3 mm through
-    for x in step_points(workpiece, length_mm, n_segments):
-        peak = _probe_peak_um(drive, params, 0.0, x, float(feed_mm_s), float(length_mm), settle_mm,
-                              STEP_WINDOW_MM, workpiece=workpiece)
+    # the sharpest depth changes, on the workpiece itself (one simulator for all of them): a steady
+    # start 1 mm before, 3 mm through
+    steps = step_points(workpiece, length_mm, n_segments)
+    sim = PassSimulator(drive, workpiece, params, length_mm=length_mm) if steps else None
+    for x in steps:
+        peak = _probe_peak_um(sim, x, float(feed_mm_s), settle_mm, STEP_WINDOW_MM)
         if peak > worst[0]:
             worst = (peak, float(np.interp(x + 1.0, workpiece.x_mm, workpiece.depth_mm)), x)
-        pts.append((x, worst[1]))
     peak, h, x = worst
     return FeasibilityReport(feasible=bool(peak <= admissible_um), feed_mm_s=float(feed_mm_s),
                              admissible_um=float(admissible_um), peak_deviation_um=float(peak),
-                             depth_mm=float(h), x_mm=float(x), probes=len(pts))
+                             depth_mm=float(h), x_mm=float(x), probes=len(pts) + len(steps))

@@ -37,6 +37,11 @@ FEED_TABLE_STEP_M = 1e-4
 COVER_TOL_MM = 1e-6
 
 
+def joint_columns(rec: np.ndarray, channel: int) -> np.ndarray:
+    """The four joints' ``channel`` (a ``kernel.RJ_*`` index) of record row(s) ``rec``: ``(..., 4)``."""
+    return rec[..., [K.R_JOINT0 + j * K.R_JSTRIDE + channel for j in range(4)]]
+
+
 def merge_stats(into: np.ndarray, part: np.ndarray) -> None:
     """Fold the kernel statistics of a later interval ``part`` into ``into`` (in place)."""
     into[list(K.STATS_SUMMED)] += part[list(K.STATS_SUMMED)]
@@ -825,8 +830,7 @@ class PassSimulator:
         merge_stats(self.stats, part)
         if pos > 0:
             r = self._iv_rec[0]
-            jcol = lambda c: r[[K.R_JOINT0 + j * K.R_JSTRIDE + c for j in range(4)]]   # noqa: E731
-            motor, link, torque = jcol(K.RJ_MOTOR_ERR), jcol(K.RJ_LINK_ERR), jcol(K.RJ_TAU_M)
+            motor, link, torque = (joint_columns(r, c) for c in (K.RJ_MOTOR_ERR, K.RJ_LINK_ERR, K.RJ_TAU_M))
             power = float(r[K.R_POWER])
         else:
             motor = link = torque = np.full(4, np.nan)
@@ -904,8 +908,7 @@ class PassSimulator:
         m = pass_metrics(st, width_mm=self.params.process.width_m * 1e3,
                          nominal_depth_mm=self.workpiece.mean_depth_mm(self.length_mm),
                          length_mm=min(self.s_mm, self.length_mm))
-        def jcols(c: int) -> np.ndarray:
-            return rec[:, [K.R_JOINT0 + j * K.R_JSTRIDE + c for j in range(4)]]
+        jcols = lambda c: joint_columns(rec, c)     # noqa: E731
         return PassResult(
             drive=self.drive,
             time_s=rec[:, K.R_T].copy(), x_mm=rec[:, K.R_S] * 1e3, feed_mm_s=rec[:, K.R_V] * 1e3,
