@@ -349,7 +349,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
                 fixed_start: str = "steady", shield: float | None = None,
                 safety_filter: float | None = None, mismatch: Sequence[str] | dict | None = None,
                 workers: int = 1, resume: bool = False, oracle_cache: str | os.PathLike | None = None,
-                plots: bool = True, progress: bool = True) -> list[dict]:
+                plots: bool = True, progress: bool = True, address: str | None = None) -> list[dict]:
     """Evaluate the policies on the suite and write the CSV, the Markdown table and the plots.
 
     Parameters
@@ -376,8 +376,12 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         The plant's truth (domain-randomisation keys, pinned); the baselines, the Oracle and the
         filters plan with the nominal model.
     workers : int
-        Cases (workpieces) run in parallel in this many worker processes; the rows are
-        identical to the serial run's, in the same order.
+        Cases (workpieces) run in parallel on this many Ray workers (one CPU each; a process pool
+        where Ray is not installed); the rows are identical to the serial run's, in the same
+        order.
+    address : str, optional
+        A Ray cluster for ``workers > 1`` (``HOST:PORT``, ``auto``; else ``RAY_ADDRESS``, else a
+        private local instance), as in :mod:`train.sweep`.
     resume : bool
         Keep the cases already complete in ``out/compare.csv`` (same policies and mismatch) and
         run only the rest.  Without it a previous ``compare.csv``/``compare.md`` is removed first.
@@ -415,9 +419,10 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     for s in specs:
         _policy(s)                      # fail early on a model that does not load
     out = prepare_out_dir(out)
+    # absolute paths: a Ray worker need not start in this directory
     job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
-               Path(oracle_cache) if oracle_cache else out / ".oracle_cache", out, plots,
-               tuple((s.name, str(s.path), s.drives, dict(s.env_overrides)) for s in specs))
+               (Path(oracle_cache) if oracle_cache else out / ".oracle_cache").resolve(), out.resolve(), plots,
+               tuple((s.name, str(Path(s.path).resolve()), s.drives, dict(s.env_overrides)) for s in specs))
     cases = [(d, sc, sd) for d in drives for sc in scenarios for sd in (seeds if sc in SEEDED else [0])
              if (d, sc) not in SKIPPED_CASES]
     for (d, sc), why in SKIPPED_CASES.items():
@@ -448,18 +453,56 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
             bar.set_description(f"{c[0]} {c[1]} seed {c[2]}")
             finished(c, _run_case(job, c))
     else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        # spawn: torch and numba threads do not survive a fork; each worker loads the models once
-        with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn")) as ex:
-            futs = {ex.submit(_run_case, job, c): c for c in todo}
-            for f in as_completed(futs):
-                finished(futs[f], f.result())
+        for c, case_rows in _run_parallel(job, todo, int(workers), address):
+            finished(c, case_rows)
     bar.close()
     rows = [r for c in cases for r in done[c]]
     atomic_write_text(out / "compare.md", markdown_report(rows, specs, length_mm=length_mm,
                                                           fixed_start=fixed_start))
     return rows
+
+
+def _run_parallel(job: "_Job", todo: list[tuple], workers: int, address: str | None):
+    """Run the cases on ``workers`` Ray workers (a process pool where Ray is not installed) and
+    yield ``(case, rows)`` as each finishes.
+
+    Ray: a private local instance unless ``address`` (or ``RAY_ADDRESS``) names a cluster, as in
+    :mod:`train.sweep`; each case is a task of one CPU, and at most ``workers`` run at once.
+    """
+    try:
+        import ray
+    except ImportError:
+        ray = None
+    if ray is None:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        # spawn: torch and numba threads do not survive a fork; each worker loads the models once
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+            futs = {ex.submit(_run_case, job, c): c for c in todo}
+            for f in as_completed(futs):
+                yield futs[f], f.result()
+        return
+    from train.sweep import check_address, init_ray
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    if address is not None:
+        check_address(address)
+    started = not ray.is_initialized()
+    if started:
+        init_ray(address)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(_run_case)
+        pending = list(todo)
+        running: dict = {}
+        while pending or running:
+            while pending and len(running) < workers:     # at most `workers` cases at once
+                c = pending.pop(0)
+                running[task.remote(job, c)] = c
+            ready, _ = ray.wait(list(running), num_returns=1)
+            c = running.pop(ready[0])
+            yield c, ray.get(ready[0])
+    finally:
+        if started:
+            ray.shutdown()
 
 
 @dataclass(frozen=True)
@@ -859,7 +902,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fixed-start", choices=("steady", "env"), default="steady")
     p.add_argument("--shield", type=float, default=None, metavar="THRESHOLD",
                    help="also evaluate every model behind a deviation shield (e.g. 0.97), reported separately")
-    p.add_argument("--workers", type=int, default=1, help="cases run in parallel worker processes")
+    p.add_argument("--workers", type=int, default=1,
+                   help="cases run in parallel on this many Ray workers (a process pool without Ray)")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster for --workers > 1 (HOST:PORT or auto; default RAY_ADDRESS, else local)")
     p.add_argument("--resume", action="store_true",
                    help="keep the cases already complete in OUT/compare.csv and run the rest")
     p.add_argument("--oracle-cache", default=None, metavar="DIR",
@@ -889,8 +935,8 @@ def main(argv: list[str] | None = None) -> int:
                            length_mm=length, baselines=args.baselines, fixed_start=args.fixed_start,
                            shield=args.shield, safety_filter=args.safety_filter, mismatch=args.mismatch,
                            workers=args.workers, resume=args.resume, oracle_cache=args.oracle_cache,
-                           plots=not args.no_plots, progress=not args.no_progress)
-    except ValueError as e:
+                           plots=not args.no_plots, progress=not args.no_progress, address=args.address)
+    except (ValueError, ConnectionError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(Path(args.out, "compare.md").read_text())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import sys
 
 import pytest
 
@@ -63,16 +64,21 @@ def test_random_scenario_is_the_envs_draw_and_seeded():
     assert (wp1["depth_mm"] == wp2["depth_mm"]).all() and not (wp1["depth_mm"] == wp3["depth_mm"]).all()
 
 
-def test_compare_parallel_equals_serial_and_resumes(tmp_path):
+def test_compare_parallel_equals_serial_and_resumes(tmp_path, monkeypatch):
     kw = dict(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
               baselines=["FixedFeed", "GreedyTwin"], plots=False, progress=False)
     run_compare(tmp_path / "s", **kw)
-    run_compare(tmp_path / "p", workers=2, **kw)
+    run_compare(tmp_path / "p", workers=2, **kw)                 # Ray workers
+    with monkeypatch.context() as m:
+        m.setitem(sys.modules, "ray", None)                      # Ray absent: a process pool
+        run_compare(tmp_path / "q", workers=2, **kw)
     a = (tmp_path / "s" / "compare.csv").read_text().splitlines()
     b = (tmp_path / "p" / "compare.csv").read_text().splitlines()
+    q = (tmp_path / "q" / "compare.csv").read_text().splitlines()
     col = a[0].split(",").index("wall_time_s")
     drop = lambda line: [c for i, c in enumerate(line.split(",")) if i != col]  # noqa: E731
     assert len(a) == 1 + 4 and [drop(x) for x in a] == [drop(x) for x in b]      # row by row
+    assert [drop(x) for x in q] == [drop(x) for x in a]
     # resume: a finished case is kept (its wall time too), the missing one is run again
     kept = a[:1] + [x for x in a[1:] if ",step," not in x]
     (tmp_path / "s" / "compare.csv").write_text("\n".join(kept) + "\n")
@@ -84,6 +90,13 @@ def test_compare_parallel_equals_serial_and_resumes(tmp_path):
     with pytest.raises(ValueError, match="workers"):
         run_compare(tmp_path / "s", workers=0, **kw)
     assert (tmp_path / "s" / "compare.csv").is_file()      # validation comes before any change
+
+
+def test_compare_unreachable_ray_address_fails_fast(tmp_path):
+    kw = dict(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
+              baselines=["FixedFeed"], plots=False, progress=False)
+    with pytest.raises(ConnectionError, match="127.0.0.1:1"):      # nothing listens on port 1
+        run_compare(tmp_path / "a", workers=2, address="127.0.0.1:1", **kw)
 
 
 def test_seed_statistics_iqm_and_ci():

@@ -56,7 +56,7 @@ from millenv.io import atomic_write_text
 from .cli import ALGOS, _META_KEYS, _ZOO_ONLY_KEYS, env_slug, load_hyperparams
 
 __all__ = ["main", "build_parser", "parse_grid", "allowed_hyperparams", "check_params", "plan_trials",
-           "check_address", "trial_argv", "run_sweep"]
+           "check_address", "init_ray", "trial_argv", "run_sweep"]
 
 TUNE_NAME = "tune"                 #: Tune's experiment folder inside DIR
 SUMMARY_FILE = "sweep.json"
@@ -282,7 +282,7 @@ def check_address(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
                               f"`ray start --head --port PORT` (6379 by default)")
 
 
-def _init_ray(address: str | None) -> None:
+def init_ray(address: str | None) -> None:
     """Start a private local Ray instance (``address`` None) or connect to a cluster.
 
     Raises
@@ -526,7 +526,7 @@ def run_sweep(args: argparse.Namespace) -> list[dict[str, Any]]:
     plan = plan_trials(spec["seeds"], spec["params"])
     configs = [{**{k: spec[k] for k in _SPEC_KEYS if k not in ("seeds", "params")}, **t,
                 "log_root": str(root)} for t in plan]
-    _init_ray(address)
+    init_ray(address)
     cpus = ray.cluster_resources().get("CPU", 0)
     if cpus < spec["cpus_per_trial"]:         # no trial could ever be placed: Tune would wait forever
         ray.shutdown()
