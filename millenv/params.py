@@ -524,6 +524,18 @@ def effects_off(p: MillingParams) -> MillingParams:
                                         cutter=dataclasses.replace(p.cutter, radial_runout_m=0.0)))
 
 
+def force_scale_changes(p: MillingParams, scale: float) -> dict[str, float]:
+    """The :func:`replace` changes that scale every cutting-force coefficient of ``p`` by
+    ``scale``: the empirical law's k_f and each coefficient of the mechanistic model (a harder or
+    softer material; the one definition behind the env's ``k_f_scale`` randomisation and
+    ``PassSimulator.set_force_scale`` for the twin)."""
+    m = p.process.mechanistic
+    changes = {"process.empirical.k_f": p.process.empirical.k_f * scale}
+    for f in dataclasses.fields(m):
+        changes[f"process.mechanistic.{f.name}"] = getattr(m, f.name) * scale
+    return changes
+
+
 # --------------------------------------------------------------------------------------------
 # Validation: one spec per field (its annotation + ``bounds``/``choices`` metadata), one walker
 # --------------------------------------------------------------------------------------------

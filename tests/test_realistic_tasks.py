@@ -274,3 +274,44 @@ def test_unknown_afc_signal_is_refused():
                  lambda: force_reference({"drive": "traditional"}, signal="torque")):
         with pytest.raises(ValueError, match=r"signal must be one of \['force', 'spindle_power'\], got 'torque'"):
             call()
+
+
+def test_k_f_scale_scales_the_mechanistic_material():
+    """domain_randomization's k_f_scale must change the realistic (mechanistic) plant: every
+    force coefficient scales, and a harder material draws more spindle power and deflects more."""
+    p = P.preset("realistic")
+    ch = P.force_scale_changes(p, 1.15)
+    m = p.process.mechanistic
+    assert ch["process.mechanistic.ktc_n_mm2"] == pytest.approx(1.15 * m.ktc_n_mm2)
+    assert ch["process.mechanistic.kte_n_mm"] == pytest.approx(1.15 * m.kte_n_mm)
+    assert ch["process.empirical.k_f"] == pytest.approx(1.15 * p.process.empirical.k_f)
+    res = {}
+    for s in (0.85, 1.15):
+        dr = {"k_f_scale": (s, s), "backlash_scale": (1, 1), "gear_stiffness_scale": (1, 1),
+              "reach_offset_m": (0, 0)}
+        env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v0", domain_randomization=dr, workpiece="flat", depth_mm=2.5)
+        env.reset(seed=0)
+        peak, power = 0.0, []
+        for _ in range(60):
+            _, _, _, _, info = env.step(np.zeros(1, np.float32))
+            peak = max(peak, info["deviation_um"])
+            power.append(info["spindle_power_w"])
+        res[s] = (peak, float(np.mean(power[20:])))
+        env.close()
+    assert res[1.15][1] > 1.25 * res[0.85][1]
+    assert res[1.15][0] > 1.05 * res[0.85][0]
+
+
+def test_a_material_scale_shares_the_cached_cutting_tables():
+    """A randomised material (all mechanistic coefficients times one factor) reuses the nominal
+    table, scaled: equal to the table built from the scaled coefficients."""
+    from millenv.sim.cutting import force_table, runout_table
+    from millenv.sim.simulate import PassSimulator
+    p = P.preset("realistic")
+    q = P.replace(p, P.force_scale_changes(p, 1.15))
+    wp = Workpiece.flat(2.0, 20.0)
+    nominal = PassSimulator("traditional", wp, p, length_mm=20.0)
+    scaled = PassSimulator("traditional", wp, q, length_mm=20.0)
+    np.testing.assert_allclose(scaled.ftab, force_table(q), rtol=1e-12, atol=1e-9 * np.abs(scaled.ftab).max())
+    np.testing.assert_allclose(scaled.rtab, runout_table(q), rtol=1e-12, atol=1e-9 * np.abs(scaled.rtab).max())
+    assert not np.allclose(scaled.ftab, nominal.ftab)

@@ -336,8 +336,8 @@ class MillingFeedEnv(gym.Env):
         Gross violation threshold as a multiple of delta_ADM, [1, 1000] (default 5).
     domain_randomization : bool or dict
         ``True`` uses ``DR_DEFAULT_RANGES``; a dict overrides some of its ranges
-        (``{"k_f_scale": (lo, hi), ...}``).  Scales: k_f (material), backlash (play), gear
-        stiffness; ``reach_offset_m`` adds to ``cell.reach_mid_m`` (rounded to 5 mm so path
+        (``{"k_f_scale": (lo, hi), ...}``).  Scales: the material (``k_f_scale``: the empirical
+        k_f, or every mechanistic coefficient), backlash (play), gear stiffness; ``reach_offset_m`` adds to ``cell.reach_mid_m`` (rounded to 5 mm so path
         tables are cached).  The drawn values are in ``info["domain"]`` after reset.
     fidelity : {"fast", "reference"}, optional
         ``"reference"``: the parameter set's ``sim.dt_s`` (5e-5 s); ``"fast"``:
@@ -368,6 +368,8 @@ class MillingFeedEnv(gym.Env):
       feasible), ``depth_range_mm``, ``info["spindle_power_w"]``, and the sensors observation
       gained ``spindle_power`` (before the optional force sensor: a sensors-mode policy trained
       before this has one input fewer).  The realistic preset's cutter has 5 um runout.
+      ``domain_randomization``'s ``k_f_scale`` scales the mechanistic coefficients too (before,
+      it changed only the empirical k_f, so it had no effect under the realistic preset).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -598,9 +600,10 @@ class MillingFeedEnv(gym.Env):
         d = {k: float(rng.uniform(*r[k])) for k in ("k_f_scale", "backlash_scale",
                                                      "gear_stiffness_scale", "reach_offset_m")}
         d["reach_offset_m"] = round(d["reach_offset_m"] / DR_REACH_GRID_M) * DR_REACH_GRID_M
-        changes: dict[str, Any] = {
-            "process.empirical.k_f": p.process.empirical.k_f * d["k_f_scale"],
-            "cell.reach_mid_m": p.cell.reach_mid_m + d["reach_offset_m"]}
+        # k_f_scale scales the material under either force model (empirical k_f, or every
+        # mechanistic coefficient): the realistic preset is mechanistic
+        changes: dict[str, Any] = {**P.force_scale_changes(p, d["k_f_scale"]),
+                                   "cell.reach_mid_m": p.cell.reach_mid_m + d["reach_offset_m"]}
         for j, jp in enumerate(p.joints):
             changes[f"joints.{j}.gear.backlash_rad"] = jp.gear.backlash_rad * d["backlash_scale"]
             changes[f"joints.{j}.gear.stiffness_nm_per_rad"] = jp.gear.stiffness_nm_per_rad * d["gear_stiffness_scale"]

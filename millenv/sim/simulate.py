@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Callable, NamedTuple
 
 import numpy as np
 
-from ..params import MillingParams, preset
+from ..params import MechanisticCoeffs, MillingParams, preset
 from ..validation import check_number
 from ..params import replace as replace_params
 from ..params import validate as validate_params
@@ -228,8 +228,9 @@ def _robot_and_tables(robot_params, cell_params, length_m: float, ds: float) -> 
 
 def _force_table(p: MillingParams) -> np.ndarray:
     """The force table depends on geometry, the mechanistic coefficients and the step only (not
-    on the empirical law's coefficients, which domain randomisation varies)."""
-    return _table_cached("force", *_table_key(p))
+    on the empirical law's coefficients)."""
+    scale, key = _table_key(p)
+    return _scaled(_table_cached("force", *key), scale, K.T_CX)
 
 
 _NO_RUNOUT = np.zeros((1, 1, K.RUNOUT_CHANNELS))
@@ -239,13 +240,38 @@ def _runout_table(p: MillingParams) -> np.ndarray:
     """The runout part of the force table, or a (1, 1, n) placeholder that switches it off."""
     if p.cutter.radial_runout_m == 0.0:
         return _NO_RUNOUT
-    return _table_cached("runout", *_table_key(p))
+    scale, key = _table_key(p)
+    return _scaled(_table_cached("runout", *key), scale, K.RT_X)
 
 
-def _table_key(p: MillingParams) -> tuple:
-    """What the cutting tables depend on (hashable: the cache key)."""
+def _scaled(tab: np.ndarray, scale: float, first: int) -> np.ndarray:
+    """``tab`` with its coefficient channels (``first`` on; the lower ones are geometry) times
+    ``scale`` (a copy; the cached table itself when ``scale`` is 1)."""
+    if scale == 1.0:
+        return tab
+    out = tab.copy()
+    out[..., first:] *= scale
+    return out
+
+
+def _table_key(p: MillingParams) -> tuple[float, tuple]:
+    """What the cutting tables depend on: ``(scale, key)``, the table being ``scale`` times the
+    cached table of ``key`` (hashable).
+
+    The tables are linear in a common scale of the mechanistic coefficients.  A set that is the
+    default set (:class:`~millenv.params.MechanisticCoeffs`) times one factor (a harder or softer
+    material: ``params.force_scale_changes``, the env's ``k_f_scale`` randomisation) shares the
+    default set's table, so a randomised episode builds no table.
+    """
     pr = p.process
-    return p.cutter, pr.width_m, pr.up_milling, pr.axial_slices, pr.mechanistic, p.sim.dt_s
+    me, ref = pr.mechanistic, MechanisticCoeffs()
+    scale = me.ktc_n_mm2 / ref.ktc_n_mm2
+    if me != ref and scale > 0 and all(math.isclose(getattr(me, f.name), scale * getattr(ref, f.name),
+                                                     rel_tol=1e-12, abs_tol=0.0) for f in fields(ref)):
+        me = ref
+    else:
+        scale = 1.0
+    return scale, (p.cutter, pr.width_m, pr.up_milling, pr.axial_slices, me, p.sim.dt_s)
 
 
 @functools.lru_cache(maxsize=32)
