@@ -315,3 +315,18 @@ def test_a_material_scale_shares_the_cached_cutting_tables():
     np.testing.assert_allclose(scaled.ftab, force_table(q), rtol=1e-12, atol=1e-9 * np.abs(scaled.ftab).max())
     np.testing.assert_allclose(scaled.rtab, runout_table(q), rtol=1e-12, atol=1e-9 * np.abs(scaled.rtab).max())
     assert not np.allclose(scaled.ftab, nominal.ftab)
+
+
+def test_randomised_recipe_is_the_shipped_one_plus_domain_randomisation():
+    """train/hyperparams/ppo_realistic_dr.yml (recipe v3) differs from ppo.yml's realistic
+    entries (v2, shipped) by the domain-randomisation ranges only, and each range is valid."""
+    from train.cli import HYPERPARAMS_DIR, load_hyperparams
+    for env_id in REALISTIC_TASKS:
+        v2 = load_hyperparams("ppo", env_id)
+        v3 = load_hyperparams("ppo", env_id, HYPERPARAMS_DIR / "ppo_realistic_dr.yml")
+        dr = v3["env_kwargs"].pop("domain_randomization")
+        assert "domain_randomization" not in v2["env_kwargs"] and v3 == v2
+        env = gym.make(env_id, domain_randomization=dr)
+        assert set(env.reset(seed=0)[1]["domain"]) == {"k_f_scale", "backlash_scale", "gear_stiffness_scale",
+                                                        "reach_offset_m"}
+        env.close()
