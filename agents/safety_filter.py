@@ -19,13 +19,14 @@ the episode's randomised truth.  It adapts online from the policy's observation:
 
 * the material: the measured interval-mean cutting force against the twin's prediction for
   the same interval updates a force scale (``k_f``), ``scale <- scale (F_meas / F_pred)^rate``
-  (the first samples are averaged, ``rate = max(adapt_rate, 1/n)``);
+  (the first samples are averaged, ``rate = max(adapt_rate, 1/n)``); without a force sensor the
+  interval-mean spindle power does the same (it is linear in the force coefficients);
 * the deviation: the measured interval peak |delta_T| against the predicted one gives a bias
   (an exponentially weighted mean of the positive part, ``rate``) that is added to every
   prediction (unmodelled stiffness or backlash).
 
-Either is used only if the observation holds it (``force_y``; ``dev_peak`` in the privileged
-mode).  Until the first interval has been measured the filter does not let the feed rise.  Around a constant request of the largest feed the filter is a model-predictive feed
+Either is used only if the observation holds it (``force_y``, else ``spindle_power``; ``dev_peak``
+in the privileged mode).  Until the first interval has been measured the filter does not let the feed rise.  Around a constant request of the largest feed the filter is a model-predictive feed
 controller: :class:`GreedyTwin`.
 
 Cost per check: one twin rollout of ``horizon_s`` (about 0.3 ms for 0.5 s at the fast fidelity);
@@ -40,6 +41,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from millenv.sim import kernel as K
 from millenv.validation import check_choice, check_number
 
 __all__ = ["PredictiveSafetyFilter", "GreedyTwin", "ConstantAction", "SafetyFilterWrapper"]
@@ -130,6 +132,9 @@ class PredictiveSafetyFilter:
         names = list(self.env.obs_names)
         self._i_force = names.index("force_y") if "force_y" in names else None
         self._i_dev = names.index("dev_peak") if "dev_peak" in names else None
+        # no force sensor: the spindle power measures the material instead
+        self._i_power = names.index("spindle_power") if self._i_force is None and "spindle_power" in names else None
+        self._rec = np.zeros((1, K.REC_SIZE))
         self._twin = None
         self._twin_for = None
         self.reset_counters()
@@ -158,33 +163,36 @@ class PredictiveSafetyFilter:
             self._scale, self._bias, self._n_meas = 1.0, 0.0, 0
             self._rollouts = 0
             self._last_action = None
-            self._pending = None                 # (predicted mean |F|, predicted peak) of the interval applied
+            self._pending = None                 # (predicted mean |F|, peak, mean power) of the interval applied
         return self._twin
 
     def _learn(self, obs: np.ndarray) -> None:
         """Compare the interval just measured with the twin's prediction for it."""
         if not self.adapt or self._pending is None:
             return
-        f_pred, peak_pred = self._pending
+        f_pred, peak_pred, p_pred = self._pending
         self._pending = None
         self._n_meas += 1
         r = max(self.adapt_rate, 1.0 / self._n_meas)    # a running mean of the first samples, then EMA
-        if self._i_force is not None and f_pred > 1.0:
-            f_meas = abs(float(obs[self._i_force])) * self.env.force_scale_n
-            if f_meas > 1.0:
-                ratio = min(2.0, max(0.5, f_meas / f_pred))
-                self._scale = min(5.0, max(0.2, self._scale * ratio ** r))
-                self._twin.set_force_scale(self._scale)
+        meas, pred = math.nan, math.nan
+        if self._i_force is not None:
+            meas, pred = abs(float(obs[self._i_force])) * self.env.force_scale_n, f_pred
+        elif self._i_power is not None:
+            meas, pred = float(obs[self._i_power]) * self.env.spindle_power_scale_w, p_pred
+        if pred > 1.0 and meas > 1.0:                   # N or W: a cut, not air
+            ratio = min(2.0, max(0.5, meas / pred))
+            self._scale = min(5.0, max(0.2, self._scale * ratio ** r))
+            self._twin.set_force_scale(self._scale)
         if self._i_dev is not None and math.isfinite(peak_pred):
             err = float(obs[self._i_dev]) * self.env.admissible_um - peak_pred
             self._bias = (1 - r) * self._bias + r * max(0.0, err)
 
     # ------------------------------------------------------------------ prediction
-    def _rollout(self, twin, snap, action: float, limit: float = math.inf) -> tuple[float, float, float]:
+    def _rollout(self, twin, snap, action: float, limit: float = math.inf) -> tuple[float, float, float, float]:
         """Twin rollout of ``action`` for one interval, then the fallback, to ``horizon_s``.
-        Returns (peak |delta_T| in um over the horizon, mean |F_Y| and peak in the first interval);
-        stops early once the peak exceeds ``limit`` (the candidate is rejected either way)."""
-        from millenv.sim import kernel as K
+        Returns (peak |delta_T| in um over the horizon, mean |F_Y|, peak and mean spindle power
+        in the first interval); stops early once the peak exceeds ``limit`` (the candidate is
+        rejected either way)."""
         from millenv.sim.simulate import SimulationDivergedError
         env = self.env
         twin.restore(snap)
@@ -198,7 +206,7 @@ class PredictiveSafetyFilter:
         feed, q = env.feed_for_action(action)
         cur = feed
         tab = np.zeros(1)
-        peak, f_first, peak_first = 0.0, 0.0, 0.0
+        peak, f_first, peak_first, p_first = 0.0, 0.0, 0.0, 0.0
         try:
             for k in range(n_total):
                 if k > 0:                    # fallback: brake, at most fallback_decel per interval
@@ -207,7 +215,11 @@ class PredictiveSafetyFilter:
                     cur = feed
                 st = twin.new_stats()
                 tab[0] = feed * 1e-3
-                status, _, _ = twin.advance(n_int, tab, stats=st)
+                if k == 0 and self._i_power is not None:    # the interval's mean power, as observed
+                    status, _, pos = twin.advance(n_int, tab, stats=st, record=self._rec, record_n=n_int)
+                    p_first = float(self._rec[0, K.R_POWER]) if pos > 0 else 0.0
+                else:
+                    status, _, _ = twin.advance(n_int, tab, stats=st)
                 peak = max(peak, st[K.ST_MAX_ABS] * 1e6)
                 if k == 0:
                     dt = st[K.ST_TIME]
@@ -216,10 +228,10 @@ class PredictiveSafetyFilter:
                 if status == K.STATUS_END or peak + self._bias > limit:
                     break
         except SimulationDivergedError:
-            return math.inf, f_first, math.inf
+            return math.inf, f_first, math.inf, p_first
         if not math.isfinite(peak):
-            return math.inf, f_first, math.inf
-        return peak + self._bias, f_first, peak_first
+            return math.inf, f_first, math.inf, p_first
+        return peak + self._bias, f_first, peak_first, p_first
 
     def _search(self, twin, snap, limit: float, lo: tuple, hi: tuple) -> tuple[float, tuple]:
         """Largest admissible action in the bracket ``lo`` (admissible) .. ``hi`` (not): false
@@ -267,20 +279,20 @@ class PredictiveSafetyFilter:
         if self.adapt and self._n_meas == 0:
             # nothing measured yet (the material may differ from the model): do not speed up
             a_req = min(a_req, env.action_for_feed(env.feed_mm_s))
-        peak, f1, p1 = self._rollout(twin, snap, a_req, limit)
+        peak, f1, p1, w1 = self._rollout(twin, snap, a_req, limit)
         chosen, intervened, infeasible = a_req, False, False
         if not peak <= limit:
             intervened = True
             # the lower bracket is the fallback's own next action (the plan the last check accepted)
             cur = env.feed_mm_s
             a_fb = min(a_req, env.action_for_feed(max(env.feed_for_action(-1.0)[0], cur * (1.0 - self.fallback_decel))))
-            hi_r = (peak, f1, p1)
+            hi_r = (peak, f1, p1, w1)
             # warm start: the last chosen action, where the limit was last found, is usually admissible
             a_prev = self._last_action
             if a_prev is not None and a_fb < a_prev < a_req:
                 r_prev = self._rollout(twin, snap, a_prev, limit)
                 if r_prev[0] <= limit:
-                    chosen, (peak, f1, p1) = self._search(twin, snap, limit, (a_prev, r_prev), (a_req, hi_r))
+                    chosen, (peak, f1, p1, w1) = self._search(twin, snap, limit, (a_prev, r_prev), (a_req, hi_r))
                     a_fb = None
                 else:
                     a_req, hi_r = a_prev, r_prev
@@ -292,16 +304,16 @@ class PredictiveSafetyFilter:
                         a_fb, lo_r = -1.0, hard
                 if not lo_r[0] <= limit:
                     chosen, infeasible = a_fb, True
-                    peak, f1, p1 = lo_r
+                    peak, f1, p1, w1 = lo_r
                 else:
-                    chosen, (peak, f1, p1) = self._search(twin, snap, limit, (a_fb, lo_r), (a_req, hi_r))
+                    chosen, (peak, f1, p1, w1) = self._search(twin, snap, limit, (a_fb, lo_r), (a_req, hi_r))
         twin_failed = not math.isfinite(peak)
         self._last_action = chosen
         self.steps += 1
         self.interventions += int(intervened)
         self.infeasible_steps += int(infeasible)
         self.twin_failures += int(twin_failed)
-        self._pending = (f1, p1) if not twin_failed else None
+        self._pending = (f1, p1, w1) if not twin_failed else None
         self.last = {"requested_feed_mm_s": env.feed_for_action(action)[0],
                      "feed_mm_s": env.feed_for_action(chosen)[0], "predicted_peak_um": peak,
                      "intervened": intervened, "infeasible": infeasible, "twin_failed": twin_failed,

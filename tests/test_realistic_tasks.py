@@ -330,3 +330,24 @@ def test_randomised_recipe_is_the_shipped_one_plus_domain_randomisation():
         assert set(env.reset(seed=0)[1]["domain"]) == {"k_f_scale", "backlash_scale", "gear_stiffness_scale",
                                                         "reach_offset_m"}
         env.close()
+
+
+def test_filter_learns_the_material_from_spindle_power_without_a_force_sensor():
+    """In the sensors observation (no force_y) the filter's twin adapts its force scale from the
+    measured spindle power: on a plant whose material is 15 % harder it converges to 1.15."""
+    from agents import PredictiveSafetyFilter
+    from agents.safety_filter import ConstantAction
+    dr = {"k_f_scale": (1.15, 1.15), "backlash_scale": (1, 1), "gear_stiffness_scale": (1, 1),
+          "reach_offset_m": (0, 0)}
+    env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v0", domain_randomization=dr,
+                   workpiece="flat", depth_mm=2.8, length_mm=60.0)
+    assert "force_y" not in env.unwrapped.obs_names
+    obs, _ = env.reset(seed=0)
+    filt = PredictiveSafetyFilter(ConstantAction(1.0), env)
+    for _ in range(60):
+        action, _ = filt.predict(obs)
+        obs, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            break
+    assert filt.last["force_scale"] == pytest.approx(1.15, rel=0.03)
+    env.close()
