@@ -26,9 +26,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from train.cli import env_slug
+from train.cli import VEC_ENVS, env_slug
 
-VEC_ENVS = ("dummy", "subproc")
 DEFAULT_CASES = ("dummy:1", "subproc:1", "dummy:2", "dummy:1:2")
 
 

@@ -482,10 +482,8 @@ def _run_parallel(job: "_Job", todo: list[tuple], workers: int, address: str | N
             for f in as_completed(futs):
                 yield futs[f], f.result()
         return
-    from train.sweep import check_address, init_ray
-    address = address or os.environ.get("RAY_ADDRESS") or None
-    if address is not None:
-        check_address(address)
+    from train.sweep import init_ray, resolve_address
+    address = resolve_address(address)
     started = not ray.is_initialized()
     if started:
         init_ray(address)

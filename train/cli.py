@@ -49,6 +49,8 @@ from millenv.io import atomic_write_text
 __all__ = ["main", "parse_args", "load_hyperparams", "env_slug", "ALGOS"]
 
 ALGOS = ("ppo", "sac", "ppo_lag")
+#: vector env classes of make_venv (SB3's)
+VEC_ENVS = ("dummy", "subproc")
 HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
 #: keys of the YAML entry that are not constructor arguments of the algorithm
 _META_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "env_wrapper",
@@ -93,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="modules to import before making the env (RL Zoo's flag; millenv registers its ids)")
     p.add_argument("--eval-env-kwargs", type=parse_kv, nargs="+", default=[], metavar="K:V",
                    help="kwargs of the evaluation env (default: the training env's)")
-    p.add_argument("--vec-env", choices=("dummy", "subproc"), default=None,
+    p.add_argument("--vec-env", choices=VEC_ENVS, default=None,
                    help="vector env class (default: the YAML's vec_env, else dummy)")
     p.add_argument("-n", "--n-timesteps", type=_positive_int, default=None,
                    help="total timesteps (overrides n_timesteps; with --resume: the new total)")
@@ -356,7 +358,7 @@ class _Run:
         if args.n_timesteps is not None:
             hp["n_timesteps"] = int(args.n_timesteps)
         vec_kind = hp.get("vec_env", "dummy")
-        if vec_kind not in ("dummy", "subproc"):
+        if vec_kind not in VEC_ENVS:
             raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_kind!r}")
         zoo_only = [k for k in _ZOO_ONLY_KEYS if hp.get(k) is not None]
         if zoo_only:

@@ -56,7 +56,7 @@ from millenv.io import atomic_write_text
 from .cli import ALGOS, _META_KEYS, _ZOO_ONLY_KEYS, env_slug, load_hyperparams
 
 __all__ = ["main", "build_parser", "parse_grid", "allowed_hyperparams", "check_params", "plan_trials",
-           "check_address", "init_ray", "trial_argv", "run_sweep"]
+           "check_address", "resolve_address", "init_ray", "trial_argv", "run_sweep"]
 
 TUNE_NAME = "tune"                 #: Tune's experiment folder inside DIR
 SUMMARY_FILE = "sweep.json"
@@ -224,9 +224,13 @@ def _check_spec(spec: dict[str, Any]) -> None:
 
 
 # ---------------------------------------------------------------------------------- cluster
-def _resolve_address(address: str | None) -> str | None:
-    """``--address``, else ``RAY_ADDRESS``, else None (a private local instance)."""
-    return address or os.environ.get("RAY_ADDRESS") or None
+def resolve_address(address: str | None) -> str | None:
+    """``--address``, else ``RAY_ADDRESS``, else None (a private local instance); an address is
+    checked with :func:`check_address` first (ConnectionError, ValueError)."""
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    if address is not None:
+        check_address(address)
+    return address
 
 
 def check_address(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
@@ -513,9 +517,7 @@ def run_sweep(args: argparse.Namespace) -> list[dict[str, Any]]:
         if (root / SUMMARY_FILE).exists() or (root / TUNE_NAME).exists():
             raise ValueError(f"-f {root}: a sweep exists there; add --resume to continue it or choose another folder")
     _check_spec(spec)
-    address = _resolve_address(args.address)
-    if address is not None:
-        check_address(address)
+    address = resolve_address(args.address)
 
     import ray
     from ray import tune

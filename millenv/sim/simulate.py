@@ -760,14 +760,9 @@ class PassSimulator:
             base = self.ftab
         self.fp[K.F_KF] = self._kf_base * scale
         if int(self.fp[K.F_MODEL]) == K.MODEL_MECHANISTIC:
-            tab = base.copy()
-            tab[..., K.T_CX:] *= scale        # the coefficient channels; T_SHAPE is geometry
-            self.ftab = tab
-            self._ftab_means = tab.mean(axis=1)
-            if self._rtab_base.shape[0] > 1:
-                rtab = self._rtab_base.copy()
-                rtab[..., K.RT_X:] *= scale
-                self.rtab = rtab
+            self.ftab = _scaled(base, scale, K.T_CX)     # T_SHAPE is geometry
+            self._ftab_means = self.ftab.mean(axis=1)
+            self.rtab = _scaled(self._rtab_base, scale, K.RT_X)
         self._force_scale = scale
 
     @staticmethod
