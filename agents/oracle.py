@@ -24,9 +24,12 @@ A schedule is not always the best plan: where the deviation reacts to the depth 
 schedule on a knot grid can follow (a sudden fall of the depth, a narrow deep spot), a feedback
 controller with the same full knowledge does better.  The Oracle therefore also rolls out
 :class:`~agents.safety_filter.GreedyTwin` on the nominal model (model-predictive feed control
-with the exact twin, in the "mrr" interface ``GREEDY_INTERFACE``, to the same target), and
-acts as whichever of the two plans is admissible and removes stock faster
-(``schedule["method"]``).  If neither is admissible the result says so
+with the exact twin, to the same target) in each "mrr" interface of ``GREEDY_INTERFACES``, and
+acts as whichever plan is admissible and removes stock fastest (``schedule["method"]``, and
+``schedule["greedy_interface"]``).  The interfaces differ in the removal-rate change allowed per
+interval: 10 % follows a falling depth fast, 4 % (the shipped policies' rate) excites smaller
+acceleration transients, so it rides closer to the limit on wavy stock (measured on the held-out
+suite: 1.021 of the schedule-or-10 % plan on average, up to 1.044).  If neither is admissible the result says so
 (``schedule["admissible"] = False``) and the faster one is kept as the reference, after
 GreedyTwin with the wider margins ``GREEDY_FALLBACK_MARGINS`` has been tried (on a noisy plant
 the 0.5 % margin can be too thin; ``schedule["greedy_margin"]``), and then a rescue of the
@@ -56,13 +59,17 @@ from millenv.io import atomic_write_json
 from ._sim import kwargs_key, model_env, workpiece_dict, workpiece_key
 from .base import FeedEnvSpec, FeedPolicy, run_episode
 
-__all__ = ["Oracle", "ScheduleFeed", "oracle_schedule", "ORACLE_VERSION", "GREEDY_INTERFACE"]
+__all__ = ["Oracle", "ScheduleFeed", "oracle_schedule", "ORACLE_VERSION", "GREEDY_INTERFACES", "GREEDY_HORIZON_S"]
 
 #: bump when the planner changes: it is part of the cache key
-ORACLE_VERSION = 4
-#: env interface the GreedyTwin candidate acts through (the "mrr" mode's depth feed-forward; 10 %
-#: removal-rate change per interval at most)
-GREEDY_INTERFACE = {"action_mode": "mrr", "max_feed_change": 0.1}
+ORACLE_VERSION = 5
+#: env interfaces the GreedyTwin candidates act through (the "mrr" mode's depth feed-forward, with
+#: 10 % and 4 % removal-rate change per interval at most)
+GREEDY_INTERFACES = ({"action_mode": "mrr", "max_feed_change": 0.1}, {"action_mode": "mrr", "max_feed_change": 0.04})
+#: GreedyTwin's prediction horizon (s): it covers the 4 % interface's braking from 1.2 to 0.7 mm/s
+#: (0.7 s; the filter's default 0.5 s let one held-out pass drift into a state no braking could
+#: save, 0.09 % of its cycle above delta_ADM)
+GREEDY_HORIZON_S = 1.0
 #: GreedyTwin margins tried, in turn, when neither plan is admissible at the Oracle's own margin
 GREEDY_FALLBACK_MARGINS = (0.98, 0.95, 0.9)
 #: rounds of the schedule rescue that follows them (each a rollout)
@@ -245,7 +252,9 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
                     print(f"oracle polish: {r.mrr_mm3_s:.3f} mm3/s, peak {r.peak_deviation_um:.1f} um")
     adm = spec.admissible_um         # admissible: no violation of delta_ADM (the target adds the margin)
     sched_ok = _admissible(r, adm)
-    g = _greedy_rollout(kw, wp, margin, seed)
+    # the fastest admissible GreedyTwin plan (else the fastest one)
+    tries = [(_greedy_rollout(kw, wp, margin, seed, itf), itf) for itf in GREEDY_INTERFACES]
+    g, g_itf = max(tries, key=lambda t: (_admissible(t[0], adm), t[0].mrr_mm3_s))
     g_ok = _admissible(g, adm)
     g_margin = 1.0 - margin
     if not sched_ok and not g_ok:
@@ -253,9 +262,9 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
         # back to GreedyTwin with wider margins, then rescue the schedule (10 % cuts of the
         # regions that still exceed and their neighbours) before giving up
         for m in GREEDY_FALLBACK_MARGINS:
-            g2 = _greedy_rollout(kw, wp, 1.0 - m, seed)
+            g2 = _greedy_rollout(kw, wp, 1.0 - m, seed, GREEDY_INTERFACES[0])
             if _admissible(g2, adm):
-                g, g_ok, g_margin = g2, True, m
+                g, g_ok, g_margin, g_itf = g2, True, m, GREEDY_INTERFACES[0]
                 break
         else:
             rescue = feeds.copy()
@@ -276,7 +285,7 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
                                                                    and g.mrr_mm3_s > r.mrr_mm3_s):
         res.update(method="greedy_twin", admissible=bool(g_ok), peak_deviation_um=float(g.peak_deviation_um),
                    violation_time_s=float(g.violation_time_s), cycle_time_s=float(g.cycle_time_s),
-                   mrr_mm3_s=float(g.mrr_mm3_s), greedy_margin=float(g_margin))
+                   mrr_mm3_s=float(g.mrr_mm3_s), greedy_margin=float(g_margin), greedy_interface=dict(g_itf))
     return _store(key, path, res)
 
 
@@ -300,11 +309,11 @@ def _widen(bad: np.ndarray, knots: int = 1) -> np.ndarray:
     return bad
 
 
-def _greedy_rollout(env_kwargs: Mapping, workpiece: Any, margin: float, seed: int):
-    """GreedyTwin on the nominal model in ``GREEDY_INTERFACE``, to ``delta_ADM (1 - margin)``."""
+def _greedy_rollout(env_kwargs: Mapping, workpiece: Any, margin: float, seed: int, interface: Mapping):
+    """GreedyTwin on the nominal model in ``interface``, to ``delta_ADM (1 - margin)``."""
     from .safety_filter import GreedyTwin
-    env = model_env({**env_kwargs, **GREEDY_INTERFACE}, workpiece)
-    g = GreedyTwin(env, margin=1.0 - margin, twin_noise="plant")
+    env = model_env({**env_kwargs, **interface}, workpiece)
+    g = GreedyTwin(env, margin=1.0 - margin, horizon_s=GREEDY_HORIZON_S, twin_noise="plant")
     r = run_episode(env, g, seed=seed, on_diverge="stop")
     env.close()
     return r
@@ -328,8 +337,8 @@ class Oracle(ScheduleFeed):
 
     Notes
     -----
-    When the GreedyTwin plan wins, the Oracle acts through ``env_overrides``
-    (``GREEDY_INTERFACE``) and must be bound to the env it acts in: :meth:`check_env` (which
+    When a GreedyTwin plan wins, the Oracle acts through ``env_overrides`` (its interface,
+    ``schedule["greedy_interface"]``) and must be bound to the env it acts in: :meth:`check_env` (which
     :mod:`eval.compare` calls) or :meth:`bind`.
     """
 
@@ -348,7 +357,7 @@ class Oracle(ScheduleFeed):
         #: False when even S_min violates on this workpiece (no plan; see ``schedule["infeasible_reason"]``)
         self.feasible = self.schedule.get("feasible") is not False
         self.margin = float(margin)
-        self.env_overrides = dict(GREEDY_INTERFACE) if self.method == "greedy_twin" else {}
+        self.env_overrides = dict(self.schedule["greedy_interface"]) if self.method == "greedy_twin" else {}
         env = model_env(kw, workpiece)
         spec = FeedEnvSpec.from_env(env)
         env.close()
@@ -360,12 +369,12 @@ class Oracle(ScheduleFeed):
         if self.method == "greedy_twin":
             from .safety_filter import GreedyTwin
             u = getattr(env, "unwrapped", env)
-            for k, v in GREEDY_INTERFACE.items():
+            for k, v in self.env_overrides.items():
                 if getattr(u, k) != v:
                     raise ValueError(f"Oracle (GreedyTwin plan) acts with {k}={v!r} (env_overrides); the env has "
                                      f"{getattr(u, k)!r}")
             m = float(self.schedule.get("greedy_margin", 1.0 - self.margin))
-            self._greedy = GreedyTwin(env, margin=m, name="Oracle", twin_noise="plant")
+            self._greedy = GreedyTwin(env, margin=m, horizon_s=GREEDY_HORIZON_S, name="Oracle", twin_noise="plant")
 
     def check_env(self, env: Any) -> None:
         self.bind(env)

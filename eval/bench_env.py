@@ -28,6 +28,7 @@ import numpy as np
 
 import millenv
 from millenv.envs.milling_feed import MillingFeedEnv
+from millenv.validation import check_number
 
 
 def bench(drive: str, fidelity: str, seconds: float, seed: int = 0) -> float:
@@ -97,18 +98,20 @@ def validate() -> float:
     return worst
 
 
-def filter_cost(seconds: float, seed: int = 0) -> dict[str, float]:
-    """Wall time (ms) per env step of the predictive safety filter (its checks only)."""
+def filter_cost(seconds: float, seed: int = 0, horizon_s: float = 0.5) -> dict[str, float]:
+    """Wall time (ms) per env step of the predictive safety filter (its checks only), with a
+    prediction horizon of ``horizon_s``: around a constant S_max request and around each shipped
+    traditional-drive policy."""
     from agents import POLICIES_DIR, ConstantAction, PredictiveSafetyFilter, load_policy
     kw = {"action_mode": "mrr", "max_feed_change": 0.04, "preview_points": 10, "workpiece": "step"}
     out = {}
     cases = [("constant S_max request", ConstantAction(1.0))]
-    shipped = POLICIES_DIR / "ppo_traditional.zip"
-    if shipped.is_file():
-        cases.append(("shipped PPO", load_policy(shipped)))
+    for label, fname in (("shipped PPO", "ppo_traditional.zip"), ("shipped PPO for the filter", "ppo_filtered_traditional.zip")):
+        if (POLICIES_DIR / fname).is_file():
+            cases.append((label, load_policy(POLICIES_DIR / fname)))
     for name, pol in cases:
         env = gym.make("millenv/RoboticMilling-Traditional-v0", **kw)
-        filt = PredictiveSafetyFilter(pol, env)
+        filt = PredictiveSafetyFilter(pol, env, horizon_s=horizon_s)
         per = {}
         for label, actor in (("plain", pol), ("filtered", filt)):
             obs, _ = env.reset(seed=seed)
@@ -131,16 +134,22 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seconds", type=float, default=3.0, help="timing per case (s)")
     ap.add_argument("--no-validate", action="store_true", help="skip the fidelity validation")
     ap.add_argument("--filter", action="store_true", help="only measure the predictive safety filter's cost")
+    ap.add_argument("--filter-horizon", type=float, nargs="+", default=[0.5], metavar="S",
+                    help="the filter's prediction horizons (s) to measure, side by side")
     args = ap.parse_args(argv)
+    for h in args.filter_horizon:
+        check_number("--filter-horizon", h, 0.0, 10.0, lo_open=True)
     try:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})   # one core
     except (AttributeError, OSError):
         pass
     if args.filter:
-        res = filter_cost(args.seconds)
-        print("PredictiveSafetyFilter cost per env step (traditional, step workpiece, mrr interface, one core)")
-        for k, v in res.items():
-            print(f"  {k:40s} {v:8.3f}" + ("" if "interventions" in k else " ms/step (goal <= 5)"))
+        for h in args.filter_horizon:
+            res = filter_cost(args.seconds, horizon_s=h)
+            print(f"PredictiveSafetyFilter cost per env step, horizon {h:g} s (traditional, step workpiece, "
+                  "mrr interface, one core)")
+            for k, v in res.items():
+                print(f"  {k:40s} {v:8.3f}" + ("" if "interventions" in k else " ms/step (goal <= 5)"))
         return
     print("env steps/s, random policy, one core, gymnasium.make('millenv/RoboticMilling-v0'), "
           "50 ms control interval, 200 mm flat pass")

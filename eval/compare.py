@@ -34,6 +34,7 @@ import os
 import re
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -44,6 +45,7 @@ from millenv.envs.milling_feed import DR_DEFAULT_RANGES
 from millenv.sim.workpiece import HELDOUT_KINDS, heldout_profile
 
 from millenv.io import atomic_write, atomic_write_text, check_out_dir, prepare_out_dir
+from millenv.validation import check_number
 
 __all__ = ["main", "run_compare", "SCENARIOS", "CSV_COLUMNS", "scenario_workpiece"]
 
@@ -347,7 +349,8 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
                 scenarios: Sequence[str] = tuple(SCENARIOS), seeds: Sequence[int] = (0, 1, 2),
                 length_mm: float = 200.0, baselines: Sequence[str] = BASELINES,
                 fixed_start: str = "steady", shield: float | None = None,
-                safety_filter: float | None = None, mismatch: Sequence[str] | dict | None = None,
+                safety_filter: float | None = None, filter_horizon_s: float = 0.5,
+                mismatch: Sequence[str] | dict | None = None,
                 workers: int = 1, resume: bool = False, oracle_cache: str | os.PathLike | None = None,
                 plots: bool = True, progress: bool = True, address: str | None = None) -> list[dict]:
     """Evaluate the policies on the suite and write the CSV, the Markdown table and the plots.
@@ -372,6 +375,9 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     safety_filter : float, optional
         Also evaluate every model behind :class:`agents.PredictiveSafetyFilter` with this margin
         (fraction of delta_ADM), as a separate policy ``<name>+filter``.
+    filter_horizon_s : float
+        The filter's prediction horizon (s), in (0, 10]: it must cover the fallback's braking
+        (at 4 % per interval, from 1.2 mm/s to the 0.7 mm/s a deep pocket holds takes 0.7 s).
     mismatch : list of "KEY=VALUE" or dict, optional
         The plant's truth (domain-randomisation keys, pinned); the baselines, the Oracle and the
         filters plan with the nominal model.
@@ -401,6 +407,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     mism = parse_mismatch(mismatch)
     if safety_filter is not None and not 0 < float(safety_filter) <= 1:
         raise ValueError(f"safety_filter margin must lie in (0, 1], got {safety_filter!r}")
+    filter_horizon_s = check_number("filter_horizon_s", filter_horizon_s, 0.0, 10.0, lo_open=True)
     seeds = [int(s) if isinstance(s, (int, np.integer)) else s for s in seeds]
     _validate(out, drives, scenarios, seeds, length_mm)
     bad = [b for b in baselines if b not in BASELINES + EXTRA_BASELINES]
@@ -416,15 +423,32 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     names = [s.name for s in specs]
     if len(set(names)) != len(names) or set(names) & set(BASELINES):
         raise ValueError(f"model names must be unique and differ from the baselines: {names}")
-    for s in specs:
-        _policy(s)                      # fail early on a model that does not load
-    out = prepare_out_dir(out)
-    # absolute paths: a Ray worker need not start in this directory
-    job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
-               (Path(oracle_cache) if oracle_cache else out / ".oracle_cache").resolve(), out.resolve(), plots,
-               tuple((s.name, str(Path(s.path).resolve()), s.drives, dict(s.env_overrides)) for s in specs))
     cases = [(d, sc, sd) for d in drives for sc in scenarios for sd in (seeds if sc in SEEDED else [0])
              if (d, sc) not in SKIPPED_CASES]
+    # absolute paths: a Ray worker need not start in this directory
+    models_abs = tuple((s.name, str(Path(s.path).resolve()), s.drives, dict(s.env_overrides)) for s in specs)
+    # the workers start (Ray, imports, model loads) while this process checks the models: a
+    # parallel run's fixed cost overlaps the check instead of following it
+    pool = None
+    with ThreadPoolExecutor(max_workers=1) as ex:
+        # fail early on a model that does not load (in a thread: Ray starts in this one)
+        check = ex.submit(lambda: [_policy(s) for s in specs])
+        try:
+            if workers > 1 and len(cases) > 1:
+                pool = _Workers(int(workers), address, models_abs)
+        finally:
+            err = check.exception()
+    try:
+        if err is not None:
+            raise err
+        out = prepare_out_dir(out)
+    except BaseException:
+        if pool is not None:
+            pool.close()
+        raise
+    job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
+               (Path(oracle_cache) if oracle_cache else out / ".oracle_cache").resolve(), out.resolve(), plots,
+               models_abs, filter_horizon_s)
     for (d, sc), why in SKIPPED_CASES.items():
         if d in drives and sc in scenarios:
             print(f"skipped: {d} {sc}: {why}", file=sys.stderr)
@@ -448,13 +472,17 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         write_csv(csv_path, [r for c in cases if c in done for r in done[c]])     # grows as cases finish
         bar.update(1)
 
-    if workers == 1 or len(todo) <= 1:
-        for c in todo:
-            bar.set_description(f"{c[0]} {c[1]} seed {c[2]}")
-            finished(c, _run_case(job, c))
-    else:
-        for c, case_rows in _run_parallel(job, todo, int(workers), address):
-            finished(c, case_rows)
+    try:
+        if pool is None or len(todo) <= 1:
+            for c in todo:
+                bar.set_description(f"{c[0]} {c[1]} seed {c[2]}")
+                finished(c, _run_case(job, c))
+        else:
+            for c, case_rows in pool.run(job, todo):
+                finished(c, case_rows)
+    finally:
+        if pool is not None:
+            pool.close()
     bar.close()
     rows = [r for c in cases for r in done[c]]
     atomic_write_text(out / "compare.md", markdown_report(rows, specs, length_mm=length_mm,
@@ -462,45 +490,73 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     return rows
 
 
-def _run_parallel(job: "_Job", todo: list[tuple], workers: int, address: str | None):
-    """Run the cases on ``workers`` Ray workers (a process pool where Ray is not installed) and
-    yield ``(case, rows)`` as each finishes.
+class _Workers:
+    """``workers`` processes for the cases: Ray workers, or a process pool where Ray is not
+    installed.  They start at construction and warm up (imports, model loads) in the background.
 
     Ray: a private local instance unless ``address`` (or ``RAY_ADDRESS``) names a cluster, as in
     :mod:`train.sweep`; each case is a task of one CPU, and at most ``workers`` run at once.
     """
-    try:
-        import ray
-    except ImportError:
-        ray = None
-    if ray is None:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        # spawn: torch and numba threads do not survive a fork; each worker loads the models once
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-            futs = {ex.submit(_run_case, job, c): c for c in todo}
+
+    def __init__(self, workers: int, address: str | None, models: tuple):
+        self.workers = workers
+        try:
+            import ray
+        except ImportError:
+            ray = None
+        self._ray, self._pool, self._started = ray, None, False
+        if ray is None:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+            # spawn: torch and numba threads do not survive a fork; each worker loads the models once
+            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+            self._warm = [self._pool.submit(_warm_worker, models) for _ in range(workers)]
+            return
+        from train.sweep import init_ray, resolve_address
+        address = resolve_address(address)
+        self._started = not ray.is_initialized()
+        if self._started:
+            init_ray(address)
+        self._task = ray.remote(num_cpus=1, max_retries=0)(_run_case)
+        # not waited for: a warm-up that fails (a bad model) fails its case's task the same way
+        self._warm = [ray.remote(num_cpus=1, max_retries=0)(_warm_worker).remote(models) for _ in range(workers)]
+
+    def run(self, job: "_Job", todo: list[tuple]):
+        """Yield ``(case, rows)`` as each case finishes."""
+        if self._pool is not None:
+            from concurrent.futures import as_completed
+            futs = {self._pool.submit(_run_case, job, c): c for c in todo}
             for f in as_completed(futs):
                 yield futs[f], f.result()
-        return
-    from train.sweep import init_ray, resolve_address
-    address = resolve_address(address)
-    started = not ray.is_initialized()
-    if started:
-        init_ray(address)
-    try:
-        task = ray.remote(num_cpus=1, max_retries=0)(_run_case)
-        pending = list(todo)
-        running: dict = {}
+            return
+        ray = self._ray
+        pending, running = list(todo), {}
         while pending or running:
-            while pending and len(running) < workers:     # at most `workers` cases at once
+            while pending and len(running) < self.workers:     # at most `workers` cases at once
                 c = pending.pop(0)
-                running[task.remote(job, c)] = c
+                running[self._task.remote(job, c)] = c
             ready, _ = ray.wait(list(running), num_returns=1)
             c = running.pop(ready[0])
             yield c, ray.get(ready[0])
-    finally:
-        if started:
-            ray.shutdown()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        elif self._started:
+            self._ray.shutdown()
+        self._pool, self._started = None, False
+
+
+def _warm_worker(models: tuple) -> int:
+    """Import what a case needs and load the models in this worker process (its cache)."""
+    import torch
+
+    import agents  # noqa: F401
+    import millenv  # noqa: F401
+    torch.set_num_threads(1)
+    for m in models:
+        _policy(m)
+    return os.getpid()
 
 
 @dataclass(frozen=True)
@@ -517,6 +573,7 @@ class _Job:
     out: Path
     plots: bool
     models: tuple          # (name, path, drives, env_overrides)
+    filter_horizon_s: float = 0.5
 
     @property
     def mismatch_text(self) -> str:
@@ -576,7 +633,7 @@ def _run_case(job: _Job, case: tuple) -> list[dict]:
         if job.safety_filter is not None:
             from agents import PredictiveSafetyFilter
             pols.append((f"{name}+filter", _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
-                _p, e, margin=float(job.safety_filter))), overrides))
+                _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s)), overrides))
     rows, traces = [], {}
     for name, pol, overrides in pols:
         env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
@@ -892,6 +949,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(e.g. k_f_scale=1.15)")
     p.add_argument("--filter", type=float, default=None, metavar="MARGIN", dest="safety_filter",
                    help="also evaluate every model behind agents.PredictiveSafetyFilter (e.g. 0.98)")
+    p.add_argument("--filter-horizon", type=float, default=0.5, metavar="S", dest="filter_horizon_s",
+                   help="the filter's prediction horizon (s); it must cover the fallback's braking")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                    help="seeds of the random and held-out scenarios")
     p.add_argument("--length-mm", type=float, default=200.0, help="pass length (mm)")
@@ -931,7 +990,8 @@ def main(argv: list[str] | None = None) -> int:
         scenarios = args.scenarios or list(SUITES[args.suite])
         rows = run_compare(args.out, args.model, drives=args.drives, scenarios=scenarios, seeds=seeds,
                            length_mm=length, baselines=args.baselines, fixed_start=args.fixed_start,
-                           shield=args.shield, safety_filter=args.safety_filter, mismatch=args.mismatch,
+                           shield=args.shield, safety_filter=args.safety_filter,
+                           filter_horizon_s=args.filter_horizon_s, mismatch=args.mismatch,
                            workers=args.workers, resume=args.resume, oracle_cache=args.oracle_cache,
                            plots=not args.no_plots, progress=not args.no_progress, address=args.address)
     except (ValueError, ConnectionError) as e:

@@ -12,6 +12,7 @@ import millenv  # noqa: F401
 from agents import (POLICIES_DIR, AdaptiveFeedPI, FeedEnvSpec, FixedFeed, Oracle, ScheduleFeed,
                     best_fixed_feed, force_reference, load_policy, oracle_schedule, run_episode)
 from agents import model_env
+from agents.oracle import GREEDY_INTERFACES
 
 SHORT = {"drive": "traditional", "length_mm": 15.0}
 
@@ -155,6 +156,8 @@ def test_oracle_beats_fixed_feed_and_is_admissible():
     assert r.finished and r.violation_time_s == 0.0 and r.peak_deviation_um <= 180.0
     # the Oracle acts as the better of its two admissible plans, and reproduces its planned MRR
     assert sched["mrr_mm3_s"] == max(sched["schedule_mrr_mm3_s"], sched["greedy_mrr_mm3_s"])
+    if orc.method == "greedy_twin":                    # the winning GreedyTwin's interface is the Oracle's
+        assert orc.env_overrides in [dict(i) for i in GREEDY_INTERFACES]
     assert r.mrr_mm3_s == pytest.approx(sched["mrr_mm3_s"], rel=1e-9)
     e = model_env(kw, wp)
     s_fix = best_fixed_feed(kw, wp, tol_mm_s=0.02)
@@ -197,6 +200,19 @@ def test_shipped_policy_recipe_is_the_hyperparameter_file():
     hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"])))
     assert meta["hyperparams"] == hp
     assert "-yaml" not in meta["command"] and "--seed 0" in meta["command"]
+
+
+def test_shipped_filter_policy_records_its_recipe():
+    """ppo_filtered_traditional's hyperparameters are ppo_filtered.yml's entry, and its command
+    (repository-relative) names that file."""
+    import json
+    from train.cli import HYPERPARAMS_DIR, load_hyperparams
+    meta = json.loads((POLICIES_DIR / "ppo_filtered_traditional.json").read_text())
+    hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"], HYPERPARAMS_DIR / "ppo_filtered.yml")))
+    assert meta["hyperparams"] == hp
+    assert "-conf train/hyperparams/ppo_filtered.yml" in meta["command"] and "/work" not in meta["command"]
+    gap = [w for w in hp["env_wrapper"] if "train.wrappers.DeviationGapShaping" in w][0]
+    assert gap["train.wrappers.DeviationGapShaping"]["target"] == 0.99
 
 
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped policy")

@@ -50,6 +50,8 @@ def test_compare_cli_errors(tmp_path, capsys):
         run_compare(f, progress=False)
     z = tmp_path / "ppo_x.zip"
     z.write_text("")
+    with pytest.raises(ValueError, match="filter_horizon_s"):
+        run_compare(tmp_path / "h", drives=["traditional"], scenarios=["step"], filter_horizon_s=0.0)
     with pytest.raises(ValueError, match="unknown drive"):
         parse_model(f"{z}@moon")
     assert parse_model(f"mine={z}@dual").drives == ("dual",)
@@ -97,6 +99,20 @@ def test_compare_unreachable_ray_address_fails_fast(tmp_path):
               baselines=["FixedFeed"], plots=False, progress=False)
     with pytest.raises(ConnectionError, match="127.0.0.1:1"):      # nothing listens on port 1
         run_compare(tmp_path / "a", workers=2, address="127.0.0.1:1", **kw)
+
+
+def test_compare_parallel_bad_model_fails_before_writing(tmp_path):
+    """The workers start while the driver checks the models; a model that does not load still
+    fails the run before its folder exists, and the private Ray instance is shut down."""
+    ray = pytest.importorskip("ray")
+    bad = tmp_path / "ppo_broken.zip"
+    bad.write_bytes(b"not a zip")
+    kw = dict(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
+              baselines=["FixedFeed"], plots=False, progress=False)
+    with pytest.raises(Exception, match="zip|ppo_broken"):
+        run_compare(tmp_path / "out", models=[f"{bad}@traditional"], workers=2, **kw)
+    assert not (tmp_path / "out").exists()
+    assert not ray.is_initialized()
 
 
 def test_seed_statistics_iqm_and_ci():

@@ -251,3 +251,29 @@ def test_ppo_lag_bad_input():
                      ({"lambda_max": 0.0}, "lambda_max"), ({"lagrangian_error_clip": "x"}, "lagrangian_error_clip")):
         with pytest.raises(ValueError, match=name):
             PPOLag("MlpPolicy", "Pendulum-v1", **kw)
+
+
+def test_bench_env_filter_horizon_is_validated():
+    from eval import bench_env
+    with pytest.raises(ValueError, match="--filter-horizon"):
+        bench_env.main(["--filter", "--filter-horizon", "0", "--seconds", "0.01"])
+
+
+def test_shipped_filter_policy_is_faster_than_ppo_and_admissible_behind_the_filter():
+    """The policy trained for the filter asks for more than the standalone PPO; behind the filter
+    (the Oracle's 0.5 % margin, a 1 s horizon) a held-out pocket is cut with no violation."""
+    from agents import POLICIES_DIR, load_policy
+    wp = heldout_profile("pocket", np.random.default_rng([4, HELDOUT_KINDS.index("pocket")]), 40.0)
+    res = {}
+    for name in ("ppo_filtered_traditional", "ppo_traditional"):
+        pol = load_policy(POLICIES_DIR / f"{name}.zip")
+        env = pol.make_env(workpiece=wp, length_mm=40.0)
+        res[name] = run_episode(env, pol, seed=0)
+        if name == "ppo_filtered_traditional":
+            filt = PredictiveSafetyFilter(pol, env, margin=0.995, horizon_s=1.0)
+            res["filtered"] = run_episode(env, filt, seed=0)
+            assert filt.interventions > 0
+    assert res["filtered"].finished and res["filtered"].violation_time_s == 0.0
+    assert res["filtered"].peak_deviation_um <= 180.0
+    assert res["ppo_filtered_traditional"].mrr_mm3_s > res["ppo_traditional"].mrr_mm3_s
+    assert res["filtered"].mrr_mm3_s > res["ppo_traditional"].mrr_mm3_s
