@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from typing import Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -98,34 +99,38 @@ def validate() -> float:
     return worst
 
 
-def filter_cost(seconds: float, seed: int = 0, horizon_s: float = 0.5) -> dict[str, float]:
-    """Wall time (ms) per env step of the predictive safety filter (its checks only), with a
-    prediction horizon of ``horizon_s``: around a constant S_max request and around each shipped
-    traditional-drive policy."""
+def filter_cost(seconds: float, seed: int = 0, horizons: Sequence[float | None] = (None,)) -> dict:
+    """Wall time (ms) per env step of the predictive safety filter (its checks only), around a
+    constant S_max request and around each shipped traditional-drive policy, for each prediction
+    horizon in ``horizons`` (s; None: the filter's default).  Returns ``{horizon: {case: ms,
+    case + " interventions": fraction}}``; each policy is loaded, and timed unfiltered, once."""
     from agents import POLICIES_DIR, ConstantAction, PredictiveSafetyFilter, load_policy
     kw = {"action_mode": "mrr", "max_feed_change": 0.04, "preview_points": 10, "workpiece": "step"}
-    out = {}
     cases = [("constant S_max request", ConstantAction(1.0))]
     for label, fname in (("shipped PPO", "ppo_traditional.zip"), ("shipped PPO for the filter", "ppo_filtered_traditional.zip")):
         if (POLICIES_DIR / fname).is_file():
             cases.append((label, load_policy(POLICIES_DIR / fname)))
+
+    def per_step(env, actor) -> float:
+        obs, _ = env.reset(seed=seed)
+        n, start, t0 = 0, True, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            a, _ = actor.predict(obs, episode_start=np.array([start]))
+            obs, _, te, tr, _ = env.step(a)
+            n += 1
+            start = te or tr
+            if start:
+                obs, _ = env.reset()
+        return (time.perf_counter() - t0) / max(n, 1)
+
+    out: dict = {h: {} for h in horizons}
     for name, pol in cases:
         env = gym.make("millenv/RoboticMilling-Traditional-v0", **kw)
-        filt = PredictiveSafetyFilter(pol, env, horizon_s=horizon_s)
-        per = {}
-        for label, actor in (("plain", pol), ("filtered", filt)):
-            obs, _ = env.reset(seed=seed)
-            n, start, t0 = 0, True, time.perf_counter()
-            while time.perf_counter() - t0 < seconds:
-                a, _ = actor.predict(obs, episode_start=np.array([start]))
-                obs, _, te, tr, _ = env.step(a)
-                n += 1
-                start = te or tr
-                if start:
-                    obs, _ = env.reset()
-            per[label] = (time.perf_counter() - t0) / max(n, 1)
-        out[name] = 1e3 * (per["filtered"] - per["plain"])
-        out[name + " interventions"] = filt.interventions / max(filt.steps, 1)
+        plain = per_step(env, pol)
+        for h in horizons:
+            filt = PredictiveSafetyFilter(pol, env, **({} if h is None else {"horizon_s": h}))
+            out[h][name] = 1e3 * (per_step(env, filt) - plain)
+            out[h][name + " interventions"] = filt.interventions / max(filt.steps, 1)
     return out
 
 
@@ -134,20 +139,20 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seconds", type=float, default=3.0, help="timing per case (s)")
     ap.add_argument("--no-validate", action="store_true", help="skip the fidelity validation")
     ap.add_argument("--filter", action="store_true", help="only measure the predictive safety filter's cost")
-    ap.add_argument("--filter-horizon", type=float, nargs="+", default=[0.5], metavar="S",
-                    help="the filter's prediction horizons (s) to measure, side by side")
+    ap.add_argument("--filter-horizon", type=float, nargs="+", default=[None], metavar="S",
+                    help="the filter's prediction horizons (s) to measure, side by side (default: the filter's)")
     args = ap.parse_args(argv)
     for h in args.filter_horizon:
-        check_number("--filter-horizon", h, 0.0, 10.0, lo_open=True)
+        if h is not None:
+            check_number("--filter-horizon", h, 0.0, 10.0, lo_open=True)
     try:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})   # one core
     except (AttributeError, OSError):
         pass
     if args.filter:
-        for h in args.filter_horizon:
-            res = filter_cost(args.seconds, horizon_s=h)
-            print(f"PredictiveSafetyFilter cost per env step, horizon {h:g} s (traditional, step workpiece, "
-                  "mrr interface, one core)")
+        for h, res in filter_cost(args.seconds, horizons=args.filter_horizon).items():
+            print(f"PredictiveSafetyFilter cost per env step, horizon {'the default' if h is None else f'{h:g} s'} "
+                  "(traditional, step workpiece, mrr interface, one core)")
             for k, v in res.items():
                 print(f"  {k:40s} {v:8.3f}" + ("" if "interventions" in k else " ms/step (goal <= 5)"))
         return

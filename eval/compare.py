@@ -349,7 +349,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
                 scenarios: Sequence[str] = tuple(SCENARIOS), seeds: Sequence[int] = (0, 1, 2),
                 length_mm: float = 200.0, baselines: Sequence[str] = BASELINES,
                 fixed_start: str = "steady", shield: float | None = None,
-                safety_filter: float | None = None, filter_horizon_s: float = 0.5,
+                safety_filter: float | None = None, filter_horizon_s: float | None = None,
                 mismatch: Sequence[str] | dict | None = None,
                 workers: int = 1, resume: bool = False, oracle_cache: str | os.PathLike | None = None,
                 plots: bool = True, progress: bool = True, address: str | None = None) -> list[dict]:
@@ -375,8 +375,8 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     safety_filter : float, optional
         Also evaluate every model behind :class:`agents.PredictiveSafetyFilter` with this margin
         (fraction of delta_ADM), as a separate policy ``<name>+filter``.
-    filter_horizon_s : float
-        The filter's prediction horizon (s), in (0, 10]: it must cover the fallback's braking
+    filter_horizon_s : float, optional
+        The filter's prediction horizon (s), in (0, 10] (default: the filter's): it must cover the fallback's braking
         (at 4 % per interval, from 1.2 mm/s to the 0.7 mm/s a deep pocket holds takes 0.7 s).
     mismatch : list of "KEY=VALUE" or dict, optional
         The plant's truth (domain-randomisation keys, pinned); the baselines, the Oracle and the
@@ -405,9 +405,10 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
 
     drives, scenarios = list(drives), list(scenarios)
     mism = parse_mismatch(mismatch)
-    if safety_filter is not None and not 0 < float(safety_filter) <= 1:
-        raise ValueError(f"safety_filter margin must lie in (0, 1], got {safety_filter!r}")
-    filter_horizon_s = check_number("filter_horizon_s", filter_horizon_s, 0.0, 10.0, lo_open=True)
+    if safety_filter is not None:
+        safety_filter = check_number("safety_filter", safety_filter, 0.0, 1.0, lo_open=True)
+    if filter_horizon_s is not None:
+        filter_horizon_s = check_number("filter_horizon_s", filter_horizon_s, 0.0, 10.0, lo_open=True)
     seeds = [int(s) if isinstance(s, (int, np.integer)) else s for s in seeds]
     _validate(out, drives, scenarios, seeds, length_mm)
     bad = [b for b in baselines if b not in BASELINES + EXTRA_BASELINES]
@@ -415,8 +416,8 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         raise ValueError(f"unknown baseline(s) {bad}; allowed: {list(BASELINES + EXTRA_BASELINES)}")
     if fixed_start not in ("steady", "env"):
         raise ValueError(f"fixed_start must be 'steady' or 'env', got {fixed_start!r}")
-    if shield is not None and not 0 < float(shield) <= 1.5:
-        raise ValueError(f"shield threshold must lie in (0, 1.5], got {shield!r}")
+    if shield is not None:
+        shield = check_number("shield", shield, 0.0, 1.5, lo_open=True)
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or not 1 <= workers <= 256:
         raise ValueError(f"workers must be an integer in [1, 256], got {workers!r}")
     specs = [parse_model(m) for m in models]
@@ -429,18 +430,12 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     models_abs = tuple((s.name, str(Path(s.path).resolve()), s.drives, dict(s.env_overrides)) for s in specs)
     # the workers start (Ray, imports, model loads) while this process checks the models: a
     # parallel run's fixed cost overlaps the check instead of following it
-    pool = None
-    with ThreadPoolExecutor(max_workers=1) as ex:
+    with ThreadPoolExecutor(max_workers=1) as ex:      # leaving it waits for the check
         # fail early on a model that does not load (in a thread: Ray starts in this one)
         check = ex.submit(lambda: [_policy(s) for s in specs])
-        try:
-            if workers > 1 and len(cases) > 1:
-                pool = _Workers(int(workers), address, models_abs)
-        finally:
-            err = check.exception()
+        pool = _Workers(int(workers), address, models_abs) if workers > 1 and len(cases) > 1 else None
     try:
-        if err is not None:
-            raise err
+        check.result()
         out = prepare_out_dir(out)
     except BaseException:
         if pool is not None:
@@ -547,13 +542,17 @@ class _Workers:
         self._pool, self._started = None, False
 
 
-def _warm_worker(models: tuple) -> int:
-    """Import what a case needs and load the models in this worker process (its cache)."""
+def _worker_setup() -> None:
+    """What every process that runs cases needs: the env ids, one torch thread."""
     import torch
 
-    import agents  # noqa: F401
     import millenv  # noqa: F401
     torch.set_num_threads(1)
+
+
+def _warm_worker(models: tuple) -> int:
+    """Set this worker process up and load the models into its cache, before its first case."""
+    _worker_setup()
     for m in models:
         _policy(m)
     return os.getpid()
@@ -573,7 +572,7 @@ class _Job:
     out: Path
     plots: bool
     models: tuple          # (name, path, drives, env_overrides)
-    filter_horizon_s: float = 0.5
+    filter_horizon_s: float | None = None     # None: PredictiveSafetyFilter's default
 
     @property
     def mismatch_text(self) -> str:
@@ -606,11 +605,9 @@ def _policy(spec: Any) -> Any:
 def _run_case(job: _Job, case: tuple) -> list[dict]:
     """Every policy of the job on one (drive, scenario, seed): the case's CSV rows (and its plot)."""
     import gymnasium as gym
-    import torch
 
-    import millenv  # noqa: F401
     from agents import run_episode
-    torch.set_num_threads(1)
+    _worker_setup()
     drive, sc, seed = case
     plant = plant_kwargs(job.mismatch)
     kw, wp = scenario_workpiece(sc, drive, seed, job.length_mm)
@@ -632,8 +629,9 @@ def _run_case(job: _Job, case: tuple) -> list[dict]:
             senv.close()
         if job.safety_filter is not None:
             from agents import PredictiveSafetyFilter
+            horizon = {} if job.filter_horizon_s is None else {"horizon_s": job.filter_horizon_s}
             pols.append((f"{name}+filter", _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
-                _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s)), overrides))
+                _p, e, margin=float(job.safety_filter), **horizon)), overrides))
     rows, traces = [], {}
     for name, pol, overrides in pols:
         env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
@@ -949,8 +947,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(e.g. k_f_scale=1.15)")
     p.add_argument("--filter", type=float, default=None, metavar="MARGIN", dest="safety_filter",
                    help="also evaluate every model behind agents.PredictiveSafetyFilter (e.g. 0.98)")
-    p.add_argument("--filter-horizon", type=float, default=0.5, metavar="S", dest="filter_horizon_s",
-                   help="the filter's prediction horizon (s); it must cover the fallback's braking")
+    p.add_argument("--filter-horizon", type=float, default=None, metavar="S", dest="filter_horizon_s",
+                   help="the filter's prediction horizon (s; default the filter's, 0.5); it must cover the "
+                        "fallback's braking")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                    help="seeds of the random and held-out scenarios")
     p.add_argument("--length-mm", type=float, default=200.0, help="pass length (mm)")
