@@ -320,6 +320,19 @@ class PredictiveSafetyFilter:
                      "force_scale": self._scale, "deviation_bias_um": self._bias}
         return chosen
 
+    def applied(self, action: float) -> None:
+        """Tell the filter that the env applied ``action`` instead of its last choice (DAgger's
+        labelling in :mod:`train.distill`, an operator's override).  The next measurement is then
+        compared with the twin's prediction for ``action`` (one more rollout), not for the choice,
+        so the online estimates stay right; the next check's warm start is ``action``."""
+        a = min(1.0, max(-1.0, float(action)))
+        if self._last_action is None or a == self._last_action:
+            return
+        twin = self._episode_twin()
+        peak, f1, p1, w1 = self._rollout(twin, self.env.simulator.snapshot(), a)
+        self._pending = (f1, p1, w1) if math.isfinite(peak) else None
+        self._last_action = a
+
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
         """SB3-style ``predict`` of the wrapped policy, filtered (a single observation)."""

@@ -5,7 +5,11 @@
 model (and the realistic preset with and without its cutter runout), the real-time factor (machine seconds simulated per wall second), ns per step and the
 wall time of the paper's 36-pass sweep estimated from it.  ``--against CHECKOUT [--repeats N]``
 compares this checkout with another one (e.g. ``git worktree add /tmp/old COMMIT``) in
-interleaved single-core runs, best of N.  Goal >= 300x; the issue's floor is 100x.
+interleaved single-core runs, best of N.  ``--concurrent N`` measures the machine's parallel
+efficiency: the simulator's speed in one process alone and in N processes at once (one per
+core), interleaved, best of ``--repeats``; N processes can finish at most N x efficiency times
+the work of one in the same time, which bounds any parallel run (``eval.compare --workers``,
+``train.sweep``).  Goal >= 300x; the issue's floor is 100x.
 """
 
 from __future__ import annotations
@@ -46,6 +50,48 @@ print(json.dumps({f"{p}/{d}": rtf(d, None, float(sys.argv[1]), p)[0]
 """
 
 
+_CONC_CODE = r"""
+import json, os, sys
+try:
+    cores = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cores[int(sys.argv[2]) % len(cores)]})
+except (AttributeError, OSError):
+    pass
+from eval.bench import rtf
+print(json.dumps(rtf("traditional", None, float(sys.argv[1]), "paper")[0]))
+"""
+
+
+def parallel_efficiency(n: int, repeats: int, seconds: float) -> dict[str, float]:
+    """The simulator's real-time factor in one process alone and in ``n`` at once (fresh
+    processes, one per core, ``repeats`` interleaved rounds; best round of each).  Returns
+    ``alone``, ``concurrent`` (the mean of the ``n`` processes) and ``efficiency`` (their ratio)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+    here = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": here}
+
+    def launch(k: int) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-c", _CONC_CODE, str(seconds), str(k)], cwd=here, env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def result(p: subprocess.Popen) -> float:
+        out, err = p.communicate()
+        if p.returncode != 0:
+            raise SystemExit(f"benchmark process failed: {err[-500:]}")
+        return float(json.loads(out.strip().splitlines()[-1]))
+    alone, conc = [], []
+    for k in range(repeats):
+        alone.append(result(launch(0)))
+        procs = [launch(i) for i in range(n)]
+        conc.append(sum(result(p) for p in procs) / n)
+        print(f"  round {k + 1}/{repeats}: alone {alone[-1]:.0f}x, {n} at once {conc[-1]:.0f}x each", flush=True)
+    a, c = max(alone), max(conc)
+    return {"alone": a, "concurrent": c, "efficiency": c / a}
+
+
 def compare_against(other: str, repeats: int, seconds: float) -> None:
     """Interleave ``repeats`` runs of this checkout and of ``other`` (another checkout of the
     project, e.g. ``git worktree add /tmp/old COMMIT``), each in a fresh process pinned to one
@@ -79,10 +125,21 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=2.0, help="minimum wall time per case")
     ap.add_argument("--against", default=None, metavar="CHECKOUT",
                     help="compare with another checkout (interleaved runs, best of --repeats)")
-    ap.add_argument("--repeats", type=int, default=4, help="interleaved runs per checkout (--against)")
+    ap.add_argument("--repeats", type=int, default=4, help="interleaved runs per checkout (--against, --concurrent)")
+    ap.add_argument("--concurrent", type=int, default=None, metavar="N",
+                    help="the machine's parallel efficiency: one process alone against N at once")
     a = ap.parse_args(argv)
     if not a.seconds > 0:
-        ap.error("--seconds must be > 0")
+        ap.error(f"--seconds must be > 0, got {a.seconds}")
+    if a.concurrent is not None:
+        if not 2 <= a.concurrent <= 256 or a.repeats < 1:
+            ap.error(f"--concurrent must be in [2, 256] and --repeats >= 1, got {a.concurrent}, {a.repeats}")
+        r = parallel_efficiency(a.concurrent, a.repeats, a.seconds)
+        print(f"traditional drive, paper preset: alone {r['alone']:.0f}x, {a.concurrent} at once {r['concurrent']:.0f}x "
+              f"each (best of {a.repeats}): parallel efficiency {r['efficiency']:.3f}; {a.concurrent} processes do at "
+              f"most {a.concurrent * r['efficiency']:.2f}x one's work, a parallel run takes at least "
+              f"{1 / (a.concurrent * r['efficiency']):.3f}x the serial time")
+        return 0
     if a.against is not None:
         if a.repeats < 1:
             ap.error("--repeats must be >= 1")

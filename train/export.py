@@ -87,7 +87,7 @@ def export(run_dir: str | Path, out_prefix: str | Path, model: str = "final", no
         vn = run / "checkpoints" / f"rl_model_vecnormalize_{n}_steps.pkl"
     if not src.is_file():
         raise ValueError(f"model file not found: {src}")
-    algo_cls = {"ppo": PPO, "ppo_lag": PPO, "sac": SAC}[meta["algo"]]   # a PPOLag zip is a PPO model
+    algo_cls = {"ppo": PPO, "ppo_lag": PPO, "dagger": PPO, "sac": SAC}[meta["algo"]]   # PPOLag and a distilled student save PPO models
     m = algo_cls.load(str(src), device="cpu")
     out = Path(out_prefix)
     out.parent.mkdir(parents=True, exist_ok=True)
