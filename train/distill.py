@@ -1,5 +1,5 @@
-"""Distil a filtered policy into one that keeps the constraint alone: DAgger with the predictive
-safety filter as the expert.
+"""Distil a filtered policy into a standalone one: DAgger with the predictive safety filter as
+the expert.
 
 Example
 -------
@@ -37,6 +37,11 @@ The student is an SB3 PPO model with the teacher's network, warm-started from th
 weights, with the teacher's observation statistics (frozen): it loads with
 :func:`agents.load_policy`, and :mod:`eval.compare` evaluates it like any other model.  The
 twin plans with the nominal parameters, so the labels need nothing a controller cannot know.
+
+Measured (``agents/policies/README.md``, three seeds of the defaults): the students reach
+0.83-0.90 of the Oracle alone on the held-out suite with 0.12-3.4 % violation, and overshoot
+where the depth steps up, like the PPO they were distilled from; the filter at run time is
+still the safe controller.
 
 Layout of a run ``{f}/dagger/{env_slug}_{exp_id}/``: ``{env_slug}.zip`` (the student),
 ``vecnormalize.pkl`` (the teacher's statistics), ``dataset.npz`` (observations, labels,
