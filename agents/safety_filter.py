@@ -79,8 +79,9 @@ class PredictiveSafetyFilter:
     env : gymnasium.Env
         The millenv env the policy acts in (possibly wrapped); the filter reads its plant's
         state (``env.unwrapped.simulator``) at every ``predict``, so it serves one env.
-    horizon_s : float
-        Prediction horizon (s), > 0: the candidate for one control interval, then the fallback.
+    horizon_s : float, optional
+        Prediction horizon (s), > 0: the candidate for one control interval, then the fallback
+        (None: :attr:`DEFAULT_HORIZON_S`).
     margin : float
         Admissible prediction as a fraction of delta_ADM, in (0, 1].
     bisection_steps : int
@@ -109,13 +110,17 @@ class PredictiveSafetyFilter:
         ``intervened``, ``infeasible``, ``twin_failed``, ``force_scale``, ``deviation_bias_um``.
     """
 
-    def __init__(self, policy: Any, env: Any, horizon_s: float = 0.5, margin: float = 0.98,
+    #: the prediction horizon (s) when none is given
+    DEFAULT_HORIZON_S = 0.5
+
+    def __init__(self, policy: Any, env: Any, horizon_s: float | None = DEFAULT_HORIZON_S, margin: float = 0.98,
                  bisection_steps: int = 8, adapt: bool = True, adapt_rate: float = 0.3,
                  fallback_decel: float = 0.2, twin_noise: str = "own", name: str | None = None):
         if not hasattr(policy, "predict"):
             raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
         self.env = _millenv_env(env)
-        horizon_s = check_number("horizon_s", horizon_s, 0.0, 10.0, lo_open=True)
+        horizon_s = check_number("horizon_s", self.DEFAULT_HORIZON_S if horizon_s is None else horizon_s,
+                                 0.0, 10.0, lo_open=True)
         margin = check_number("margin", margin, 0.0, 1.0, lo_open=True)
         if isinstance(bisection_steps, bool) or not isinstance(bisection_steps, (int, np.integer)) \
                 or not 1 <= bisection_steps <= 20:
@@ -364,7 +369,8 @@ class GreedyTwin(PredictiveSafetyFilter):
     """Model-predictive feed control: the safety filter around a constant request for the largest
     action (the fastest feed the twin predicts admissible, at every interval)."""
 
-    def __init__(self, env: Any, horizon_s: float = 0.5, margin: float = 0.98, **kwargs: Any):
+    def __init__(self, env: Any, horizon_s: float | None = PredictiveSafetyFilter.DEFAULT_HORIZON_S,
+                 margin: float = 0.98, **kwargs: Any):
         kwargs.setdefault("name", "GreedyTwin")
         super().__init__(ConstantAction(1.0), env, horizon_s=horizon_s, margin=margin, **kwargs)
 

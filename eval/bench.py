@@ -50,14 +50,20 @@ print(json.dumps({f"{p}/{d}": rtf(d, None, float(sys.argv[1]), p)[0]
 """
 
 
+def pin_to_core(k: int = 0) -> None:
+    """Pin this process to the ``k``-th core it may run on (where the OS allows it)."""
+    try:
+        cores = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cores[k % len(cores)]})
+    except (AttributeError, OSError):
+        pass
+
+
+# (_AB_CODE above pins itself: it runs in another checkout, which may not have pin_to_core)
 _CONC_CODE = r"""
-import json, os, sys
-try:
-    cores = sorted(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {cores[int(sys.argv[2]) % len(cores)]})
-except (AttributeError, OSError):
-    pass
-from eval.bench import rtf
+import json, sys
+from eval.bench import pin_to_core, rtf
+pin_to_core(int(sys.argv[2]))
 print(json.dumps(rtf("traditional", None, float(sys.argv[1]), "paper")[0]))
 """
 
@@ -145,10 +151,7 @@ def main(argv=None) -> int:
             ap.error("--repeats must be >= 1")
         compare_against(a.against, a.repeats, a.seconds)
         return 0
-    try:
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    except (AttributeError, OSError):
-        pass
+    pin_to_core(0)
     dt = params.preset().sim.dt_s
     sweep_machine_s = sum(200.0 / s for s in paper.FEEDS_MM_S) * len(paper.DEPTHS_MM) * 2
     print(f"one core, dt = {dt:g} s (converged step), full 200 mm pass at S = 7 mm/s, h0 = 1.5 mm")

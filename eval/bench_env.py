@@ -20,7 +20,6 @@ fidelity check).  Prints:
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from typing import Sequence
 
@@ -30,6 +29,8 @@ import numpy as np
 import millenv
 from millenv.envs.milling_feed import MillingFeedEnv
 from millenv.validation import check_number
+
+from .bench import pin_to_core
 
 
 def bench(drive: str, fidelity: str, seconds: float, seed: int = 0) -> float:
@@ -128,7 +129,7 @@ def filter_cost(seconds: float, seed: int = 0, horizons: Sequence[float | None] 
         env = gym.make("millenv/RoboticMilling-Traditional-v0", **kw)
         plain = per_step(env, pol)
         for h in horizons:
-            filt = PredictiveSafetyFilter(pol, env, **({} if h is None else {"horizon_s": h}))
+            filt = PredictiveSafetyFilter(pol, env, horizon_s=h)
             out[h][name] = 1e3 * (per_step(env, filt) - plain)
             out[h][name + " interventions"] = filt.interventions / max(filt.steps, 1)
     return out
@@ -145,10 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     for h in args.filter_horizon:
         if h is not None:
             check_number("--filter-horizon", h, 0.0, 10.0, lo_open=True)
-    try:
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})   # one core
-    except (AttributeError, OSError):
-        pass
+    pin_to_core(0)                    # one core
     if args.filter:
         for h, res in filter_cost(args.seconds, horizons=args.filter_horizon).items():
             print(f"PredictiveSafetyFilter cost per env step, horizon {'the default' if h is None else f'{h:g} s'} "

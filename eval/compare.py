@@ -629,9 +629,8 @@ def _run_case(job: _Job, case: tuple) -> list[dict]:
             senv.close()
         if job.safety_filter is not None:
             from agents import PredictiveSafetyFilter
-            horizon = {} if job.filter_horizon_s is None else {"horizon_s": job.filter_horizon_s}
             pols.append((f"{name}+filter", _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
-                _p, e, margin=float(job.safety_filter), **horizon)), overrides))
+                _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s)), overrides))
     rows, traces = [], {}
     for name, pol, overrides in pols:
         env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})

@@ -251,6 +251,21 @@ def _run_dirs(log_folder: str, algo: str, env_id: str) -> list[tuple[int, Path]]
     return sorted(out)
 
 
+def new_run_dir(log_folder: str, algo: str, env_id: str, exp_id: int | None) -> tuple[int, Path]:
+    """``(exp_id, folder)`` of a new run: ``exp_id``, or one past the newest run's."""
+    runs = _run_dirs(log_folder, algo, env_id)
+    n = exp_id if exp_id is not None else (runs[-1][0] + 1 if runs else 1)
+    return n, Path(log_folder) / algo / f"{env_slug(env_id)}_{n}"
+
+
+def resumable_run(log_folder: str, algo: str, env_id: str, exp_id: int | None, marker: str) -> tuple[int, Path] | None:
+    """``(exp_id, folder)`` of the newest run (or of run ``exp_id``) that holds the file ``marker``
+    (a start that failed before writing it has none), or None."""
+    cand = [r for r in _run_dirs(log_folder, algo, env_id)
+            if (exp_id is None or r[0] == exp_id) and (r[1] / marker).is_file()]
+    return cand[-1] if cand else None
+
+
 def last_checkpoint(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
     """Newest ``checkpoints/rl_model_{N}_steps.zip`` of a run, or the final model, as (path, N)."""
     run_dir = Path(run_dir)
@@ -310,16 +325,14 @@ class _Run:
     # -- phase 1: folder and hyperparameters (all checks before anything is written)
     def setup(self) -> None:
         args = self.args
-        runs = _run_dirs(args.log_folder, args.algo, args.env)
         self.ck = None
         if args.resume:
             from .checkpoints import intact_checkpoints
-            cand = [r for r in runs if args.exp_id is None or r[0] == args.exp_id]
-            cand = [r for r in cand if (r[1] / "config.yml").is_file()]     # a failed start has none
-            if not cand:
+            found = resumable_run(args.log_folder, args.algo, args.env, args.exp_id, "config.yml")
+            if found is None:
                 raise SystemExit(f"error: --resume: no run of {args.algo} on {args.env} under {args.log_folder}"
                                  + (f" with --exp-id {args.exp_id}" if args.exp_id is not None else ""))
-            self.exp_id, self.run_dir = cand[-1]
+            self.exp_id, self.run_dir = found
             with open(self.run_dir / "config.yml", encoding="utf-8") as f:
                 hp = {k: _eval_expr(v) for k, v in (yaml.safe_load(f) or {}).items()}
             fixed = [k for k, _ in args.hyperparams if k not in RESUME_ENV_KEYS + RESUME_ALGO_KEYS]
@@ -351,8 +364,7 @@ class _Run:
                 hp["eval_env_kwargs"] = {**dict(hp.get("eval_env_kwargs") or env_kwargs), **dict(args.eval_env_kwargs)}
             if args.vec_env:
                 hp["vec_env"] = args.vec_env
-            self.exp_id = args.exp_id if args.exp_id is not None else (runs[-1][0] + 1 if runs else 1)
-            self.run_dir = Path(args.log_folder) / args.algo / f"{env_slug(args.env)}_{self.exp_id}"
+            self.exp_id, self.run_dir = new_run_dir(args.log_folder, args.algo, args.env, args.exp_id)
             if self.run_dir.exists() and any(self.run_dir.iterdir()):
                 raise SystemExit(f"error: {self.run_dir} exists; use --resume or another --exp-id")
         if args.n_timesteps is not None:

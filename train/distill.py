@@ -67,7 +67,7 @@ import numpy as np
 from millenv.io import atomic_write, atomic_write_json, atomic_write_text
 from millenv.validation import check_number
 
-from .cli import _dump_yaml, _run_dirs, env_slug
+from .cli import _dump_yaml, env_slug, new_run_dir, resumable_run
 
 __all__ = ["distill", "build_parser", "main", "fit_student", "DEFAULTS"]
 
@@ -109,14 +109,11 @@ def _check(a: argparse.Namespace) -> None:
     check_number("overshoot_weight", a.overshoot_weight, 0.0, 100.0, lo_open=True)
     check_number("length_mm", a.length_mm, 1.0, 2000.0)
     for k, lo in (("iterations", 1), ("episodes", 1), ("epochs", 1), ("batch_size", 1), ("eval_episodes", 0)):
-        v = getattr(a, k)
-        if not lo <= v <= 1_000_000:
-            raise ValueError(f"--{k.replace('_', '-')} must be an integer in [{lo}, 1000000], got {v}")
+        check_number(k, getattr(a, k), lo, 1_000_000)          # integers already (argparse)
+    check_number("seed", a.seed, 0, 2**32 - 1)
     lo, hi = a.k_f_range
     if not 0.2 <= lo <= hi <= 5.0:
         raise ValueError(f"--k-f-range must satisfy 0.2 <= low <= high <= 5, got {a.k_f_range}")
-    if a.seed < 0:
-        raise ValueError(f"--seed must be >= 0, got {a.seed}")
     if not Path(a.teacher).is_file():
         raise ValueError(f"--teacher: model file not found: {a.teacher}")
 
@@ -127,10 +124,8 @@ def _make_env(env_id: str, interface: dict, length_mm: float, k_f_range: tuple[f
 
     from train.wrappers import WorkpieceMixture
     kw: dict[str, Any] = {**interface, "length_mm": length_mm}
-    if k_f_range is not None and k_f_range[0] < k_f_range[1]:
+    if k_f_range is not None and tuple(k_f_range) != (1.0, 1.0):     # (x, x): pinned at x
         kw["domain_randomization"] = {"k_f_scale": tuple(k_f_range)}
-    elif k_f_range is not None and k_f_range[0] != 1.0:
-        kw["domain_randomization"] = {"k_f_scale": (k_f_range[0], k_f_range[0])}
     env = gym.make(env_id, **kw)
     return WorkpieceMixture(env, kinds=DEFAULTS["kinds"], depth_range_mm=DEFAULTS["depth_range_mm"], cycle=cycle)
 
@@ -244,16 +239,14 @@ def distill(a: argparse.Namespace, argv: list[str] | None = None) -> Path:
         raise ValueError(f"--env: the teacher's metadata names no env id ({a.teacher}); pass --env")
     interface = dict(teacher.env_kwargs)
     slug = env_slug(env_id)
-    runs = _run_dirs(a.log_folder, ALGO, env_id)
     if a.resume:
-        pick = [d for i, d in runs if i == a.exp_id] if a.exp_id else [d for _, d in runs[-1:]]
-        if not pick or not (pick[0] / "run.json").is_file():
+        found = resumable_run(a.log_folder, ALGO, env_id, a.exp_id or None, "run.json")
+        if found is None:
             raise ValueError(f"--resume: no {ALGO} run of {env_id} in {a.log_folder}"
                              + (f" with --exp-id {a.exp_id}" if a.exp_id else ""))
-        run = pick[0]
+        run = found[1]
     else:
-        n = a.exp_id or (runs[-1][0] + 1 if runs else 1)
-        run = Path(a.log_folder) / ALGO / f"{slug}_{n}"
+        n, run = new_run_dir(a.log_folder, ALGO, env_id, a.exp_id or None)
         if run.exists():
             raise ValueError(f"--exp-id {n}: {run} exists (use --resume)")
         run.mkdir(parents=True)
