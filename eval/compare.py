@@ -382,9 +382,10 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         The plant's truth (domain-randomisation keys, pinned); the baselines, the Oracle and the
         filters plan with the nominal model.
     workers : int
-        Cases (workpieces) run in parallel on this many Ray workers (one CPU each; a process pool
-        where Ray is not installed); the rows are identical to the serial run's, in the same
-        order.
+        Passes run in parallel on this many Ray workers (one CPU each; a process pool where Ray
+        is not installed), one task per policy and case, a case's costly passes first; the rows
+        are identical to the serial run's, in the same order, and ``compare.csv`` grows as cases
+        complete.
     address : str, optional
         A Ray cluster for ``workers > 1`` (``HOST:PORT``, ``auto``; else ``RAY_ADDRESS``, else a
         private local instance), as in :mod:`train.sweep`.
@@ -428,12 +429,16 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
              if (d, sc) not in SKIPPED_CASES]
     # absolute paths: a Ray worker need not start in this directory
     models_abs = tuple((s.name, str(Path(s.path).resolve()), s.drives, dict(s.env_overrides)) for s in specs)
+    out_abs = Path(out).resolve()
+    job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
+               (Path(oracle_cache) if oracle_cache else out_abs / ".oracle_cache").resolve(), out_abs, plots,
+               models_abs, filter_horizon_s)
     # the workers start (Ray, imports, model loads) while this process checks the models: a
     # parallel run's fixed cost overlaps the check instead of following it
     with ThreadPoolExecutor(max_workers=1) as ex:      # leaving it waits for the check
         # fail early on a model that does not load (in a thread: Ray starts in this one)
         check = ex.submit(lambda: [_policy(s) for s in specs])
-        pool = _Workers(int(workers), address, models_abs) if workers > 1 and len(cases) > 1 else None
+        pool = _Workers(int(workers), address, models_abs, job) if workers > 1 else None
     try:
         check.result()
         out = prepare_out_dir(out)
@@ -441,9 +446,6 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         if pool is not None:
             pool.close()
         raise
-    job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
-               (Path(oracle_cache) if oracle_cache else out / ".oracle_cache").resolve(), out.resolve(), plots,
-               models_abs, filter_horizon_s)
     for (d, sc), why in SKIPPED_CASES.items():
         if d in drives and sc in scenarios:
             print(f"skipped: {d} {sc}: {why}", file=sys.stderr)
@@ -461,20 +463,21 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     todo = [c for c in cases if c not in done]
     bar = tqdm(total=len(cases), initial=len(cases) - len(todo), disable=not progress, unit="case",
                dynamic_ncols=True)
+    passes = {c: job.policy_names(c[0]) for c in todo}
+    got: dict[tuple, dict[str, tuple]] = {c: {} for c in todo}
 
-    def finished(case: tuple, case_rows: list[dict]) -> None:
-        done[case] = case_rows
+    def finished(case: tuple, name: str, setup: tuple, result: tuple) -> None:
+        got[case][name] = result
+        if len(got[case]) < len(passes[case]):
+            return
+        res = got.pop(case)
+        done[case] = _case_rows(job, case, [res[n] for n in passes[case]], setup[1])
         write_csv(csv_path, [r for c in cases if c in done for r in done[c]])     # grows as cases finish
         bar.update(1)
 
     try:
-        if pool is None or len(todo) <= 1:
-            for c in todo:
-                bar.set_description(f"{c[0]} {c[1]} seed {c[2]}")
-                finished(c, _run_case(job, c))
-        else:
-            for c, case_rows in pool.run(job, todo):
-                finished(c, case_rows)
+        for c, n, setup, result in _schedule(job, todo, passes, pool, bar):
+            finished(c, n, setup, result)
     finally:
         if pool is not None:
             pool.close()
@@ -485,21 +488,58 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     return rows
 
 
+def _schedule(job: "_Job", todo: list[tuple], passes: dict[tuple, list[str]], pool: "_Workers | None",
+              bar: Any):
+    """Run the cases' passes, yielding ``(case, name, setup, result)`` as each finishes.
+
+    A case is first set up (its workpiece: a realistic one is drawn until a pass at S_min is
+    admissible), then each of its passes is a task, the costly ones first (the Oracle plans, the
+    twins simulate ahead), so the last tasks are short and no worker idles long at the end.  At
+    most ``pool.workers`` tasks run at once; the next case is set up when a worker would
+    otherwise wait.
+    """
+    queue: list[tuple] = []                  # (case, name, setup) ready to run, in order
+    cases = list(todo)
+    if pool is None:
+        for c in cases:
+            setup = _case_setup(job, c)
+            for n in sorted(passes[c], key=_pass_cost_rank):
+                bar.set_description(f"{c[0]} {c[1]} seed {c[2]}: {n}")
+                yield c, n, setup, _run_pass(job, c, n, setup)
+        return
+    running: dict[Any, tuple] = {}
+    while cases or queue or running:
+        while len(running) < pool.workers and (queue or cases):
+            if queue:
+                c, n, setup = queue.pop(0)
+                running[pool.submit(_run_pass, c, n, setup)] = ("pass", c, n, setup)
+            else:
+                c = cases.pop(0)
+                running[pool.submit(_case_setup, c)] = ("setup", c, None, None)
+        handle, result = pool.wait_one(list(running))
+        kind, c, n, setup = running.pop(handle)
+        if kind == "setup":
+            queue += [(c, name, result) for name in sorted(passes[c], key=_pass_cost_rank)]
+        else:
+            yield c, n, setup, result
+
+
 class _Workers:
-    """``workers`` processes for the cases: Ray workers, or a process pool where Ray is not
-    installed.  They start at construction and warm up (imports, model loads) in the background.
+    """``workers`` processes for the tasks of a comparison: Ray workers, or a process pool where
+    Ray is not installed.  They start at construction and warm up (imports, model loads) in the
+    background.
 
     Ray: a private local instance unless ``address`` (or ``RAY_ADDRESS``) names a cluster, as in
-    :mod:`train.sweep`; each case is a task of one CPU, and at most ``workers`` run at once.
+    :mod:`train.sweep`; each task takes one CPU.
     """
 
-    def __init__(self, workers: int, address: str | None, models: tuple):
+    def __init__(self, workers: int, address: str | None, models: tuple, job: "_Job"):
         self.workers = workers
         try:
             import ray
         except ImportError:
             ray = None
-        self._ray, self._pool, self._started = ray, None, False
+        self._ray, self._pool, self._started, self._job = ray, None, False, job
         if ray is None:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
@@ -512,27 +552,25 @@ class _Workers:
         self._started = not ray.is_initialized()
         if self._started:
             init_ray(address)
-        self._task = ray.remote(num_cpus=1, max_retries=0)(_run_case)
-        # not waited for: a warm-up that fails (a bad model) fails its case's task the same way
+        self._task = ray.remote(num_cpus=1, max_retries=0)(_run_task)
+        # not waited for: a warm-up that fails (a bad model) fails its task the same way
         self._warm = [ray.remote(num_cpus=1, max_retries=0)(_warm_worker).remote(models) for _ in range(workers)]
+        self._job = ray.put(job)             # sent once, not with every task
 
-    def run(self, job: "_Job", todo: list[tuple]):
-        """Yield ``(case, rows)`` as each case finishes."""
+    def submit(self, fn: Any, *args: Any) -> Any:
+        """Start ``fn(job, *args)`` on a worker; return its handle."""
         if self._pool is not None:
-            from concurrent.futures import as_completed
-            futs = {self._pool.submit(_run_case, job, c): c for c in todo}
-            for f in as_completed(futs):
-                yield futs[f], f.result()
-            return
-        ray = self._ray
-        pending, running = list(todo), {}
-        while pending or running:
-            while pending and len(running) < self.workers:     # at most `workers` cases at once
-                c = pending.pop(0)
-                running[self._task.remote(job, c)] = c
-            ready, _ = ray.wait(list(running), num_returns=1)
-            c = running.pop(ready[0])
-            yield c, ray.get(ready[0])
+            return self._pool.submit(fn, self._job, *args)
+        return self._task.remote(fn, self._job, *args)
+
+    def wait_one(self, handles: list) -> tuple[Any, Any]:
+        """Wait for one of ``handles``: ``(handle, result)`` (a task's exception is raised)."""
+        if self._pool is not None:
+            from concurrent.futures import FIRST_COMPLETED, wait
+            h = next(iter(wait(handles, return_when=FIRST_COMPLETED)[0]))
+            return h, h.result()
+        ready, _ = self._ray.wait(handles, num_returns=1)
+        return ready[0], self._ray.get(ready[0])
 
     def close(self) -> None:
         if self._pool is not None:
@@ -540,6 +578,11 @@ class _Workers:
         elif self._started:
             self._ray.shutdown()
         self._pool, self._started = None, False
+
+
+def _run_task(fn: Any, job: "_Job", *args: Any) -> Any:
+    """A Ray task: ``fn(job, *args)`` (one remote function serves every kind of task)."""
+    return fn(job, *args)
 
 
 def _worker_setup() -> None:
@@ -602,76 +645,102 @@ def _policy(spec: Any) -> Any:
     return _POLICIES[path]
 
 
-def _run_case(job: _Job, case: tuple) -> list[dict]:
-    """Every policy of the job on one (drive, scenario, seed): the case's CSV rows (and its plot)."""
+#: scheduling order of a case's passes, costly first (an unlisted kind ranks with the models)
+_COST_RANK = {"Oracle": 0, "GreedyTwin": 1, "FixedFeed": 3}
+
+
+def _pass_cost_rank(name: str) -> int:
+    return _COST_RANK.get(name, 2 if name.endswith(("+filter", "+shield")) else 4)
+
+
+def _case_setup(job: _Job, case: tuple) -> tuple[dict, dict]:
+    """The env kwargs and workpiece of one (drive, scenario, seed) (see :func:`scenario_workpiece`)."""
+    _worker_setup()
+    drive, sc, seed = case
+    return scenario_workpiece(sc, drive, seed, job.length_mm)
+
+
+def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict]) -> tuple[dict, dict | None, float]:
+    """One policy's pass on one (drive, scenario, seed) with its :func:`_case_setup`:
+    ``(row, trace, admissible_um)`` (the Oracle's ratio column is filled in by :func:`_case_rows`)."""
     import gymnasium as gym
 
     from agents import run_episode
     _worker_setup()
     drive, sc, seed = case
     plant = plant_kwargs(job.mismatch)
-    kw, wp = scenario_workpiece(sc, drive, seed, job.length_mm)
+    kw, wp = setup
     env_id = ENV_IDS[drive]
     base = {k: v for k, v in kw.items() if k != "drive"}       # plant and task (length, depth, physics...)
-    probe = gym.make(env_id, **base, workpiece=wp)
-    spec_adm = float(probe.unwrapped.admissible_um)
-    pols = _make_baselines(drive, kw, wp, job.baselines, job.fixed_start, job.cache, probe, seed)
-    probe.close()
-    for name, path, drives, overrides in job.models:
-        if drive not in drives:
-            continue
-        pol = _policy((name, path))
-        pols.append((name, pol, overrides))
-        if job.shield:
+    model = next((m for m in job.models if drive in m[2] and name in (m[0], f"{m[0]}+shield", f"{m[0]}+filter")),
+                 None)
+    if model is None:                                          # a baseline
+        probe = gym.make(env_id, **base, workpiece=wp)
+        adm = float(probe.unwrapped.admissible_um)
+        (_, pol, overrides), = _make_baselines(drive, kw, wp, [name], job.fixed_start, job.cache, probe, seed)
+        probe.close()
+    else:
+        mname, path, _, overrides = model
+        pol = _policy((mname, path))
+        if name == f"{mname}+shield":
             from agents import DeviationShield
             senv = gym.make(env_id, **{**base, **overrides})
-            pols.append((f"{name}+shield", DeviationShield(pol, senv, threshold=job.shield), overrides))
+            pol = DeviationShield(pol, senv, threshold=job.shield)
             senv.close()
-        if job.safety_filter is not None:
+        elif name == f"{mname}+filter":
             from agents import PredictiveSafetyFilter
-            pols.append((f"{name}+filter", _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
-                _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s)), overrides))
-    rows, traces = [], {}
-    for name, pol, overrides in pols:
-        env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
-        if isinstance(pol, _PerEnv):
-            pol = pol(env)
-        if hasattr(pol, "check_env"):
-            pol.check_env(env)
-        t0 = time.perf_counter()
-        err = ""
-        if getattr(pol, "feasible", True) is False:     # the Oracle found nothing admissible
-            err = f"infeasible: {pol.schedule['infeasible_reason']}"
-        try:
-            r = run_episode(env, pol, seed=seed, on_diverge="stop")
-            if r.diverged:
-                err = "simulation diverged"
-            elif not r.finished:
-                err = "time limit"
-        except Exception as e:  # noqa: BLE001 - one failed pass must not lose the suite
-            err = f"{type(e).__name__}: {e}"
-            r = None
-        env.close()
-        row = {"policy": name, "drive": drive, "scenario": sc, "seed": seed, "error": err,
-               "wall_time_s": round(time.perf_counter() - t0, 3), "mismatch": job.mismatch_text}
-        if hasattr(pol, "interventions") and getattr(pol, "steps", 0):
-            row["intervention_fraction"] = pol.interventions / pol.steps
-        if r is not None:
-            m = r.metrics()
-            row.update({k: m[k] for k in ("mrr_mm3_s", "cycle_time_s", "peak_deviation_um",
-                                          "violation_time_s", "is_success", "violation_fraction",
-                                          "d_um", "finished", "diverged")})
-            row["mean_feed_mm_s"] = float(np.mean(r.feed_mm_s)) if len(r.feed_mm_s) else float("nan")
-            traces[(drive, sc, seed, name)] = {"x": r.x_mm, "S": r.feed_mm_s, "dev": r.deviation_um,
-                                                "h": r.depth_mm}
-        rows.append(row)
+            pol = _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
+                _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s))
+    env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
+    if model is not None:
+        adm = float(env.unwrapped.admissible_um)
+    if isinstance(pol, _PerEnv):
+        pol = pol(env)
+    if hasattr(pol, "check_env"):
+        pol.check_env(env)
+    t0 = time.perf_counter()
+    err = ""
+    if getattr(pol, "feasible", True) is False:     # the Oracle found nothing admissible
+        err = f"infeasible: {pol.schedule['infeasible_reason']}"
+    try:
+        r = run_episode(env, pol, seed=seed, on_diverge="stop")
+        if r.diverged:
+            err = "simulation diverged"
+        elif not r.finished:
+            err = "time limit"
+    except Exception as e:  # noqa: BLE001 - one failed pass must not lose the suite
+        err = f"{type(e).__name__}: {e}"
+        r = None
+    env.close()
+    row = {"policy": name, "drive": drive, "scenario": sc, "seed": seed, "error": err,
+           "wall_time_s": round(time.perf_counter() - t0, 3), "mismatch": job.mismatch_text}
+    if hasattr(pol, "interventions") and getattr(pol, "steps", 0):
+        row["intervention_fraction"] = pol.interventions / pol.steps
+    trace = None
+    if r is not None:
+        m = r.metrics()
+        row.update({k: m[k] for k in ("mrr_mm3_s", "cycle_time_s", "peak_deviation_um",
+                                      "violation_time_s", "is_success", "violation_fraction",
+                                      "d_um", "finished", "diverged")})
+        row["mean_feed_mm_s"] = float(np.mean(r.feed_mm_s)) if len(r.feed_mm_s) else float("nan")
+        if job.plots:
+            trace = {"x": r.x_mm, "S": r.feed_mm_s, "dev": r.deviation_um, "h": r.depth_mm}
+    return row, trace, adm
+
+
+def _case_rows(job: _Job, case: tuple, results: list[tuple], wp: dict) -> list[dict]:
+    """A case's rows from its passes' results (in the job's policy order): the ratio to the
+    Oracle's MRR filled in, and the case's plot drawn."""
+    drive, sc, seed = case
+    rows = [row for row, _, _ in results]
     o = next((rw for rw in rows if rw["policy"] == "Oracle" and rw.get("mrr_mm3_s")
               and not rw["error"].startswith("infeasible")), None)
     for rw in rows:
         rw["mrr_ratio_oracle"] = (rw["mrr_mm3_s"] / o["mrr_mm3_s"]) if o and "mrr_mm3_s" in rw else float("nan")
     if job.plots:
+        traces = {(drive, sc, seed, row["policy"]): t for row, t, _ in results if t is not None}
         _plot_case(job.out / "plots" / f"{drive}_{sc}_seed{seed}.png", drive, sc, seed, traces,
-                   [p[0] for p in pols], wp, admissible_um=spec_adm)
+                   [row["policy"] for row in rows], wp, admissible_um=results[0][2])
     return rows
 
 

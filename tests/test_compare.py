@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import csv
 import sys
+from pathlib import Path
 
 import pytest
 
 from eval.compare import CSV_COLUMNS, main, parse_model, run_compare, scenario_workpiece
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_compare_tiny_suite_writes_csv_md_and_plots(tmp_path):
@@ -68,9 +71,10 @@ def test_random_scenario_is_the_envs_draw_and_seeded():
 
 def test_compare_parallel_equals_serial_and_resumes(tmp_path, monkeypatch):
     kw = dict(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
-              baselines=["FixedFeed", "GreedyTwin"], plots=False, progress=False)
+              baselines=["Oracle", "FixedFeed", "GreedyTwin"], plots=False, progress=False,
+              models=[f"PPO={ROOT / 'agents/policies/ppo_traditional.zip'}@traditional"], safety_filter=0.98)
     run_compare(tmp_path / "s", **kw)
-    run_compare(tmp_path / "p", workers=2, **kw)                 # Ray workers
+    run_compare(tmp_path / "p", workers=2, **{**kw, "plots": True})      # Ray workers, a task per pass
     with monkeypatch.context() as m:
         m.setitem(sys.modules, "ray", None)                      # Ray absent: a process pool
         run_compare(tmp_path / "q", workers=2, **kw)
@@ -79,8 +83,12 @@ def test_compare_parallel_equals_serial_and_resumes(tmp_path, monkeypatch):
     q = (tmp_path / "q" / "compare.csv").read_text().splitlines()
     col = a[0].split(",").index("wall_time_s")
     drop = lambda line: [c for i, c in enumerate(line.split(",")) if i != col]  # noqa: E731
-    assert len(a) == 1 + 4 and [drop(x) for x in a] == [drop(x) for x in b]      # row by row
+    assert len(a) == 1 + 2 * 5 and [drop(x) for x in a] == [drop(x) for x in b]      # row by row
     assert [drop(x) for x in q] == [drop(x) for x in a]
+    assert [x.split(",")[0] for x in a[1:6]] == ["Oracle", "FixedFeed", "GreedyTwin", "PPO", "PPO+filter"]
+    assert all(x.split(",")[a[0].split(",").index("mrr_ratio_oracle")] for x in a[1:])   # the case's Oracle
+    assert sorted(f.name for f in (tmp_path / "p" / "plots").iterdir()) == \
+        ["traditional_flat_h0.5_seed0.png", "traditional_step_seed0.png"]
     # resume: a finished case is kept (its wall time too), the missing one is run again
     kept = a[:1] + [x for x in a[1:] if ",step," not in x]
     (tmp_path / "s" / "compare.csv").write_text("\n".join(kept) + "\n")
