@@ -12,6 +12,9 @@ at L/2; ramp h0 -> 3 h0; random profiles x ``--seeds``), every policy mills one 
   env's S_min like the other policies, where the start transient limits it);
 * ``AdaptiveFeedPI``: CNC-style adaptive control of the cutting force, reference from a
   calibration cut (:func:`agents.force_reference`);
+* ``GreedyTwin``: model-predictive feed control with the nominal twin in the env's interface;
+  optional rows (``--baselines``): ``FeedMin`` (S_min throughout) and ``TwinMPC`` (the Oracle's
+  GreedyTwin without its foresight of the sensor noise: see ``EXTRA_BASELINES``);
 * every ``--model`` (a PPO/SAC zip, with its VecNormalize statistics found beside it), in the
   env interface it was trained with (action mode, observation mode...: ``eval_env_kwargs`` of
   ``<model>.json`` or ``env_kwargs`` of the run's ``config.yml``; the physics, workpiece and
@@ -81,8 +84,14 @@ CSV_COLUMNS = ["policy", "drive", "scenario", "seed", "mrr_mm3_s", "cycle_time_s
                "mismatch"]
 BASELINES = ("Oracle", "FixedFeed", "AdaptiveFeedPI", "GreedyTwin")
 #: optional reference rows: "FeedMin" mills the whole pass at S_min (the slowest the action range
-#: allows: its violation is what no feed override can avoid on that plant)
-EXTRA_BASELINES = ("FeedMin",)
+#: allows: its violation is what no feed override can avoid on that plant); "TwinMPC" is the
+#: Oracle's GreedyTwin without its hindsight: the same exact nominal twin, plant state and interface
+#: (GREEDY_INTERFACES[0], GREEDY_HORIZON_S), but its own draw of the sensor noise to come, at
+#: TWIN_MPC_MARGIN.  It is a causal controller with full state: what the Oracle's foresight of the
+#: noise is worth on the noisy presets (on a noiseless plant it plans like the Oracle's GreedyTwin).
+EXTRA_BASELINES = ("FeedMin", "TwinMPC")
+#: TwinMPC's margin (fraction of delta_ADM)
+TWIN_MPC_MARGIN = 0.98
 
 
 @dataclass
@@ -329,6 +338,12 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
         elif b == "GreedyTwin":
             from agents import GreedyTwin
             out.append(("GreedyTwin", _PerEnv(GreedyTwin), {}))
+        elif b == "TwinMPC":
+            from agents import GreedyTwin
+            from agents.oracle import GREEDY_HORIZON_S, GREEDY_INTERFACES
+            out.append(("TwinMPC", _PerEnv(lambda e: GreedyTwin(e, margin=TWIN_MPC_MARGIN, horizon_s=GREEDY_HORIZON_S,
+                                                                 twin_noise="own", name="TwinMPC")),
+                        dict(GREEDY_INTERFACES[0])))
         elif b == "FeedMin":
             from agents import ConstantAction
             out.append(("FeedMin", ConstantAction(-1.0), {"action_mode": "absolute"}))
@@ -423,7 +438,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         raise ValueError(f"workers must be an integer in [1, 256], got {workers!r}")
     specs = [parse_model(m) for m in models]
     names = [s.name for s in specs]
-    if len(set(names)) != len(names) or set(names) & set(BASELINES):
+    if len(set(names)) != len(names) or set(names) & set(BASELINES + EXTRA_BASELINES):
         raise ValueError(f"model names must be unique and differ from the baselines: {names}")
     cases = [(d, sc, sd) for d in drives for sc in scenarios for sd in (seeds if sc in SEEDED else [0])
              if (d, sc) not in SKIPPED_CASES]
@@ -646,7 +661,7 @@ def _policy(spec: Any) -> Any:
 
 
 #: scheduling order of a case's passes, costly first (an unlisted kind ranks with the models)
-_COST_RANK = {"Oracle": 0, "GreedyTwin": 1, "FixedFeed": 3}
+_COST_RANK = {"Oracle": 0, "GreedyTwin": 1, "TwinMPC": 1, "FixedFeed": 3}
 
 
 def _pass_cost_rank(name: str) -> int:

@@ -188,3 +188,25 @@ def test_merge_results_recomputes_ratios(tmp_path):
     assert "Over training seeds" in (tmp_path / "m" / "compare.md").read_text()
     with pytest.raises(ValueError, match="not found"):
         merge_results([tmp_path / "nope.csv"], tmp_path / "m")
+
+
+def test_twin_mpc_is_the_oracles_greedy_twin_without_noise_foresight(tmp_path):
+    """On the noiseless paper preset TwinMPC mills exactly the pass of the Oracle's GreedyTwin at its
+    margin (nothing to foresee); under the realistic preset's sensor noise it does not (its twin
+    draws its own noise)."""
+    from agents.oracle import GREEDY_INTERFACES, _greedy_rollout
+    from eval.compare import TWIN_MPC_MARGIN
+    rows = run_compare(tmp_path / "p", drives=["traditional"], scenarios=["step"], seeds=[0], length_mm=6.0,
+                       baselines=["TwinMPC"], plots=False, progress=False)
+    kw, wp = scenario_workpiece("step", "traditional", 0, 6.0)
+    ref = _greedy_rollout(kw, wp, 1.0 - TWIN_MPC_MARGIN, 0, GREEDY_INTERFACES[0])
+    assert rows[0]["policy"] == "TwinMPC" and rows[0]["error"] == ""
+    assert rows[0]["mrr_mm3_s"] == pytest.approx(ref.metrics()["mrr_mm3_s"], rel=1e-12)
+    rows = run_compare(tmp_path / "r", drives=["traditional"], scenarios=["realistic_random"], seeds=[0],
+                       length_mm=20.0, baselines=["TwinMPC"], plots=False, progress=False)
+    kw, wp = scenario_workpiece("realistic_random", "traditional", 0, 20.0)
+    ref = _greedy_rollout(kw, wp, 1.0 - TWIN_MPC_MARGIN, 0, GREEDY_INTERFACES[0])     # replays the noise
+    assert rows[0]["error"] == "" and rows[0]["mrr_mm3_s"] != pytest.approx(ref.metrics()["mrr_mm3_s"], rel=1e-6)
+    with pytest.raises(ValueError, match="differ from the baselines"):
+        run_compare(tmp_path / "q", models=["TwinMPC=agents/policies/ppo_traditional.zip@traditional"],
+                    drives=["traditional"], scenarios=["step"], baselines=["TwinMPC"], progress=False)
