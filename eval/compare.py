@@ -453,7 +453,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     with ThreadPoolExecutor(max_workers=1) as ex:      # leaving it waits for the check
         # fail early on a model that does not load (in a thread: Ray starts in this one)
         check = ex.submit(lambda: [_policy(s) for s in specs])
-        pool = _Workers(int(workers), address, models_abs, job) if workers > 1 else None
+        pool = _Workers(int(workers), address, job) if workers > 1 else None
     try:
         check.result()
         out = prepare_out_dir(out)
@@ -486,7 +486,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         if len(got[case]) < len(passes[case]):
             return
         res = got.pop(case)
-        done[case] = _case_rows(job, case, [res[n] for n in passes[case]], setup[1])
+        done[case] = _case_rows(job, case, [res[n] for n in passes[case]], setup)
         write_csv(csv_path, [r for c in cases if c in done for r in done[c]])     # grows as cases finish
         bar.update(1)
 
@@ -548,8 +548,8 @@ class _Workers:
     :mod:`train.sweep`; each task takes one CPU.
     """
 
-    def __init__(self, workers: int, address: str | None, models: tuple, job: "_Job"):
-        self.workers = workers
+    def __init__(self, workers: int, address: str | None, job: "_Job"):
+        self.workers, models = workers, job.models
         try:
             import ray
         except ImportError:
@@ -636,16 +636,21 @@ class _Job:
     def mismatch_text(self) -> str:
         return ",".join(f"{k}={v:g}" for k, v in self.mismatch.items())
 
-    def policy_names(self, drive: str) -> list[str]:
-        names = list(self.baselines)
-        for name, _, drives, _ in self.models:
-            if drive in drives:
-                names.append(name)
+    def pass_specs(self, drive: str) -> list[tuple[str, tuple | None, str | None]]:
+        """The drive's passes in row order: ``(name, model, wrapper)``, ``model`` None for a
+        baseline, ``wrapper`` None, ``"shield"`` or ``"filter"``."""
+        out = [(b, None, None) for b in self.baselines]
+        for m in self.models:
+            if drive in m[2]:
+                out.append((m[0], m, None))
                 if self.shield:
-                    names.append(f"{name}+shield")
+                    out.append((f"{m[0]}+shield", m, "shield"))
                 if self.safety_filter is not None:
-                    names.append(f"{name}+filter")
-        return names
+                    out.append((f"{m[0]}+filter", m, "filter"))
+        return out
+
+    def policy_names(self, drive: str) -> list[str]:
+        return [name for name, _, _ in self.pass_specs(drive)]
 
 
 _POLICIES: dict[str, Any] = {}
@@ -668,47 +673,49 @@ def _pass_cost_rank(name: str) -> int:
     return _COST_RANK.get(name, 2 if name.endswith(("+filter", "+shield")) else 4)
 
 
-def _case_setup(job: _Job, case: tuple) -> tuple[dict, dict]:
-    """The env kwargs and workpiece of one (drive, scenario, seed) (see :func:`scenario_workpiece`)."""
+def _case_setup(job: _Job, case: tuple) -> tuple[dict, dict, float]:
+    """The env kwargs, workpiece (see :func:`scenario_workpiece`) and delta_ADM (um) of one
+    (drive, scenario, seed)."""
+    import gymnasium as gym
     _worker_setup()
     drive, sc, seed = case
-    return scenario_workpiece(sc, drive, seed, job.length_mm)
+    kw, wp = scenario_workpiece(sc, drive, seed, job.length_mm)
+    probe = gym.make(ENV_IDS[drive], **{k: v for k, v in kw.items() if k != "drive"}, workpiece=wp)
+    adm = float(probe.unwrapped.admissible_um)
+    probe.close()
+    return kw, wp, adm
 
 
-def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict]) -> tuple[dict, dict | None, float]:
+def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict, float]) -> tuple[dict, dict | None]:
     """One policy's pass on one (drive, scenario, seed) with its :func:`_case_setup`:
-    ``(row, trace, admissible_um)`` (the Oracle's ratio column is filled in by :func:`_case_rows`)."""
+    ``(row, trace)`` (the Oracle's ratio column is filled in by :func:`_case_rows`)."""
     import gymnasium as gym
 
     from agents import run_episode
     _worker_setup()
     drive, sc, seed = case
     plant = plant_kwargs(job.mismatch)
-    kw, wp = setup
+    kw, wp, _ = setup
     env_id = ENV_IDS[drive]
     base = {k: v for k, v in kw.items() if k != "drive"}       # plant and task (length, depth, physics...)
-    model = next((m for m in job.models if drive in m[2] and name in (m[0], f"{m[0]}+shield", f"{m[0]}+filter")),
-                 None)
+    _, model, wrapper = next(spec for spec in job.pass_specs(drive) if spec[0] == name)
     if model is None:                                          # a baseline
         probe = gym.make(env_id, **base, workpiece=wp)
-        adm = float(probe.unwrapped.admissible_um)
         (_, pol, overrides), = _make_baselines(drive, kw, wp, [name], job.fixed_start, job.cache, probe, seed)
         probe.close()
     else:
         mname, path, _, overrides = model
         pol = _policy((mname, path))
-        if name == f"{mname}+shield":
+        if wrapper == "shield":
             from agents import DeviationShield
             senv = gym.make(env_id, **{**base, **overrides})
             pol = DeviationShield(pol, senv, threshold=job.shield)
             senv.close()
-        elif name == f"{mname}+filter":
+        elif wrapper == "filter":
             from agents import PredictiveSafetyFilter
             pol = _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
                 _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s))
     env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
-    if model is not None:
-        adm = float(env.unwrapped.admissible_um)
     if isinstance(pol, _PerEnv):
         pol = pol(env)
     if hasattr(pol, "check_env"):
@@ -740,22 +747,23 @@ def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict]) -> tu
         row["mean_feed_mm_s"] = float(np.mean(r.feed_mm_s)) if len(r.feed_mm_s) else float("nan")
         if job.plots:
             trace = {"x": r.x_mm, "S": r.feed_mm_s, "dev": r.deviation_um, "h": r.depth_mm}
-    return row, trace, adm
+    return row, trace
 
 
-def _case_rows(job: _Job, case: tuple, results: list[tuple], wp: dict) -> list[dict]:
+def _case_rows(job: _Job, case: tuple, results: list[tuple], setup: tuple[dict, dict, float]) -> list[dict]:
     """A case's rows from its passes' results (in the job's policy order): the ratio to the
     Oracle's MRR filled in, and the case's plot drawn."""
     drive, sc, seed = case
-    rows = [row for row, _, _ in results]
+    rows = [row for row, _ in results]
     o = next((rw for rw in rows if rw["policy"] == "Oracle" and rw.get("mrr_mm3_s")
               and not rw["error"].startswith("infeasible")), None)
     for rw in rows:
         rw["mrr_ratio_oracle"] = (rw["mrr_mm3_s"] / o["mrr_mm3_s"]) if o and "mrr_mm3_s" in rw else float("nan")
     if job.plots:
-        traces = {(drive, sc, seed, row["policy"]): t for row, t, _ in results if t is not None}
+        _, wp, adm = setup
+        traces = {(drive, sc, seed, row["policy"]): t for row, t in results if t is not None}
         _plot_case(job.out / "plots" / f"{drive}_{sc}_seed{seed}.png", drive, sc, seed, traces,
-                   [row["policy"] for row in rows], wp, admissible_um=results[0][2])
+                   [row["policy"] for row in rows], wp, admissible_um=adm)
     return rows
 
 
