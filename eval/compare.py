@@ -90,7 +90,7 @@ BASELINES = ("Oracle", "FixedFeed", "AdaptiveFeedPI", "GreedyTwin")
 #: TWIN_MPC_MARGIN.  It is a causal controller with full state: what the Oracle's foresight of the
 #: noise is worth on the noisy presets (on a noiseless plant it plans like the Oracle's GreedyTwin).
 EXTRA_BASELINES = ("FeedMin", "TwinMPC")
-#: TwinMPC's margin (fraction of delta_ADM)
+#: TwinMPC's margin (fraction of delta_ADM; assumed: the --filter margin the tables use)
 TWIN_MPC_MARGIN = 0.98
 
 
