@@ -11,7 +11,11 @@ fidelity check).  Prints:
    and over the step / ramp / random workpieces through the environment (fixed feed), with the
    worst relative error (acceptance: 5 %), plus a 50 mm pass under a seeded random feed
    sequence (feed steps every 50 ms: acceleration transients);
-3. the cost of :class:`agents.PredictiveSafetyFilter` per env step (``--filter``): the filter
+3. env steps per second through the traditional drive's interface ids side by side
+   (``--interfaces`` for this part only): ``...-MRR-v0`` (removal-rate feed-forward) and
+   ``...-MRR-v1`` (the nominal steady deviation map's feed-forward), random stock of the
+   training mixture's depths (0.15-1.6 mm), random policy;
+4. the cost of :class:`agents.PredictiveSafetyFilter` per env step (``--filter``): the filter
    around a constant S_max request (every step intervenes: the worst case) and around the
    shipped PPO policy, on the traditional drive's step workpiece in the "mrr" interface, as
    wall time per step minus the unfiltered step.
@@ -38,6 +42,31 @@ def bench(drive: str, fidelity: str, seconds: float, seed: int = 0) -> float:
     env.reset(seed=seed)
     env.action_space.seed(seed)
     for _ in range(50):                       # warm-up (JIT, caches)
+        _, _, te, tr, _ = env.step(env.action_space.sample())
+        if te or tr:
+            env.reset()
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        _, _, te, tr, _ = env.step(env.action_space.sample())
+        n += 1
+        if te or tr:
+            env.reset()
+    return n / (time.perf_counter() - t0)
+
+
+#: the interface ids :func:`bench_interface` compares
+INTERFACE_BENCH_IDS = ("millenv/RoboticMilling-Traditional-MRR-v0", "millenv/RoboticMilling-Traditional-MRR-v1")
+
+
+def bench_interface(env_id: str, seconds: float, seed: int = 0) -> float:
+    """Env steps/s through an interface id on random stock (0.15-1.6 mm), random policy."""
+    import warnings
+    with warnings.catch_warnings():          # "v0 is out of date": it is measured on purpose
+        warnings.simplefilter("ignore", DeprecationWarning)
+        env = gym.make(env_id, workpiece="random", depth_range_mm=(0.15, 1.6))
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    for _ in range(300):                      # warm-up (JIT, the map's rows, caches)
         _, _, te, tr, _ = env.step(env.action_space.sample())
         if te or tr:
             env.reset()
@@ -140,6 +169,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seconds", type=float, default=3.0, help="timing per case (s)")
     ap.add_argument("--no-validate", action="store_true", help="skip the fidelity validation")
     ap.add_argument("--filter", action="store_true", help="only measure the predictive safety filter's cost")
+    ap.add_argument("--interfaces", action="store_true", help="only measure the interface ids side by side")
     ap.add_argument("--filter-horizon", type=float, nargs="+", default=[None], metavar="S",
                     help="the filter's prediction horizons (s) to measure, side by side (default: the filter's)")
     args = ap.parse_args(argv)
@@ -153,6 +183,11 @@ def main(argv: list[str] | None = None) -> None:
                   "(traditional, step workpiece, mrr interface, one core)")
             for k, v in res.items():
                 print(f"  {k:40s} {v:8.3f}" + ("" if "interventions" in k else " ms/step (goal <= 5)"))
+        return
+    print("env steps/s through the interface ids, random policy, one core, random stock 0.15-1.6 mm")
+    for env_id in INTERFACE_BENCH_IDS:
+        print(f"  {env_id:45s} {bench_interface(env_id, args.seconds):8.0f} steps/s")
+    if args.interfaces:
         return
     print("env steps/s, random policy, one core, gymnasium.make('millenv/RoboticMilling-v0'), "
           "50 ms control interval, 200 mm flat pass")

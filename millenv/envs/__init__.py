@@ -13,6 +13,11 @@ Registered ids (``import millenv`` registers them):
 
   - ``millenv/RoboticMilling-Traditional-MRR-v0``: traditional drive, ``action_mode="mrr"``,
     ``max_feed_change=0.04``, ``preview_points=10`` (the shipped ``ppo_traditional`` policy);
+  - ``millenv/RoboticMilling-Traditional-MRR-v1``: MRR-v0 with the depth feed-forward that
+    holds the nominal steady deviation (``mrr_feedforward="iso_deviation"``), a feed-forward
+    rise of at most 25 % per interval (``mrr_max_feed_rise=1.25``) and the feed set for the
+    deepest cut over the next interval's reachable travel plus 0.1 mm
+    (``mrr_lookahead_mm=0.1``) instead of 0.9 mm ahead;
   - ``millenv/RoboticMilling-DualMotor-Relative-v0``: dual drive, ``action_mode="relative"``,
     ``max_feed_change=0.05`` (the dual-drive recipe of ``train/hyperparams``).
 
@@ -60,6 +65,10 @@ INTERFACE_IDS = {
                                                   "max_feed_change": 0.04, "preview_points": 10},
     "millenv/RoboticMilling-DualMotor-Relative-v0": {"drive": "dual", "action_mode": "relative",
                                                      "max_feed_change": 0.05},
+    "millenv/RoboticMilling-Traditional-MRR-v1": {"drive": "traditional", "action_mode": "mrr",
+                                                  "max_feed_change": 0.04, "preview_points": 10,
+                                                  "mrr_feedforward": "iso_deviation", "mrr_max_feed_rise": 1.25,
+                                                  "mrr_lookahead_mm": 0.1},
 }
 
 def _realistic_feed_range() -> tuple[float, float]:
@@ -104,6 +113,8 @@ ENV_IDS = {
                                                   10_000),
     "millenv/RoboticMilling-DualMotor-Relative-v0": (INTERFACE_IDS["millenv/RoboticMilling-DualMotor-Relative-v0"],
                                                      5_000),
+    "millenv/RoboticMilling-Traditional-MRR-v1": (INTERFACE_IDS["millenv/RoboticMilling-Traditional-MRR-v1"],
+                                                  10_000),
     # a 200 mm pass at S_min (85.7 s, 1714 steps of 50 ms) with 25 % margin
     **{k: (v, 2_200) for k, v in REALISTIC_TASKS.items()},
 }

@@ -9,7 +9,8 @@ the modes are defined once:
 * :class:`AbsoluteAction`: ``S = S_min + (a + 1)/2 (S_max - S_min)``;
 * :class:`RelativeAction`: ``S <- clip(S + a * max_feed_change * (S_max - S_min))``;
 * :class:`MrrAction`: ``Q <- Q (1 + a * max_feed_change)``, ``S = clip(Q / (B h^gamma))`` and Q
-  reset to ``B h^gamma S`` (no wind-up at the feed limits).
+  reset to ``B h^gamma S`` (no wind-up at the feed limits); optionally holding the nominal steady
+  deviation instead of Q across a depth change, and with the feed-forward's rise limited.
 
 :func:`action_type` builds the one for a mode name.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 __all__ = ["ActionState", "ActionType", "AbsoluteAction", "RelativeAction", "MrrAction", "ACTION_TYPES",
            "action_type", "held_quantity"]
@@ -139,6 +141,18 @@ class MrrAction(ActionType):
     """Removal-rate override: ``Q <- Q (1 + a * max_feed_change)``, ``S = clip(Q / (B h^gamma))``
     with h the depth ahead, then ``Q = B h^gamma S`` (no wind-up at the feed limits).
 
+    Two options change how a change of the depth ahead moves the feed (the policy's own action
+    is the same relative change of S at an unchanged depth either way):
+
+    * ``feedforward="iso_deviation"``: the held quantity is the nominal steady deviation
+      ``D = d(h, S)`` (um) of a :class:`~millenv.sim.steady.SteadyDeviationMap`, and
+      ``S = d^-1(h, D) (1 + a * max_feed_change)``: a depth change keeps the steady deviation
+      instead of the removal rate.
+    * ``max_feed_rise``: the feed rises by at most this factor per interval beyond the
+      action's own change (a drop of the stock otherwise doubles S within one interval, and the
+      acceleration transient overshoots); the held quantity keeps the unlimited target, so the
+      feed keeps rising towards it over the next intervals.
+
     Parameters
     ----------
     feed_min_mm_s, feed_max_mm_s, max_feed_change
@@ -147,40 +161,89 @@ class MrrAction(ActionType):
         Axial width of cut B (mm).
     depth_exponent : float
         gamma (1: Q is the removal rate).
+    feedforward : {"removal_rate", "iso_deviation"}
+    deviation_map : SteadyDeviationMap, optional
+        Required by ``"iso_deviation"``.
+    max_feed_rise : float, optional
+        > 1; None: unlimited.
     """
 
     mode = "mrr"
     needs_depth = True
+    FEEDFORWARDS = ("removal_rate", "iso_deviation")
 
     def __init__(self, feed_min_mm_s: float, feed_max_mm_s: float, max_feed_change: float = 0.05, *,
-                 width_mm: float = 1.0, depth_exponent: float = 1.0):
+                 width_mm: float = 1.0, depth_exponent: float = 1.0, feedforward: str = "removal_rate",
+                 deviation_map: Any = None, max_feed_rise: float | None = None):
         super().__init__(feed_min_mm_s, feed_max_mm_s, max_feed_change)
         self.width_mm = float(width_mm)
         self.depth_exponent = float(depth_exponent)
+        if feedforward not in self.FEEDFORWARDS:
+            raise ValueError(f"feedforward must be one of {self.FEEDFORWARDS}, got {feedforward!r}")
+        if feedforward == "iso_deviation" and deviation_map is None:
+            raise ValueError("feedforward='iso_deviation' needs a deviation_map")
+        self.feedforward = feedforward
+        self.deviation_map = deviation_map
+        self.max_feed_rise = None if max_feed_rise is None else float(max_feed_rise)
+        self._legacy = feedforward == "removal_rate" and max_feed_rise is None
 
     def area(self, depth_mm: float) -> float:
-        """The cross-section ``B h^gamma`` that turns a feed into the held quantity."""
+        """The cross-section ``B h^gamma`` that turns a feed into the removal-rate quantity."""
         return self.width_mm * depth_mm ** self.depth_exponent
 
     def held_quantity(self, feed_mm_s: float, depth_mm: float) -> float:
-        """The held quantity at ``feed_mm_s`` over ``depth_mm`` (the episode's start value)."""
+        """The held quantity at ``feed_mm_s`` over ``depth_mm`` (the episode's start value):
+        ``B h^gamma S``, or the steady deviation (um) with ``"iso_deviation"``."""
+        if self.feedforward == "iso_deviation":
+            return self.deviation_map.deviation_um(depth_mm, feed_mm_s)
         return held_quantity(feed_mm_s, self.width_mm, depth_mm, self.depth_exponent)
+
+    def target_feed(self, state: ActionState) -> float:
+        """The feed that holds ``state.q`` over ``state.depth_mm`` (the action-0 feed, unclipped
+        and before the rise limit)."""
+        if self.feedforward == "iso_deviation":
+            return self.deviation_map.feed_mm_s(state.depth_mm, state.q)
+        return state.q / self.area(state.depth_mm)
 
     def to_feed(self, action: float, state: ActionState, *, clip: bool = True) -> tuple[float, ActionState]:
         a0 = _clip(float(action), -1.0, 1.0)
-        area = self.area(state.depth_mm)
-        feed = state.q * (1.0 + a0 * self.max_feed_change) / area
+        if self._legacy:                 # the shipped policies' mapping, bit for bit
+            area = self.area(state.depth_mm)
+            feed = state.q * (1.0 + a0 * self.max_feed_change) / area
+            if clip:
+                feed = _clip(feed, self.feed_min, self.feed_max)
+            return feed, ActionState(feed, feed * area, state.depth_mm)
+        target = self.target_feed(state) * (1.0 + a0 * self.max_feed_change)
         if clip:
-            feed = _clip(feed, self.feed_min, self.feed_max)
-        return feed, ActionState(feed, feed * area, state.depth_mm)
+            target = _clip(target, self.feed_min, self.feed_max)
+        feed = target
+        if self.max_feed_rise is not None and math.isfinite(state.feed_mm_s):
+            # never below the action's own rise: the limit is on the feed-forward's jump
+            feed = min(feed, state.feed_mm_s * max(self.max_feed_rise, 1.0 + self.max_feed_change))
+            if clip:
+                feed = _clip(feed, self.feed_min, self.feed_max)
+        return feed, ActionState(feed, self.held_quantity(target, state.depth_mm), state.depth_mm)
 
     def to_action(self, feed_mm_s: float, state: ActionState, *, clip: bool = True) -> float:
         s = _clip(float(feed_mm_s), self.feed_min, self.feed_max) if clip else float(feed_mm_s)
-        a = (s * self.area(state.depth_mm) / state.q - 1.0) / self.max_feed_change
+        if self._legacy:
+            a = (s * self.area(state.depth_mm) / state.q - 1.0) / self.max_feed_change
+        else:
+            # below the rise limit (where every feed an action reaches lies) the limit is inactive
+            a = (s / self.target_feed(state) - 1.0) / self.max_feed_change
         return _clip(a, -1.0, 1.0) if clip else a
 
+    def reach_feed_mm_s(self, feed_mm_s: float) -> float:
+        """The fastest feed the next interval can command from ``feed_mm_s`` at an unchanged or
+        falling depth: S_max, or ``feed_mm_s`` times the rise limit (or the action's own change)."""
+        if self.max_feed_rise is None or not math.isfinite(feed_mm_s):
+            return self.feed_max
+        return min(self.feed_max, feed_mm_s * max(self.max_feed_rise, 1.0 + self.max_feed_change))
+
     def __repr__(self) -> str:
-        return f"{super().__repr__()[:-1]}, width_mm={self.width_mm:g}, depth_exponent={self.depth_exponent:g})"
+        extra = "" if self._legacy else f", feedforward={self.feedforward!r}, max_feed_rise={self.max_feed_rise}"
+        return (f"{super().__repr__()[:-1]}, width_mm={self.width_mm:g}, depth_exponent={self.depth_exponent:g}"
+                f"{extra})")
 
 
 #: action mode -> its class
@@ -188,10 +251,12 @@ ACTION_TYPES: dict[str, type[ActionType]] = {c.mode: c for c in (AbsoluteAction,
 
 
 def action_type(mode: str, feed_min_mm_s: float, feed_max_mm_s: float, max_feed_change: float = 0.05, *,
-                width_mm: float = 1.0, depth_exponent: float = 1.0) -> ActionType:
+                width_mm: float = 1.0, depth_exponent: float = 1.0, feedforward: str = "removal_rate",
+                deviation_map: Any = None, max_feed_rise: float | None = None) -> ActionType:
     """The :class:`ActionType` of ``mode`` (``"absolute"``, ``"relative"`` or ``"mrr"``).
 
-    ``width_mm`` and ``depth_exponent`` apply to the "mrr" mode only.
+    ``width_mm``, ``depth_exponent``, ``feedforward``, ``deviation_map`` and ``max_feed_rise``
+    apply to the "mrr" mode only (see :class:`MrrAction`).
 
     Raises
     ------
@@ -203,5 +268,6 @@ def action_type(mode: str, feed_min_mm_s: float, feed_max_mm_s: float, max_feed_
     except (KeyError, TypeError):
         raise ValueError(f"action_mode must be one of {list(ACTION_TYPES)}, got {mode!r}") from None
     if cls is MrrAction:
-        return cls(feed_min_mm_s, feed_max_mm_s, max_feed_change, width_mm=width_mm, depth_exponent=depth_exponent)
+        return cls(feed_min_mm_s, feed_max_mm_s, max_feed_change, width_mm=width_mm, depth_exponent=depth_exponent,
+                   feedforward=feedforward, deviation_map=deviation_map, max_feed_rise=max_feed_rise)
     return cls(feed_min_mm_s, feed_max_mm_s, max_feed_change)

@@ -19,9 +19,10 @@ from .. import params as P
 from ..params import MillingParams
 from ..sim.simulate import COVER_TOL_MM, FEED_RANGE_MM_S, IntervalStats, PassSimulator
 from ..sim.feasibility import FeasibilityReport, probe_feasibility
+from ..sim.steady import SteadyDeviationMap
 from ..sim.workpiece import Workpiece, random_profile
 from ..validation import check_choice, check_number
-from .actions import ACTION_TYPES, ActionState, ActionType, action_type, held_quantity
+from .actions import ACTION_TYPES, ActionState, ActionType, MrrAction, action_type, held_quantity
 
 __all__ = ["MillingFeedEnv", "FORCE_SCALE_N", "SLOG_X0_RAD", "slog", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS",
            "FIDELITIES", "DR_DEFAULT_RANGES", "INTERFACE_KWARGS", "ACTION_MODES"]
@@ -66,7 +67,8 @@ MRR_LOOKAHEAD_MM = 0.5
 OBSERVATION_MODES = ("privileged", "sensors")
 #: kwargs that define a policy's interface (what it sees and how it acts), not the physics: a
 #: trained policy must be evaluated with the values it was trained with
-INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "observation_mode", "force_sensor",
+INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "mrr_feedforward", "mrr_max_feed_rise",
+                    "mrr_lookahead_mm", "observation_mode", "force_sensor",
                     "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
 
 #: ``workpiece="random"`` redraws an infeasible profile up to this many times, then raises
@@ -126,6 +128,19 @@ class MillingFeedEnv(gym.Env):
       preset) holds the cutting force, as force-based feed optimisers do.  What holds the
       traditional drive's peak deviation is γ = 0.8-1.3 (h = 0.2-1.5 mm, measured at the start
       of the path): its deviation is a backlash offset plus compliance x force.
+
+      Three options of the "mrr" mode's depth feed-forward (the interface of
+      ``millenv/RoboticMilling-Traditional-MRR-v1``; the defaults are v0's):
+      ``mrr_feedforward="iso_deviation"`` holds the nominal steady deviation
+      (:class:`~millenv.sim.steady.SteadyDeviationMap` of ``base_params``, ``env.deviation_map``)
+      instead of ``B h^γ S`` across a depth change; ``mrr_max_feed_rise`` limits the
+      feed-forward's rise per interval (the target is kept, so the feed gets there over a few
+      intervals) and then the depth ahead is taken over the travel at the fastest feed the next
+      interval can reach instead of at S_max; ``mrr_lookahead_mm`` replaces the 0.5 mm added
+      to that travel.  At action 0, over a 0.5 -> 1.0 mm rise at 2 mm/s, v0's deviation dips to
+      0.90 of its steady value before the rise (the feed drops 0.9 mm early) and v1's to 0.96;
+      over a 0.6 -> 0.3 mm drop at 4 mm/s v0 overshoots by 22 % and v1 by 9 %
+      (``tests/test_feedforward.py``).
 
     The commanded S is further limited inside the simulator by the CNC path-acceleration limit
     (``cell.max_path_accel_m_s2``, 0.5 m/s^2).  A feed change excites an acceleration
@@ -288,6 +303,14 @@ class MillingFeedEnv(gym.Env):
     mrr_depth_exponent : float
         mrr mode: exponent γ of the depth in the held quantity ``B h^γ S``, [0, 3] (default 1:
         the removal rate).
+    mrr_feedforward : {"removal_rate", "iso_deviation"}
+        mrr mode: what a change of the depth ahead holds (``"iso_deviation"`` needs γ = 1).
+    mrr_max_feed_rise : float, optional
+        mrr mode: largest factor by which the depth feed-forward raises the feed per interval,
+        (1, 100]; None (default): unlimited.
+    mrr_lookahead_mm : float
+        mrr mode: distance added to the next interval's travel over which the deepest nominal
+        depth sets the feed, [0, 50] mm (default ``MRR_LOOKAHEAD_MM``, 0.5).
     initial_feed_mm_s : float, optional
         Feed at the start of the episode, in [S_min, S_max]; default S_min.
     observation_mode : {"privileged", "sensors"}
@@ -370,6 +393,10 @@ class MillingFeedEnv(gym.Env):
       before this has one input fewer).  The realistic preset's cutter has 5 um runout.
       ``domain_randomization``'s ``k_f_scale`` scales the mechanistic coefficients too (before,
       it changed only the empirical k_f, so it had no effect under the realistic preset).
+      The "mrr" mode's ``mrr_feedforward``, ``mrr_max_feed_rise`` and ``mrr_lookahead_mm``
+      (defaults: v0's mapping, bit for bit).
+    * ``millenv/RoboticMilling-Traditional-MRR-v1``: the MRR-v0 interface with the iso-deviation
+      feed-forward, a rise limit of 1.25 per interval and a 0.1 mm lookahead.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -377,6 +404,8 @@ class MillingFeedEnv(gym.Env):
     def __init__(self, drive: str = "traditional", *, feed_min_mm_s: float | None = None,
                  feed_max_mm_s: float | None = None, action_mode: str = "absolute",
                  max_feed_change: float = 0.05, mrr_depth_exponent: float = 1.0,
+                 mrr_feedforward: str = "removal_rate", mrr_max_feed_rise: float | None = None,
+                 mrr_lookahead_mm: float = MRR_LOOKAHEAD_MM,
                  initial_feed_mm_s: float | None = None,
                  observation_mode: str = "privileged", force_sensor: bool = True,
                  preview_points: int = 5, preview_spacing_mm: float = 1.0,
@@ -406,6 +435,13 @@ class MillingFeedEnv(gym.Env):
         self.action_mode = check_choice("action_mode", action_mode, ACTION_MODES)
         self.max_feed_change = check_number("max_feed_change", max_feed_change, 0.0, 1.0, lo_open=True)
         self.mrr_depth_exponent = check_number("mrr_depth_exponent", mrr_depth_exponent, 0.0, 3.0)
+        self.mrr_feedforward = check_choice("mrr_feedforward", mrr_feedforward, MrrAction.FEEDFORWARDS)
+        self.mrr_max_feed_rise = None if mrr_max_feed_rise is None else check_number(
+            "mrr_max_feed_rise", mrr_max_feed_rise, 1.0, 100.0, lo_open=True)
+        self.mrr_lookahead_mm = check_number("mrr_lookahead_mm", mrr_lookahead_mm, 0.0, 50.0)
+        if self.mrr_feedforward == "iso_deviation" and self.mrr_depth_exponent != 1.0:
+            raise ValueError(f"mrr_depth_exponent = {mrr_depth_exponent!r} has no effect with "
+                             f"mrr_feedforward='iso_deviation' (which holds the steady deviation); leave it at 1")
         self.initial_feed = check_number("initial_feed_mm_s",
                                  self.feed_min if initial_feed_mm_s is None else initial_feed_mm_s,
                                  self.feed_min, self.feed_max)
@@ -451,6 +487,9 @@ class MillingFeedEnv(gym.Env):
         if FIDELITIES[self.fidelity] is not None:
             base = P.replace(base, {"sim.dt_s": FIDELITIES[self.fidelity]})
         self.base_params = base
+        # "iso_deviation": the nominal steady map (what a controller knows), rows probed when needed
+        self.deviation_map = (SteadyDeviationMap(self.drive, base, (self.feed_min, self.feed_max), self.length_mm)
+                              if self.action_mode == "mrr" and self.mrr_feedforward == "iso_deviation" else None)
         self.render_mode = check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
         self._workpiece_spec = self._check_workpiece(workpiece, "workpiece")
 
@@ -659,8 +698,10 @@ class MillingFeedEnv(gym.Env):
                              f"{e}") from None
         self._width_mm = self._params.process.width_m * 1e3
         self._actions = self._make_action_type(self._params)
-        # "mrr" mode's held quantity B h^gamma S (the removal rate in mm^3/s for gamma = 1)
-        self._q = held_quantity(self._feed, self._width_mm, self._depth_ahead(), self.mrr_depth_exponent)
+        # "mrr" mode's held quantity B h^gamma S (the removal rate in mm^3/s for gamma = 1), or the
+        # steady deviation (um) with mrr_feedforward="iso_deviation"
+        self._q = (self._actions.held_quantity(self._feed, self._depth_ahead()) if isinstance(self._actions, MrrAction)
+                   else held_quantity(self._feed, self._width_mm, self._depth_ahead(), self.mrr_depth_exponent))
         self._last = {"peak": 0.0, "mean": 0.0, "signed": 0.0, "viol": 0.0, "fy": 0.0, "power": 0.0,
                       "motor": np.zeros(4), "link": np.zeros(4), "torque": np.zeros(4)}
         self._init_sensors_from_state()
@@ -729,13 +770,15 @@ class MillingFeedEnv(gym.Env):
 
     def _make_action_type(self, params: MillingParams) -> ActionType:
         return action_type(self.action_mode, self.feed_min, self.feed_max, self.max_feed_change,
-                           width_mm=params.process.width_m * 1e3, depth_exponent=self.mrr_depth_exponent)
+                           width_mm=params.process.width_m * 1e3, depth_exponent=self.mrr_depth_exponent,
+                           feedforward=self.mrr_feedforward, deviation_map=self.deviation_map,
+                           max_feed_rise=self.mrr_max_feed_rise)
 
     def _action_state(self, s_mm: float | None = None, feed_mm_s: float | None = None,
                       q: float | None = None) -> ActionState:
         """The action mapping's state: the given values, else the env's current ones."""
         return ActionState(self._feed if feed_mm_s is None else float(feed_mm_s), self._q if q is None else float(q),
-                           self._depth_ahead(s_mm) if self._actions.needs_depth else math.nan)
+                           self._depth_ahead(s_mm, feed_mm_s) if self._actions.needs_depth else math.nan)
 
     def feed_for_action(self, action: float, *, s_mm: float | None = None, feed_mm_s: float | None = None,
                         q: float | None = None) -> tuple[float, float]:
@@ -769,12 +812,16 @@ class MillingFeedEnv(gym.Env):
         at = self._actions
         return at.to_action(feed_mm_s, self._action_state() if at.needs_state else ActionState())
 
-    def _depth_ahead(self, s_mm: float | None = None) -> float:
-        """Largest nominal depth (mm, >= 0.01) over the next interval's travel at S_max plus
-        ``MRR_LOOKAHEAD_MM`` from ``s_mm`` (default: the tool): what the "mrr" action mode sets
-        the feed for."""
+    def _depth_ahead(self, s_mm: float | None = None, feed_mm_s: float | None = None) -> float:
+        """Largest nominal depth (mm, >= 0.01) over the next interval's travel plus
+        ``mrr_lookahead_mm`` from ``s_mm`` (default: the tool): what the "mrr" action mode sets
+        the feed for.  The travel is at S_max, or, with ``mrr_max_feed_rise``, at the fastest
+        feed the next interval can reach from ``feed_mm_s`` (default: the current feed)."""
         x0 = self._sim.s_mm if s_mm is None else float(s_mm)
-        x1 = x0 + self.feed_max * self.control_interval_s + MRR_LOOKAHEAD_MM
+        at = self._actions
+        reach = (at.reach_feed_mm_s(self._feed if feed_mm_s is None else float(feed_mm_s))
+                 if isinstance(at, MrrAction) else self.feed_max)
+        x1 = x0 + reach * self.control_interval_s + self.mrr_lookahead_mm
         xs, hs = self._wp_x, self._wp_h
         h = max(float(np.interp(x0, xs, hs)), float(np.interp(x1, xs, hs)))
         i0, i1 = np.searchsorted(xs, [x0, x1], side="right")

@@ -31,7 +31,7 @@ from ..params import MillingParams
 from . import kernel as K
 from .workpiece import Workpiece
 
-__all__ = ["FeasibilityReport", "probe_feasibility", "probe_points", "step_points", "DEPTH_GRID_MM", "POSITION_GRID_MM"]
+__all__ = ["FeasibilityReport", "probe_feasibility", "probe_peak_um", "probe_points", "step_points", "DEPTH_GRID_MM", "POSITION_GRID_MM"]
 
 #: probe depths are rounded to this grid (mm), away from the profile's mid-depth (the cache key)
 DEPTH_GRID_MM = 0.05
@@ -108,7 +108,7 @@ def step_points(workpiece: Workpiece, length_mm: float, n_segments: int = 8,
     return out
 
 
-def _probe_peak_um(sim, x_mm: float, feed_mm_s: float, settle_mm: float, window_mm: float) -> float:
+def probe_peak_um(sim, x_mm: float, feed_mm_s: float, settle_mm: float, window_mm: float) -> float:
     """Peak |delta_T| (um) of ``sim`` (a PassSimulator) started steady at ``x_mm - settle_mm``,
     measured over ``window_mm`` after the settling travel."""
     from .simulate import SimulationDivergedError     # simulate imports nothing from here
@@ -169,7 +169,7 @@ def probe_feasibility(drive: str, workpiece: Workpiece, params: MillingParams, *
         key = (params, drive, float(feed_mm_s), round(hq, 6), xq, float(length_mm), settle_mm, window_mm)
         peak = _CACHE.get(key)
         if peak is None:
-            peak = 0.0 if hq <= 0.0 else _probe_peak_um(
+            peak = 0.0 if hq <= 0.0 else probe_peak_um(
                 PassSimulator(drive, Workpiece.flat(hq, length_mm), params, length_mm=length_mm), xq,
                 float(feed_mm_s), settle_mm, window_mm)
             if len(_CACHE) >= _CACHE_MAX:
@@ -182,7 +182,7 @@ def probe_feasibility(drive: str, workpiece: Workpiece, params: MillingParams, *
     steps = step_points(workpiece, length_mm, n_segments)
     sim = PassSimulator(drive, workpiece, params, length_mm=length_mm) if steps else None
     for x in steps:
-        peak = _probe_peak_um(sim, x, float(feed_mm_s), settle_mm, STEP_WINDOW_MM)
+        peak = probe_peak_um(sim, x, float(feed_mm_s), settle_mm, STEP_WINDOW_MM)
         if peak > worst[0]:
             worst = (peak, float(np.interp(x + 1.0, workpiece.x_mm, workpiece.depth_mm)), x)
     peak, h, x = worst

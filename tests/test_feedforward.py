@@ -1,0 +1,177 @@
+"""The "mrr" mode's depth feed-forward options (the interface of
+``millenv/RoboticMilling-Traditional-MRR-v1``) and the steady deviation map behind them."""
+
+from __future__ import annotations
+
+import math
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+import millenv  # noqa: F401  (registers the ids)
+from millenv.envs import INTERFACE_IDS
+from millenv.envs.actions import ActionState, MrrAction, action_type
+from millenv.envs.milling_feed import MillingFeedEnv
+from millenv.params import preset
+from millenv.sim.feasibility import probe_peak_um
+from millenv.sim.simulate import PassSimulator
+from millenv.sim.steady import DEPTH_STEP_MM, SteadyDeviationMap
+from millenv.sim.workpiece import Workpiece
+
+V1 = "millenv/RoboticMilling-Traditional-MRR-v1"
+LO, HI, MFC = 0.5, 8.0, 0.04
+
+
+@pytest.fixture(scope="module")
+def dmap() -> SteadyDeviationMap:
+    return SteadyDeviationMap("traditional", preset("paper"), (LO, HI), 200.0)
+
+
+def test_map_rows_are_the_simulators_steady_probes(dmap):
+    k = 10                                               # 0.5 mm
+    sim = PassSimulator("traditional", Workpiece.flat(k * DEPTH_STEP_MM, 200.0), preset("paper"), length_mm=200.0)
+    direct = [probe_peak_um(sim, 100.0, float(s), 1.0, 1.5) for s in dmap.feeds]
+    np.testing.assert_array_equal(dmap.row(k), np.maximum.accumulate(direct))
+    assert dmap.deviation_um(0.5, float(dmap.feeds[4])) == dmap.row(k)[4]
+
+
+def test_map_physics_deeper_and_faster_deviate_more(dmap):
+    # compliance x force: at a fixed feed a deeper cut deviates more, at a fixed depth a faster one
+    for s in (0.5, 2.0, 6.0):
+        d = [dmap.deviation_um(h, s) for h in (0.3, 0.6, 1.0, 1.5)]
+        assert all(b > a for a, b in zip(d, d[1:])), (s, d)
+    assert np.all(np.diff(dmap.row(20)) > 0)
+    # the backlash offset: a shallow cut's deviation depends weakly on the feed (d ~ S^n with
+    # n < 0.2 at 0.3 mm), a deep one's more (the compliance x force part grows with the depth)
+    n = {h: math.log(dmap.deviation_um(h, 8.0) / dmap.deviation_um(h, 0.5)) / math.log(16.0) for h in (0.3, 1.5)}
+    assert 0.0 < n[0.3] < 0.2 < n[1.5], n
+
+
+def test_map_inverse_round_trip_and_saturation(dmap):
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        h, s = float(rng.uniform(0.2, 1.5)), float(rng.uniform(0.5, 8.0))
+        assert dmap.feed_mm_s(h, dmap.deviation_um(h, s)) == pytest.approx(s, rel=1e-9)
+    assert dmap.feed_mm_s(1.0, 0.0) == dmap.feeds[0]
+    assert dmap.feed_mm_s(1.0, 1e9) == dmap.feeds[-1]
+    assert dmap.feed_mm_s(1.0, math.nan) == dmap.feeds[0]          # no number: the slowest feed
+    m2 = pickle.loads(pickle.dumps(dmap))
+    assert m2.deviation_um(0.7, 3.0) == dmap.deviation_um(0.7, 3.0)
+
+
+def test_map_bad_feed_range():
+    with pytest.raises(ValueError, match="feed_range_mm_s"):
+        SteadyDeviationMap("traditional", preset("paper"), (2.0, 1.0))
+
+
+def test_iso_deviation_holds_the_steady_deviation_across_a_depth_change(dmap):
+    at = action_type("mrr", LO, HI, MFC, feedforward="iso_deviation", deviation_map=dmap)
+    st = ActionState(2.0, at.held_quantity(2.0, 0.5), 0.5)
+    # an unchanged depth: the same relative feed change as the removal-rate mode
+    for a in (-1.0, -0.3, 0.0, 0.5, 1.0):
+        assert at.to_feed(a, st)[0] == pytest.approx(2.0 * (1 + a * MFC), rel=1e-9)
+        assert at.to_action(at.to_feed(a, st)[0], st) == pytest.approx(a, abs=1e-7)
+    # a deeper cut ahead: the feed whose steady deviation there is the held one
+    deeper = ActionState(2.0, st.q, 1.2)
+    feed, new = at.to_feed(0.0, deeper)
+    assert dmap.deviation_um(1.2, feed) == pytest.approx(st.q, rel=1e-9) and new.q == pytest.approx(st.q, rel=1e-9)
+    rr = action_type("mrr", LO, HI, MFC)             # holding the removal rate instead
+    assert feed != pytest.approx(rr.to_feed(0.0, ActionState(2.0, rr.held_quantity(2.0, 0.5), 1.2))[0], rel=0.02)
+    # saturation at the feed range resets the held deviation (no wind-up)
+    f_hi, n_hi = at.to_feed(1.0, ActionState(HI, at.held_quantity(HI, 0.3), 0.3))
+    assert f_hi == HI and n_hi.q == pytest.approx(dmap.deviation_um(0.3, HI))
+
+
+def test_rise_limit_spreads_the_feed_forward_jump_and_keeps_its_target():
+    at = action_type("mrr", LO, HI, MFC, max_feed_rise=1.25)
+    assert isinstance(at, MrrAction)
+    # the stock halves: the removal-rate target doubles the feed; it comes at <= 25 % per interval
+    st = ActionState(2.0, at.held_quantity(2.0, 1.0), 0.5)
+    feeds = []
+    for _ in range(6):
+        feed, st = at.to_feed(0.0, st)
+        feeds.append(feed)
+    assert feeds[0] == pytest.approx(2.5) and feeds[1] == pytest.approx(3.125)
+    assert feeds[-1] == pytest.approx(4.0) and max(b / a for a, b in zip([2.0] + feeds, feeds)) <= 1.25 + 1e-12
+    # the policy's own change is not limited below 1 + max_feed_change, and braking is immediate
+    st = ActionState(2.0, at.held_quantity(2.0, 0.5), 0.5)
+    assert at.to_feed(1.0, st)[0] == pytest.approx(2.08) and at.to_feed(-1.0, st)[0] == pytest.approx(1.92)
+    assert at.reach_feed_mm_s(2.0) == pytest.approx(2.5) and at.reach_feed_mm_s(7.0) == HI
+    assert action_type("mrr", LO, HI, MFC).reach_feed_mm_s(2.0) == HI
+
+
+def _step_pass(h0: float, h1: float, feed: float, **kw) -> tuple[float, float, float, float]:
+    """A pass whose stock changes from h0 to h1 mm at x = 8 mm, at action 0 throughout (the
+    feed-forward alone): the steady deviation before (x 5-6.5 mm), and as fractions of it the
+    lowest deviation just before the change (x 6.5-8 mm), the peak after it and the last one."""
+    wp = {"x_mm": [0.0, 8.0, 8.2, 16.0], "depth_mm": [h0, h0, h1, h1]}
+    env = MillingFeedEnv("traditional", action_mode="mrr", max_feed_change=MFC, length_mm=16.0, workpiece=wp,
+                         initial_feed_mm_s=feed, check_feasibility=False, **kw)
+    env.reset(seed=0)
+    rows, done = [], False
+    while not done:
+        _, _, term, trunc, info = env.step(np.zeros(1, np.float32))
+        done = term or trunc
+        rows.append((info["x_mm"], info["deviation_um"]))
+    x, d = np.array(rows).T
+    steady = float(d[(x > 5.0) & (x < 6.5)].mean())
+    return (steady, float(d[(x > 6.5) & (x < 8.0)].min()) / steady, float(d[x > 8.0].max()) / steady,
+            float(d[-10:].mean()) / steady)
+
+
+def test_v1_feed_forward_holds_the_deviation_where_v0_dips_and_overshoots():
+    kw = {k: v for k, v in INTERFACE_IDS[V1].items() if k.startswith("mrr_")}
+    # a rise 0.5 -> 1.0 mm at 2 mm/s.  v0 slows down 0.9 mm early: the deviation dips 10 %
+    # before the rise (where a policy speeds up, and meets the rise too fast); v1 slows down
+    # over the interval's own travel (measured: dip 0.903 vs 0.960)
+    _, dip0, _, _ = _step_pass(0.5, 1.0, 2.0)
+    _, dip1, peak1, end1 = _step_pass(0.5, 1.0, 2.0, **kw)
+    assert dip0 < 0.92 < 0.94 < dip1 and peak1 < 1.03
+    assert end1 == pytest.approx(1.0, abs=0.02)                 # iso-deviation: the same steady deviation
+    # a drop 0.6 -> 0.3 mm at 4 mm/s: v0 doubles the feed within one interval and the acceleration
+    # transient overshoots 22 %; v1's rise limit spreads it (measured: 1.223 vs 1.086)
+    _, _, peak0, _ = _step_pass(0.6, 0.3, 4.0)
+    _, _, peak1, end1 = _step_pass(0.6, 0.3, 4.0, **kw)
+    assert peak0 > 1.15 > 1.10 > peak1
+    assert end1 == pytest.approx(1.0, abs=0.02)
+
+
+def test_env_kwargs_validation_and_interface():
+    for kw, name in (({"mrr_feedforward": "force"}, "mrr_feedforward"), ({"mrr_max_feed_rise": 1.0}, "mrr_max_feed_rise"),
+                     ({"mrr_max_feed_rise": math.nan}, "mrr_max_feed_rise"), ({"mrr_lookahead_mm": -0.1}, "mrr_lookahead_mm"),
+                     ({"mrr_feedforward": "iso_deviation", "mrr_depth_exponent": 1.5}, "mrr_depth_exponent")):
+        with pytest.raises(ValueError, match=name):
+            MillingFeedEnv(action_mode="mrr", **kw)
+    env = gym.make(V1)
+    u = env.unwrapped
+    assert (u.mrr_feedforward, u.mrr_max_feed_rise, u.mrr_lookahead_mm) == ("iso_deviation", 1.25, 0.1)
+    assert isinstance(u.deviation_map, SteadyDeviationMap)
+    assert u.deviation_map.params == u.base_params               # the nominal model, never the episode's
+    env.reset(seed=0)
+    e2 = pickle.loads(pickle.dumps(env.unwrapped))
+    o1, *_ = env.step(np.array([0.5], np.float32))
+    o2, *_ = e2.step(np.array([0.5], np.float32))
+    np.testing.assert_array_equal(o1, o2)
+    assert MillingFeedEnv(action_mode="mrr").deviation_map is None
+
+
+def test_recipe_yaml_names_the_v1_interface_and_holds_only_rl_zoo_keys():
+    from pathlib import Path
+
+    from stable_baselines3 import PPO
+
+    from train.zoo import PROJECT_SECTION, zoo_unknown_keys
+    table = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / "ppo_iso.yml").read_text())
+    assert V1 in table and V1 in gym.registry
+    assert all(zoo_unknown_keys(e, PPO) == [] for k, e in table.items() if k != PROJECT_SECTION)
+    wraps = {list(w)[0]: list(w.values())[0] for w in table[V1]["env_wrapper"]}
+    assert wraps["train.wrappers.DeviationGapShaping"]["target"] == 0.985
+
+
+def test_bench_env_measures_both_interfaces():
+    from eval import bench_env
+    rates = [bench_env.bench_interface(i, 0.05) for i in bench_env.INTERFACE_BENCH_IDS]
+    assert all(r > 0 for r in rates) and V1 in bench_env.INTERFACE_BENCH_IDS
