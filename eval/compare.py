@@ -913,6 +913,7 @@ def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length
             if any(c != "–" for c in cells):
                 L.append(f"| {p} | " + " | ".join(cells) + " |")
         L.append("")
+        L += _allowed_passes(rows, d, policies)
     L += _seed_statistics(rows, drives)
     learned = [p for p in policies if p not in BASELINES + EXTRA_BASELINES]
     if learned:
@@ -939,6 +940,31 @@ def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length
                              f"({a['mrr'] / afc['mrr']:.2f}x), violation {a['viol_pct']:.3f} % vs {afc['viol_pct']:.3f} %")
                 L.append("")
     return "\n".join(L) + "\n"
+
+
+def _allowed_passes(rows: list[dict], drive: str, policies: Sequence[str]) -> list[str]:
+    """Where ``FeedMin`` (S_min throughout) violates on some passes, no feed override can be
+    admissible there: the violation split into the passes the plant allows and the others (the
+    figure that shows the controller, e.g. under ``--mismatch k_f_scale=1.15``)."""
+    fm = {(r["scenario"], r["seed"]): r for r in rows if r["drive"] == drive and r["policy"] == "FeedMin"
+          and "violation_time_s" in r}
+    ok = {k for k, r in fm.items() if r["violation_time_s"] <= 0.0}
+    if not fm or len(ok) == len(fm):
+        return []
+    L = [f"On the passes the plant allows ({drive}; FeedMin admissible: {len(ok)} of {len(fm)}):", "",
+         "| policy | violation % (allowed passes) | violation s/pass (allowed) | violation s/pass (the others) |",
+         "|---|---|---|---|"]
+    for p in policies:
+        sel = [r for r in rows if r["drive"] == drive and r["policy"] == p and "violation_time_s" in r
+               and (r["scenario"], r["seed"]) in fm]
+        a = [r for r in sel if (r["scenario"], r["seed"]) in ok]
+        b = [r for r in sel if (r["scenario"], r["seed"]) not in ok]
+        if not a:
+            continue
+        pct = 100.0 * sum(r["violation_time_s"] for r in a) / max(sum(r["cycle_time_s"] for r in a), 1e-12)
+        L.append(f"| {p} | {pct:.3f} | {np.mean([r['violation_time_s'] for r in a]):.3f} | "
+                 + (f"{np.mean([r['violation_time_s'] for r in b]):.2f}" if b else "–") + " |")
+    return L + [""]
 
 
 #: models named NAME-s<seed> (optionally +shield / +filter) are seeds of one recipe

@@ -147,6 +147,21 @@ def test_seed_statistics_iqm_and_ci():
     assert "Over training seeds" in md and "| traditional | P | 2 | 3 |" in md
 
 
+def test_report_splits_the_violation_where_the_plant_allows_no_admissible_feed():
+    from eval.compare import markdown_report
+
+    def row(policy, seed, viol):
+        return {"policy": policy, "drive": "traditional", "scenario": "heldout_sine", "seed": seed, "mrr_mm3_s": 1.0,
+                "mrr_ratio_oracle": 1.0, "violation_fraction": viol / 100.0, "peak_deviation_um": 170.0,
+                "cycle_time_s": 100.0, "violation_time_s": viol, "is_success": viol == 0}
+    # seed 1: even S_min violates (24 s); P violates 0.2 s on the allowed pass, 24.5 s on the other
+    rows = [row("FeedMin", 0, 0.0), row("FeedMin", 1, 24.0), row("P", 0, 0.2), row("P", 1, 24.5)]
+    md = markdown_report(rows)
+    assert "FeedMin admissible: 1 of 2" in md
+    assert "| P | 0.200 | 0.200 | 24.50 |" in md and "| FeedMin | 0.000 | 0.000 | 24.00 |" in md
+    assert "plant allows" not in markdown_report([row("FeedMin", 0, 0.0), row("P", 0, 0.2)])
+
+
 def test_curves_mean_and_band_over_runs(tmp_path):
     import numpy as np
     from torch.utils.tensorboard import SummaryWriter
