@@ -37,11 +37,12 @@ from millenv.validation import check_number
 from .bench import pin_to_core
 
 
-def bench(drive: str, fidelity: str, seconds: float, seed: int = 0) -> float:
-    env = gym.make("millenv/RoboticMilling-v0", drive=drive, fidelity=fidelity)
+def steps_per_second(env, seconds: float, seed: int = 0, warmup: int = 50) -> float:
+    """Env steps/s of ``env`` under a seeded random policy, resetting at the end of each pass,
+    after ``warmup`` untimed steps (JIT, caches)."""
     env.reset(seed=seed)
     env.action_space.seed(seed)
-    for _ in range(50):                       # warm-up (JIT, caches)
+    for _ in range(warmup):
         _, _, te, tr, _ = env.step(env.action_space.sample())
         if te or tr:
             env.reset()
@@ -52,6 +53,10 @@ def bench(drive: str, fidelity: str, seconds: float, seed: int = 0) -> float:
         if te or tr:
             env.reset()
     return n / (time.perf_counter() - t0)
+
+
+def bench(drive: str, fidelity: str, seconds: float, seed: int = 0) -> float:
+    return steps_per_second(gym.make("millenv/RoboticMilling-v0", drive=drive, fidelity=fidelity), seconds, seed)
 
 
 #: the interface ids :func:`bench_interface` compares
@@ -64,19 +69,7 @@ def bench_interface(env_id: str, seconds: float, seed: int = 0) -> float:
     with warnings.catch_warnings():          # "v0 is out of date": it is measured on purpose
         warnings.simplefilter("ignore", DeprecationWarning)
         env = gym.make(env_id, workpiece="random", depth_range_mm=(0.15, 1.6))
-    env.reset(seed=seed)
-    env.action_space.seed(seed)
-    for _ in range(300):                      # warm-up (JIT, the map's rows, caches)
-        _, _, te, tr, _ = env.step(env.action_space.sample())
-        if te or tr:
-            env.reset()
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        _, _, te, tr, _ = env.step(env.action_space.sample())
-        n += 1
-        if te or tr:
-            env.reset()
-    return n / (time.perf_counter() - t0)
+    return steps_per_second(env, seconds, seed, warmup=300)     # the map's rows come in the warm-up
 
 
 def env_d(drive: str, fidelity: str, workpiece: str, feed: float, seed: int) -> float:

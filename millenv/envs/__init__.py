@@ -65,6 +65,9 @@ INTERFACE_IDS = {
                                                   "max_feed_change": 0.04, "preview_points": 10},
     "millenv/RoboticMilling-DualMotor-Relative-v0": {"drive": "dual", "action_mode": "relative",
                                                      "max_feed_change": 0.05},
+    # v1's feed-forward settings are assumed: picked by hand, not swept, from traces of the v0
+    # policy on held-out passes (agents/policies/README.md): a rise of at most 25 % per interval
+    # (dimensionless factor) and 0.1 mm beyond the next interval's reachable travel
     "millenv/RoboticMilling-Traditional-MRR-v1": {"drive": "traditional", "action_mode": "mrr",
                                                   "max_feed_change": 0.04, "preview_points": 10,
                                                   "mrr_feedforward": "iso_deviation", "mrr_max_feed_rise": 1.25,

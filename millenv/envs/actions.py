@@ -218,8 +218,7 @@ class MrrAction(ActionType):
             target = _clip(target, self.feed_min, self.feed_max)
         feed = target
         if self.max_feed_rise is not None and math.isfinite(state.feed_mm_s):
-            # never below the action's own rise: the limit is on the feed-forward's jump
-            feed = min(feed, state.feed_mm_s * max(self.max_feed_rise, 1.0 + self.max_feed_change))
+            feed = min(feed, self._rise_cap(state.feed_mm_s))
             if clip:
                 feed = _clip(feed, self.feed_min, self.feed_max)
         return feed, ActionState(feed, self.held_quantity(target, state.depth_mm), state.depth_mm)
@@ -233,12 +232,16 @@ class MrrAction(ActionType):
             a = (s / self.target_feed(state) - 1.0) / self.max_feed_change
         return _clip(a, -1.0, 1.0) if clip else a
 
+    def _rise_cap(self, feed_mm_s: float) -> float:
+        # never below the action's own rise: the limit is on the feed-forward's jump
+        return feed_mm_s * max(self.max_feed_rise, 1.0 + self.max_feed_change)
+
     def reach_feed_mm_s(self, feed_mm_s: float) -> float:
         """The fastest feed the next interval can command from ``feed_mm_s`` at an unchanged or
         falling depth: S_max, or ``feed_mm_s`` times the rise limit (or the action's own change)."""
         if self.max_feed_rise is None or not math.isfinite(feed_mm_s):
             return self.feed_max
-        return min(self.feed_max, feed_mm_s * max(self.max_feed_rise, 1.0 + self.max_feed_change))
+        return min(self.feed_max, self._rise_cap(feed_mm_s))
 
     def __repr__(self) -> str:
         extra = "" if self._legacy else f", feedforward={self.feedforward!r}, max_feed_rise={self.max_feed_rise}"

@@ -10,8 +10,10 @@ removal rate overshoots a rise of the stock by several per cent.
 
 How: each depth row is a set of steady probes (:func:`millenv.sim.feasibility.probe_peak_um`:
 static equilibrium, 1 mm of settling, the peak over 1.5 mm) at ``FEEDS_PER_ROW`` feeds spaced
-geometrically over the feed range, at one path position (mid-pass: the robot's compliance changes
-little along the path).  Rows are computed when first needed (depths on a ``DEPTH_STEP_MM`` grid)
+geometrically over the feed range, at one path position, mid-pass.  The deviation itself changes
+along the path (about -25 % from x = 10 to 190 mm at 0.9 mm, 2.28 mm/s, traditional drive), so the
+map's absolute values hold at mid-pass only; the feed-forward uses it for ratios between depths,
+which cancel a compliance scale but not a change of the backlash offset.  Rows are computed when first needed (depths on a ``DEPTH_STEP_MM`` grid)
 and cached per (drive, parameters, feed range, position), so a controller pays about 0.1 s per
 distinct depth row once per process.  Between rows and feeds the map interpolates linearly in
 (h, log S).  The map is of the parameters it is given: a controller builds it from the nominal
@@ -29,9 +31,9 @@ from .workpiece import Workpiece
 
 __all__ = ["SteadyDeviationMap", "DEPTH_STEP_MM", "FEEDS_PER_ROW"]
 
-#: depth grid of the map's rows (mm)
+#: depth grid of the map's rows (mm; assumed: the feasibility probes' DEPTH_GRID_MM)
 DEPTH_STEP_MM = 0.05
-#: probes per row, geometric over [0.8 S_min, 1.25 S_max]
+#: probes per row, geometric over [0.8 S_min, 1.25 S_max] (assumed: numerical resolution)
 FEEDS_PER_ROW = 13
 _ROWS: dict[tuple, np.ndarray] = {}
 _ROWS_MAX = 50_000
