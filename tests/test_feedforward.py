@@ -62,6 +62,46 @@ def test_map_inverse_round_trip_and_saturation(dmap):
     assert m2.deviation_um(0.7, 3.0) == dmap.deviation_um(0.7, 3.0)
 
 
+def _numpy_lookups(m: SteadyDeviationMap, h: float, s: float, d: float) -> tuple[float, float]:
+    """The map's two lookups written with numpy (its first implementation): the reference the
+    per-step Python lookups must equal bit for bit."""
+    g = max(0.0, h) / DEPTH_STEP_MM
+    k = int(math.floor(g))
+    w = g - k
+    lf = np.log(m.feeds)
+    ls = math.log(max(s, 1e-9))
+    dev = float(np.interp(ls, lf, m.row(k)))
+    if w != 0.0:
+        dev = (1.0 - w) * dev + w * float(np.interp(ls, lf, m.row(k + 1)))
+    row = m.row(k) if w == 0.0 else (1.0 - w) * m.row(k) + w * m.row(k + 1)
+    if not d > row[0]:
+        feed = float(m.feeds[0])
+    elif not d < row[-1] or not math.isfinite(d):
+        feed = float(m.feeds[-1])
+    else:
+        j = int(np.searchsorted(row, d, side="right"))
+        d0, d1 = row[j - 1], row[j]
+        feed = (float(m.feeds[j - 1]) if not math.isfinite(d1) or d1 <= d0 else
+                float(math.exp(lf[j - 1] + (d - d0) / (d1 - d0) * (lf[j] - lf[j - 1]))))
+    return dev, feed
+
+
+def test_map_lookups_equal_numpys_bit_for_bit(dmap):
+    rng = np.random.default_rng(3)
+    grid_h = [k * DEPTH_STEP_MM for k in range(2, 31)]
+    cases = [(float(h), float(s), float(d)) for h, s, d in zip(
+        rng.uniform(0.0, 1.6, 300), np.exp(rng.uniform(math.log(0.2), math.log(20.0), 300)),
+        rng.uniform(0.0, 400.0, 300))]
+    # on the grids (no blend, a feed node exactly), beyond the feed span, at the row values, NaN
+    cases += [(h, float(dmap.feeds[j]), float(dmap.row(round(h / DEPTH_STEP_MM))[j]))
+              for h in grid_h[::5] for j in (0, 6, 12)]
+    cases += [(0.7, 1e-12, 50.0), (0.7, 1e3, math.inf), (0.0, 3.0, 0.0), (1.2, math.nan, math.nan)]
+    for h, s, d in cases:
+        dev, feed = _numpy_lookups(dmap, h, s, d)
+        got_dev, got_feed = dmap.deviation_um(h, s), dmap.feed_mm_s(h, d)
+        assert (got_dev == dev or (math.isnan(dev) and math.isnan(got_dev))) and got_feed == feed, (h, s, d)
+
+
 def test_map_bad_feed_range():
     with pytest.raises(ValueError, match="feed_range_mm_s"):
         SteadyDeviationMap("traditional", preset("paper"), (2.0, 1.0))

@@ -23,6 +23,7 @@ ones (``env.base_params``), never from the episode's randomised truth.
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 
 import numpy as np
 
@@ -67,6 +68,8 @@ class SteadyDeviationMap:
         self._log_feeds = np.log(self.feeds)
         self.x_mm = 0.5 * self.length_mm
         self._rows: dict[int, np.ndarray] = {}
+        self._lists: dict[int, list[float]] = {}
+        self._feed_list, self._log_list = self.feeds.tolist(), self._log_feeds.tolist()
 
     def row(self, k: int) -> np.ndarray:
         """The deviations (um) at depth ``k * DEPTH_STEP_MM`` and :attr:`feeds`, non-decreasing in
@@ -98,32 +101,64 @@ class SteadyDeviationMap:
         k = int(math.floor(g))
         return k, g - k
 
+    def _row_list(self, k: int) -> list[float]:
+        # the row as Python floats: the per-step lookups below touch 13 numbers, where numpy's
+        # per-call overhead was most of their cost (about 9 % of an env step)
+        r = self._lists.get(k)
+        if r is None:
+            r = self._lists[k] = self.row(k).tolist()
+        return r
+
+    def _interp(self, ls: float, row: list[float]) -> float:
+        """``np.interp(ls, log feeds, row)``, the same arithmetic and edge cases, bit for bit."""
+        xp = self._log_list
+        if ls != ls:
+            return ls
+        if ls < xp[0]:
+            return row[0]
+        n = len(xp)
+        j = bisect_right(xp, ls) - 1                 # xp[j] <= ls < xp[j+1]
+        if j >= n - 1 or xp[j] == ls:
+            return row[j if j < n else n - 1]
+        slope = (row[j + 1] - row[j]) / (xp[j + 1] - xp[j])
+        v = slope * (ls - xp[j]) + row[j]
+        if v != v:                                   # inf - inf: numpy's fallbacks
+            v = slope * (ls - xp[j + 1]) + row[j + 1]
+            if v != v and row[j] == row[j + 1]:
+                v = row[j]
+        return v
+
     def deviation_um(self, depth_mm: float, feed_mm_s: float) -> float:
         """Steady peak |delta_T| (um) at ``depth_mm`` and ``feed_mm_s`` (linear in h and log S;
         held at the end feeds outside the map's span)."""
         k, w = self._bracket(depth_mm)
         ls = math.log(max(float(feed_mm_s), 1e-9))
-        d0 = float(np.interp(ls, self._log_feeds, self.row(k)))
+        d0 = self._interp(ls, self._row_list(k))
         if w == 0.0:
             return d0
-        return (1.0 - w) * d0 + w * float(np.interp(ls, self._log_feeds, self.row(k + 1)))
+        return (1.0 - w) * d0 + w * self._interp(ls, self._row_list(k + 1))
 
     def feed_mm_s(self, depth_mm: float, deviation_um: float) -> float:
         """The feed (mm/s) whose steady deviation at ``depth_mm`` is ``deviation_um``: the inverse
         of :meth:`deviation_um` in the feed, saturated at the map's end feeds (NaN: the slowest)."""
         k, w = self._bracket(depth_mm)
-        row = self.row(k) if w == 0.0 else (1.0 - w) * self.row(k) + w * self.row(k + 1)
+        r0 = self._row_list(k)
+        if w == 0.0:
+            row = r0
+        else:
+            v = 1.0 - w
+            row = [v * a + w * b for a, b in zip(r0, self._row_list(k + 1))]
         d = float(deviation_um)
+        feeds, lf = self._feed_list, self._log_list
         if not d > row[0]:
-            return float(self.feeds[0])
+            return feeds[0]
         if not d < row[-1] or not math.isfinite(d):
-            return float(self.feeds[-1])
-        j = int(np.searchsorted(row, d, side="right"))      # row[j-1] <= d < row[j]
+            return feeds[-1]
+        j = bisect_right(row, d)                     # row[j-1] <= d < row[j]
         d0, d1 = row[j - 1], row[j]
         if not math.isfinite(d1) or d1 <= d0:
-            return float(self.feeds[j - 1])
-        return float(math.exp(self._log_feeds[j - 1] + (d - d0) / (d1 - d0)
-                              * (self._log_feeds[j] - self._log_feeds[j - 1])))
+            return feeds[j - 1]
+        return math.exp(lf[j - 1] + (d - d0) / (d1 - d0) * (lf[j] - lf[j - 1]))
 
     def __repr__(self) -> str:
         return (f"SteadyDeviationMap(drive={self.drive!r}, feeds {self.feeds[0]:.3g}-{self.feeds[-1]:.3g} mm/s, "
