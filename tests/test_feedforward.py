@@ -215,3 +215,42 @@ def test_bench_env_measures_both_interfaces():
     from eval import bench_env
     rates = [bench_env.bench_interface(i, 0.05) for i in bench_env.INTERFACE_BENCH_IDS]
     assert all(r > 0 for r in rates) and V1 in bench_env.INTERFACE_BENCH_IDS
+
+
+def test_interp1_equals_numpy_interp_bit_for_bit():
+    from millenv.sim.interp import interp1
+    rng = np.random.default_rng(7)
+    xp = np.sort(rng.uniform(0.0, 200.0, 40))
+    xp[10] = xp[9]                                   # a vertical step (duplicate node)
+    fp = rng.uniform(0.1, 1.6, 40)
+    fp_inf = fp.copy()
+    fp_inf[20:23] = np.inf
+    queries = np.concatenate([rng.uniform(-5.0, 205.0, 500), xp, [xp[0] - 1, xp[-1] + 1, math.nan]])
+    for f in (fp, fp_inf):
+        xl, fl = xp.tolist(), f.tolist()
+        for x in queries:
+            ref, got = float(np.interp(x, xp, f)), interp1(float(x), xl, fl)
+            assert got == ref or (math.isnan(ref) and math.isnan(got)), (x, ref, got)
+
+
+def test_depth_ahead_equals_its_numpy_form():
+    # the env's per-step lookup on Python lists against the numpy expression it replaced
+    steps = Workpiece(np.array([0.0, 40.0, 40.1, 90.0, 90.2, 200.0]), np.array([0.4, 0.4, 1.1, 1.1, 0.6, 0.6]))
+    for options in ({"workpiece": steps}, None):           # steps; then the id's random stock
+        env = gym.make(V1).unwrapped
+        env.reset(seed=4, options=options)
+        assert (env._wp_x.size == 6) == (options is not None)
+        _check_depth_ahead(env)
+
+
+def _check_depth_ahead(env) -> None:
+    xs, hs = env._wp_x, env._wp_h
+    for x0 in np.linspace(0.0, 199.0, 400):
+        for feed in (0.5, 2.0, 8.0):
+            reach = env.action_type.reach_feed_mm_s(feed)
+            x1 = x0 + reach * env.control_interval_s + env.mrr_lookahead_mm
+            h = max(float(np.interp(x0, xs, hs)), float(np.interp(x1, xs, hs)))
+            i0, i1 = np.searchsorted(xs, [x0, x1], side="right")
+            if i1 > i0:
+                h = max(h, float(hs[i0:i1].max()))
+            assert env._depth_ahead(float(x0), feed) == max(h, 0.01)

@@ -9,6 +9,7 @@ a constraint cost and an ``info`` dict.  It contains no physics.
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from typing import Any, Mapping
 
 import gymnasium as gym
@@ -19,6 +20,7 @@ from .. import params as P
 from ..params import MillingParams
 from ..sim.simulate import COVER_TOL_MM, FEED_RANGE_MM_S, IntervalStats, PassSimulator
 from ..sim.feasibility import FeasibilityReport, probe_feasibility
+from ..sim.interp import interp1
 from ..sim.steady import SteadyDeviationMap
 from ..sim.workpiece import Workpiece, random_profile
 from ..validation import check_choice, check_number
@@ -662,6 +664,8 @@ class MillingFeedEnv(gym.Env):
         h = np.interp(xs, wp.x_mm, wp.depth_mm)
         cum = np.concatenate([[0.0], np.cumsum(0.5 * (h[1:] + h[:-1]) * np.diff(xs))])
         self._wp_x, self._wp_h = wp.x_mm, wp.depth_mm
+        # the same as Python lists: the depth-ahead lookup of every step (see _depth_ahead)
+        self._wp_xl, self._wp_hl = np.asarray(wp.x_mm, float).tolist(), np.asarray(wp.depth_mm, float).tolist()
         self._cum_x, self._cum_v = xs, cum
         self._cum_dx = xs[1] - xs[0]
         self._area_total = float(cum[-1])
@@ -822,11 +826,12 @@ class MillingFeedEnv(gym.Env):
         reach = (at.reach_feed_mm_s(self._feed if feed_mm_s is None else float(feed_mm_s))
                  if isinstance(at, MrrAction) else self.feed_max)
         x1 = x0 + reach * self.control_interval_s + self.mrr_lookahead_mm
-        xs, hs = self._wp_x, self._wp_h
-        h = max(float(np.interp(x0, xs, hs)), float(np.interp(x1, xs, hs)))
-        i0, i1 = np.searchsorted(xs, [x0, x1], side="right")
+        # on Python lists, bit for bit np.interp / np.searchsorted (a third of a step's own cost)
+        xs, hs = self._wp_xl, self._wp_hl
+        h = max(interp1(x0, xs, hs), interp1(x1, xs, hs))
+        i0, i1 = bisect_right(xs, x0), bisect_right(xs, x1)
         if i1 > i0:
-            h = max(h, float(hs[i0:i1].max()))
+            h = max(h, max(hs[i0:i1]))
         return max(h, 0.01)
 
     def step(self, action):

@@ -37,16 +37,26 @@ FEED_TABLE_STEP_M = 1e-4
 COVER_TOL_MM = 1e-6
 
 
+#: per channel, the record columns of the four joints (index arrays built once: both functions
+#: below run every control interval, and converting index lists was most of their cost)
+_JOINT_COLUMNS: dict[int, np.ndarray] = {}
+_SUMMED, _MAXIMA, _MINIMA = (np.array(ix, dtype=np.intp) for ix in (K.STATS_SUMMED, K.STATS_MAXIMA, K.STATS_MINIMA))
+
+
 def joint_columns(rec: np.ndarray, channel: int) -> np.ndarray:
     """The four joints' ``channel`` (a ``kernel.RJ_*`` index) of record row(s) ``rec``: ``(..., 4)``."""
-    return rec[..., [K.R_JOINT0 + j * K.R_JSTRIDE + channel for j in range(4)]]
+    cols = _JOINT_COLUMNS.get(channel)
+    if cols is None:
+        cols = _JOINT_COLUMNS[channel] = np.array([K.R_JOINT0 + j * K.R_JSTRIDE + channel for j in range(4)],
+                                                  dtype=np.intp)
+    return rec[..., cols]
 
 
 def merge_stats(into: np.ndarray, part: np.ndarray) -> None:
     """Fold the kernel statistics of a later interval ``part`` into ``into`` (in place)."""
-    into[list(K.STATS_SUMMED)] += part[list(K.STATS_SUMMED)]
-    into[list(K.STATS_MAXIMA)] = np.maximum(into[list(K.STATS_MAXIMA)], part[list(K.STATS_MAXIMA)])
-    into[list(K.STATS_MINIMA)] = np.minimum(into[list(K.STATS_MINIMA)], part[list(K.STATS_MINIMA)])
+    into[_SUMMED] += part[_SUMMED]
+    into[_MAXIMA] = np.maximum(into[_MAXIMA], part[_MAXIMA])
+    into[_MINIMA] = np.minimum(into[_MINIMA], part[_MINIMA])
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ from bisect import bisect_right
 import numpy as np
 
 from ..params import MillingParams
+from .interp import interp1
 from .workpiece import Workpiece
 
 __all__ = ["SteadyDeviationMap", "DEPTH_STEP_MM", "FEEDS_PER_ROW"]
@@ -109,34 +110,15 @@ class SteadyDeviationMap:
             r = self._lists[k] = self.row(k).tolist()
         return r
 
-    def _interp(self, ls: float, row: list[float]) -> float:
-        """``np.interp(ls, log feeds, row)``, the same arithmetic and edge cases, bit for bit."""
-        xp = self._log_list
-        if ls != ls:
-            return ls
-        if ls < xp[0]:
-            return row[0]
-        n = len(xp)
-        j = bisect_right(xp, ls) - 1                 # xp[j] <= ls < xp[j+1]
-        if j >= n - 1 or xp[j] == ls:
-            return row[j if j < n else n - 1]
-        slope = (row[j + 1] - row[j]) / (xp[j + 1] - xp[j])
-        v = slope * (ls - xp[j]) + row[j]
-        if v != v:                                   # inf - inf: numpy's fallbacks
-            v = slope * (ls - xp[j + 1]) + row[j + 1]
-            if v != v and row[j] == row[j + 1]:
-                v = row[j]
-        return v
-
     def deviation_um(self, depth_mm: float, feed_mm_s: float) -> float:
         """Steady peak |delta_T| (um) at ``depth_mm`` and ``feed_mm_s`` (linear in h and log S;
         held at the end feeds outside the map's span)."""
         k, w = self._bracket(depth_mm)
         ls = math.log(max(float(feed_mm_s), 1e-9))
-        d0 = self._interp(ls, self._row_list(k))
+        d0 = interp1(ls, self._log_list, self._row_list(k))
         if w == 0.0:
             return d0
-        return (1.0 - w) * d0 + w * self._interp(ls, self._row_list(k + 1))
+        return (1.0 - w) * d0 + w * interp1(ls, self._log_list, self._row_list(k + 1))
 
     def feed_mm_s(self, depth_mm: float, deviation_um: float) -> float:
         """The feed (mm/s) whose steady deviation at ``depth_mm`` is ``deviation_um``: the inverse
