@@ -13,8 +13,8 @@ static equilibrium, 1 mm of settling, the peak over 1.5 mm) at ``FEEDS_PER_ROW``
 geometrically over the feed range, at one path position, mid-pass.  The deviation itself changes
 along the path (about -25 % from x = 10 to 190 mm at 0.9 mm, 2.28 mm/s, traditional drive), so the
 map's absolute values hold at mid-pass only; the feed-forward uses it for ratios between depths,
-which cancel a compliance scale but not a change of the backlash offset.  Rows are computed when first needed (depths on a ``DEPTH_STEP_MM`` grid)
-and cached per (drive, parameters, feed range, position), so a controller pays about 0.1 s per
+which cancel a compliance scale but not a change of the backlash offset.  Rows are computed when
+first needed (depths on a ``DEPTH_STEP_MM`` grid) and cached per (drive, parameters, feed range, position), so a controller pays about 0.1 s per
 distinct depth row once per process.  Between rows and feeds the map interpolates linearly in
 (h, log S).  The map is of the parameters it is given: a controller builds it from the nominal
 ones (``env.base_params``), never from the episode's randomised truth.
@@ -104,7 +104,7 @@ class SteadyDeviationMap:
 
     def _row_list(self, k: int) -> list[float]:
         # the row as Python floats: the per-step lookups below touch 13 numbers, where numpy's
-        # per-call overhead was most of their cost (about 9 % of an env step)
+        # per-call overhead was most of their cost (11.1 -> 4.9 us a step for the two lookups)
         r = self._lists.get(k)
         if r is None:
             r = self._lists[k] = self.row(k).tolist()
