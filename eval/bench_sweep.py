@@ -12,8 +12,10 @@ Each pair times, in a temporary folder,
 both as wall time from process start to exit, so the sweep's Ray start-up counts against it.
 The order alternates from pair to pair (serial first, then sweep first), so that a machine
 whose speed drifts during the benchmark does not favour one side.  Each row also gives the
-runs' ``model.learn`` times summed (``wall_time_s_total`` of their ``run.json``), sweep over
-serial: what running side by side costs each run, apart from Ray's start-up.
+runs' ``model.learn`` times (``wall_time_s_total`` of their ``run.json``) on each side, their
+sums' ratio (what running side by side costs each run) and the sweep's wall time beyond its
+slowest trial's learning (Ray's and Tune's start-up and shutdown, the trial's imports and env
+construction).
 
 The default is the shipped recipe (``train/hyperparams/ppo_iso.yml`` on
 ``millenv/RoboticMilling-Traditional-MRR-v1``) shortened to 200 000 steps, with the CLI's
@@ -88,7 +90,10 @@ def run_pair(seeds: list[int], steps: int, env_id: str, yaml_file: str | None, e
     steps_of = {tag: [t for t, _ in v] for tag, v in learned.items()}
     learn_s = {tag: sum(w for _, w in v) for tag, v in learned.items()}
     return {"serial_s": walls["serial"], "sweep_s": walls["sweep"], "ratio": walls["sweep"] / walls["serial"],
-            "learn_x": learn_s["sweep"] / learn_s["serial"], "steps": steps_of["serial"],
+            "learn_x": learn_s["sweep"] / learn_s["serial"],
+            "learn_s": {tag: [w for _, w in v] for tag, v in learned.items()},
+            "sweep_beyond_s": walls["sweep"] - max(w for _, w in learned["sweep"]),
+            "steps": steps_of["serial"],
             "same_steps": steps_of["serial"] == steps_of["sweep"], "first": "sweep" if sweep_first else "serial"}
 
 
@@ -127,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     extra = {"eval_freq": args.eval_freq, "save_freq": args.save_freq}
     print(f"train.sweep vs one run after the other: {args.env}, {Path(args.yaml_file).name if args.yaml_file else 'default YAML'}, "
           f"seeds {' '.join(map(str, args.seeds))}, {args.n_timesteps} steps each")
-    print(f"{'pair':>4} {'first':>6} {'serial s':>9} {'sweep s':>8} {'ratio':>6} {'learn x':>7}  steps")
+    print(f"{'pair':>4} {'first':>6} {'serial s':>9} {'sweep s':>8} {'ratio':>6} {'learn x':>7} "
+          f"{'learn s serial':>15} {'learn s sweep':>14} {'sweep beyond':>12}  steps")
     for k in range(args.pairs):
         with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
             try:
@@ -136,8 +142,10 @@ def main(argv: list[str] | None = None) -> int:
             except RuntimeError as e:
                 print(f"error: {e}", file=sys.stderr)
                 return 1
+        ls = {t: "/".join(f"{w:.1f}" for w in v) for t, v in r["learn_s"].items()}
         print(f"{k + 1:>4} {r['first']:>6} {r['serial_s']:9.1f} {r['sweep_s']:8.1f} {r['ratio']:6.3f} "
-              f"{r['learn_x']:7.2f}  {'/'.join(map(str, r['steps']))}{'' if r['same_steps'] else ' (sweep differs)'}",
+              f"{r['learn_x']:7.2f} {ls['serial']:>15} {ls['sweep']:>14} {r['sweep_beyond_s']:12.1f}  "
+              f"{'/'.join(map(str, r['steps']))}{'' if r['same_steps'] else ' (sweep differs)'}",
               flush=True)
         if not r["same_steps"]:
             return 1

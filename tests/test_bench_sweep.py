@@ -44,6 +44,7 @@ def test_bench_sweep_pair_runs_the_trials_own_commands(monkeypatch, tmp_path):
     assert sw[sw.index("-conf") + 1] == "/x/ppo_iso.yml" and sw[sw.index("--eval-freq") + 1] == "500"
     assert r["serial_s"] == 22.0 and r["sweep_s"] == 13.0 and abs(r["ratio"] - 13.0 / 22.0) < 1e-12
     assert abs(r["learn_x"] - 18.0 / 16.0) < 1e-12 and r["same_steps"] and r["steps"] == [4096, 4096]
+    assert r["learn_s"] == {"serial": [8.0, 8.0], "sweep": [9.0, 9.0]} and r["sweep_beyond_s"] == 4.0
 
 
 def test_bench_sweep_alternates_the_order(monkeypatch, tmp_path):
