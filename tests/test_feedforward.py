@@ -254,3 +254,60 @@ def _check_depth_ahead(env) -> None:
             if i1 > i0:
                 h = max(h, float(hs[i0:i1].max()))
             assert env._depth_ahead(float(x0), feed) == max(h, 0.01)
+
+
+def test_hold_on_change_holds_the_action_while_the_tool_is_short_of_the_deeper_stock(dmap):
+    at = action_type("mrr", LO, HI, MFC, feedforward="iso_deviation", deviation_map=dmap, max_feed_rise=1.25,
+                     hold_on_change=0.05)
+    q = dmap.deviation_um(0.5, 2.0)
+    rising = ActionState(2.0, q, 0.9, 0.5)            # the feed is set for 0.9 mm, the tool cuts 0.5 mm
+    f0, s0 = at.to_feed(0.0, rising)
+    assert at.holds(rising) and at.to_feed(1.0, rising) == (f0, s0) and at.to_feed(0.3, rising)[0] == f0
+    fm, sm = at.to_feed(-1.0, rising)                 # braking is not held
+    assert fm == pytest.approx(f0 * (1 - MFC)) and sm.q < s0.q
+    assert at.to_action(f0 * 1.02, rising) == 0.0 and at.to_action(f0 * 1.02, rising, clip=False) == 0.0
+    assert at.to_action(fm, rising) == pytest.approx(-1.0)
+    # within the fraction (a gentle ramp up or down), level, or no tool depth known: the action acts
+    for st in (ActionState(2.0, q, 0.52, 0.5), ActionState(2.0, q, 0.5, 0.5), ActionState(2.0, q, 0.49, 0.5),
+               ActionState(2.0, q, 0.9)):
+        assert not at.holds(st)
+        assert at.to_feed(1.0, st)[0] == pytest.approx(at.to_feed(0.0, st)[0] * (1 + MFC))
+    # the stock falls ahead (the feed-forward raises the feed): held as well
+    assert at.holds(ActionState(2.0, q, 0.45, 0.5))
+    # anti-windup: at the tool's own depth, but the held target lies beyond the rise limit
+    far = ActionState(2.0, dmap.deviation_um(0.5, 4.0), 0.5, 0.5)
+    assert at.target_feed(far) > 2.5 and at.holds(far) and at.to_feed(1.0, far) == at.to_feed(0.0, far)
+    assert at.to_feed(0.0, far)[0] == pytest.approx(2.5)
+    # without the option nothing is held, bit for bit the v1 mapping
+    v1 = action_type("mrr", LO, HI, MFC, feedforward="iso_deviation", deviation_map=dmap, max_feed_rise=1.25)
+    assert not v1.holds(rising) and v1.to_feed(1.0, rising)[0] > f0
+    assert v1.to_feed(0.7, ActionState(2.0, q, 0.9)) == at.to_feed(0.7, ActionState(2.0, q, 0.9))
+
+
+def test_env_hold_on_change_reads_the_depth_at_the_tool():
+    kw = {k: v for k, v in INTERFACE_IDS[V1].items() if k.startswith("mrr_") or k in ("action_mode", "max_feed_change")}
+    wp = {"x_mm": [0.0, 8.0, 8.2, 16.0], "depth_mm": [0.5, 0.5, 1.0, 1.0]}
+    env = MillingFeedEnv("traditional", **kw, mrr_hold_on_change=0.05, length_mm=16.0, workpiece=wp,
+                         initial_feed_mm_s=2.0, check_feasibility=False)
+    assert "mrr_hold_on_change" in millenv.envs.milling_feed.INTERFACE_KWARGS
+    env.reset(seed=0)
+    held = free = 0
+    while env.simulator.s_mm < 9.0:
+        s = env.simulator.s_mm
+        up, _ = env.feed_for_action(1.0)
+        zero, _ = env.feed_for_action(0.0)
+        # the twin's form (an explicit position) agrees with the env's own state
+        assert env.feed_for_action(1.0, s_mm=s, feed_mm_s=env.feed_mm_s, q=env.held_quantity)[0] == up
+        # the window the feed is set for: the next interval's reach plus the lookahead
+        x1 = s + env.action_type.reach_feed_mm_s(env.feed_mm_s) * env.control_interval_s + env.mrr_lookahead_mm
+        if x1 > 8.03 and s < 8.0:                     # deeper than 0.5 x 1.05 mm ahead, 0.5 mm at the tool
+            assert up == zero
+            held += 1
+        elif x1 < 8.0:
+            assert up > zero
+            free += 1
+        env.step(np.zeros(1, np.float32))
+    assert held >= 1 and free >= 10
+    for bad in (0.0, -0.1, math.nan, 11.0):
+        with pytest.raises(ValueError, match="mrr_hold_on_change"):
+            MillingFeedEnv(action_mode="mrr", mrr_hold_on_change=bad)

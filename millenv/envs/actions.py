@@ -38,11 +38,15 @@ class ActionState:
         unchanged by the other modes.
     depth_mm : float
         "mrr" mode: the nominal depth ahead the feed is set for (mm).
+    depth_tool_mm : float
+        "mrr" mode with ``hold_on_change``: the nominal depth at the tool (mm), where the
+        deviation the policy last read was cut; NaN: no hold.
     """
 
     feed_mm_s: float = math.nan
     q: float = math.nan
     depth_mm: float = math.nan
+    depth_tool_mm: float = math.nan
 
 
 def held_quantity(feed_mm_s: float, width_mm: float, depth_mm: float, depth_exponent: float = 1.0) -> float:
@@ -110,7 +114,7 @@ class AbsoluteAction(ActionType):
         a0 = _clip(float(action), -1.0, 1.0)
         # never clipped to [S_min, S_max]: a in [-1, 1] lands there (up to rounding, as it always did)
         feed = self.feed_min + 0.5 * (a0 + 1.0) * self.span
-        return feed, ActionState(feed, state.q, state.depth_mm)
+        return feed, ActionState(feed, state.q, state.depth_mm, state.depth_tool_mm)
 
     def to_action(self, feed_mm_s: float, state: ActionState, *, clip: bool = True) -> float:
         s = _clip(float(feed_mm_s), self.feed_min, self.feed_max) if clip else float(feed_mm_s)
@@ -129,7 +133,7 @@ class RelativeAction(ActionType):
         feed = state.feed_mm_s + a0 * self.max_feed_change * self.span
         if clip:
             feed = _clip(feed, self.feed_min, self.feed_max)
-        return feed, ActionState(feed, state.q, state.depth_mm)
+        return feed, ActionState(feed, state.q, state.depth_mm, state.depth_tool_mm)
 
     def to_action(self, feed_mm_s: float, state: ActionState, *, clip: bool = True) -> float:
         s = _clip(float(feed_mm_s), self.feed_min, self.feed_max) if clip else float(feed_mm_s)
@@ -152,6 +156,15 @@ class MrrAction(ActionType):
       action's own change (a drop of the stock otherwise doubles S within one interval, and the
       acceleration transient overshoots); the held quantity keeps the unlimited target, so the
       feed keeps rising towards it over the next intervals.
+    * ``hold_on_change``: a positive action counts as 0 (the held quantity may fall but not
+      rise) while the feed-forward is in a transient: the depth the feed is set for differs
+      from the depth at the tool (``ActionState.depth_tool_mm``) by more than this fraction,
+      or the rise limit caps the feed below the held target (anti-windup: the target must not
+      run ahead of a feed that cannot follow).  In both, the deviation the policy last read
+      is off for a reason that ends with the transient: the feed is already cut for deeper
+      stock ahead, or still short of the feed it is rising to.  Traced on held-out work,
+      policies without it raised the held deviation by their full action for the 3-5
+      intervals of such a transient and overshot where it ended.
 
     Parameters
     ----------
@@ -166,6 +179,8 @@ class MrrAction(ActionType):
         Required by ``"iso_deviation"``.
     max_feed_rise : float, optional
         > 1; None: unlimited.
+    hold_on_change : float, optional
+        > 0; None: no hold.
     """
 
     mode = "mrr"
@@ -174,7 +189,8 @@ class MrrAction(ActionType):
 
     def __init__(self, feed_min_mm_s: float, feed_max_mm_s: float, max_feed_change: float = 0.05, *,
                  width_mm: float = 1.0, depth_exponent: float = 1.0, feedforward: str = "removal_rate",
-                 deviation_map: Any = None, max_feed_rise: float | None = None):
+                 deviation_map: Any = None, max_feed_rise: float | None = None,
+                 hold_on_change: float | None = None):
         super().__init__(feed_min_mm_s, feed_max_mm_s, max_feed_change)
         self.width_mm = float(width_mm)
         self.depth_exponent = float(depth_exponent)
@@ -185,7 +201,8 @@ class MrrAction(ActionType):
         self.feedforward = feedforward
         self.deviation_map = deviation_map
         self.max_feed_rise = None if max_feed_rise is None else float(max_feed_rise)
-        self._legacy = feedforward == "removal_rate" and max_feed_rise is None
+        self.hold_on_change = None if hold_on_change is None else float(hold_on_change)
+        self._legacy = feedforward == "removal_rate" and max_feed_rise is None and hold_on_change is None
 
     def area(self, depth_mm: float) -> float:
         """The cross-section ``B h^gamma`` that turns a feed into the removal-rate quantity."""
@@ -205,6 +222,17 @@ class MrrAction(ActionType):
             return self.deviation_map.feed_mm_s(state.depth_mm, state.q)
         return state.q / self.area(state.depth_mm)
 
+    def holds(self, state: ActionState) -> bool:
+        """Whether ``hold_on_change`` holds the action at <= 0 in ``state``: the depth ahead
+        differs from the depth at the tool by more than the fraction, or the rise limit caps
+        the action-0 feed."""
+        if self.hold_on_change is None or not math.isfinite(state.depth_tool_mm):
+            return False
+        if abs(state.depth_mm - state.depth_tool_mm) > self.hold_on_change * state.depth_tool_mm:
+            return True
+        return (self.max_feed_rise is not None and math.isfinite(state.feed_mm_s)
+                and self.target_feed(state) > self._rise_cap(state.feed_mm_s))
+
     def to_feed(self, action: float, state: ActionState, *, clip: bool = True) -> tuple[float, ActionState]:
         a0 = _clip(float(action), -1.0, 1.0)
         if self._legacy:                 # the shipped policies' mapping, bit for bit
@@ -212,7 +240,9 @@ class MrrAction(ActionType):
             feed = state.q * (1.0 + a0 * self.max_feed_change) / area
             if clip:
                 feed = _clip(feed, self.feed_min, self.feed_max)
-            return feed, ActionState(feed, feed * area, state.depth_mm)
+            return feed, ActionState(feed, feed * area, state.depth_mm, state.depth_tool_mm)
+        if a0 > 0.0 and self.holds(state):
+            a0 = 0.0
         target = self.target_feed(state) * (1.0 + a0 * self.max_feed_change)
         if clip:
             target = _clip(target, self.feed_min, self.feed_max)
@@ -221,7 +251,8 @@ class MrrAction(ActionType):
             feed = min(feed, self._rise_cap(state.feed_mm_s))
             if clip:
                 feed = _clip(feed, self.feed_min, self.feed_max)
-        return feed, ActionState(feed, self.held_quantity(target, state.depth_mm), state.depth_mm)
+        return feed, ActionState(feed, self.held_quantity(target, state.depth_mm), state.depth_mm,
+                                 state.depth_tool_mm)
 
     def to_action(self, feed_mm_s: float, state: ActionState, *, clip: bool = True) -> float:
         s = _clip(float(feed_mm_s), self.feed_min, self.feed_max) if clip else float(feed_mm_s)
@@ -230,6 +261,8 @@ class MrrAction(ActionType):
         else:
             # below the rise limit (where every feed an action reaches lies) the limit is inactive
             a = (s / self.target_feed(state) - 1.0) / self.max_feed_change
+            if a > 0.0 and self.holds(state):      # beyond the held action's reach, clipped or not
+                a = 0.0
         return _clip(a, -1.0, 1.0) if clip else a
 
     def _rise_cap(self, feed_mm_s: float) -> float:
@@ -244,7 +277,8 @@ class MrrAction(ActionType):
         return min(self.feed_max, self._rise_cap(feed_mm_s))
 
     def __repr__(self) -> str:
-        extra = "" if self._legacy else f", feedforward={self.feedforward!r}, max_feed_rise={self.max_feed_rise}"
+        extra = "" if self._legacy else (f", feedforward={self.feedforward!r}, max_feed_rise={self.max_feed_rise}"
+                                         + (f", hold_on_change={self.hold_on_change}" if self.hold_on_change else ""))
         return (f"{super().__repr__()[:-1]}, width_mm={self.width_mm:g}, depth_exponent={self.depth_exponent:g}"
                 f"{extra})")
 
@@ -255,11 +289,12 @@ ACTION_TYPES: dict[str, type[ActionType]] = {c.mode: c for c in (AbsoluteAction,
 
 def action_type(mode: str, feed_min_mm_s: float, feed_max_mm_s: float, max_feed_change: float = 0.05, *,
                 width_mm: float = 1.0, depth_exponent: float = 1.0, feedforward: str = "removal_rate",
-                deviation_map: Any = None, max_feed_rise: float | None = None) -> ActionType:
+                deviation_map: Any = None, max_feed_rise: float | None = None,
+                hold_on_change: float | None = None) -> ActionType:
     """The :class:`ActionType` of ``mode`` (``"absolute"``, ``"relative"`` or ``"mrr"``).
 
-    ``width_mm``, ``depth_exponent``, ``feedforward``, ``deviation_map`` and ``max_feed_rise``
-    apply to the "mrr" mode only (see :class:`MrrAction`).
+    ``width_mm``, ``depth_exponent``, ``feedforward``, ``deviation_map``, ``max_feed_rise`` and
+    ``hold_on_change`` apply to the "mrr" mode only (see :class:`MrrAction`).
 
     Raises
     ------
@@ -272,5 +307,6 @@ def action_type(mode: str, feed_min_mm_s: float, feed_max_mm_s: float, max_feed_
         raise ValueError(f"action_mode must be one of {list(ACTION_TYPES)}, got {mode!r}") from None
     if cls is MrrAction:
         return cls(feed_min_mm_s, feed_max_mm_s, max_feed_change, width_mm=width_mm, depth_exponent=depth_exponent,
-                   feedforward=feedforward, deviation_map=deviation_map, max_feed_rise=max_feed_rise)
+                   feedforward=feedforward, deviation_map=deviation_map, max_feed_rise=max_feed_rise,
+                   hold_on_change=hold_on_change)
     return cls(feed_min_mm_s, feed_max_mm_s, max_feed_change)

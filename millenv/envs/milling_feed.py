@@ -70,7 +70,7 @@ OBSERVATION_MODES = ("privileged", "sensors")
 #: kwargs that define a policy's interface (what it sees and how it acts), not the physics: a
 #: trained policy must be evaluated with the values it was trained with
 INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "mrr_feedforward", "mrr_max_feed_rise",
-                    "mrr_lookahead_mm", "observation_mode", "force_sensor",
+                    "mrr_lookahead_mm", "mrr_hold_on_change", "observation_mode", "force_sensor",
                     "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
 
 #: ``workpiece="random"`` redraws an infeasible profile up to this many times, then raises
@@ -142,7 +142,11 @@ class MillingFeedEnv(gym.Env):
       to that travel.  At action 0, over a 0.5 -> 1.0 mm rise at 2 mm/s, v0's deviation dips to
       0.90 of its steady value before the rise (the feed drops 0.9 mm early) and v1's to 0.96;
       over a 0.6 -> 0.3 mm drop at 4 mm/s v0 overshoots by 22 % and v1 by 9 %
-      (``tests/test_feedforward.py``).
+      (``tests/test_feedforward.py``).  A fourth, ``mrr_hold_on_change``, counts a positive
+      action as 0 during the feed-forward's transients (the depth ahead differs from the depth
+      at the tool, or the rise limit caps the feed): the deviation just read says nothing about
+      the stock the feed is set for, and policies that acted on it overshot where the transient
+      ended.
 
     The commanded S is further limited inside the simulator by the CNC path-acceleration limit
     (``cell.max_path_accel_m_s2``, 0.5 m/s^2).  A feed change excites an acceleration
@@ -313,6 +317,10 @@ class MillingFeedEnv(gym.Env):
     mrr_lookahead_mm : float
         mrr mode: distance added to the next interval's travel over which the deepest nominal
         depth sets the feed, [0, 50] mm (default ``MRR_LOOKAHEAD_MM``, 0.5).
+    mrr_hold_on_change : float, optional
+        mrr mode: while the depth ahead differs from the nominal depth at the tool by more than
+        this fraction, or the rise limit caps the feed, a positive action counts as 0 (see
+        :class:`~millenv.envs.actions.MrrAction`), (0, 10]; None (default): no hold.
     initial_feed_mm_s : float, optional
         Feed at the start of the episode, in [S_min, S_max]; default S_min.
     observation_mode : {"privileged", "sensors"}
@@ -399,6 +407,8 @@ class MillingFeedEnv(gym.Env):
       (defaults: v0's mapping, bit for bit).
     * ``millenv/RoboticMilling-Traditional-MRR-v1``: the MRR-v0 interface with the iso-deviation
       feed-forward, a rise limit of 1.25 per interval and a 0.1 mm lookahead.
+    * Later, without a version bump: the "mrr" mode's ``mrr_hold_on_change`` (default None:
+      the earlier mapping, bit for bit).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -407,7 +417,7 @@ class MillingFeedEnv(gym.Env):
                  feed_max_mm_s: float | None = None, action_mode: str = "absolute",
                  max_feed_change: float = 0.05, mrr_depth_exponent: float = 1.0,
                  mrr_feedforward: str = "removal_rate", mrr_max_feed_rise: float | None = None,
-                 mrr_lookahead_mm: float = MRR_LOOKAHEAD_MM,
+                 mrr_lookahead_mm: float = MRR_LOOKAHEAD_MM, mrr_hold_on_change: float | None = None,
                  initial_feed_mm_s: float | None = None,
                  observation_mode: str = "privileged", force_sensor: bool = True,
                  preview_points: int = 5, preview_spacing_mm: float = 1.0,
@@ -441,6 +451,8 @@ class MillingFeedEnv(gym.Env):
         self.mrr_max_feed_rise = None if mrr_max_feed_rise is None else check_number(
             "mrr_max_feed_rise", mrr_max_feed_rise, 1.0, 100.0, lo_open=True)
         self.mrr_lookahead_mm = check_number("mrr_lookahead_mm", mrr_lookahead_mm, 0.0, 50.0)
+        self.mrr_hold_on_change = None if mrr_hold_on_change is None else check_number(
+            "mrr_hold_on_change", mrr_hold_on_change, 0.0, 10.0, lo_open=True)
         if self.mrr_feedforward == "iso_deviation" and self.mrr_depth_exponent != 1.0:
             raise ValueError(f"mrr_depth_exponent = {mrr_depth_exponent!r} has no effect with "
                              f"mrr_feedforward='iso_deviation' (which holds the steady deviation); leave it at 1")
@@ -776,13 +788,17 @@ class MillingFeedEnv(gym.Env):
         return action_type(self.action_mode, self.feed_min, self.feed_max, self.max_feed_change,
                            width_mm=params.process.width_m * 1e3, depth_exponent=self.mrr_depth_exponent,
                            feedforward=self.mrr_feedforward, deviation_map=self.deviation_map,
-                           max_feed_rise=self.mrr_max_feed_rise)
+                           max_feed_rise=self.mrr_max_feed_rise, hold_on_change=self.mrr_hold_on_change)
 
     def _action_state(self, s_mm: float | None = None, feed_mm_s: float | None = None,
                       q: float | None = None) -> ActionState:
         """The action mapping's state: the given values, else the env's current ones."""
+        at = self._actions
+        tool = math.nan
+        if getattr(at, "hold_on_change", None) is not None:      # the nominal depth at the tool
+            tool = interp1(self._sim.s_mm if s_mm is None else float(s_mm), self._wp_xl, self._wp_hl)
         return ActionState(self._feed if feed_mm_s is None else float(feed_mm_s), self._q if q is None else float(q),
-                           self._depth_ahead(s_mm, feed_mm_s) if self._actions.needs_depth else math.nan)
+                           self._depth_ahead(s_mm, feed_mm_s) if at.needs_depth else math.nan, tool)
 
     def feed_for_action(self, action: float, *, s_mm: float | None = None, feed_mm_s: float | None = None,
                         q: float | None = None) -> tuple[float, float]:
