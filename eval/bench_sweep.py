@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 
 from train.cli import env_slug
-from train.sweep import trial_argv
+from train.sweep import plan_trials, trial_argv
 
 __all__ = ["main", "run_pair", "DEFAULT_ENV", "DEFAULT_YAML"]
 
@@ -65,13 +65,13 @@ def run_pair(seeds: list[int], steps: int, env_id: str, yaml_file: str | None, e
     algo = "ppo"
     base = {"algo": algo, "env": env_id, "n_timesteps": steps, "cpus_per_trial": 1, "params": {},
             "yaml_file": yaml_file, **extra}
-    names = [f"t{k:03d}_seed{s}" for k, s in enumerate(seeds)]      # train.sweep.plan_trials' names
+    plan = plan_trials(seeds, {})                 # the sweep's own trial names and seeds
+    names = [t["name"] for t in plan]
 
     def serial() -> float:
         root = tmp / "serial"
         return sum(_run([sys.executable, "-m", "train",
-                         *trial_argv({**base, "seed": s, "name": n, "log_root": str(root)}, resume=False)])
-                   for s, n in zip(seeds, names))
+                         *trial_argv({**base, **t, "log_root": str(root)}, resume=False)]) for t in plan)
 
     def sweep() -> float:
         cmd = [sys.executable, "-m", "train.sweep", "--algo", algo, "--env", env_id, "--seeds", *map(str, seeds),

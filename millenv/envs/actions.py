@@ -226,12 +226,17 @@ class MrrAction(ActionType):
         """Whether ``hold_on_change`` holds the action at <= 0 in ``state``: the depth ahead
         differs from the depth at the tool by more than the fraction, or the rise limit caps
         the action-0 feed."""
+        return self._holds(state, None)
+
+    def _holds(self, state: ActionState, target: float | None) -> bool:
+        # target: the action-0 feed target_feed(state) where the caller has it (one map lookup)
         if self.hold_on_change is None or not math.isfinite(state.depth_tool_mm):
             return False
         if abs(state.depth_mm - state.depth_tool_mm) > self.hold_on_change * state.depth_tool_mm:
             return True
-        return (self.max_feed_rise is not None and math.isfinite(state.feed_mm_s)
-                and self.target_feed(state) > self._rise_cap(state.feed_mm_s))
+        if self.max_feed_rise is None or not math.isfinite(state.feed_mm_s):
+            return False
+        return (self.target_feed(state) if target is None else target) > self._rise_cap(state.feed_mm_s)
 
     def to_feed(self, action: float, state: ActionState, *, clip: bool = True) -> tuple[float, ActionState]:
         a0 = _clip(float(action), -1.0, 1.0)
@@ -241,9 +246,10 @@ class MrrAction(ActionType):
             if clip:
                 feed = _clip(feed, self.feed_min, self.feed_max)
             return feed, ActionState(feed, feed * area, state.depth_mm, state.depth_tool_mm)
-        if a0 > 0.0 and self.holds(state):
+        target0 = self.target_feed(state)
+        if a0 > 0.0 and self._holds(state, target0):
             a0 = 0.0
-        target = self.target_feed(state) * (1.0 + a0 * self.max_feed_change)
+        target = target0 * (1.0 + a0 * self.max_feed_change)
         if clip:
             target = _clip(target, self.feed_min, self.feed_max)
         feed = target
@@ -260,8 +266,9 @@ class MrrAction(ActionType):
             a = (s * self.area(state.depth_mm) / state.q - 1.0) / self.max_feed_change
         else:
             # below the rise limit (where every feed an action reaches lies) the limit is inactive
-            a = (s / self.target_feed(state) - 1.0) / self.max_feed_change
-            if a > 0.0 and self.holds(state):      # beyond the held action's reach, clipped or not
+            target0 = self.target_feed(state)
+            a = (s / target0 - 1.0) / self.max_feed_change
+            if a > 0.0 and self._holds(state, target0):    # beyond the held action's reach, clipped or not
                 a = 0.0
         return _clip(a, -1.0, 1.0) if clip else a
 

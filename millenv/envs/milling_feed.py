@@ -795,7 +795,7 @@ class MillingFeedEnv(gym.Env):
         """The action mapping's state: the given values, else the env's current ones."""
         at = self._actions
         tool = math.nan
-        if getattr(at, "hold_on_change", None) is not None:      # the nominal depth at the tool
+        if at.needs_depth and self.mrr_hold_on_change is not None:      # the nominal depth at the tool
             tool = interp1(self._sim.s_mm if s_mm is None else float(s_mm), self._wp_xl, self._wp_hl)
         return ActionState(self._feed if feed_mm_s is None else float(feed_mm_s), self._q if q is None else float(q),
                            self._depth_ahead(s_mm, feed_mm_s) if at.needs_depth else math.nan, tool)
