@@ -198,17 +198,24 @@ def test_env_kwargs_validation_and_interface():
     assert MillingFeedEnv(action_mode="mrr").deviation_map is None
 
 
-def test_recipe_yaml_names_the_v1_interface_and_holds_only_rl_zoo_keys():
+@pytest.mark.parametrize("recipe", ["ppo_iso.yml", "ppo_iso_hold.yml"])
+def test_recipe_yaml_names_the_v1_interface_and_holds_only_rl_zoo_keys(recipe):
     from pathlib import Path
 
     from stable_baselines3 import PPO
 
     from train.zoo import PROJECT_SECTION, zoo_unknown_keys
-    table = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / "ppo_iso.yml").read_text())
+    table = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / recipe).read_text())
     assert V1 in table and V1 in gym.registry
     assert all(zoo_unknown_keys(e, PPO) == [] for k, e in table.items() if k != PROJECT_SECTION)
     wraps = {list(w)[0]: list(w.values())[0] for w in table[V1]["env_wrapper"]}
     assert wraps["train.wrappers.DeviationGapShaping"]["target"] == 0.985
+    # the hold recipe is ppo_iso.yml with the hold and half the steps, nothing else
+    if recipe == "ppo_iso_hold.yml":
+        base = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / "ppo_iso.yml").read_text())
+        assert table[V1]["env_kwargs"].pop("mrr_hold_on_change") == 0.05 and table[V1].pop("n_timesteps") == 2e6
+        base[V1].pop("n_timesteps")
+        assert table == base
 
 
 def test_bench_env_measures_both_interfaces():
