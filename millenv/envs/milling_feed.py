@@ -793,12 +793,13 @@ class MillingFeedEnv(gym.Env):
     def _action_state(self, s_mm: float | None = None, feed_mm_s: float | None = None,
                       q: float | None = None) -> ActionState:
         """The action mapping's state: the given values, else the env's current ones."""
-        at = self._actions
-        tool = math.nan
-        if at.needs_depth and self.mrr_hold_on_change is not None:      # the nominal depth at the tool
-            tool = interp1(self._sim.s_mm if s_mm is None else float(s_mm), self._wp_xl, self._wp_hl)
+        ahead = tool = math.nan
+        if self._actions.needs_depth:
+            ahead, at_tool = self._depths(s_mm, feed_mm_s)
+            if self.mrr_hold_on_change is not None:      # the hold compares the two
+                tool = at_tool
         return ActionState(self._feed if feed_mm_s is None else float(feed_mm_s), self._q if q is None else float(q),
-                           self._depth_ahead(s_mm, feed_mm_s) if at.needs_depth else math.nan, tool)
+                           ahead, tool)
 
     def feed_for_action(self, action: float, *, s_mm: float | None = None, feed_mm_s: float | None = None,
                         q: float | None = None) -> tuple[float, float]:
@@ -837,6 +838,10 @@ class MillingFeedEnv(gym.Env):
         ``mrr_lookahead_mm`` from ``s_mm`` (default: the tool): what the "mrr" action mode sets
         the feed for.  The travel is at S_max, or, with ``mrr_max_feed_rise``, at the fastest
         feed the next interval can reach from ``feed_mm_s`` (default: the current feed)."""
+        return self._depths(s_mm, feed_mm_s)[0]
+
+    def _depths(self, s_mm: float | None = None, feed_mm_s: float | None = None) -> tuple[float, float]:
+        """(:meth:`_depth_ahead`, the nominal depth at ``s_mm`` itself), from one lookup."""
         x0 = self._sim.s_mm if s_mm is None else float(s_mm)
         at = self._actions
         reach = (at.reach_feed_mm_s(self._feed if feed_mm_s is None else float(feed_mm_s))
@@ -844,11 +849,12 @@ class MillingFeedEnv(gym.Env):
         x1 = x0 + reach * self.control_interval_s + self.mrr_lookahead_mm
         # on Python lists, bit for bit np.interp / np.searchsorted (a third of a step's own cost)
         xs, hs = self._wp_xl, self._wp_hl
-        h = max(interp1(x0, xs, hs), interp1(x1, xs, hs))
+        h_tool = interp1(x0, xs, hs)
+        h = max(h_tool, interp1(x1, xs, hs))
         i0, i1 = bisect_right(xs, x0), bisect_right(xs, x1)
         if i1 > i0:
             h = max(h, max(hs[i0:i1]))
-        return max(h, 0.01)
+        return max(h, 0.01), h_tool
 
     def step(self, action):
         if not self._ready:
