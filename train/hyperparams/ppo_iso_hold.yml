@@ -5,7 +5,8 @@
 # (RL Zoo reads it the same way: -conf, --gym-packages millenv).
 #
 # It is ppo_iso.yml with two changes:
-# * env_kwargs mrr_hold_on_change: 0.05.  The four ppo_iso.yml networks, evaluated through the hold
+# * env_kwargs mrr_hold_on_change: 0.05 (dimensionless fraction of the depth at the tool; assumed:
+#   set before any evaluation, not tuned).  The four ppo_iso.yml networks, evaluated through the hold
 #   without retraining, halved their held-out violation (agents/policies/README.md); here the policy
 #   learns with the hold in the loop, so it need not learn to fight it;
 # * 2 M steps (ppo_iso.yml: 4 M).  The ppo_iso.yml runs' evaluation return was on its plateau by
