@@ -41,12 +41,16 @@ class ActionState:
     depth_tool_mm : float
         "mrr" mode with ``hold_on_change``: the nominal depth at the tool (mm), where the
         deviation the policy last read was cut; NaN: no hold.
+    settling : bool
+        "mrr" mode with ``hold_on_change``: hold as in a transient although none is under way
+        (the env's ``mrr_hold_settle_intervals`` after one, and before the first reading).
     """
 
     feed_mm_s: float = math.nan
     q: float = math.nan
     depth_mm: float = math.nan
     depth_tool_mm: float = math.nan
+    settling: bool = False
 
 
 def held_quantity(feed_mm_s: float, width_mm: float, depth_mm: float, depth_exponent: float = 1.0) -> float:
@@ -114,7 +118,7 @@ class AbsoluteAction(ActionType):
         a0 = _clip(float(action), -1.0, 1.0)
         # never clipped to [S_min, S_max]: a in [-1, 1] lands there (up to rounding, as it always did)
         feed = self.feed_min + 0.5 * (a0 + 1.0) * self.span
-        return feed, ActionState(feed, state.q, state.depth_mm, state.depth_tool_mm)
+        return feed, ActionState(feed, state.q, state.depth_mm, state.depth_tool_mm, state.settling)
 
     def to_action(self, feed_mm_s: float, state: ActionState, *, clip: bool = True) -> float:
         s = _clip(float(feed_mm_s), self.feed_min, self.feed_max) if clip else float(feed_mm_s)
@@ -133,7 +137,7 @@ class RelativeAction(ActionType):
         feed = state.feed_mm_s + a0 * self.max_feed_change * self.span
         if clip:
             feed = _clip(feed, self.feed_min, self.feed_max)
-        return feed, ActionState(feed, state.q, state.depth_mm, state.depth_tool_mm)
+        return feed, ActionState(feed, state.q, state.depth_mm, state.depth_tool_mm, state.settling)
 
     def to_action(self, feed_mm_s: float, state: ActionState, *, clip: bool = True) -> float:
         s = _clip(float(feed_mm_s), self.feed_min, self.feed_max) if clip else float(feed_mm_s)
@@ -164,7 +168,9 @@ class MrrAction(ActionType):
       is off for a reason that ends with the transient: the feed is already cut for deeper
       stock ahead, or still short of the feed it is rising to.  Traced on held-out work,
       policies without it raised the held deviation by their full action for the 3-5
-      intervals of such a transient and overshot where it ended.
+      intervals of such a transient and overshot where it ended.  ``ActionState.settling`` holds the same way without
+      a transient (the env's ``mrr_hold_settle_intervals``: the intervals after one, and the
+      first of an episode).
 
     Parameters
     ----------
@@ -223,15 +229,17 @@ class MrrAction(ActionType):
         return state.q / self.area(state.depth_mm)
 
     def holds(self, state: ActionState) -> bool:
-        """Whether ``hold_on_change`` holds the action at <= 0 in ``state``: the depth ahead
-        differs from the depth at the tool by more than the fraction, or the rise limit caps
-        the action-0 feed."""
+        """Whether ``hold_on_change`` holds the action at <= 0 in ``state``: ``state.settling``,
+        the depth ahead differs from the depth at the tool by more than the fraction, or the
+        rise limit caps the action-0 feed."""
         return self._holds(state, None)
 
     def _holds(self, state: ActionState, target: float | None) -> bool:
         # target: the action-0 feed target_feed(state) where the caller has it (one map lookup)
         if self.hold_on_change is None or not math.isfinite(state.depth_tool_mm):
             return False
+        if state.settling:
+            return True
         if abs(state.depth_mm - state.depth_tool_mm) > self.hold_on_change * state.depth_tool_mm:
             return True
         if self.max_feed_rise is None or not math.isfinite(state.feed_mm_s):
@@ -245,7 +253,7 @@ class MrrAction(ActionType):
             feed = state.q * (1.0 + a0 * self.max_feed_change) / area
             if clip:
                 feed = _clip(feed, self.feed_min, self.feed_max)
-            return feed, ActionState(feed, feed * area, state.depth_mm, state.depth_tool_mm)
+            return feed, ActionState(feed, feed * area, state.depth_mm, state.depth_tool_mm, state.settling)
         target0 = self.target_feed(state)
         if a0 > 0.0 and self._holds(state, target0):
             a0 = 0.0
@@ -258,7 +266,7 @@ class MrrAction(ActionType):
             if clip:
                 feed = _clip(feed, self.feed_min, self.feed_max)
         return feed, ActionState(feed, self.held_quantity(target, state.depth_mm), state.depth_mm,
-                                 state.depth_tool_mm)
+                                 state.depth_tool_mm, state.settling)
 
     def to_action(self, feed_mm_s: float, state: ActionState, *, clip: bool = True) -> float:
         s = _clip(float(feed_mm_s), self.feed_min, self.feed_max) if clip else float(feed_mm_s)

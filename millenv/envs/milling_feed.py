@@ -70,7 +70,7 @@ OBSERVATION_MODES = ("privileged", "sensors")
 #: kwargs that define a policy's interface (what it sees and how it acts), not the physics: a
 #: trained policy must be evaluated with the values it was trained with
 INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "mrr_feedforward", "mrr_max_feed_rise",
-                    "mrr_lookahead_mm", "mrr_hold_on_change", "observation_mode", "force_sensor",
+                    "mrr_lookahead_mm", "mrr_hold_on_change", "mrr_hold_settle_intervals", "feed_ramp_s", "observation_mode", "force_sensor",
                     "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
 
 #: ``workpiece="random"`` redraws an infeasible profile up to this many times, then raises
@@ -146,12 +146,16 @@ class MillingFeedEnv(gym.Env):
       action as 0 during the feed-forward's transients (the depth ahead differs from the depth
       at the tool, or the rise limit caps the feed): the deviation just read says nothing about
       the stock the feed is set for, and policies that acted on it overshot where the transient
-      ended.
+      ended.  ``mrr_hold_settle_intervals`` extends it to the interval(s) right after a
+      transient and to the episode's first one(s).
 
     The commanded S is further limited inside the simulator by the CNC path-acceleration limit
     (``cell.max_path_accel_m_s2``, 0.5 m/s^2).  A feed change excites an acceleration
     transient of the tool deviation (on the dual drive tens of um for a 2 -> 7 mm/s step, over
-    ~0.2 s), which the rate-limited relative mode tempers.  Non-finite actions raise ``ValueError``;
+    ~0.2 s), which the rate-limited relative mode tempers.  On the traditional drive a step of
+    1.0 -> 1.45 mm/s at h = 0.9 mm rings the 13.4 Hz mode: the interval peak jumps to 190.9 um
+    against 177.7 um steady, and decays over about 1 s; with ``feed_ramp_s`` = 0.0745 s (one
+    period of the mode) it reaches 179.5 um (``tests/test_feed_ramp.py``).  Non-finite actions raise ``ValueError``;
     finite actions outside [-1, 1] are clipped to [-1, 1].
 
     ## Observation Space
@@ -321,6 +325,21 @@ class MillingFeedEnv(gym.Env):
         mrr mode: while the depth ahead differs from the nominal depth at the tool by more than
         this fraction, or the rise limit caps the feed, a positive action counts as 0 (see
         :class:`~millenv.envs.actions.MrrAction`), (0, 10]; None (default): no hold.
+    mrr_hold_settle_intervals : int
+        mrr mode with ``mrr_hold_on_change``: the hold also covers this many intervals after a
+        transient ends, and the first ones of the episode (before any reading), [0, 100]
+        (default 0: the hold alone).  The interval after a transient reads a deviation cut
+        during it; the first one reads nothing (zeros).  Traced on held-out work, policies
+        answered both with a full positive action, and the start at S_min on deep stock then
+        overshot delta_ADM for 0.3 s (a third of the shipped policy's held-out violation time).
+    feed_ramp_s : float
+        The CNC interpolator's ramp for each new commanded feed, [0, 1] s (``PassSimulator``'s
+        ``feed_ramp_s``): the path speed runs linearly from where it is to the new feed over this
+        time.  0 (default): it follows at the path-acceleration limit, a near step.  One period
+        of the structure's dominant mode does not excite it (a ramp input shaper; 1/13.4 Hz =
+        0.0745 s for the traditional drive of the paper preset,
+        ``LinearModel("traditional").dominant_mode_hz()``); the "mrr" mode then sets the feed
+        for the depth over the travel during the ramp too.
     initial_feed_mm_s : float, optional
         Feed at the start of the episode, in [S_min, S_max]; default S_min.
     observation_mode : {"privileged", "sensors"}
@@ -408,7 +427,8 @@ class MillingFeedEnv(gym.Env):
     * ``millenv/RoboticMilling-Traditional-MRR-v1``: the MRR-v0 interface with the iso-deviation
       feed-forward, a rise limit of 1.25 per interval and a 0.1 mm lookahead.
     * Later, without a version bump: the "mrr" mode's ``mrr_hold_on_change`` (default None:
-      the earlier mapping, bit for bit).
+      the earlier mapping, bit for bit).  Then ``feed_ramp_s`` (default 0: the earlier
+      dynamics, bit for bit).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -418,6 +438,7 @@ class MillingFeedEnv(gym.Env):
                  max_feed_change: float = 0.05, mrr_depth_exponent: float = 1.0,
                  mrr_feedforward: str = "removal_rate", mrr_max_feed_rise: float | None = None,
                  mrr_lookahead_mm: float = MRR_LOOKAHEAD_MM, mrr_hold_on_change: float | None = None,
+                 mrr_hold_settle_intervals: int = 0, feed_ramp_s: float = 0.0,
                  initial_feed_mm_s: float | None = None,
                  observation_mode: str = "privileged", force_sensor: bool = True,
                  preview_points: int = 5, preview_spacing_mm: float = 1.0,
@@ -453,6 +474,15 @@ class MillingFeedEnv(gym.Env):
         self.mrr_lookahead_mm = check_number("mrr_lookahead_mm", mrr_lookahead_mm, 0.0, 50.0)
         self.mrr_hold_on_change = None if mrr_hold_on_change is None else check_number(
             "mrr_hold_on_change", mrr_hold_on_change, 0.0, 10.0, lo_open=True)
+        if isinstance(mrr_hold_settle_intervals, bool) or not isinstance(mrr_hold_settle_intervals, (int, np.integer)) \
+                or not 0 <= mrr_hold_settle_intervals <= 100:
+            raise ValueError(f"mrr_hold_settle_intervals must be an integer in [0, 100], got {mrr_hold_settle_intervals!r}")
+        if mrr_hold_settle_intervals and (self.mrr_hold_on_change is None or self.action_mode != "mrr"):
+            raise ValueError(f"mrr_hold_settle_intervals = {mrr_hold_settle_intervals!r} extends the hold of "
+                             f"mrr_hold_on_change (action_mode='mrr' only), which is off here")
+        self.mrr_hold_settle_intervals = int(mrr_hold_settle_intervals)
+        self._settle_left = 0
+        self.feed_ramp_s = check_number("feed_ramp_s", feed_ramp_s, 0.0, 1.0)
         if self.mrr_feedforward == "iso_deviation" and self.mrr_depth_exponent != 1.0:
             raise ValueError(f"mrr_depth_exponent = {mrr_depth_exponent!r} has no effect with "
                              f"mrr_feedforward='iso_deviation' (which holds the steady deviation); leave it at 1")
@@ -667,7 +697,7 @@ class MillingFeedEnv(gym.Env):
             return
         # The ripple table is cached on geometry only, so a randomised k_f costs no rebuild.
         self._sim = PassSimulator(self.drive, wp, params, length_mm=self.length_mm,
-                                  admissible_deviation_um=self.admissible_um)
+                                  admissible_deviation_um=self.admissible_um, feed_ramp_s=self.feed_ramp_s)
         self._sim_key = params
         self._n_interval = max(1, int(round(self.control_interval_s / self._sim.dt)))
 
@@ -718,6 +748,8 @@ class MillingFeedEnv(gym.Env):
         # steady deviation (um) with mrr_feedforward="iso_deviation"
         self._q = (self._actions.held_quantity(self._feed, self._depth_ahead()) if isinstance(self._actions, MrrAction)
                    else held_quantity(self._feed, self._width_mm, self._depth_ahead(), self.mrr_depth_exponent))
+        # no reading yet: the first mrr_hold_settle_intervals intervals hold as after a transient
+        self._settle_left = self.mrr_hold_settle_intervals
         self._last = {"peak": 0.0, "mean": 0.0, "signed": 0.0, "viol": 0.0, "fy": 0.0, "power": 0.0,
                       "motor": np.zeros(4), "link": np.zeros(4), "torque": np.zeros(4)}
         self._init_sensors_from_state()
@@ -748,7 +780,12 @@ class MillingFeedEnv(gym.Env):
         a0 = float(a[0])
         if not math.isfinite(a0):
             raise ValueError(f"action must be finite, got {action!r}")
-        feed, self._q = self.feed_for_action(a0)
+        n_settle = self.mrr_hold_settle_intervals
+        transient = n_settle and self._actions.holds(self._action_state(settling=False))
+        feed, self._q = self.feed_for_action(a0)     # holds if the settle count is still running
+        if n_settle:
+            # a transient now holds the next n_settle intervals too: their readings still carry it
+            self._settle_left = n_settle if transient else max(0, self._settle_left - 1)
         return feed
 
     # ------------------------------------------------------------------ action mapping (public)
@@ -791,15 +828,19 @@ class MillingFeedEnv(gym.Env):
                            max_feed_rise=self.mrr_max_feed_rise, hold_on_change=self.mrr_hold_on_change)
 
     def _action_state(self, s_mm: float | None = None, feed_mm_s: float | None = None,
-                      q: float | None = None) -> ActionState:
-        """The action mapping's state: the given values, else the env's current ones."""
+                      q: float | None = None, settling: bool | None = None) -> ActionState:
+        """The action mapping's state: the given values, else the env's current ones.  ``settling``
+        (None): the settle count's, for the env's own current state; False for a prediction (any
+        of ``s_mm``, ``feed_mm_s``, ``q`` given)."""
         ahead = tool = math.nan
         if self._actions.needs_depth:
             ahead, at_tool = self._depths(s_mm, feed_mm_s)
             if self.mrr_hold_on_change is not None:      # the hold compares the two
                 tool = at_tool
+        if settling is None:
+            settling = self._settle_left > 0 and s_mm is None and feed_mm_s is None and q is None
         return ActionState(self._feed if feed_mm_s is None else float(feed_mm_s), self._q if q is None else float(q),
-                           ahead, tool)
+                           ahead, tool, settling)
 
     def feed_for_action(self, action: float, *, s_mm: float | None = None, feed_mm_s: float | None = None,
                         q: float | None = None) -> tuple[float, float]:
@@ -835,8 +876,8 @@ class MillingFeedEnv(gym.Env):
 
     def _depth_ahead(self, s_mm: float | None = None, feed_mm_s: float | None = None) -> float:
         """Largest nominal depth (mm, >= 0.01) over the next interval's travel plus
-        ``mrr_lookahead_mm`` from ``s_mm`` (default: the tool): what the "mrr" action mode sets
-        the feed for.  The travel is at S_max, or, with ``mrr_max_feed_rise``, at the fastest
+        ``mrr_lookahead_mm`` (and the travel during ``feed_ramp_s``) from ``s_mm`` (default: the
+        tool): what the "mrr" action mode sets the feed for.  The travel is at S_max, or, with ``mrr_max_feed_rise``, at the fastest
         feed the next interval can reach from ``feed_mm_s`` (default: the current feed)."""
         return self._depths(s_mm, feed_mm_s)[0]
 
@@ -846,7 +887,8 @@ class MillingFeedEnv(gym.Env):
         at = self._actions
         reach = (at.reach_feed_mm_s(self._feed if feed_mm_s is None else float(feed_mm_s))
                  if isinstance(at, MrrAction) else self.feed_max)
-        x1 = x0 + reach * self.control_interval_s + self.mrr_lookahead_mm
+        # a feed ramp reaches the new feed feed_ramp_s later: the travel until then counts too
+        x1 = x0 + reach * (self.control_interval_s + self.feed_ramp_s) + self.mrr_lookahead_mm
         # on Python lists, bit for bit np.interp / np.searchsorted (a third of a step's own cost)
         xs, hs = self._wp_xl, self._wp_hl
         h_tool = interp1(x0, xs, hs)

@@ -73,7 +73,8 @@ STATE_FIELDS = (
     "S_PHI",     # spindle angle
     "S_CUT",     # cutter deflection along Y
     "S_NEXT",    # next sensor sample time
-    None, None,  # spare
+    "S_RCMD",    # feed ramp: the command the current ramp runs to
+    "S_RACC",    # feed ramp: its acceleration
 )
 _layout(STATE_FIELDS, "S_JOINT0")   # then one block of JOINT_FIELDS per joint
 JOINT_FIELDS = (
@@ -112,7 +113,7 @@ _layout(RUNOUT_FIELDS, "RUNOUT_CHANNELS")
 # ---- effects -----------------------------------------------------------------------------------
 EFFECT_FIELDS = ("E_RES_STEP", "E_ENC_STEP", "E_SAT", "E_AMAX", "E_DIVERGE", "E_ADM", "E_RES_NOISE",
                  "E_ENC_NOISE", "E_OBS_W", "E_CUR_A", "E_SPD_SAT", "E_KCUT", "E_FZ_MAX", "E_P_MAX",
-                 "E_F_MAX", "E_LOBS_W", "E_DIVERGE_Q", "E_SENSOR_DT")
+                 "E_F_MAX", "E_LOBS_W", "E_DIVERGE_Q", "E_SENSOR_DT", "E_RAMP_T")
 _layout(EFFECT_FIELDS, "EFFECT_SIZE")
 
 # ---- statistics accumulated at full rate -------------------------------------------------------
@@ -335,14 +336,25 @@ def _feed_command(feed_tab, feed_ds, s):
 
 
 @njit(cache=True, inline="always")
-def _advance_path(st, feed_tab, feed_ds, amax, omega, dt):
+def _advance_path(st, feed_tab, feed_ds, amax, ramp_t, omega, dt):
     """CNC interpolator: move the path speed toward the commanded feed, limited to ``amax``, then
-    the path position, the time and the spindle angle.  Returns ``(s, v, phi)``."""
+    the path position, the time and the spindle angle.  Returns ``(s, v, phi)``.
+
+    ``ramp_t > 0``: each change of the command starts a linear ramp from the current speed to it
+    that lasts ``ramp_t`` (its acceleration ``|S_cmd - v| / ramp_t``, at most ``amax``), held
+    until the command changes again (state ``S_RCMD``, ``S_RACC``)."""
     s = st[S_S]
     s_cmd = _feed_command(feed_tab, feed_ds, s)
     v = st[S_V]
     dv = s_cmd - v
-    lim = amax * dt
+    if ramp_t > 0.0:
+        if s_cmd != st[S_RCMD]:
+            st[S_RCMD] = s_cmd
+            a = abs(dv) / ramp_t
+            st[S_RACC] = a if a < amax else amax
+        lim = st[S_RACC] * dt
+    else:
+        lim = amax * dt
     if dv > lim:
         dv = lim
     elif dv < -lim:
@@ -850,6 +862,7 @@ def run(st, n_steps, dt, dp, fp, eff,
     pitch = 2.0 * math.pi / teeth
     v_cut = fp[F_R] * omega                       # cutting speed at the cutter periphery
     amax = eff[E_AMAX]
+    ramp_t = eff[E_RAMP_T]
     res_noise = eff[E_RES_NOISE]
     enc_noise = eff[E_ENC_NOISE]
     w_o = eff[E_OBS_W]
@@ -896,7 +909,7 @@ def run(st, n_steps, dt, dp, fp, eff,
     status = STATUS_OK
     step = 0
     while step < n_steps:
-        s, v, phi = _advance_path(st, feed_tab, feed_ds, amax, omega, dt)
+        s, v, phi = _advance_path(st, feed_tab, feed_ds, amax, ramp_t, omega, dt)
         kn, f1, fr = _node(s, node_ds, n_nodes)
         _joint_reference(st, kn, f1, fr, v, node_ds, q_n, dq_n, q, qd, qref, qdref, dqv)
         # tool deviation along Y: the robot's plus the cutter's own bending (quasi-static, from

@@ -131,6 +131,27 @@ class LinearModel:
             return complex(jy @ np.linalg.solve(self.static_stiffness(), jy))
         return complex(jy @ np.linalg.solve(self.c_eq(omega), jy))
 
+    def dominant_mode_hz(self, f_lo_hz: float = 1.0, f_hi_hz: float = 200.0) -> float:
+        """Frequency (Hz) of the peak of ``abs(compliance_y)`` over ``[f_lo_hz, f_hi_hz]``: the
+        mode that dominates the tool's deviation along Y (traditional drive, paper preset,
+        mid-path: about 13.4 Hz).  A feed ramp of one period of it does not excite it
+        (:class:`~millenv.sim.simulate.PassSimulator`'s ``feed_ramp_s``).  A log grid of 400
+        points, then a golden-section refinement to 0.01 %."""
+        if not 0.0 < f_lo_hz < f_hi_hz:
+            raise ValueError(f"need 0 < f_lo_hz < f_hi_hz, got {f_lo_hz!r}, {f_hi_hz!r}")
+        mag = lambda f: abs(self.compliance_y(2.0 * np.pi * f))   # noqa: E731
+        fs = np.geomspace(f_lo_hz, f_hi_hz, 400)
+        i = int(np.argmax([mag(f) for f in fs]))
+        a, b = fs[max(0, i - 1)], fs[min(len(fs) - 1, i + 1)]
+        g = (np.sqrt(5.0) - 1.0) / 2.0
+        while b - a > 1e-4 * b:
+            c, d = b - g * (b - a), a + g * (b - a)
+            if mag(c) >= mag(d):
+                b = d
+            else:
+                a = c
+        return float(0.5 * (a + b))
+
     def stiffness_y(self, omega: float) -> float:
         """Dynamic stiffness |F_Y / delta_Y| along Y, N/m."""
         c = abs(self.compliance_y(omega))

@@ -433,12 +433,21 @@ class PassSimulator:
     external_force : dict, optional
         Replace cutting by a test load: ``{"force_n": (Fx, Fy, Fz), "amplitude_n": A,
         "frequency_hz": f, "waveform": "sine" | "square"}`` (no depth feedback).
+    feed_ramp_s : float
+        The CNC interpolator's ramp for a change of the commanded feed, [0, 1] s: each change
+        starts a linear ramp from the current path speed to the new command lasting this long
+        (at most ``cell.max_path_accel_m_s2``), as a feed override is blended in; on a feed
+        schedule that changes every step it acts as a first-order lag of this time constant.
+        0 (default): the command is followed at the acceleration limit (a near step at the
+        paper's feeds).  A ramp of one period of the structure's dominant mode does not excite
+        it (a ramp input shaper, Singer & Seering 1990): see
+        :meth:`millenv.sim.linear.LinearModel.dominant_mode_hz`.
     """
 
     def __init__(self, drive: str, workpiece: Workpiece, params: MillingParams | None = None, *,
                  length_mm: float = 200.0, force_model: str | None = None,
                  admissible_deviation_um: float = math.inf, external_force: dict | None = None,
-                 start: str = "steady"):
+                 start: str = "steady", feed_ramp_s: float = 0.0):
         self.drive = check_drive(drive)
         # a MillingParams built by hand has not been through replace()/preset(): check its leaves
         self.params = preset("paper") if params is None else validate_params(params)
@@ -498,6 +507,7 @@ class PassSimulator:
         self.eff[K.E_P_MAX] = p.process.spindle_power_w
         self.eff[K.E_F_MAX] = cutter_overload_force_n(p)
         self.eff[K.E_AMAX] = p.cell.max_path_accel_m_s2
+        self.eff[K.E_RAMP_T] = check_number("feed_ramp_s", feed_ramp_s, 0.0, 1.0, lo_open=False)
         self.eff[K.E_DIVERGE] = p.sim.divergence_m
         self.eff[K.E_DIVERGE_Q] = p.sim.divergence_rad
         self.eff[K.E_ADM] = adm * 1e-6
@@ -753,6 +763,11 @@ class PassSimulator:
         self.stats[:] = snap.stats
         self.rng[:] = snap.rng
         self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = snap.init_force
+
+    @property
+    def feed_ramp_s(self) -> float:
+        """The interpolator's ramp time for a change of the commanded feed (s; 0: none)."""
+        return float(self.eff[K.E_RAMP_T])
 
     @property
     def force_scale(self) -> float:
