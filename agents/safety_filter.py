@@ -163,7 +163,7 @@ class PredictiveSafetyFilter:
             raise RuntimeError("PredictiveSafetyFilter: reset the env before predict()")
         if self._twin is None or self._twin_for is not plant:
             self._twin = PassSimulator(env.drive, env.workpiece, env.base_params, length_mm=env.length_mm,
-                                       admissible_deviation_um=env.admissible_um, feed_ramp_s=env.feed_ramp_s)
+                                       admissible_deviation_um=env.admissible_um, **env.shaper_kwargs)
             self._twin_for = plant
             self._scale, self._bias, self._n_meas = 1.0, 0.0, 0
             self._rollouts = 0

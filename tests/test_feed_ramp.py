@@ -37,9 +37,10 @@ def test_dominant_mode_is_the_compliance_peak(mode_hz):
         lm.dominant_mode_hz(10.0, 5.0)
 
 
-def _peaks(feeds, ramp_s, depth_mm=0.9):
+def _peaks(feeds, ramp_s, depth_mm=0.9, zv=(0.0, 0.0)):
     p = preset("paper")
-    sim = PassSimulator("traditional", Workpiece.flat(depth_mm), p, length_mm=200.0, feed_ramp_s=ramp_s)
+    sim = PassSimulator("traditional", Workpiece.flat(depth_mm), p, length_mm=200.0, feed_ramp_s=ramp_s,
+                        feed_zv_period_s=zv[0], feed_zv_damping=zv[1])
     sim.reset(feeds[0], s0_mm=60.0)
     n = int(round(0.05 / sim.dt))
     return np.array([sim.run_interval(n, f).peak_abs_deviation_m * 1e6 for f in feeds])
@@ -114,6 +115,7 @@ def test_env_ramp_reaches_the_simulator_and_the_depth_window():
     assert first(env) < first(plain)
     env2 = pickle.loads(pickle.dumps(env))
     assert env2.simulator.feed_ramp_s == 0.075
+    assert env.shaper_kwargs == {"feed_ramp_s": 0.075, "feed_zv_period_s": 0.0, "feed_zv_damping": 0.0}
 
 
 def test_settle_holds_the_first_interval_and_the_one_after_a_transient():
@@ -171,3 +173,37 @@ def test_filter_twin_predicts_the_ramped_plant():
     pred = twin.run_interval(int(round(env.control_interval_s / twin.dt)), feed).peak_abs_deviation_m
     got = env.step(np.ones(1, np.float32))[-1]["deviation_um"] * 1e-6
     assert pred == pytest.approx(got, rel=1e-9)
+
+
+def test_zv_shaper_cancels_the_mode_and_lands_in_half_the_ramps_time():
+    period, zeta = LinearModel("traditional").dominant_mode()
+    assert period == pytest.approx(1.0 / LinearModel("traditional").dominant_mode_hz(), rel=0.01)
+    assert 0.02 < zeta < 0.1                          # lightly damped: it rings for ~1 s
+    feeds = [1.0] * 4 + [1.45] * 36
+    zv = _peaks(feeds, 0.0, zv=(period, zeta))
+    steady = zv[-1]
+    assert zv[4:10].max() < 1.015 * steady
+    down = _peaks([1.45] * 4 + [1.0] * 36, 0.0, zv=(period, zeta))
+    ramp_down = _peaks([1.45] * 4 + [1.0] * 36, 1.0 / LinearModel("traditional").dominant_mode_hz())
+    # the second interval after a drop (the first one's peak is its start, at the old feed): the
+    # ZV shaper (done after 37 ms) is nearer the new steady value than the ramp (done after 75 ms)
+    assert down[5] - down[-1] < 0.6 * (ramp_down[5] - ramp_down[-1])
+    # the shaped command: 1/(1+K) of the change at once, the rest half a damped period later
+    p = preset("paper")
+    sim = PassSimulator("traditional", Workpiece.flat(0.5), p, length_mm=200.0, feed_zv_period_s=0.08,
+                        feed_zv_damping=0.0)
+    sim.reset(2.0, s0_mm=50.0)
+    assert sim.feed_zv_half_s == pytest.approx(0.04)
+    sim.run_interval(int(round(0.03 / sim.dt)), 4.0)
+    assert sim.path_speed_mm_s == pytest.approx(3.0, abs=1e-6)      # K = 1 for zeta = 0: half
+    sim.run_interval(int(round(0.02 / sim.dt)), 4.0)
+    assert sim.path_speed_mm_s == pytest.approx(4.0, abs=1e-6)
+    with pytest.raises(ValueError, match="feed_ramp_s .* feed_zv_period_s"):
+        PassSimulator("traditional", Workpiece.flat(0.5), p, length_mm=20.0, feed_ramp_s=0.05, feed_zv_period_s=0.07)
+    with pytest.raises(ValueError, match="feed_ramp_s .* feed_zv_period_s"):
+        MillingFeedEnv(feed_ramp_s=0.05, feed_zv_period_s=0.07)
+    for bad in (1.0, -0.1, math.nan):
+        with pytest.raises(ValueError, match="feed_zv_damping"):
+            MillingFeedEnv(feed_zv_period_s=0.07, feed_zv_damping=bad)
+    with pytest.raises(ValueError, match="feed_zv_period_s"):
+        PassSimulator("traditional", Workpiece.flat(0.5), p, length_mm=20.0, feed_zv_period_s=-1.0)

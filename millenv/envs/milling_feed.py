@@ -70,7 +70,8 @@ OBSERVATION_MODES = ("privileged", "sensors")
 #: kwargs that define a policy's interface (what it sees and how it acts), not the physics: a
 #: trained policy must be evaluated with the values it was trained with
 INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "mrr_feedforward", "mrr_max_feed_rise",
-                    "mrr_lookahead_mm", "mrr_hold_on_change", "mrr_hold_settle_intervals", "feed_ramp_s", "observation_mode", "force_sensor",
+                    "mrr_lookahead_mm", "mrr_hold_on_change", "mrr_hold_settle_intervals", "feed_ramp_s",
+                    "feed_zv_period_s", "feed_zv_damping", "observation_mode", "force_sensor",
                     "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
 
 #: ``workpiece="random"`` redraws an infeasible profile up to this many times, then raises
@@ -155,7 +156,9 @@ class MillingFeedEnv(gym.Env):
     ~0.2 s), which the rate-limited relative mode tempers.  On the traditional drive a step of
     1.0 -> 1.45 mm/s at h = 0.9 mm rings the 13.4 Hz mode: the interval peak jumps to 190.9 um
     against 177.7 um steady, and decays over about 1 s; with ``feed_ramp_s`` = 0.0745 s (one
-    period of the mode) it reaches 179.5 um (``tests/test_feed_ramp.py``).  Non-finite actions raise ``ValueError``;
+    period of the mode) it reaches 179.5 um, and with the ZV shaper ``feed_zv_period_s`` =
+    0.0743 s, ``feed_zv_damping`` = 0.057 179.9 um, at the new feed after 37 ms
+    (``tests/test_feed_ramp.py``).  Non-finite actions raise ``ValueError``;
     finite actions outside [-1, 1] are clipped to [-1, 1].
 
     ## Observation Space
@@ -340,6 +343,12 @@ class MillingFeedEnv(gym.Env):
         0.0745 s for the traditional drive of the paper preset,
         ``LinearModel("traditional").dominant_mode_hz()``); the "mrr" mode then sets the feed
         for the depth over the travel during the ramp too.
+    feed_zv_period_s, feed_zv_damping : float
+        A zero-vibration input shaper on the commanded feed instead of the ramp (``PassSimulator``'s
+        kwargs): undamped period [0, 1] s (0: off) and damping ratio [0, 1) of the mode it
+        cancels; the new feed is reached half a damped period after the command (traditional
+        drive, paper preset: ``LinearModel("traditional").dominant_mode()`` = 0.0743 s, 0.057,
+        so 37 ms, against the ramp's 74.5 ms).
     initial_feed_mm_s : float, optional
         Feed at the start of the episode, in [S_min, S_max]; default S_min.
     observation_mode : {"privileged", "sensors"}
@@ -427,8 +436,9 @@ class MillingFeedEnv(gym.Env):
     * ``millenv/RoboticMilling-Traditional-MRR-v1``: the MRR-v0 interface with the iso-deviation
       feed-forward, a rise limit of 1.25 per interval and a 0.1 mm lookahead.
     * Later, without a version bump: the "mrr" mode's ``mrr_hold_on_change`` (default None:
-      the earlier mapping, bit for bit).  Then ``feed_ramp_s`` (default 0: the earlier
-      dynamics, bit for bit).
+      the earlier mapping, bit for bit).  Then the feed shapers ``feed_ramp_s`` and
+      ``feed_zv_period_s`` / ``feed_zv_damping`` (default 0: the earlier dynamics, bit for bit)
+      and ``mrr_hold_settle_intervals`` (default 0).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -439,6 +449,7 @@ class MillingFeedEnv(gym.Env):
                  mrr_feedforward: str = "removal_rate", mrr_max_feed_rise: float | None = None,
                  mrr_lookahead_mm: float = MRR_LOOKAHEAD_MM, mrr_hold_on_change: float | None = None,
                  mrr_hold_settle_intervals: int = 0, feed_ramp_s: float = 0.0,
+                 feed_zv_period_s: float = 0.0, feed_zv_damping: float = 0.0,
                  initial_feed_mm_s: float | None = None,
                  observation_mode: str = "privileged", force_sensor: bool = True,
                  preview_points: int = 5, preview_spacing_mm: float = 1.0,
@@ -483,6 +494,11 @@ class MillingFeedEnv(gym.Env):
         self.mrr_hold_settle_intervals = int(mrr_hold_settle_intervals)
         self._settle_left = 0
         self.feed_ramp_s = check_number("feed_ramp_s", feed_ramp_s, 0.0, 1.0)
+        self.feed_zv_period_s = check_number("feed_zv_period_s", feed_zv_period_s, 0.0, 1.0)
+        self.feed_zv_damping = check_number("feed_zv_damping", feed_zv_damping, 0.0, 1.0, hi_open=True)
+        if self.feed_ramp_s > 0 and self.feed_zv_period_s > 0:
+            raise ValueError(f"feed_ramp_s = {feed_ramp_s!r} and feed_zv_period_s = {feed_zv_period_s!r}: "
+                             f"choose one feed shaper (set the other to 0)")
         if self.mrr_feedforward == "iso_deviation" and self.mrr_depth_exponent != 1.0:
             raise ValueError(f"mrr_depth_exponent = {mrr_depth_exponent!r} has no effect with "
                              f"mrr_feedforward='iso_deviation' (which holds the steady deviation); leave it at 1")
@@ -697,7 +713,7 @@ class MillingFeedEnv(gym.Env):
             return
         # The ripple table is cached on geometry only, so a randomised k_f costs no rebuild.
         self._sim = PassSimulator(self.drive, wp, params, length_mm=self.length_mm,
-                                  admissible_deviation_um=self.admissible_um, feed_ramp_s=self.feed_ramp_s)
+                                  admissible_deviation_um=self.admissible_um, **self.shaper_kwargs)
         self._sim_key = params
         self._n_interval = max(1, int(round(self.control_interval_s / self._sim.dt)))
 
@@ -802,6 +818,19 @@ class MillingFeedEnv(gym.Env):
     slog_x0_rad = SLOG_X0_RAD
 
     @property
+    def shaper_kwargs(self) -> dict[str, float]:
+        """The feed shaper's :class:`~millenv.sim.simulate.PassSimulator` kwargs (``feed_ramp_s``,
+        ``feed_zv_period_s``, ``feed_zv_damping``): a digital twin of the plant builds with them."""
+        return {"feed_ramp_s": self.feed_ramp_s, "feed_zv_period_s": self.feed_zv_period_s,
+                "feed_zv_damping": self.feed_zv_damping}
+
+    @property
+    def _shaper_delay_s(self) -> float:
+        if self.feed_zv_period_s > 0:
+            return 0.5 * self.feed_zv_period_s / math.sqrt(1.0 - self.feed_zv_damping ** 2)
+        return self.feed_ramp_s
+
+    @property
     def spindle_power_scale_w(self) -> float:
         """The ``spindle_power`` observation is P / spindle_power_scale_w (the spindle's rating)."""
         return self._params.process.spindle_power_w
@@ -887,8 +916,9 @@ class MillingFeedEnv(gym.Env):
         at = self._actions
         reach = (at.reach_feed_mm_s(self._feed if feed_mm_s is None else float(feed_mm_s))
                  if isinstance(at, MrrAction) else self.feed_max)
-        # a feed ramp reaches the new feed feed_ramp_s later: the travel until then counts too
-        x1 = x0 + reach * (self.control_interval_s + self.feed_ramp_s) + self.mrr_lookahead_mm
+        # a shaped feed reaches the new feed later (the ramp, or the ZV's half period): the travel
+        # until then counts too
+        x1 = x0 + reach * (self.control_interval_s + self._shaper_delay_s) + self.mrr_lookahead_mm
         # on Python lists, bit for bit np.interp / np.searchsorted (a third of a step's own cost)
         xs, hs = self._wp_xl, self._wp_hl
         h_tool = interp1(x0, xs, hs)

@@ -75,6 +75,8 @@ STATE_FIELDS = (
     "S_NEXT",    # next sensor sample time
     "S_RCMD",    # feed ramp: the command the current ramp runs to
     "S_RACC",    # feed ramp: its acceleration
+    "S_ZPREV",   # ZV shaper: the command before the last change
+    "S_ZT",      # ZV shaper: time of the last change
 )
 _layout(STATE_FIELDS, "S_JOINT0")   # then one block of JOINT_FIELDS per joint
 JOINT_FIELDS = (
@@ -113,7 +115,8 @@ _layout(RUNOUT_FIELDS, "RUNOUT_CHANNELS")
 # ---- effects -----------------------------------------------------------------------------------
 EFFECT_FIELDS = ("E_RES_STEP", "E_ENC_STEP", "E_SAT", "E_AMAX", "E_DIVERGE", "E_ADM", "E_RES_NOISE",
                  "E_ENC_NOISE", "E_OBS_W", "E_CUR_A", "E_SPD_SAT", "E_KCUT", "E_FZ_MAX", "E_P_MAX",
-                 "E_F_MAX", "E_LOBS_W", "E_DIVERGE_Q", "E_SENSOR_DT", "E_RAMP_T")
+                 "E_F_MAX", "E_LOBS_W", "E_DIVERGE_Q", "E_SENSOR_DT", "E_RAMP_T",
+                 "E_ZV_HALF", "E_ZV_A1")
 _layout(EFFECT_FIELDS, "EFFECT_SIZE")
 
 # ---- statistics accumulated at full rate -------------------------------------------------------
@@ -336,15 +339,28 @@ def _feed_command(feed_tab, feed_ds, s):
 
 
 @njit(cache=True, inline="always")
-def _advance_path(st, feed_tab, feed_ds, amax, ramp_t, omega, dt):
+def _advance_path(st, feed_tab, feed_ds, amax, ramp_t, zv_half, zv_a1, omega, dt):
     """CNC interpolator: move the path speed toward the commanded feed, limited to ``amax``, then
     the path position, the time and the spindle angle.  Returns ``(s, v, phi)``.
 
     ``ramp_t > 0``: each change of the command starts a linear ramp from the current speed to it
     that lasts ``ramp_t`` (its acceleration ``|S_cmd - v| / ramp_t``, at most ``amax``), held
-    until the command changes again (state ``S_RCMD``, ``S_RACC``)."""
+    until the command changes again (state ``S_RCMD``, ``S_RACC``).
+
+    ``zv_half > 0``: a zero-vibration input shaper (Singer & Seering 1990) on the command: a change
+    from ``u0`` to ``u1`` is applied as ``u0 + zv_a1 (u1 - u0)`` at once and ``u1`` ``zv_half``
+    later (half the damped period of the mode it cancels; state ``S_RCMD``, ``S_ZPREV``,
+    ``S_ZT``).  Exact (the shaper's convolution) for commands held at least ``zv_half``; a
+    command that changes sooner restarts it from the previous command."""
     s = st[S_S]
     s_cmd = _feed_command(feed_tab, feed_ds, s)
+    if zv_half > 0.0:
+        if s_cmd != st[S_RCMD]:
+            st[S_ZPREV] = st[S_RCMD]
+            st[S_RCMD] = s_cmd
+            st[S_ZT] = st[S_T]
+        if st[S_T] - st[S_ZT] < zv_half:
+            s_cmd = st[S_ZPREV] + zv_a1 * (s_cmd - st[S_ZPREV])
     v = st[S_V]
     dv = s_cmd - v
     if ramp_t > 0.0:
@@ -863,6 +879,8 @@ def run(st, n_steps, dt, dp, fp, eff,
     v_cut = fp[F_R] * omega                       # cutting speed at the cutter periphery
     amax = eff[E_AMAX]
     ramp_t = eff[E_RAMP_T]
+    zv_half = eff[E_ZV_HALF]
+    zv_a1 = eff[E_ZV_A1]
     res_noise = eff[E_RES_NOISE]
     enc_noise = eff[E_ENC_NOISE]
     w_o = eff[E_OBS_W]
@@ -909,7 +927,7 @@ def run(st, n_steps, dt, dp, fp, eff,
     status = STATUS_OK
     step = 0
     while step < n_steps:
-        s, v, phi = _advance_path(st, feed_tab, feed_ds, amax, ramp_t, omega, dt)
+        s, v, phi = _advance_path(st, feed_tab, feed_ds, amax, ramp_t, zv_half, zv_a1, omega, dt)
         kn, f1, fr = _node(s, node_ds, n_nodes)
         _joint_reference(st, kn, f1, fr, v, node_ds, q_n, dq_n, q, qd, qref, qdref, dqv)
         # tool deviation along Y: the robot's plus the cutter's own bending (quasi-static, from

@@ -152,6 +152,16 @@ class LinearModel:
                 a = c
         return float(0.5 * (a + b))
 
+    def dominant_mode(self) -> tuple[float, float]:
+        """``(undamped period in s, damping ratio)`` of the closed-loop pole nearest the peak of
+        :meth:`dominant_mode_hz`: what a ZV feed shaper cancels (``PassSimulator``'s
+        ``feed_zv_period_s``, ``feed_zv_damping``; traditional drive, mid-path: 0.0743 s, 0.057)."""
+        f = self.dominant_mode_hz()
+        poles = self.closed_loop_poles()
+        osc = poles[poles.imag > 0]
+        p = osc[int(np.argmin(np.abs(osc.imag - 2.0 * np.pi * f)))]
+        return float(2.0 * np.pi / abs(p)), float(-p.real / abs(p))
+
     def stiffness_y(self, omega: float) -> float:
         """Dynamic stiffness |F_Y / delta_Y| along Y, N/m."""
         c = abs(self.compliance_y(omega))

@@ -442,12 +442,19 @@ class PassSimulator:
         paper's feeds).  A ramp of one period of the structure's dominant mode does not excite
         it (a ramp input shaper, Singer & Seering 1990): see
         :meth:`millenv.sim.linear.LinearModel.dominant_mode_hz`.
+    feed_zv_period_s, feed_zv_damping : float
+        A zero-vibration input shaper on the commanded feed instead (Singer & Seering 1990): the
+        undamped period [0, 1] s (0: off) and damping ratio [0, 1) of the mode it cancels.  A
+        change of the command is applied as 1/(1+K) of it at once and the rest half a damped
+        period later, ``K = exp(-zeta pi / sqrt(1 - zeta^2))``: the mode is not excited, and the
+        new feed is reached in half the ramp's time.  Not with ``feed_ramp_s``.
     """
 
     def __init__(self, drive: str, workpiece: Workpiece, params: MillingParams | None = None, *,
                  length_mm: float = 200.0, force_model: str | None = None,
                  admissible_deviation_um: float = math.inf, external_force: dict | None = None,
-                 start: str = "steady", feed_ramp_s: float = 0.0):
+                 start: str = "steady", feed_ramp_s: float = 0.0, feed_zv_period_s: float = 0.0,
+                 feed_zv_damping: float = 0.0):
         self.drive = check_drive(drive)
         # a MillingParams built by hand has not been through replace()/preset(): check its leaves
         self.params = preset("paper") if params is None else validate_params(params)
@@ -508,6 +515,16 @@ class PassSimulator:
         self.eff[K.E_F_MAX] = cutter_overload_force_n(p)
         self.eff[K.E_AMAX] = p.cell.max_path_accel_m_s2
         self.eff[K.E_RAMP_T] = check_number("feed_ramp_s", feed_ramp_s, 0.0, 1.0, lo_open=False)
+        zv_t = check_number("feed_zv_period_s", feed_zv_period_s, 0.0, 1.0)
+        zv_z = check_number("feed_zv_damping", feed_zv_damping, 0.0, 1.0, hi_open=True)
+        if zv_t > 0.0 and self.eff[K.E_RAMP_T] > 0.0:
+            raise ValueError(f"feed_ramp_s = {feed_ramp_s!r} and feed_zv_period_s = {feed_zv_period_s!r}: "
+                             f"choose one feed shaper (set the other to 0)")
+        # ZV shaper of a mode with undamped period T and damping z: impulses 1/(1+K), K/(1+K) at 0
+        # and half the damped period, K = exp(-z pi / sqrt(1 - z^2)) (Singer & Seering 1990)
+        kz = math.exp(-zv_z * math.pi / math.sqrt(1.0 - zv_z**2))
+        self.eff[K.E_ZV_HALF] = 0.5 * zv_t / math.sqrt(1.0 - zv_z**2)
+        self.eff[K.E_ZV_A1] = 1.0 / (1.0 + kz)
         self.eff[K.E_DIVERGE] = p.sim.divergence_m
         self.eff[K.E_DIVERGE_Q] = p.sim.divergence_rad
         self.eff[K.E_ADM] = adm * 1e-6
@@ -710,6 +727,8 @@ class PassSimulator:
         st = np.zeros(K.STATE_SIZE)
         st[K.S_S] = s0
         st[K.S_V] = v0
+        st[K.S_RCMD] = st[K.S_ZPREV] = v0          # the shapers start settled on the start feed
+        st[K.S_ZT] = -1e9
         qref, qdref = t.q[k], t.dq_ds[k] * v0
         dp = self.dp
         N, C, B = dp[:, K.D_N], dp[:, K.D_C], dp[:, K.D_B]
@@ -763,6 +782,11 @@ class PassSimulator:
         self.stats[:] = snap.stats
         self.rng[:] = snap.rng
         self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = snap.init_force
+
+    @property
+    def feed_zv_half_s(self) -> float:
+        """The ZV shaper's delay, half the mode's damped period (s; 0: no shaper)."""
+        return float(self.eff[K.E_ZV_HALF])
 
     @property
     def feed_ramp_s(self) -> float:
