@@ -207,3 +207,25 @@ def test_zv_shaper_cancels_the_mode_and_lands_in_half_the_ramps_time():
             MillingFeedEnv(feed_zv_period_s=0.07, feed_zv_damping=bad)
     with pytest.raises(ValueError, match="feed_zv_period_s"):
         PassSimulator("traditional", Workpiece.flat(0.5), p, length_mm=20.0, feed_zv_period_s=-1.0)
+
+
+def test_settle_holds_after_the_depth_at_the_tool_moved():
+    # a fall of the stock: the feed-forward raises the feed, the mapping itself holds nothing (the
+    # depth ahead is the depth at the tool), but the reading of an interval that cut through the
+    # fall mixes two cuts: the next interval holds
+    wp = {"x_mm": [0.0, 4.0, 4.3, 12.0], "depth_mm": [1.0, 1.0, 0.6, 0.6]}
+    kw = dict(length_mm=12.0, workpiece=wp, initial_feed_mm_s=2.0, check_feasibility=False)
+    env = MillingFeedEnv("traditional", **_v1(mrr_hold_settle_intervals=1), **kw)
+    env.reset(seed=0)
+    at = env.action_type
+    h = lambda x: float(np.interp(x, wp["x_mm"], wp["depth_mm"]))  # noqa: E731
+    seen = []
+    while env.simulator.s_mm < 6.0:
+        x0 = env.simulator.s_mm
+        settling = env.feed_for_action(1.0) == env.feed_for_action(0.0)
+        if not at.holds(env._action_state(settling=False)) and x0 > 1.0:
+            seen.append((moved_before, settling))
+        env.step(np.zeros(1, np.float32))
+        moved_before = abs(h(env.simulator.s_mm) - h(x0)) > 0.05 * max(h(x0), h(env.simulator.s_mm))
+    assert any(m for m, _ in seen), "the tool never cut through the fall in one interval"
+    assert all(s == m for m, s in seen)

@@ -330,9 +330,11 @@ class MillingFeedEnv(gym.Env):
         :class:`~millenv.envs.actions.MrrAction`), (0, 10]; None (default): no hold.
     mrr_hold_settle_intervals : int
         mrr mode with ``mrr_hold_on_change``: the hold also covers this many intervals after a
-        transient ends, and the first ones of the episode (before any reading), [0, 100]
-        (default 0: the hold alone).  The interval after a transient reads a deviation cut
-        during it; the first one reads nothing (zeros).  Traced on held-out work, policies
+        transient (an interval the hold held, or through which the nominal depth at the tool
+        moved by more than ``mrr_hold_on_change``), and the first ones of the episode (before
+        any reading), [0, 100] (default 0: the hold alone).  The interval after a transient
+        reads a deviation cut during it (or across two depths); the first one reads nothing
+        (zeros).  Traced on held-out work, policies
         answered both with a full positive action, and the start at S_min on deep stock then
         overshot delta_ADM for 0.3 s (a third of the shipped policy's held-out violation time).
     feed_ramp_s : float
@@ -493,6 +495,7 @@ class MillingFeedEnv(gym.Env):
                              f"mrr_hold_on_change (action_mode='mrr' only), which is off here")
         self.mrr_hold_settle_intervals = int(mrr_hold_settle_intervals)
         self._settle_left = 0
+        self._hold_start = (False, math.nan)
         self.feed_ramp_s = check_number("feed_ramp_s", feed_ramp_s, 0.0, 1.0)
         self.feed_zv_period_s = check_number("feed_zv_period_s", feed_zv_period_s, 0.0, 1.0)
         self.feed_zv_damping = check_number("feed_zv_damping", feed_zv_damping, 0.0, 1.0, hi_open=True)
@@ -796,12 +799,11 @@ class MillingFeedEnv(gym.Env):
         a0 = float(a[0])
         if not math.isfinite(a0):
             raise ValueError(f"action must be finite, got {action!r}")
-        n_settle = self.mrr_hold_settle_intervals
-        transient = n_settle and self._actions.holds(self._action_state(settling=False))
-        feed, self._q = self.feed_for_action(a0)     # holds if the settle count is still running
-        if n_settle:
-            # a transient now holds the next n_settle intervals too: their readings still carry it
-            self._settle_left = n_settle if transient else max(0, self._settle_left - 1)
+        if self.mrr_hold_settle_intervals:
+            # the interval's own transient (the mapping holds it) starts the settle count at its end
+            plain = self._action_state(settling=False)
+            self._hold_start = (self._actions.holds(plain), plain.depth_tool_mm)
+        feed, self._q = self.feed_for_action(a0)     # holds while the settle count runs
         return feed
 
     # ------------------------------------------------------------------ action mapping (public)
@@ -935,6 +937,8 @@ class MillingFeedEnv(gym.Env):
             raise RuntimeError("episode is over: call reset()")
         self._feed = feed = self._map_action(action)
         iv = self._simulate(feed)
+        if self.mrr_hold_settle_intervals:
+            self._count_settle()
         terminated, term_overload = self._is_terminated(iv)
         dv, frac_v = self._stock_removed(iv)
         terms = self._rewards(iv, frac_v, term_overload)
@@ -950,6 +954,16 @@ class MillingFeedEnv(gym.Env):
         return obs, reward, terminated, False, info
 
     # ------------------------------------------------------------------ step parts
+    def _count_settle(self) -> None:
+        """After an interval: restart the settle count if it was a transient (the mapping held
+        it) or the depth at the tool moved through it by more than the hold's fraction (its
+        reading mixes two cuts), else count down."""
+        held, h0 = self._hold_start
+        h1 = interp1(self._sim.s_mm, self._wp_xl, self._wp_hl)
+        moved = abs(h1 - h0) > self.mrr_hold_on_change * max(h1, h0)
+        n = self.mrr_hold_settle_intervals
+        self._settle_left = n if (held or moved) else max(0, self._settle_left - 1)
+
     def _simulate(self, feed: float) -> IntervalStats:
         """Advance one control interval at ``feed`` and update the readings the next observation
         shows.  A divergence ends the interval (``iv.diverged``) instead of killing the RL run."""
