@@ -198,7 +198,7 @@ def test_env_kwargs_validation_and_interface():
     assert MillingFeedEnv(action_mode="mrr").deviation_map is None
 
 
-@pytest.mark.parametrize("recipe", ["ppo_iso.yml", "ppo_iso_hold.yml"])
+@pytest.mark.parametrize("recipe", ["ppo_iso.yml", "ppo_iso_hold.yml", "ppo_iso_zv.yml"])
 def test_recipe_yaml_names_the_v1_interface_and_holds_only_rl_zoo_keys(recipe):
     from pathlib import Path
 
@@ -215,6 +215,17 @@ def test_recipe_yaml_names_the_v1_interface_and_holds_only_rl_zoo_keys(recipe):
         base = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / "ppo_iso.yml").read_text())
         assert table[V1]["env_kwargs"].pop("mrr_hold_on_change") == 0.05 and table[V1].pop("n_timesteps") == 2e6
         base[V1].pop("n_timesteps")
+        assert table == base
+    # the ZV recipe is the hold recipe with the shaper and the settle hold, nothing else; its
+    # shaper is the nominal model's dominant mode
+    if recipe == "ppo_iso_zv.yml":
+        from millenv.sim.linear import LinearModel
+        base = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / "ppo_iso_hold.yml").read_text())
+        kw = table[V1]["env_kwargs"]
+        period, zeta = LinearModel("traditional").dominant_mode()
+        assert kw.pop("feed_zv_period_s") == pytest.approx(period, abs=1e-4)
+        assert kw.pop("feed_zv_damping") == pytest.approx(zeta, abs=1e-3)
+        assert kw.pop("mrr_hold_settle_intervals") == 1
         assert table == base
 
 
