@@ -100,14 +100,18 @@ def _v1(**kw) -> dict:
     return {**base, "mrr_hold_on_change": 0.05, **kw}
 
 
+def _env(wp: dict, **interface) -> MillingFeedEnv:
+    """A reset v1 env with the hold (and ``interface``) on the profile ``wp``, from 2 mm/s."""
+    env = MillingFeedEnv("traditional", **_v1(**interface), length_mm=wp["x_mm"][-1], workpiece=wp,
+                         initial_feed_mm_s=2.0, check_feasibility=False)
+    env.reset(seed=0)
+    return env
+
+
 def test_env_ramp_reaches_the_simulator_and_the_depth_window():
     assert "feed_ramp_s" in INTERFACE_KWARGS and "mrr_hold_settle_intervals" in INTERFACE_KWARGS
     wp = {"x_mm": [0.0, 8.0, 8.2, 16.0], "depth_mm": [0.5, 0.5, 1.0, 1.0]}
-    kw = dict(length_mm=16.0, workpiece=wp, initial_feed_mm_s=2.0, check_feasibility=False)
-    env = MillingFeedEnv("traditional", **_v1(feed_ramp_s=0.075), **kw)
-    plain = MillingFeedEnv("traditional", **_v1(), **kw)
-    env.reset(seed=0)
-    plain.reset(seed=0)
+    env, plain = _env(wp, feed_ramp_s=0.075), _env(wp)
     assert env.simulator.feed_ramp_s == 0.075 and plain.simulator.feed_ramp_s == 0.0
     # the feed is set for the deepest stock over the travel during the ramp too: the drop for the
     # deeper stock at 8 mm comes earlier
@@ -120,11 +124,7 @@ def test_env_ramp_reaches_the_simulator_and_the_depth_window():
 
 def test_settle_holds_the_first_interval_and_the_one_after_a_transient():
     wp = {"x_mm": [0.0, 4.0, 4.2, 12.0], "depth_mm": [0.5, 0.5, 1.0, 1.0]}
-    kw = dict(length_mm=12.0, workpiece=wp, initial_feed_mm_s=2.0, check_feasibility=False)
-    env = MillingFeedEnv("traditional", **_v1(mrr_hold_settle_intervals=1), **kw)
-    ref = MillingFeedEnv("traditional", **_v1(), **kw)
-    env.reset(seed=0)
-    ref.reset(seed=0)
+    env, ref = _env(wp, mrr_hold_settle_intervals=1), _env(wp)
     # no reading yet: +1 maps to the action-0 feed; without the settle it speeds up
     assert env.feed_for_action(1.0) == env.feed_for_action(0.0)
     assert ref.feed_for_action(1.0)[0] > ref.feed_for_action(0.0)[0]
@@ -214,9 +214,7 @@ def test_settle_holds_after_the_depth_at_the_tool_moved():
     # depth ahead is the depth at the tool), but the reading of an interval that cut through the
     # fall mixes two cuts: the next interval holds
     wp = {"x_mm": [0.0, 4.0, 4.3, 12.0], "depth_mm": [1.0, 1.0, 0.6, 0.6]}
-    kw = dict(length_mm=12.0, workpiece=wp, initial_feed_mm_s=2.0, check_feasibility=False)
-    env = MillingFeedEnv("traditional", **_v1(mrr_hold_settle_intervals=1), **kw)
-    env.reset(seed=0)
+    env = _env(wp, mrr_hold_settle_intervals=1)
     at = env.action_type
     h = lambda x: float(np.interp(x, wp["x_mm"], wp["depth_mm"]))  # noqa: E731
     seen = []

@@ -8,6 +8,7 @@ a constraint cost and an ``info`` dict.  It contains no physics.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from bisect import bisect_right
 from typing import Any, Mapping
@@ -18,7 +19,7 @@ from gymnasium import spaces
 
 from .. import params as P
 from ..params import MillingParams
-from ..sim.simulate import COVER_TOL_MM, FEED_RANGE_MM_S, IntervalStats, PassSimulator
+from ..sim.simulate import COVER_TOL_MM, FEED_RANGE_MM_S, IntervalStats, PassSimulator, feed_shaper
 from ..sim.feasibility import FeasibilityReport, probe_feasibility
 from ..sim.interp import interp1
 from ..sim.steady import SteadyDeviationMap
@@ -496,12 +497,10 @@ class MillingFeedEnv(gym.Env):
         self.mrr_hold_settle_intervals = int(mrr_hold_settle_intervals)
         self._settle_left = 0
         self._hold_start = (False, math.nan)
-        self.feed_ramp_s = check_number("feed_ramp_s", feed_ramp_s, 0.0, 1.0)
-        self.feed_zv_period_s = check_number("feed_zv_period_s", feed_zv_period_s, 0.0, 1.0)
-        self.feed_zv_damping = check_number("feed_zv_damping", feed_zv_damping, 0.0, 1.0, hi_open=True)
-        if self.feed_ramp_s > 0 and self.feed_zv_period_s > 0:
-            raise ValueError(f"feed_ramp_s = {feed_ramp_s!r} and feed_zv_period_s = {feed_zv_period_s!r}: "
-                             f"choose one feed shaper (set the other to 0)")
+        # the simulator's validator: a bad shaper fails here, not at the first reset
+        self._shaper_delay_s = feed_shaper(feed_ramp_s, feed_zv_period_s, feed_zv_damping).delay_s
+        self.feed_ramp_s, self.feed_zv_period_s, self.feed_zv_damping = (
+            float(feed_ramp_s), float(feed_zv_period_s), float(feed_zv_damping))
         if self.mrr_feedforward == "iso_deviation" and self.mrr_depth_exponent != 1.0:
             raise ValueError(f"mrr_depth_exponent = {mrr_depth_exponent!r} has no effect with "
                              f"mrr_feedforward='iso_deviation' (which holds the steady deviation); leave it at 1")
@@ -800,10 +799,14 @@ class MillingFeedEnv(gym.Env):
         if not math.isfinite(a0):
             raise ValueError(f"action must be finite, got {action!r}")
         if self.mrr_hold_settle_intervals:
-            # the interval's own transient (the mapping holds it) starts the settle count at its end
+            # the interval's own transient (the mapping holds it) starts the settle count at its
+            # end; the mapping itself holds while the count runs (one state lookup for both)
             plain = self._action_state(settling=False)
             self._hold_start = (self._actions.holds(plain), plain.depth_tool_mm)
-        feed, self._q = self.feed_for_action(a0)     # holds while the settle count runs
+            feed, state = self._actions.to_feed(a0, dataclasses.replace(plain, settling=self._settle_left > 0))
+            self._q = state.q
+            return feed
+        feed, self._q = self.feed_for_action(a0)
         return feed
 
     # ------------------------------------------------------------------ action mapping (public)
@@ -825,12 +828,6 @@ class MillingFeedEnv(gym.Env):
         ``feed_zv_period_s``, ``feed_zv_damping``): a digital twin of the plant builds with them."""
         return {"feed_ramp_s": self.feed_ramp_s, "feed_zv_period_s": self.feed_zv_period_s,
                 "feed_zv_damping": self.feed_zv_damping}
-
-    @property
-    def _shaper_delay_s(self) -> float:
-        if self.feed_zv_period_s > 0:
-            return 0.5 * self.feed_zv_period_s / math.sqrt(1.0 - self.feed_zv_damping ** 2)
-        return self.feed_ramp_s
 
     @property
     def spindle_power_scale_w(self) -> float:

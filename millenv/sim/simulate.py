@@ -37,6 +37,36 @@ FEED_TABLE_STEP_M = 1e-4
 COVER_TOL_MM = 1e-6
 
 
+class FeedShaper(NamedTuple):
+    """The commanded feed's shaper (see :class:`PassSimulator`'s ``feed_ramp_s``,
+    ``feed_zv_period_s``, ``feed_zv_damping``): the ramp time, the ZV shaper's delay (half the
+    mode's damped period) and its first impulse 1/(1+K), all s or dimensionless; 0: off."""
+
+    ramp_s: float
+    zv_half_s: float
+    zv_a1: float
+
+    @property
+    def delay_s(self) -> float:
+        """How long after a change of the command the new feed is in place (s)."""
+        return self.zv_half_s if self.zv_half_s > 0.0 else self.ramp_s
+
+
+def feed_shaper(feed_ramp_s: float = 0.0, feed_zv_period_s: float = 0.0, feed_zv_damping: float = 0.0) -> FeedShaper:
+    """Validate the feed-shaper arguments (``ValueError`` naming the argument) and derive the
+    :class:`FeedShaper`: for a mode of undamped period T and damping zeta, the ZV shaper's
+    impulses 1/(1+K), K/(1+K) at 0 and half the damped period, ``K = exp(-zeta pi /
+    sqrt(1 - zeta^2))`` (Singer & Seering 1990)."""
+    ramp = check_number("feed_ramp_s", feed_ramp_s, 0.0, 1.0)
+    zv_t = check_number("feed_zv_period_s", feed_zv_period_s, 0.0, 1.0)
+    zv_z = check_number("feed_zv_damping", feed_zv_damping, 0.0, 1.0, hi_open=True)
+    if zv_t > 0.0 and ramp > 0.0:
+        raise ValueError(f"feed_ramp_s = {feed_ramp_s!r} and feed_zv_period_s = {feed_zv_period_s!r}: "
+                         f"choose one feed shaper (set the other to 0)")
+    root = math.sqrt(1.0 - zv_z**2)
+    return FeedShaper(ramp, 0.5 * zv_t / root, 1.0 / (1.0 + math.exp(-zv_z * math.pi / root)))
+
+
 #: per channel, the record columns of the four joints (index arrays built once: both functions
 #: below run every control interval, and converting index lists was most of their cost)
 _JOINT_COLUMNS: dict[int, np.ndarray] = {}
@@ -514,17 +544,8 @@ class PassSimulator:
         self.eff[K.E_P_MAX] = p.process.spindle_power_w
         self.eff[K.E_F_MAX] = cutter_overload_force_n(p)
         self.eff[K.E_AMAX] = p.cell.max_path_accel_m_s2
-        self.eff[K.E_RAMP_T] = check_number("feed_ramp_s", feed_ramp_s, 0.0, 1.0, lo_open=False)
-        zv_t = check_number("feed_zv_period_s", feed_zv_period_s, 0.0, 1.0)
-        zv_z = check_number("feed_zv_damping", feed_zv_damping, 0.0, 1.0, hi_open=True)
-        if zv_t > 0.0 and self.eff[K.E_RAMP_T] > 0.0:
-            raise ValueError(f"feed_ramp_s = {feed_ramp_s!r} and feed_zv_period_s = {feed_zv_period_s!r}: "
-                             f"choose one feed shaper (set the other to 0)")
-        # ZV shaper of a mode with undamped period T and damping z: impulses 1/(1+K), K/(1+K) at 0
-        # and half the damped period, K = exp(-z pi / sqrt(1 - z^2)) (Singer & Seering 1990)
-        kz = math.exp(-zv_z * math.pi / math.sqrt(1.0 - zv_z**2))
-        self.eff[K.E_ZV_HALF] = 0.5 * zv_t / math.sqrt(1.0 - zv_z**2)
-        self.eff[K.E_ZV_A1] = 1.0 / (1.0 + kz)
+        shaper = feed_shaper(feed_ramp_s, feed_zv_period_s, feed_zv_damping)
+        self.eff[K.E_RAMP_T], self.eff[K.E_ZV_HALF], self.eff[K.E_ZV_A1] = shaper
         self.eff[K.E_DIVERGE] = p.sim.divergence_m
         self.eff[K.E_DIVERGE_Q] = p.sim.divergence_rad
         self.eff[K.E_ADM] = adm * 1e-6
