@@ -17,7 +17,7 @@ sums' ratio (what running side by side costs each run) and the sweep's wall time
 slowest trial's learning (Ray's and Tune's start-up and shutdown, the trial's imports and env
 construction).
 
-The default is the shipped recipe (``train/hyperparams/ppo_iso_zv.yml`` on
+The default is the shipped recipe (``train/hyperparams/ppo_iso_zv_t9875.yml`` on
 ``millenv/RoboticMilling-Traditional-MRR-v1``) shortened to 200 000 steps, with the CLI's
 default evaluation and checkpoint frequencies.  (The figures in the README's Speed table were
 measured with the recipe shipped before it, ``ppo_iso_hold.yml``: the same network and steps,
@@ -40,7 +40,7 @@ from train.sweep import plan_trials, trial_argv
 __all__ = ["main", "run_pair", "DEFAULT_ENV", "DEFAULT_YAML"]
 
 DEFAULT_ENV = "millenv/RoboticMilling-Traditional-MRR-v1"
-DEFAULT_YAML = "train/hyperparams/ppo_iso_zv.yml"
+DEFAULT_YAML = "train/hyperparams/ppo_iso_zv_t9875.yml"
 
 
 def _run(cmd: list[str]) -> float:

@@ -216,16 +216,16 @@ def test_shipped_filter_policy_records_its_recipe():
 
 
 def test_shipped_v1_policy_records_its_recipe_and_interface():
-    """ppo_iso_traditional's hyperparameters are ppo_iso_zv.yml's entry, its command names that
+    """ppo_iso_traditional's hyperparameters are ppo_iso_zv_t9875.yml's entry, its command names that
     file, and it loads with the MRR-v1 interface (the iso-deviation feed-forward), the hold and its
     settle interval, and the ZV feed shaper it was trained with."""
     import json
     from train.cli import HYPERPARAMS_DIR, load_hyperparams
     path = POLICIES_DIR / "ppo_iso_traditional.zip"
     meta = json.loads(path.with_suffix(".json").read_text())
-    hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"], HYPERPARAMS_DIR / "ppo_iso_zv.yml")))
+    hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"], HYPERPARAMS_DIR / "ppo_iso_zv_t9875.yml")))
     assert meta["hyperparams"] == hp and meta["env"] == "millenv/RoboticMilling-Traditional-MRR-v1"
-    assert "-conf train/hyperparams/ppo_iso_zv.yml" in meta["command"] and "/work" not in meta["command"]
+    assert "-conf train/hyperparams/ppo_iso_zv_t9875.yml" in meta["command"] and "/work" not in meta["command"]
     for k in ("mrr_hold_on_change", "mrr_hold_settle_intervals", "feed_zv_period_s", "feed_zv_damping"):
         assert meta["eval_env_kwargs"][k] == hp["env_kwargs"][k]
     pol = load_policy(path)

@@ -198,7 +198,7 @@ def test_env_kwargs_validation_and_interface():
     assert MillingFeedEnv(action_mode="mrr").deviation_map is None
 
 
-@pytest.mark.parametrize("recipe", ["ppo_iso.yml", "ppo_iso_hold.yml", "ppo_iso_zv.yml"])
+@pytest.mark.parametrize("recipe", ["ppo_iso.yml", "ppo_iso_hold.yml", "ppo_iso_zv.yml", "ppo_iso_zv_t9875.yml"])
 def test_recipe_yaml_names_the_v1_interface_and_holds_only_rl_zoo_keys(recipe):
     from pathlib import Path
 
@@ -209,7 +209,7 @@ def test_recipe_yaml_names_the_v1_interface_and_holds_only_rl_zoo_keys(recipe):
     assert V1 in table and V1 in gym.registry
     assert all(zoo_unknown_keys(e, PPO) == [] for k, e in table.items() if k != PROJECT_SECTION)
     wraps = {list(w)[0]: list(w.values())[0] for w in table[V1]["env_wrapper"]}
-    assert wraps["train.wrappers.DeviationGapShaping"]["target"] == 0.985
+    assert wraps["train.wrappers.DeviationGapShaping"]["target"] == (0.9875 if recipe == "ppo_iso_zv_t9875.yml" else 0.985)
     # the hold recipe is ppo_iso.yml with the hold and half the steps, nothing else
     if recipe == "ppo_iso_hold.yml":
         base = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / "ppo_iso.yml").read_text())
@@ -226,6 +226,13 @@ def test_recipe_yaml_names_the_v1_interface_and_holds_only_rl_zoo_keys(recipe):
         assert kw.pop("feed_zv_period_s") == pytest.approx(period, abs=1e-4)
         assert kw.pop("feed_zv_damping") == pytest.approx(zeta, abs=1e-3)
         assert kw.pop("mrr_hold_settle_intervals") == 1
+        assert table == base
+    # the shipped recipe is the ZV recipe with the shaping target 0.9875, nothing else
+    if recipe == "ppo_iso_zv_t9875.yml":
+        base = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / "ppo_iso_zv.yml").read_text())
+        assert wraps["train.wrappers.DeviationGapShaping"].pop("target") == 0.9875
+        gap = [w for w in base[V1]["env_wrapper"] if "train.wrappers.DeviationGapShaping" in w][0]
+        gap["train.wrappers.DeviationGapShaping"].pop("target")
         assert table == base
 
 
