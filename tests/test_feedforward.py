@@ -198,21 +198,30 @@ def test_env_kwargs_validation_and_interface():
     assert MillingFeedEnv(action_mode="mrr").deviation_map is None
 
 
+def _recipe(name: str) -> dict:
+    """The YAML table of ``train/hyperparams/<name>``."""
+    from pathlib import Path
+    return yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / name).read_text())
+
+
+def _gap_shaping(table: dict) -> dict:
+    """The kwargs of the MRR-v1 entry's DeviationGapShaping wrapper (the table's own dict)."""
+    return [w for w in table[V1]["env_wrapper"] if "train.wrappers.DeviationGapShaping" in w][0][
+        "train.wrappers.DeviationGapShaping"]
+
+
 @pytest.mark.parametrize("recipe", ["ppo_iso.yml", "ppo_iso_hold.yml", "ppo_iso_zv.yml", "ppo_iso_zv_t9875.yml"])
 def test_recipe_yaml_names_the_v1_interface_and_holds_only_rl_zoo_keys(recipe):
-    from pathlib import Path
-
     from stable_baselines3 import PPO
 
     from train.zoo import PROJECT_SECTION, zoo_unknown_keys
-    table = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / recipe).read_text())
+    table = _recipe(recipe)
     assert V1 in table and V1 in gym.registry
     assert all(zoo_unknown_keys(e, PPO) == [] for k, e in table.items() if k != PROJECT_SECTION)
-    wraps = {list(w)[0]: list(w.values())[0] for w in table[V1]["env_wrapper"]}
-    assert wraps["train.wrappers.DeviationGapShaping"]["target"] == (0.9875 if recipe == "ppo_iso_zv_t9875.yml" else 0.985)
+    assert _gap_shaping(table)["target"] == (0.9875 if recipe == "ppo_iso_zv_t9875.yml" else 0.985)
     # the hold recipe is ppo_iso.yml with the hold and half the steps, nothing else
     if recipe == "ppo_iso_hold.yml":
-        base = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / "ppo_iso.yml").read_text())
+        base = _recipe("ppo_iso.yml")
         assert table[V1]["env_kwargs"].pop("mrr_hold_on_change") == 0.05 and table[V1].pop("n_timesteps") == 2e6
         base[V1].pop("n_timesteps")
         assert table == base
@@ -220,19 +229,18 @@ def test_recipe_yaml_names_the_v1_interface_and_holds_only_rl_zoo_keys(recipe):
     # shaper is the nominal model's dominant mode
     if recipe == "ppo_iso_zv.yml":
         from millenv.sim.linear import LinearModel
-        base = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / "ppo_iso_hold.yml").read_text())
+        base = _recipe("ppo_iso_hold.yml")
         kw = table[V1]["env_kwargs"]
         period, zeta = LinearModel("traditional").dominant_mode()
         assert kw.pop("feed_zv_period_s") == pytest.approx(period, abs=1e-4)
         assert kw.pop("feed_zv_damping") == pytest.approx(zeta, abs=1e-3)
         assert kw.pop("mrr_hold_settle_intervals") == 1
         assert table == base
-    # the shipped recipe is the ZV recipe with the shaping target 0.9875, nothing else
+    # the shipped recipe is the ZV recipe with the shaping target 0.9875 (asserted above), nothing else
     if recipe == "ppo_iso_zv_t9875.yml":
-        base = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / "ppo_iso_zv.yml").read_text())
-        assert wraps["train.wrappers.DeviationGapShaping"].pop("target") == 0.9875
-        gap = [w for w in base[V1]["env_wrapper"] if "train.wrappers.DeviationGapShaping" in w][0]
-        gap["train.wrappers.DeviationGapShaping"].pop("target")
+        base = _recipe("ppo_iso_zv.yml")
+        _gap_shaping(table).pop("target")
+        _gap_shaping(base).pop("target")
         assert table == base
 
 
