@@ -26,7 +26,15 @@ the episode's randomised truth.  It adapts online from the policy's observation:
   prediction (unmodelled stiffness or backlash).
 
 Either is used only if the observation holds it (``force_y``, else ``spindle_power``; ``dev_peak``
-in the privileged mode).  Until the first interval has been measured the filter does not let the feed rise.  Around a constant request of the largest feed the filter is a model-predictive feed
+in the privileged mode).
+
+Where a prediction starts (``state_source``): by default from a snapshot of the plant's full
+state, which only a simulation has.  ``state_source="model"`` starts it from the twin's own
+state instead, propagated from the pass's equilibrium start through every interval with the feed
+the CNC commanded: with the spindle power for the material it needs nothing a cell lacks.  On a
+noiseless nominal plant the two coincide (to rounding); with noisy sensors the model's state is
+its own draw of the plant's, and how far its predicted peaks stray from the plant's is the
+price of not measuring the state.  Until the first interval has been measured the filter does not let the feed rise.  Around a constant request of the largest feed the filter is a model-predictive feed
 controller: :class:`GreedyTwin`.
 
 Cost per check: one twin rollout of ``horizon_s`` (about 0.3 ms for 0.5 s at the fast fidelity);
@@ -99,6 +107,13 @@ class PredictiveSafetyFilter:
         The twin's sensor noise (presets with noisy sensors only): ``"own"`` (default) draws
         its own, as a real twin must, since it cannot know the noise to come; ``"plant"`` replays
         the plant's stream from the snapshot, a hindsight prediction that only the Oracle uses.
+    state_source : {"plant", "model"}
+        Where each prediction starts: ``"plant"`` (default) from a snapshot of the plant's full
+        state, which a simulation has and a cell does not (the link-side state of an elastic
+        gear is not measured); ``"model"`` from the twin's own state, propagated from the
+        pass's static-equilibrium start through every interval with the feed the CNC commanded
+        (an open-loop observer of the nominal model, corrected only through the force scale):
+        what a cell can run, from its CNC and the signals the observation holds.
     name : str, optional
 
     Attributes
@@ -112,10 +127,13 @@ class PredictiveSafetyFilter:
 
     #: the prediction horizon (s) when none is given
     DEFAULT_HORIZON_S = 0.5
+    #: where a prediction starts (see ``state_source``)
+    STATE_SOURCES = ("plant", "model")
 
     def __init__(self, policy: Any, env: Any, horizon_s: float | None = DEFAULT_HORIZON_S, margin: float = 0.98,
                  bisection_steps: int = 8, adapt: bool = True, adapt_rate: float = 0.3,
-                 fallback_decel: float = 0.2, twin_noise: str = "own", name: str | None = None):
+                 fallback_decel: float = 0.2, twin_noise: str = "own", state_source: str = "plant",
+                 name: str | None = None):
         if not hasattr(policy, "predict"):
             raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
         self.env = _millenv_env(env)
@@ -129,6 +147,10 @@ class PredictiveSafetyFilter:
         fallback_decel = check_number("fallback_decel", fallback_decel, 0.0, 1.0, lo_open=True)
         self.fallback_decel = fallback_decel
         self.twin_noise = check_choice("twin_noise", twin_noise, ("own", "plant"))
+        self.state_source = check_choice("state_source", state_source, self.STATE_SOURCES)
+        if self.state_source == "model" and self.twin_noise == "plant":
+            raise ValueError('twin_noise="plant" replays the plant\'s noise from its snapshot; '
+                             'state_source="model" takes no plant snapshot (use twin_noise="own")')
         self.policy = policy
         self.horizon_s, self.margin = horizon_s, margin
         self.bisection_steps = int(bisection_steps)
@@ -140,6 +162,7 @@ class PredictiveSafetyFilter:
         # no force sensor: the spindle power measures the material instead
         self._i_power = names.index("spindle_power") if self._i_force is None and "spindle_power" in names else None
         self._rec = np.zeros((1, K.REC_SIZE))
+        self._tab = np.zeros(1)
         self._twin = None
         self._twin_for = None
         self.reset_counters()
@@ -169,7 +192,32 @@ class PredictiveSafetyFilter:
             self._rollouts = 0
             self._last_action = None
             self._pending = None                 # (predicted mean |F|, peak, mean power) of the interval applied
+            if self.state_source == "model":
+                # the pass starts in static equilibrium at the commanded feed, where the CNC is
+                self._twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
+                self._model_state = self._twin.snapshot()
         return self._twin
+
+    def _start_state(self, twin):
+        """The state a prediction starts from: the plant's, or the model's own (``state_source``),
+        advanced through the interval the env applied since the last call."""
+        env = self.env
+        if self.state_source == "plant":
+            return env.simulator.snapshot()
+        # the CNC's clock: the steps the plant ran since the model state's time
+        steps = int(round((env.simulator.time_s - self._model_state.state[K.S_T]) / twin.dt))
+        if steps > 0:                    # the interval just applied, at the feed the CNC commanded
+            twin.restore(self._model_state)
+            self._rollouts += 1
+            twin.rng[0] = np.uint64((0x2545F4914F6CDD1D + self._rollouts * 0x9E3779B97F4A7C15) % 2**64 or 1)
+            self._tab[0] = env.feed_mm_s * 1e-3
+            from millenv.sim.simulate import SimulationDivergedError
+            try:
+                twin.advance(steps, self._tab, stats=twin.new_stats())
+            except SimulationDivergedError:
+                twin.reset(env.feed_mm_s, s0_mm=env.simulator.s_mm, seed=0)   # start over, in equilibrium
+            self._model_state = twin.snapshot()
+        return self._model_state
 
     def _learn(self, obs: np.ndarray) -> None:
         """Compare the interval just measured with the twin's prediction for it."""
@@ -278,7 +326,7 @@ class PredictiveSafetyFilter:
         twin = self._episode_twin()
         if obs is not None:
             self._learn(np.asarray(obs, float).reshape(-1))
-        snap = env.simulator.snapshot()
+        snap = self._start_state(twin)
         limit = self.margin * env.admissible_um
         a_req = min(1.0, max(-1.0, float(action)))
         if self.adapt and self._n_meas == 0:
@@ -334,7 +382,7 @@ class PredictiveSafetyFilter:
         if self._last_action is None or a == self._last_action:
             return
         twin = self._episode_twin()
-        peak, f1, p1, w1 = self._rollout(twin, self.env.simulator.snapshot(), a)
+        peak, f1, p1, w1 = self._rollout(twin, self._start_state(twin), a)
         self._pending = (f1, p1, w1) if math.isfinite(peak) else None
         self._last_action = a
 
@@ -362,7 +410,7 @@ class PredictiveSafetyFilter:
 
     def __repr__(self) -> str:
         return (f"PredictiveSafetyFilter({self.policy!r}, horizon_s={self.horizon_s}, "
-                f"margin={self.margin})")
+                f"margin={self.margin}, state_source={self.state_source!r})")
 
 
 class GreedyTwin(PredictiveSafetyFilter):

@@ -48,7 +48,7 @@ from millenv.envs.milling_feed import DR_DEFAULT_RANGES
 from millenv.sim.workpiece import HELDOUT_KINDS, heldout_profile
 
 from millenv.io import atomic_write, atomic_write_text, check_out_dir, prepare_out_dir
-from millenv.validation import check_number
+from millenv.validation import check_choice, check_number
 
 __all__ = ["main", "run_compare", "SCENARIOS", "CSV_COLUMNS", "scenario_workpiece"]
 
@@ -89,7 +89,10 @@ BASELINES = ("Oracle", "FixedFeed", "AdaptiveFeedPI", "GreedyTwin")
 #: (GREEDY_INTERFACES[0], GREEDY_HORIZON_S), but its own draw of the sensor noise to come, at
 #: TWIN_MPC_MARGIN.  It is a causal controller with full state: what the Oracle's foresight of the
 #: noise is worth on the noisy presets (on a noiseless plant it plans like the Oracle's GreedyTwin).
-EXTRA_BASELINES = ("FeedMin", "TwinMPC")
+#: "ModelMPC" is TwinMPC without the plant state: its twin starts from its own state, propagated
+#: from the pass's equilibrium start with the commanded feeds (``state_source="model"``), and
+#: adapts the material from the spindle power: a controller a cell can run.
+EXTRA_BASELINES = ("FeedMin", "TwinMPC", "ModelMPC")
 #: TwinMPC's margin (fraction of delta_ADM; assumed: the --filter margin the tables use)
 TWIN_MPC_MARGIN = 0.98
 
@@ -344,6 +347,12 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
             out.append(("TwinMPC", _PerEnv(lambda e: GreedyTwin(e, margin=TWIN_MPC_MARGIN, horizon_s=GREEDY_HORIZON_S,
                                                                  twin_noise="own", name="TwinMPC")),
                         dict(GREEDY_INTERFACES[0])))
+        elif b == "ModelMPC":
+            from agents import GreedyTwin
+            from agents.oracle import GREEDY_HORIZON_S, GREEDY_INTERFACES
+            out.append(("ModelMPC", _PerEnv(lambda e: GreedyTwin(e, margin=TWIN_MPC_MARGIN, horizon_s=GREEDY_HORIZON_S,
+                                                                  state_source="model", name="ModelMPC")),
+                        dict(GREEDY_INTERFACES[0])))
         elif b == "FeedMin":
             from agents import ConstantAction
             out.append(("FeedMin", ConstantAction(-1.0), {"action_mode": "absolute"}))
@@ -365,7 +374,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
                 length_mm: float = 200.0, baselines: Sequence[str] = BASELINES,
                 fixed_start: str = "steady", shield: float | None = None,
                 safety_filter: float | None = None, filter_horizon_s: float | None = None,
-                mismatch: Sequence[str] | dict | None = None,
+                filter_state: str = "plant", mismatch: Sequence[str] | dict | None = None,
                 workers: int = 1, resume: bool = False, oracle_cache: str | os.PathLike | None = None,
                 plots: bool = True, progress: bool = True, address: str | None = None) -> list[dict]:
     """Evaluate the policies on the suite and write the CSV, the Markdown table and the plots.
@@ -393,6 +402,9 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     filter_horizon_s : float, optional
         The filter's prediction horizon (s), in (0, 10] (default: the filter's): it must cover the fallback's braking
         (at 4 % per interval, from 1.2 mm/s to the 0.7 mm/s a deep pocket holds takes 0.7 s).
+    filter_state : {"plant", "model"}
+        The filter's ``state_source``: its predictions start from the plant's full state, or
+        from its twin's own model-propagated state (sensor-only).
     mismatch : list of "KEY=VALUE" or dict, optional
         The plant's truth (domain-randomisation keys, pinned); the baselines, the Oracle and the
         filters plan with the nominal model.
@@ -425,6 +437,8 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         safety_filter = check_number("safety_filter", safety_filter, 0.0, 1.0, lo_open=True)
     if filter_horizon_s is not None:
         filter_horizon_s = check_number("filter_horizon_s", filter_horizon_s, 0.0, 10.0, lo_open=True)
+    from agents.safety_filter import PredictiveSafetyFilter
+    filter_state = check_choice("filter_state", filter_state, PredictiveSafetyFilter.STATE_SOURCES)
     seeds = [int(s) if isinstance(s, (int, np.integer)) else s for s in seeds]
     _validate(out, drives, scenarios, seeds, length_mm)
     bad = [b for b in baselines if b not in BASELINES + EXTRA_BASELINES]
@@ -447,7 +461,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     out_abs = Path(out).resolve()
     job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
                (Path(oracle_cache) if oracle_cache else out_abs / ".oracle_cache").resolve(), out_abs, plots,
-               models_abs, filter_horizon_s)
+               models_abs, filter_horizon_s, filter_state)
     # the workers start (Ray, imports, model loads) while this process checks the models: a
     # parallel run's fixed cost overlaps the check instead of following it
     with ThreadPoolExecutor(max_workers=1) as ex:      # leaving it waits for the check
@@ -631,6 +645,7 @@ class _Job:
     plots: bool
     models: tuple          # (name, path, drives, env_overrides)
     filter_horizon_s: float | None = None     # None: PredictiveSafetyFilter's default
+    filter_state: str = "plant"               # the filter's state_source
 
     @property
     def mismatch_text(self) -> str:
@@ -714,7 +729,8 @@ def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict, float]
         elif wrapper == "filter":
             from agents import PredictiveSafetyFilter
             pol = _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
-                _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s))
+                _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s,
+                state_source=job.filter_state))
     env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
     if isinstance(pol, _PerEnv):
         pol = pol(env)
@@ -1067,6 +1083,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--filter-horizon", type=float, default=None, metavar="S", dest="filter_horizon_s",
                    help="the filter's prediction horizon (s; default the filter's, 0.5); it must cover the "
                         "fallback's braking")
+    p.add_argument("--filter-state", choices=("plant", "model"), default="plant",
+                   help="where the filter's predictions start: the plant's full state (a simulation's "
+                        "luxury) or its twin's own model-propagated state (what a cell can run)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                    help="seeds of the random and held-out scenarios")
     p.add_argument("--length-mm", type=float, default=200.0, help="pass length (mm)")
@@ -1107,7 +1126,8 @@ def main(argv: list[str] | None = None) -> int:
         rows = run_compare(args.out, args.model, drives=args.drives, scenarios=scenarios, seeds=seeds,
                            length_mm=length, baselines=args.baselines, fixed_start=args.fixed_start,
                            shield=args.shield, safety_filter=args.safety_filter,
-                           filter_horizon_s=args.filter_horizon_s, mismatch=args.mismatch,
+                           filter_horizon_s=args.filter_horizon_s, filter_state=args.filter_state,
+                           mismatch=args.mismatch,
                            workers=args.workers, resume=args.resume, oracle_cache=args.oracle_cache,
                            plots=not args.no_plots, progress=not args.no_progress, address=args.address)
     except (ValueError, ConnectionError) as e:

@@ -351,3 +351,22 @@ def test_filter_learns_the_material_from_spindle_power_without_a_force_sensor():
             break
     assert filt.last["force_scale"] == pytest.approx(1.15, rel=0.03)
     env.close()
+
+
+def test_request_recipe_differs_from_the_realistic_recipe_only_in_its_reward():
+    """``ppo_realistic_request.yml`` (the policy that runs behind the model-state filter) is
+    ``ppo.yml``'s realistic entries with the light violation weights and the gap shaping at
+    delta_ADM, nothing else."""
+    from pathlib import Path
+    import yaml
+    root = Path(__file__).resolve().parents[1] / "train" / "hyperparams"
+    base, req = (yaml.safe_load((root / n).read_text()) for n in ("ppo.yml", "ppo_realistic_request.yml"))
+    assert set(req) - {"train"} == set(REALISTIC_TASKS)
+    for task in REALISTIC_TASKS:
+        a, b = dict(base[task]), dict(req[task])
+        assert b.pop("env_kwargs") == {"w_mrr": 40.0, "w_violation": 1.0, "w_excess": 5.0}
+        a.pop("env_kwargs")
+        wa, wb = a.pop("env_wrapper"), b.pop("env_wrapper")
+        assert a == b and wa[0] == wb[0]                           # the same PPO and workpiece mixture
+        assert wb[1] == {"train.wrappers.DeviationGapShaping": {"w_gap": 1.0, "target": 1.0, "w_above": 1.0}}
+        assert req["train"][task] == base["train"][task]

@@ -65,7 +65,8 @@ def test_filter_bad_input(step_env):
     for kw, name in (({"horizon_s": 0.0}, "horizon_s"), ({"horizon_s": -1}, "horizon_s"),
                      ({"margin": 0.0}, "margin"), ({"margin": 1.2}, "margin"), ({"margin": "x"}, "margin"),
                      ({"bisection_steps": 0}, "bisection_steps"), ({"adapt_rate": 0.0}, "adapt_rate"),
-                     ({"fallback_decel": 2.0}, "fallback_decel")):
+                     ({"fallback_decel": 2.0}, "fallback_decel"), ({"state_source": "link"}, "state_source"),
+                     ({"state_source": "model", "twin_noise": "plant"}, "twin_noise")):
         with pytest.raises(ValueError, match=name):
             PredictiveSafetyFilter(pol, step_env, **kw)
     with pytest.raises(ValueError, match="millenv"):
@@ -111,6 +112,48 @@ def test_filter_twin_divergence_takes_the_fallback(step_env, monkeypatch):
     a, _ = f.predict(obs)                                  # never raises out of predict / step
     assert a[0] == -1.0 and f.last["twin_failed"] and f.twin_failures == 1
     step_env.step(a)
+
+
+def test_model_state_filter_equals_the_plant_state_filter_on_a_noiseless_nominal_plant(step_env):
+    """On the paper preset (ideal sensors) with the nominal parameters, the model-propagated
+    state is the plant's (to rounding: the plant runs its intervals through the recording
+    path), and both filters take the same decisions."""
+    from millenv.sim import kernel as K
+    f_model = PredictiveSafetyFilter(ConstantAction(1.0), step_env, margin=0.98, state_source="model")
+    obs, _ = step_env.reset(seed=0)
+    plant = step_env.unwrapped.simulator
+    for _ in range(20):
+        a, _ = f_model.predict(obs)
+        m = f_model._model_state.state
+        assert m[K.S_T] == plant.time_s and np.allclose(m, plant.state, rtol=1e-5, atol=1e-9)   # measured <= 3e-7
+        obs, *_ = step_env.step(a)
+    f_model.reset_counters()
+    f_plant = PredictiveSafetyFilter(ConstantAction(1.0), step_env, margin=0.98)
+    r_plant = run_episode(step_env, f_plant, seed=0)
+    r_model = run_episode(step_env, f_model, seed=0)
+    assert f_model.interventions == f_plant.interventions > 0
+    assert r_model.mrr_mm3_s == pytest.approx(r_plant.mrr_mm3_s, rel=1e-3)       # measured 2e-4
+    assert r_model.violation_time_s == r_plant.violation_time_s == 0.0
+
+
+def test_model_state_follows_the_cnc_clock_and_path():
+    """With noisy sensors the model's state is its own (it cannot know the plant's noise), but it
+    stays on the plant's clock and path position, interval by interval."""
+    from millenv.sim import kernel as K
+    env = gym.make("millenv/RoboticMilling-DualMotor-Realistic-v0", length_mm=20.0, workpiece="flat")
+    f = GreedyTwin(env, state_source="model")
+    obs, _ = env.reset(seed=0)
+    plant = env.unwrapped.simulator
+    differs = False
+    for _ in range(12):
+        a, _ = f.predict(obs)
+        m = f._model_state.state
+        assert m[K.S_T] == pytest.approx(plant.time_s, abs=1e-9)
+        assert m[K.S_S] * 1e3 == pytest.approx(plant.s_mm, abs=1e-6)
+        differs |= not np.array_equal(m, plant.state)
+        obs, *_ = env.step(a)
+    assert differs                 # it is not the plant's state in disguise
+    env.close()
 
 
 def test_greedy_twin_is_admissible_and_faster_than_s_min(step_env):
