@@ -370,3 +370,17 @@ def test_request_recipe_differs_from_the_realistic_recipe_only_in_its_reward():
         assert a == b and wa[0] == wb[0]                           # the same PPO and workpiece mixture
         assert wb[1] == {"train.wrappers.DeviationGapShaping": {"w_gap": 1.0, "target": 1.0, "w_above": 1.0}}
         assert req["train"][task] == base["train"][task]
+
+
+def test_the_link_state_is_what_a_traditional_drive_twin_lacks():
+    """On the traditional drive the next interval's peak |delta_T| is predictable from the
+    plant's state, and it is the link angles and speeds (which no motor-side sensor gives) that
+    the model-propagated twin lacks (measured, 60 mm, seed 0: rms 6.1 % model, 2.4 % with every
+    drive-side state, 0.9 % with the link too, 0.9 % with the whole state)."""
+    from eval.predictability import prediction_errors
+    e = prediction_errors("traditional", 0, length_mm=60.0)
+    rms = {k: float(np.sqrt(np.mean(v ** 2))) for k, v in e.items()}
+    assert len(e["plant"]) > 50 and rms["plant"] < 0.02
+    assert rms["drive+link"] < 0.02 < 0.04 < rms["model"]
+    with pytest.raises(ValueError, match="length_mm"):
+        prediction_errors("traditional", 0, length_mm=5.0)
