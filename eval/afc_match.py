@@ -28,8 +28,9 @@ __all__ = ["afc_suite", "match_violation", "main"]
 
 
 def afc_suite(scale: float, drive: str, cases: Sequence[tuple[str, int]], length_mm: float = 200.0) -> dict:
-    """Run AdaptiveFeedPI with ``scale`` x its default force reference over ``cases``
-    ((scenario, seed) pairs of :data:`eval.compare.SCENARIOS`).
+    """Run AdaptiveFeedPI with ``scale`` x its reference in :mod:`eval.compare` over ``cases``
+    ((scenario, seed) pairs of a compare suite; under the realistic preset its load signal is
+    the spindle power, as in the comparison).
 
     Returns
     -------
@@ -37,18 +38,21 @@ def afc_suite(scale: float, drive: str, cases: Sequence[tuple[str, int]], length
         ``mrr`` per case (mm^3/s), ``violation_pct`` (total violation time over total cycle
         time, %), ``violation_s`` and ``cycle_s`` totals.
     """
-    from agents import AdaptiveFeedPI, force_reference, run_episode
+    from agents import run_episode
     from millenv.envs.milling_feed import MillingFeedEnv
 
-    from .compare import scenario_workpiece
+    from .compare import adaptive_feed_pi, scenario_workpiece
     if not (np.isfinite(scale) and 0.1 <= scale <= 10.0):
         raise ValueError(f"scale must lie in [0.1, 10], got {scale!r}")
-    f_ref = force_reference({"drive": drive, "length_mm": float(length_mm)})
     mrr, vt, ct = {}, 0.0, 0.0
     for sc, seed in cases:
         kw, wp = scenario_workpiece(sc, drive, seed, length_mm)
         env = MillingFeedEnv(**kw, workpiece=wp)
-        m = run_episode(env, AdaptiveFeedPI(env, force_ref_n=f_ref * scale), seed=seed).metrics()
+        afc, overrides = adaptive_feed_pi(drive, kw, wp, env, ref_scale=scale)
+        if overrides:
+            env.close()
+            env = MillingFeedEnv(**{**kw, **overrides}, workpiece=wp)
+        m = run_episode(env, afc, seed=seed).metrics()
         env.close()
         mrr[(sc, seed)] = m["mrr_mm3_s"]
         vt += m["violation_time_s"]
@@ -57,22 +61,32 @@ def afc_suite(scale: float, drive: str, cases: Sequence[tuple[str, int]], length
 
 
 def match_violation(target_pct: float, drive: str, cases: Sequence[tuple[str, int]], *,
-                    length_mm: float = 200.0, scale_max: float = 2.0, iterations: int = 8,
-                    base: dict | None = None, progress: bool = False) -> tuple[float, dict]:
-    """Largest reference scale in [1, ``scale_max``] whose suite violation share stays at or
-    below ``target_pct`` (bisection, ``iterations`` suite runs).  ``base``: the suite at scale 1
-    if the caller already ran it.  Returns ``(scale, suite)``."""
+                    length_mm: float = 200.0, scale_max: float = 2.0, scale_min: float = 0.25,
+                    iterations: int = 8, base: dict | None = None, progress: bool = False) -> tuple[float, dict]:
+    """Largest reference scale in [``scale_min``, ``scale_max``] whose suite violation share stays
+    at or below ``target_pct`` (bisection, ``iterations`` suite runs): above 1 when the shipped
+    reference violates less than the target, below when it violates more.  ``base``: the suite
+    at scale 1 if the caller already ran it.  Returns ``(scale, suite)``; ``scale_min`` itself if
+    even it violates more."""
     if not (np.isfinite(target_pct) and 0.0 <= target_pct <= 100.0):
         raise ValueError(f"target_pct must lie in [0, 100], got {target_pct!r}")
     if not (np.isfinite(scale_max) and scale_max > 1.0) or int(iterations) < 1:
         raise ValueError(f"scale_max must be > 1 and iterations >= 1, got {scale_max!r}, {iterations!r}")
-    lo, hi = 1.0, float(scale_max)
-    best = base if base is not None else afc_suite(lo, drive, cases, length_mm)
-    if best["violation_pct"] > target_pct:        # even the shipped reference violates more
-        return lo, best
-    top = afc_suite(hi, drive, cases, length_mm)
-    if top["violation_pct"] <= target_pct:
-        return hi, top
+    if not (np.isfinite(scale_min) and 0.1 <= scale_min <= 1.0):
+        raise ValueError(f"scale_min must lie in [0.1, 1], got {scale_min!r}")
+    best = base if base is not None else afc_suite(1.0, drive, cases, length_mm)
+    if best["violation_pct"] > target_pct:        # the shipped reference violates more: scale it down
+        if scale_min >= 1.0:
+            return 1.0, best
+        low = afc_suite(scale_min, drive, cases, length_mm)
+        if low["violation_pct"] > target_pct:
+            return float(scale_min), low
+        lo, hi, best = float(scale_min), 1.0, low
+    else:
+        lo, hi = 1.0, float(scale_max)
+        top = afc_suite(hi, drive, cases, length_mm)
+        if top["violation_pct"] <= target_pct:
+            return hi, top
     for it in range(int(iterations)):
         mid = 0.5 * (lo + hi)
         r = afc_suite(mid, drive, cases, length_mm)
@@ -98,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drive", default="traditional", choices=("traditional", "dual"))
     ap.add_argument("--length-mm", type=float, default=200.0)
     ap.add_argument("--iterations", type=int, default=8)
+    ap.add_argument("--scale-min", type=float, default=0.25,
+                    help="smallest reference scale tried when the shipped one violates more, [0.1, 1]")
     a = ap.parse_args(argv)
     path = Path(a.compare) / "compare.csv"
     if not path.is_file():
@@ -119,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         base = afc_suite(1.0, a.drive, cases, a.length_mm)
         scale, res = match_violation(target, a.drive, cases, length_mm=a.length_mm, iterations=a.iterations,
-                                     base=base, progress=True)
+                                     scale_min=a.scale_min, base=base, progress=True)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -131,8 +147,10 @@ def main(argv: list[str] | None = None) -> int:
         f"| {a.policy} | - | {pol_ratio:.3f} | {target:.3f} |",
         f"| AdaptiveFeedPI (as shipped) | 1.000 | {base_ratio:.3f} | {base['violation_pct']:.3f} |",
         f"| AdaptiveFeedPI (matched) | {scale:.3f} | {afc_ratio:.3f} | {res['violation_pct']:.3f} |", "",
-        f"At equal or less violation time {a.policy} removes {pol_ratio / afc_ratio:.2f}x AdaptiveFeedPI's MRR "
-        f"(ratio of the mean MRR / Oracle).", ""])
+        (f"At equal or less violation time {a.policy} removes {pol_ratio / afc_ratio:.2f}x AdaptiveFeedPI's MRR "
+         f"(ratio of the mean MRR / Oracle)." if res["violation_pct"] <= target else
+         f"Even at reference scale {scale:.3f} AdaptiveFeedPI violates more than {a.policy}: no matched "
+         f"level within --scale-min."), ""])
     out = Path(a.compare) / f"afc_match_{a.policy}_{a.drive}.md"
     atomic_write_text(out, md)
     print(md)

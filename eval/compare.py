@@ -311,12 +311,38 @@ def _validate(out: Any, drives: Sequence[str], scenarios: Sequence[str], seeds: 
         raise ValueError(f"length_mm must lie in (0, 300], got {length_mm!r}")
 
 
+def adaptive_feed_pi(drive: str, kw: dict, wp: dict, env: Any, ref_scale: float = 1.0) -> tuple[Any, dict]:
+    """The case's AdaptiveFeedPI and the env overrides it acts in.
+
+    Under the realistic preset its load signal is the spindle power, a real AFC's, with the
+    reference of calibration cuts at the workpiece's largest depth; otherwise the force, with
+    the default reference.  ``ref_scale`` scales the reference (:mod:`eval.afc_match`)."""
+    from agents import AdaptiveFeedPI, model_env
+    ref_scale = check_number("ref_scale", ref_scale, 0.05, 20.0)
+    if kw.get("physics") == "realistic":
+        sensors = {"observation_mode": "sensors", "force_sensor": False}
+        spec_env = model_env({**kw, **sensors}, "flat")
+        make = lambda ref: AdaptiveFeedPI(spec_env, ref, env_kwargs={**kw, **sensors},     # noqa: E731
+                                          signal="spindle_power", ref_depth_mm=float(np.max(wp["depth_mm"])))
+        overrides = sensors
+    else:
+        spec_env = None
+        make = lambda ref: AdaptiveFeedPI(env, ref, env_kwargs={"drive": drive, "length_mm": kw["length_mm"]})  # noqa: E731
+        overrides = {}
+    afc = make(None)
+    if ref_scale != 1.0:
+        afc = make(afc.force_ref_configured * ref_scale)
+    if spec_env is not None:
+        spec_env.close()
+    return afc, overrides
+
+
 def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_start: str,
                     cache_dir: Path | None, env: Any, seed: int = 0) -> list[tuple[str, Any, dict]]:
     """The baselines of one case.  The Oracle and the best fixed feed are planned for the pass as
     it will run, its seed included (which draws the realistic preset's sensor noise): upper
     references in hindsight."""
-    from agents import AdaptiveFeedPI, FixedFeed, Oracle, best_fixed_feed, model_env
+    from agents import FixedFeed, Oracle, best_fixed_feed
     out = []
     for b in which:
         if b == "Oracle":
@@ -328,16 +354,7 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
             p = FixedFeed(env, s, steady_start=steady)
             out.append(("FixedFeed", p, p.env_overrides))
         elif b == "AdaptiveFeedPI":
-            if kw.get("physics") == "realistic":     # a real AFC's load signal: the spindle power
-                sensors = {"observation_mode": "sensors", "force_sensor": False}
-                afc_env = model_env({**kw, **sensors}, "flat")
-                depth_max = float(np.max(wp["depth_mm"]))
-                afc = AdaptiveFeedPI(afc_env, env_kwargs={**kw, **sensors}, signal="spindle_power",
-                                     ref_depth_mm=depth_max)
-                afc_env.close()
-                out.append(("AdaptiveFeedPI", afc, sensors))
-            else:
-                out.append(("AdaptiveFeedPI", AdaptiveFeedPI(env, env_kwargs={"drive": drive, "length_mm": kw["length_mm"]}), {}))
+            out.append(("AdaptiveFeedPI", *adaptive_feed_pi(drive, kw, wp, env)))
         elif b == "GreedyTwin":
             from agents import GreedyTwin
             out.append(("GreedyTwin", _PerEnv(GreedyTwin), {}))

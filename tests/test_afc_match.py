@@ -33,5 +33,13 @@ def test_match_violation_stays_at_or_below_the_target():
 
 def test_match_violation_reuses_a_given_scale_one_run():
     base = {"mrr": {}, "violation_s": 1.0, "cycle_s": 10.0, "violation_pct": 10.0}
-    scale, res = match_violation(1.0, "traditional", CASES, length_mm=L, base=base)
+    scale, res = match_violation(1.0, "traditional", CASES, length_mm=L, base=base, scale_min=1.0)
     assert scale == 1.0 and res is base          # no suite was run: the given one already violates more
+
+
+def test_match_violation_scales_the_reference_down_when_the_shipped_one_violates_more():
+    base = {"mrr": {}, "violation_s": 1.0, "cycle_s": 10.0, "violation_pct": 10.0}
+    scale, res = match_violation(1.0, "traditional", CASES, length_mm=L, base=base, scale_min=0.5, iterations=2)
+    assert 0.5 <= scale < 1.0 and res is not base and res["violation_pct"] <= 1.0
+    with pytest.raises(ValueError, match="scale_min"):
+        match_violation(1.0, "traditional", CASES, length_mm=L, scale_min=0.0)
