@@ -209,6 +209,21 @@ def test_compare_mismatch_and_filter_rows(tmp_path):
     assert gt["violation_time_s"] == 0.0 and gt["error"] == ""
 
 
+def test_compare_model_mpc_row_and_filter_state(tmp_path):
+    from eval.compare import EXTRA_BASELINES, build_parser, run_compare
+    assert build_parser().parse_args(["--out", "x", "--filter-state", "model"]).filter_state == "model"
+    assert tuple(build_parser()._option_string_actions["--filter-state"].choices) == \
+        PredictiveSafetyFilter.STATE_SOURCES
+    assert "ModelMPC" in EXTRA_BASELINES
+    rows = run_compare(tmp_path / "c", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
+                       length_mm=12.0, baselines=["ModelMPC"], plots=False, progress=False)
+    mpc = next(r for r in rows if r["policy"] == "ModelMPC")
+    assert mpc["error"] == "" and mpc["finished"] and mpc["violation_time_s"] == 0.0
+    with pytest.raises(ValueError, match="filter_state"):
+        run_compare(tmp_path / "d", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
+                    length_mm=12.0, baselines=["ModelMPC"], filter_state="snapshot", plots=False, progress=False)
+
+
 def test_pid_lagrangian_update():
     from train.lagrangian import pid_lagrangian_update
     st = {"lambda": 0.0, "integral": 0.0, "prev_cost": math.nan}
