@@ -335,3 +335,30 @@ def test_shipped_filter_policy_is_faster_than_ppo_and_admissible_behind_the_filt
     assert res["filtered"].peak_deviation_um <= 180.0
     assert res["ppo_filtered_traditional"].mrr_mm3_s > res["ppo_traditional"].mrr_mm3_s
     assert res["filtered"].mrr_mm3_s > res["ppo_traditional"].mrr_mm3_s
+
+
+def test_shipped_realistic_request_policy_behind_the_model_state_filter():
+    """ppo_realistic_request_dual records its recipe, violates alone, and behind the sensor-only
+    filter (state_source="model") keeps almost all of the cycle admissible at several times
+    S_min's removal rate (measured, 40 mm, seeds 0 / 1: violation 0.69 / 0.32 s alone, 0.002 /
+    0.013 s filtered, MRR 3.6x / 3.9x S_min)."""
+    import json
+    from agents import POLICIES_DIR, load_policy
+    from train.cli import HYPERPARAMS_DIR, load_hyperparams
+    path = POLICIES_DIR / "ppo_realistic_request_dual.zip"
+    meta = json.loads(path.with_suffix(".json").read_text())
+    hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"], HYPERPARAMS_DIR / "ppo_realistic_request.yml")))
+    assert meta["hyperparams"] == hp and meta["env"] == "millenv/RoboticMilling-DualMotor-Realistic-v0"
+    assert "-conf train/hyperparams/ppo_realistic_request.yml" in meta["command"] and "/work" not in meta["command"]
+    assert meta["filter"]["state_source"] == "model"
+    pol = load_policy(path)
+    env = pol.make_env(workpiece="random", length_mm=40.0)
+    assert env.unwrapped.observation_mode == "sensors" and not env.unwrapped.force_sensor
+    alone = run_episode(env, pol, seed=0)
+    f = PredictiveSafetyFilter(pol, env, margin=meta["filter"]["margin"], horizon_s=meta["filter"]["horizon_s"],
+                               state_source="model")
+    filt = run_episode(env, f, seed=0)
+    slow = run_episode(env, ConstantAction(-1.0), seed=0)
+    assert alone.violation_time_s > 0.1
+    assert filt.violation_time_s < 0.05 * alone.violation_time_s and filt.violation_time_s < 0.01 * filt.cycle_time_s
+    assert filt.mrr_mm3_s > 3.0 * slow.mrr_mm3_s and f.interventions > 0
