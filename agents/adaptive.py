@@ -58,6 +58,10 @@ def _signal_scale(signal: str, spec: FeedEnvSpec) -> float:
     return FORCE_SCALE_N if signal == "force" else spec.spindle_power_w
 
 
+#: the sensor-noise seed of the calibration cuts (:func:`force_reference`)
+CALIBRATION_SEED = 0
+
+
 def force_reference(env_kwargs: Mapping | None = None, *, depth_mm: float = 0.5, margin: float = 0.02,
                     calib_mm: float = 5.0, tol_mm_s: float = 0.01, signal: str = "force",
                     full_output: bool = False) -> float | dict:
@@ -109,7 +113,9 @@ def force_reference(env_kwargs: Mapping | None = None, *, depth_mm: float = 0.5,
                     forces.append(abs(float(info[info_key])))
                     return float(info["x_mm"]) >= calib_mm
 
-                r = run_episode(env, FixedFeed(FeedEnvSpec.from_env(env), s), stop=stop)
+                # a fixed noise seed: under noisy sensors an unseeded cut gave another reference
+                # in every process (and AdaptiveFeedPI's rows of eval.compare wandered with it)
+                r = run_episode(env, FixedFeed(FeedEnvSpec.from_env(env), s), stop=stop, seed=CALIBRATION_SEED)
                 env.close()
                 cuts[s] = (float(np.mean(forces)), float(np.max(r.deviation_um)))
             return cuts[s]

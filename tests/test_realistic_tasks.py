@@ -384,3 +384,19 @@ def test_the_link_state_is_what_a_traditional_drive_twin_lacks():
     assert rms["drive+link"] < 0.02 < 0.04 < rms["model"]
     with pytest.raises(ValueError, match="length_mm"):
         prediction_errors("traditional", 0, length_mm=5.0)
+
+
+def test_force_reference_is_reproducible_under_noisy_sensors():
+    """The calibration cuts draw the realistic preset's sensor noise from a fixed seed: the same
+    reference in every process (unseeded, it moved by about 0.1 % from run to run, and
+    AdaptiveFeedPI's comparison rows with it)."""
+    from agents import adaptive
+    task = REALISTIC_TASKS["millenv/RoboticMilling-Traditional-Realistic-v0"]
+    kw = {k: task[k] for k in ("physics", "drive", "admissible_deviation_um", "feed_min_mm_s", "feed_max_mm_s",
+                               "observation_mode", "force_sensor")}
+    kw["length_mm"] = 20.0
+    refs = []
+    for _ in range(2):
+        adaptive._FREF_CACHE.clear()
+        refs.append(adaptive.force_reference(kw, signal="spindle_power", depth_mm=3.0, calib_mm=2.0))
+    assert refs[0] == refs[1] > 0
