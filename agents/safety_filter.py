@@ -198,6 +198,11 @@ class PredictiveSafetyFilter:
                 self._model_state = self._twin.snapshot()
         return self._twin
 
+    def _own_noise(self, twin) -> None:
+        """Give the twin a fresh draw of the sensor noise to come (one stream per rollout)."""
+        self._rollouts += 1
+        twin.rng[0] = np.uint64((0x2545F4914F6CDD1D + self._rollouts * 0x9E3779B97F4A7C15) % 2**64 or 1)
+
     def _start_state(self, twin):
         """The state a prediction starts from: the plant's, or the model's own (``state_source``),
         advanced through the interval the env applied since the last call."""
@@ -208,8 +213,7 @@ class PredictiveSafetyFilter:
         steps = int(round((env.simulator.time_s - self._model_state.state[K.S_T]) / twin.dt))
         if steps > 0:                    # the interval just applied, at the feed the CNC commanded
             twin.restore(self._model_state)
-            self._rollouts += 1
-            twin.rng[0] = np.uint64((0x2545F4914F6CDD1D + self._rollouts * 0x9E3779B97F4A7C15) % 2**64 or 1)
+            self._own_noise(twin)
             self._tab[0] = env.feed_mm_s * 1e-3
             from millenv.sim.simulate import SimulationDivergedError
             try:
@@ -251,9 +255,10 @@ class PredictiveSafetyFilter:
         twin.restore(snap)
         # the snapshot carries the plant's sensor-noise stream; a real twin cannot know the noise
         # to come, so it draws its own (no effect on noise-free presets)
-        self._rollouts += 1
         if self.twin_noise == "own":
-            twin.rng[0] = np.uint64((0x2545F4914F6CDD1D + self._rollouts * 0x9E3779B97F4A7C15) % 2**64 or 1)
+            self._own_noise(twin)
+        else:
+            self._rollouts += 1
         n_int = max(1, int(round(env.control_interval_s / twin.dt)))
         n_total = max(1, int(round(self.horizon_s / env.control_interval_s)))
         feed, q = env.feed_for_action(action)
