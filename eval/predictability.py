@@ -37,7 +37,7 @@ from millenv.envs import REALISTIC_TASKS
 from millenv.sim import kernel as K
 from millenv.sim.simulate import PassSimulator
 from millenv.sim.workpiece import random_profile
-from millenv.validation import check_number
+from millenv.validation import check_choice, check_number
 
 __all__ = ["STATE_SETS", "prediction_errors", "main"]
 
@@ -67,6 +67,7 @@ def _task(drive: str) -> dict:
 def prediction_errors(drive: str, seed: int, length_mm: float = 200.0) -> dict[str, np.ndarray]:
     """Relative errors ``pred / true - 1`` of the twin's next-interval peak |delta_T|, per state set."""
     check_number("length_mm", length_mm, 10.0, 1000.0)
+    check_choice("drive", drive, ("traditional", "dual"))
     task = _task(drive)
     params = P.preset(task["physics"])
     rng = np.random.default_rng(seed)
@@ -110,6 +111,8 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0) -> dict[s
 
 def summary(drives: Sequence[str], seeds: Sequence[int], length_mm: float = 200.0) -> list[dict]:
     """One row per (drive, state set): ``n, bias, rms, p99`` of the relative error."""
+    if not seeds or any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 for s in seeds):
+        raise ValueError(f"seeds must be non-negative integers, got {list(seeds)}")
     rows = []
     for d in drives:
         per = [prediction_errors(d, s, length_mm) for s in seeds]

@@ -384,6 +384,8 @@ def test_the_link_state_is_what_a_traditional_drive_twin_lacks():
     assert rms["drive+link"] < 0.02 < 0.04 < rms["model"]
     with pytest.raises(ValueError, match="length_mm"):
         prediction_errors("traditional", 0, length_mm=5.0)
+    from eval.predictability import main
+    assert main(["--seeds", "-1"]) == 2 and main(["--length-mm", "5"]) == 2
 
 
 def test_force_reference_is_reproducible_under_noisy_sensors():
