@@ -315,6 +315,10 @@ def test_bench_env_filter_horizon_is_validated():
     from eval import bench_env
     with pytest.raises(ValueError, match="--filter-horizon"):
         bench_env.main(["--filter", "--filter-horizon", "0", "--seconds", "0.01"])
+    with pytest.raises(SystemExit):                  # argparse: not one of plant, model
+        bench_env.main(["--filter", "--filter-state", "snapshot", "--seconds", "0.01"])
+    res = bench_env.filter_cost(0.02, horizons=(0.2,), state_source="model")
+    assert 0.0 <= res[0.2]["constant S_max request interventions"] <= 1.0     # it ran (no timing asserted)
 
 
 def test_shipped_filter_policy_is_faster_than_ppo_and_admissible_behind_the_filter():
