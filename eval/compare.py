@@ -358,18 +358,13 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
         elif b == "GreedyTwin":
             from agents import GreedyTwin
             out.append(("GreedyTwin", _PerEnv(GreedyTwin), {}))
-        elif b == "TwinMPC":
+        elif b in ("TwinMPC", "ModelMPC"):      # the same controller, on the plant's state or its own
             from agents import GreedyTwin
             from agents.oracle import GREEDY_HORIZON_S, GREEDY_INTERFACES
-            out.append(("TwinMPC", _PerEnv(lambda e: GreedyTwin(e, margin=TWIN_MPC_MARGIN, horizon_s=GREEDY_HORIZON_S,
-                                                                 twin_noise="own", name="TwinMPC")),
-                        dict(GREEDY_INTERFACES[0])))
-        elif b == "ModelMPC":
-            from agents import GreedyTwin
-            from agents.oracle import GREEDY_HORIZON_S, GREEDY_INTERFACES
-            out.append(("ModelMPC", _PerEnv(lambda e: GreedyTwin(e, margin=TWIN_MPC_MARGIN, horizon_s=GREEDY_HORIZON_S,
-                                                                  state_source="model", name="ModelMPC")),
-                        dict(GREEDY_INTERFACES[0])))
+            src = "model" if b == "ModelMPC" else "plant"
+            out.append((b, _PerEnv(lambda e, _b=b, _src=src: GreedyTwin(
+                e, margin=TWIN_MPC_MARGIN, horizon_s=GREEDY_HORIZON_S, twin_noise="own", state_source=_src,
+                name=_b)), dict(GREEDY_INTERFACES[0])))
         elif b == "FeedMin":
             from agents import ConstantAction
             out.append(("FeedMin", ConstantAction(-1.0), {"action_mode": "absolute"}))

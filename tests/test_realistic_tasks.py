@@ -357,10 +357,9 @@ def test_request_recipe_differs_from_the_realistic_recipe_only_in_its_reward():
     """``ppo_realistic_request.yml`` (the policy that runs behind the model-state filter) is
     ``ppo.yml``'s realistic entries with the light violation weights and the gap shaping at
     delta_ADM, nothing else."""
-    from pathlib import Path
     import yaml
-    root = Path(__file__).resolve().parents[1] / "train" / "hyperparams"
-    base, req = (yaml.safe_load((root / n).read_text()) for n in ("ppo.yml", "ppo_realistic_request.yml"))
+    from train.cli import HYPERPARAMS_DIR
+    base, req = (yaml.safe_load((HYPERPARAMS_DIR / n).read_text()) for n in ("ppo.yml", "ppo_realistic_request.yml"))
     assert set(req) - {"train"} == set(REALISTIC_TASKS)
     for task in REALISTIC_TASKS:
         a, b = dict(base[task]), dict(req[task])
