@@ -34,7 +34,10 @@ state instead, propagated from the pass's equilibrium start through every interv
 the CNC commanded: with the spindle power for the material it needs nothing a cell lacks.  On a
 noiseless nominal plant the two coincide (to rounding); with noisy sensors the model's state is
 its own draw of the plant's, and how far its predicted peaks stray from the plant's is the
-price of not measuring the state.  Until the first interval has been measured the filter does not let the feed rise.  Around a constant request of the largest feed the filter is a model-predictive feed
+price of not measuring the state.  ``state_source="measured"`` writes into that model state,
+before every prediction, what the CNC knows of the plant's drives
+(``PassSimulator.write_measured``): its controller's own states and the resolver observers'
+estimates of the motor angles and speeds.  Until the first interval has been measured the filter does not let the feed rise.  Around a constant request of the largest feed the filter is a model-predictive feed
 controller: :class:`GreedyTwin`.
 
 Cost per check: one twin rollout of ``horizon_s`` (about 0.3 ms for 0.5 s at the fast fidelity);
@@ -107,13 +110,22 @@ class PredictiveSafetyFilter:
         The twin's sensor noise (presets with noisy sensors only): ``"own"`` (default) draws
         its own, as a real twin must, since it cannot know the noise to come; ``"plant"`` replays
         the plant's stream from the snapshot, a hindsight prediction that only the Oracle uses.
-    state_source : {"plant", "model"}
+    state_source : {"plant", "model", "measured"}
         Where each prediction starts: ``"plant"`` (default) from a snapshot of the plant's full
         state, which a simulation has and a cell does not (the link-side state of an elastic
         gear is not measured); ``"model"`` from the twin's own state, propagated from the
         pass's static-equilibrium start through every interval with the feed the CNC commanded
         (an open-loop observer of the nominal model, corrected only through the force scale):
-        what a cell can run, from its CNC and the signals the observation holds.
+        what a cell can run, from its CNC and the signals the observation holds;
+        ``"measured"``: that model state with the CNC's controller states and the resolver
+        observers' estimates of the motor angles and speeds written in before every
+        prediction, which a cell's CNC holds too.
+    max_feed_rise : float, optional
+        Let the feed rise by at most this fraction per interval, in (0, 10] (default: no
+        limit).  A step of the feed steps the cutting force, which rings the links behind their
+        elastic gears; a twin that measures no link state cannot follow that ringing, and its
+        predictions err most right after a step (traditional drive, realistic task:
+        ``agents/policies/README.md``).
     name : str, optional
 
     Attributes
@@ -128,12 +140,12 @@ class PredictiveSafetyFilter:
     #: the prediction horizon (s) when none is given
     DEFAULT_HORIZON_S = 0.5
     #: where a prediction starts (see ``state_source``)
-    STATE_SOURCES = ("plant", "model")
+    STATE_SOURCES = ("plant", "model", "measured")
 
     def __init__(self, policy: Any, env: Any, horizon_s: float | None = DEFAULT_HORIZON_S, margin: float = 0.98,
                  bisection_steps: int = 8, adapt: bool = True, adapt_rate: float = 0.3,
                  fallback_decel: float = 0.2, twin_noise: str = "own", state_source: str = "plant",
-                 name: str | None = None):
+                 max_feed_rise: float | None = None, name: str | None = None):
         if not hasattr(policy, "predict"):
             raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
         self.env = _millenv_env(env)
@@ -146,11 +158,13 @@ class PredictiveSafetyFilter:
         adapt_rate = check_number("adapt_rate", adapt_rate, 0.0, 1.0, lo_open=True)
         fallback_decel = check_number("fallback_decel", fallback_decel, 0.0, 1.0, lo_open=True)
         self.fallback_decel = fallback_decel
+        self.max_feed_rise = None if max_feed_rise is None else check_number("max_feed_rise", max_feed_rise,
+                                                                             0.0, 10.0, lo_open=True)
         self.twin_noise = check_choice("twin_noise", twin_noise, ("own", "plant"))
         self.state_source = check_choice("state_source", state_source, self.STATE_SOURCES)
-        if self.state_source == "model" and self.twin_noise == "plant":
+        if self.state_source != "plant" and self.twin_noise == "plant":
             raise ValueError('twin_noise="plant" replays the plant\'s noise from its snapshot; '
-                             'state_source="model" takes no plant snapshot (use twin_noise="own")')
+                             f'state_source={self.state_source!r} takes no plant snapshot (use twin_noise="own")')
         self.policy = policy
         self.horizon_s, self.margin = horizon_s, margin
         self.bisection_steps = int(bisection_steps)
@@ -192,7 +206,7 @@ class PredictiveSafetyFilter:
             self._rollouts = 0
             self._last_action = None
             self._pending = None                 # (predicted mean |F|, peak, mean power) of the interval applied
-            if self.state_source == "model":
+            if self.state_source != "plant":
                 # the pass starts in static equilibrium at the commanded feed, where the CNC is
                 self._twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
                 self._model_state = self._twin.snapshot()
@@ -221,6 +235,8 @@ class PredictiveSafetyFilter:
             except SimulationDivergedError:
                 twin.reset(env.feed_mm_s, s0_mm=env.simulator.s_mm, seed=0)   # start over, in equilibrium
             self._model_state = twin.snapshot()
+            if self.state_source == "measured":
+                env.simulator.write_measured(self._model_state.state)
         return self._model_state
 
     def _learn(self, obs: np.ndarray) -> None:
@@ -337,8 +353,12 @@ class PredictiveSafetyFilter:
         if self.adapt and self._n_meas == 0:
             # nothing measured yet (the material may differ from the model): do not speed up
             a_req = min(a_req, env.action_for_feed(env.feed_mm_s))
+        rise_capped = False
+        if self.max_feed_rise is not None and env.feed_for_action(a_req)[0] > env.feed_mm_s * (1.0 + self.max_feed_rise):
+            # a step of the feed excites the link modes, which a twin without link sensors cannot follow
+            a_req, rise_capped = min(a_req, env.action_for_feed(env.feed_mm_s * (1.0 + self.max_feed_rise))), True
         peak, f1, p1, w1 = self._rollout(twin, snap, a_req, limit)
-        chosen, intervened, infeasible = a_req, False, False
+        chosen, intervened, infeasible = a_req, rise_capped, False
         if not peak <= limit:
             intervened = True
             # the lower bracket is the fallback's own next action (the plan the last check accepted)
@@ -415,7 +435,7 @@ class PredictiveSafetyFilter:
 
     def __repr__(self) -> str:
         return (f"PredictiveSafetyFilter({self.policy!r}, horizon_s={self.horizon_s}, "
-                f"margin={self.margin}, state_source={self.state_source!r})")
+                f"margin={self.margin}, state_source={self.state_source!r}, max_feed_rise={self.max_feed_rise})")
 
 
 class GreedyTwin(PredictiveSafetyFilter):

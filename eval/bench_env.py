@@ -159,6 +159,10 @@ def filter_cost(seconds: float, seed: int = 0, horizons: Sequence[float | None] 
     return out
 
 
+#: PredictiveSafetyFilter.STATE_SOURCES, written out so that parsing the CLI does not import agents
+FILTER_STATES = ("plant", "model", "measured")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="timing per case (s)")
@@ -167,7 +171,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--interfaces", action="store_true", help="only measure the interface ids side by side")
     ap.add_argument("--filter-horizon", type=float, nargs="+", default=[None], metavar="S",
                     help="the filter's prediction horizons (s) to measure, side by side (default: the filter's)")
-    ap.add_argument("--filter-state", nargs="+", default=["plant"], choices=("plant", "model"),
+    ap.add_argument("--filter-state", nargs="+", default=["plant"], choices=FILTER_STATES,
                     help="the filter's state sources to measure, one after the other (default: plant)")
     args = ap.parse_args(argv)
     for h in args.filter_horizon:

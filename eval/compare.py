@@ -13,8 +13,9 @@ at L/2; ramp h0 -> 3 h0; random profiles x ``--seeds``), every policy mills one 
 * ``AdaptiveFeedPI``: CNC-style adaptive control of the cutting force, reference from a
   calibration cut (:func:`agents.force_reference`);
 * ``GreedyTwin``: model-predictive feed control with the nominal twin in the env's interface;
-  optional rows (``--baselines``): ``FeedMin`` (S_min throughout) and ``TwinMPC`` (the Oracle's
-  GreedyTwin without its foresight of the sensor noise: see ``EXTRA_BASELINES``);
+  optional rows (``--baselines``): ``FeedMin`` (S_min throughout), ``TwinMPC`` (the Oracle's
+  GreedyTwin without its foresight of the sensor noise) and its sensor-only variants
+  ``ModelMPC`` and ``MeasuredMPC`` (see ``EXTRA_BASELINES``);
 * every ``--model`` (a PPO/SAC zip, with its VecNormalize statistics found beside it), in the
   env interface it was trained with (action mode, observation mode...: ``eval_env_kwargs`` of
   ``<model>.json`` or ``env_kwargs`` of the run's ``config.yml``; the physics, workpiece and
@@ -91,8 +92,12 @@ BASELINES = ("Oracle", "FixedFeed", "AdaptiveFeedPI", "GreedyTwin")
 #: noise is worth on the noisy presets (on a noiseless plant it plans like the Oracle's GreedyTwin).
 #: "ModelMPC" is TwinMPC without the plant state: its twin starts from its own state, propagated
 #: from the pass's equilibrium start with the commanded feeds (``state_source="model"``), and
-#: adapts the material from the spindle power: a controller a cell can run.
-EXTRA_BASELINES = ("FeedMin", "TwinMPC", "ModelMPC")
+#: adapts the material from the spindle power: a controller a cell can run.  "MeasuredMPC" is
+#: ModelMPC with what the CNC knows of the plant written into that state before every prediction
+#: (its controller states and the resolvers' estimates of the motors: ``state_source="measured"``).
+EXTRA_BASELINES = ("FeedMin", "TwinMPC", "ModelMPC", "MeasuredMPC")
+#: the MPC baselines -> the state their predictions start from (PredictiveSafetyFilter's state_source)
+MPC_STATE_SOURCES = {"TwinMPC": "plant", "ModelMPC": "model", "MeasuredMPC": "measured"}
 #: TwinMPC's margin (fraction of delta_ADM; assumed: the --filter margin the tables use)
 TWIN_MPC_MARGIN = 0.98
 
@@ -251,9 +256,9 @@ def feedmin_admissible(kw: dict, wp: dict, seed: int) -> bool:
 
 
 def realistic_task(drive: str) -> dict:
-    """The kwargs of ``drive``'s realistic task id (``millenv.envs.REALISTIC_TASKS``)."""
-    from millenv.envs import REALISTIC_TASKS
-    return next(kw for kw in REALISTIC_TASKS.values() if kw["drive"] == drive)
+    """The kwargs of ``drive``'s current realistic task id (``millenv.envs.REALISTIC_TASK_IDS``)."""
+    from millenv.envs import REALISTIC_TASK_IDS, REALISTIC_TASKS
+    return REALISTIC_TASKS[REALISTIC_TASK_IDS[drive]]
 
 
 def parse_mismatch(items: Sequence[str] | dict | None) -> dict:
@@ -358,10 +363,10 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
         elif b == "GreedyTwin":
             from agents import GreedyTwin
             out.append(("GreedyTwin", _PerEnv(GreedyTwin), {}))
-        elif b in ("TwinMPC", "ModelMPC"):      # the same controller, on the plant's state or its own
+        elif b in MPC_STATE_SOURCES:            # the same controller, on the plant's state or its own
             from agents import GreedyTwin
             from agents.oracle import GREEDY_HORIZON_S, GREEDY_INTERFACES
-            src = "model" if b == "ModelMPC" else "plant"
+            src = MPC_STATE_SOURCES[b]
             out.append((b, _PerEnv(lambda e, _b=b, _src=src: GreedyTwin(
                 e, margin=TWIN_MPC_MARGIN, horizon_s=GREEDY_HORIZON_S, twin_noise="own", state_source=_src,
                 name=_b)), dict(GREEDY_INTERFACES[0])))
@@ -386,8 +391,8 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
                 length_mm: float = 200.0, baselines: Sequence[str] = BASELINES,
                 fixed_start: str = "steady", shield: float | None = None,
                 safety_filter: float | None = None, filter_horizon_s: float | None = None,
-                filter_state: str = "plant", mismatch: Sequence[str] | dict | None = None,
-                workers: int = 1, resume: bool = False, oracle_cache: str | os.PathLike | None = None,
+                filter_state: str = "plant", filter_max_rise: float | None = None,
+                mismatch: Sequence[str] | dict | None = None, workers: int = 1, resume: bool = False, oracle_cache: str | os.PathLike | None = None,
                 plots: bool = True, progress: bool = True, address: str | None = None) -> list[dict]:
     """Evaluate the policies on the suite and write the CSV, the Markdown table and the plots.
 
@@ -414,9 +419,13 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     filter_horizon_s : float, optional
         The filter's prediction horizon (s), in (0, 10] (default: the filter's): it must cover the fallback's braking
         (at 4 % per interval, from 1.2 mm/s to the 0.7 mm/s a deep pocket holds takes 0.7 s).
-    filter_state : {"plant", "model"}
+    filter_state : {"plant", "model", "measured"}
         The filter's ``state_source``: its predictions start from the plant's full state, or
-        from its twin's own model-propagated state (sensor-only).
+        from its twin's own model-propagated state (sensor-only), or from that state with what
+        the CNC measures and holds written in (sensor-only).
+    filter_max_rise : float, optional
+        The filter's ``max_feed_rise``: the feed rises by at most this fraction per interval
+        (default: no limit).
     mismatch : list of "KEY=VALUE" or dict, optional
         The plant's truth (domain-randomisation keys, pinned); the baselines, the Oracle and the
         filters plan with the nominal model.
@@ -451,6 +460,8 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         filter_horizon_s = check_number("filter_horizon_s", filter_horizon_s, 0.0, 10.0, lo_open=True)
     from agents.safety_filter import PredictiveSafetyFilter
     filter_state = check_choice("filter_state", filter_state, PredictiveSafetyFilter.STATE_SOURCES)
+    if filter_max_rise is not None:
+        filter_max_rise = check_number("filter_max_rise", filter_max_rise, 0.0, 10.0, lo_open=True)
     seeds = [int(s) if isinstance(s, (int, np.integer)) else s for s in seeds]
     _validate(out, drives, scenarios, seeds, length_mm)
     bad = [b for b in baselines if b not in BASELINES + EXTRA_BASELINES]
@@ -473,7 +484,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     out_abs = Path(out).resolve()
     job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
                (Path(oracle_cache) if oracle_cache else out_abs / ".oracle_cache").resolve(), out_abs, plots,
-               models_abs, filter_horizon_s, filter_state)
+               models_abs, filter_horizon_s, filter_state, filter_max_rise)
     # the workers start (Ray, imports, model loads) while this process checks the models: a
     # parallel run's fixed cost overlaps the check instead of following it
     with ThreadPoolExecutor(max_workers=1) as ex:      # leaving it waits for the check
@@ -658,6 +669,7 @@ class _Job:
     models: tuple          # (name, path, drives, env_overrides)
     filter_horizon_s: float | None = None     # None: PredictiveSafetyFilter's default
     filter_state: str = "plant"               # the filter's state_source
+    filter_max_rise: float | None = None      # the filter's max_feed_rise
 
     @property
     def mismatch_text(self) -> str:
@@ -742,7 +754,7 @@ def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict, float]
             from agents import PredictiveSafetyFilter
             pol = _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
                 _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s,
-                state_source=job.filter_state))
+                state_source=job.filter_state, max_feed_rise=job.filter_max_rise))
     env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
     if isinstance(pol, _PerEnv):
         pol = pol(env)
@@ -1095,9 +1107,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--filter-horizon", type=float, default=None, metavar="S", dest="filter_horizon_s",
                    help="the filter's prediction horizon (s; default the filter's, 0.5); it must cover the "
                         "fallback's braking")
-    p.add_argument("--filter-state", choices=("plant", "model"), default="plant",
+    p.add_argument("--filter-state", choices=("plant", "model", "measured"), default="plant",
                    help="where the filter's predictions start: the plant's full state (a simulation's "
-                        "luxury) or its twin's own model-propagated state (what a cell can run)")
+                        "luxury), its twin's own model-propagated state, or that state with the CNC's "
+                        "measurements and controller states written in (the last two: what a cell can run)")
+    p.add_argument("--filter-max-rise", type=float, default=None, metavar="FRACTION",
+                   help="the filter lets the feed rise by at most this fraction per interval (e.g. 0.05)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                    help="seeds of the random and held-out scenarios")
     p.add_argument("--length-mm", type=float, default=200.0, help="pass length (mm)")
@@ -1139,6 +1154,7 @@ def main(argv: list[str] | None = None) -> int:
                            length_mm=length, baselines=args.baselines, fixed_start=args.fixed_start,
                            shield=args.shield, safety_filter=args.safety_filter,
                            filter_horizon_s=args.filter_horizon_s, filter_state=args.filter_state,
+                           filter_max_rise=args.filter_max_rise,
                            mismatch=args.mismatch,
                            workers=args.workers, resume=args.resume, oracle_cache=args.oracle_cache,
                            plots=not args.no_plots, progress=not args.no_progress, address=args.address)

@@ -1,16 +1,21 @@
 """Predictability of the deviation: how well a digital twin predicts the next control interval's
 peak |delta_T| from the state it knows.
 
-``python -m eval.predictability [--drive traditional dual] [--seeds 0 1 2] [--length-mm 200]``
+``python -m eval.predictability [--drive traditional dual] [--task-id ID ...] [--seeds 0 1 2]
+[--length-mm 200] [--by-force]``
 
 A plant and its nominal twin (the same parameters, each with its own draw of the sensor noise)
-mill a random workpiece of the drive's realistic task (``millenv.envs.REALISTIC_TASKS``) under a
-random walk of the feed (log-normal steps of ``FEED_WALK_SIGMA`` per interval, within the task's
-feed range).  Before every interval the twin's state is its own, model-propagated one (what a
-sensor-only controller has, ``agents.PredictiveSafetyFilter(state_source="model")``), overwritten
-in part with the plant's:
+mill a random workpiece of the drive's current realistic task
+(``millenv.envs.REALISTIC_TASK_IDS``, or the task ``--task-id`` names) under a random walk of
+the feed (log-normal steps of ``FEED_WALK_SIGMA`` per interval, within the task's feed range).
+Before every interval the twin's state is its own, model-propagated one (what a sensor-only
+controller has, ``agents.PredictiveSafetyFilter(state_source="model")``), overwritten in part
+with the plant's:
 
 * ``model``: nothing (the open-loop model state);
+* ``measured``: what the CNC knows of its drives (``PassSimulator.write_measured``: its
+  controller's states and the resolver observers' estimates of the motors;
+  ``state_source="measured"``);
 * ``drive``: every drive-side state the controller measures or holds itself (motor angles and
   speeds, the velocity observers, the speed-loop and link-loop integrators, the current-loop
   torques, the loader motor);
@@ -22,6 +27,10 @@ The twin then predicts the interval at the commanded feed; the report is the rel
 its peak |delta_T| against the plant's (bias, rms and 99th percentile of abs, intervals after the
 first ``WARMUP_INTERVALS``).  A controller that must keep delta_T within delta_ADM from its
 prediction needs a margin of about the error's upper tail.
+
+``--by-force`` splits the errors by the interval's mean normal force F_Y: on a traditional
+drive the column's gear carries no gravity load, so where F_Y is near zero the column floats in
+its backlash gap, whose link state no motor-side sensor sees.
 """
 
 from __future__ import annotations
@@ -33,13 +42,13 @@ from typing import Sequence
 import numpy as np
 
 from millenv import params as P
-from millenv.envs import REALISTIC_TASKS
+from millenv.envs import REALISTIC_TASK_IDS, REALISTIC_TASKS
 from millenv.sim import kernel as K
 from millenv.sim.simulate import PassSimulator
 from millenv.sim.workpiece import random_profile
 from millenv.validation import check_choice, check_number
 
-__all__ = ["STATE_SETS", "prediction_errors", "main"]
+__all__ = ["STATE_SETS", "FORCE_BINS_N", "prediction_errors", "main"]
 
 #: per-interval log-normal step of the feed walk
 FEED_WALK_SIGMA = 0.1
@@ -47,6 +56,8 @@ FEED_WALK_SIGMA = 0.1
 WARMUP_INTERVALS = 20
 #: the control interval (s) of the envs
 INTERVAL_S = 0.05
+#: edges (N) of the mean-F_Y bins of ``--by-force``
+FORCE_BINS_N = (-30.0, -10.0, 10.0, 30.0, 60.0)
 
 
 def _joint(*fields: int) -> list[int]:
@@ -56,19 +67,31 @@ def _joint(*fields: int) -> list[int]:
 _DRIVE = _joint(K.J_THP, K.J_OMP, K.J_IV, K.J_U, K.J_THL, K.J_OML, K.J_THE, K.J_OME, K.J_QE, K.J_QDE,
                 K.J_TQ, K.J_TQL)
 #: state set name -> the state-vector indices copied from the plant before each prediction
-STATE_SETS = {"model": [], "drive": _DRIVE, "drive+link": _DRIVE + _joint(K.J_Q, K.J_QD),
+STATE_SETS = {"model": [], "measured": [], "drive": _DRIVE, "drive+link": _DRIVE + _joint(K.J_Q, K.J_QD),
               "plant": list(range(K.STATE_SIZE))}
+#: the state set that takes the CNC's view (``PassSimulator.write_measured``) instead of indices
+MEASURED = "measured"
 
 
-def _task(drive: str) -> dict:
-    return next(v for v in REALISTIC_TASKS.values() if v["drive"] == drive)
-
-
-def prediction_errors(drive: str, seed: int, length_mm: float = 200.0) -> dict[str, np.ndarray]:
-    """Relative errors ``pred / true - 1`` of the twin's next-interval peak |delta_T|, per state set."""
-    check_number("length_mm", length_mm, 10.0, 1000.0)
+def _task(drive: str, task_id: str | None) -> dict:
     check_choice("drive", drive, ("traditional", "dual"))
-    task = _task(drive)
+    if task_id is None:
+        return REALISTIC_TASKS[REALISTIC_TASK_IDS[drive]]
+    task = REALISTIC_TASKS[check_choice("task_id", task_id, tuple(REALISTIC_TASKS))]
+    if task["drive"] != drive:
+        raise ValueError(f"task_id {task_id!r} is a {task['drive']} drive task, not {drive!r}")
+    return task
+
+
+def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_id: str | None = None,
+                      force_out: list | None = None) -> dict[str, np.ndarray]:
+    """Relative errors ``pred / true - 1`` of the twin's next-interval peak |delta_T|, per state set.
+
+    ``task_id`` names a realistic task of ``drive`` (default: its current one); ``force_out``,
+    if given, receives each counted interval's mean F_Y (N) of the plant.
+    """
+    check_number("length_mm", length_mm, 10.0, 1000.0)
+    task = _task(drive, task_id)
     params = P.preset(task["physics"])
     rng = np.random.default_rng(seed)
     wp = random_profile(rng, length_mm, task["depth_range_mm"], clip_mm=task["depth_range_mm"])
@@ -94,6 +117,8 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0) -> dict[s
         for name, idx in STATE_SETS.items():
             snap = own[name]
             snap.state[idx] = plant.state[idx]
+            if name == MEASURED:
+                plant.write_measured(snap.state)
             twin.restore(snap)
             twin.rng[0] = np.uint64(0x9E3779B97F4A7C15 + 7919 * k)    # the twin's own noise to come
             st = twin.new_stats()
@@ -105,41 +130,67 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0) -> dict[s
         if k >= WARMUP_INTERVALS and sp[K.ST_MAX_ABS] > 0:
             for name in STATE_SETS:
                 errs[name].append(preds[name] / sp[K.ST_MAX_ABS] - 1.0)
+            if force_out is not None:
+                force_out.append(sp[K.ST_INT_FY] / sp[K.ST_TIME])
         k += 1
     return {name: np.asarray(v) for name, v in errs.items()}
 
 
-def summary(drives: Sequence[str], seeds: Sequence[int], length_mm: float = 200.0) -> list[dict]:
-    """One row per (drive, state set): ``n, bias, rms, p99`` of the relative error."""
+def _stats(e: np.ndarray) -> dict:
+    return {"n": int(e.size), "bias": float(e.mean()) if e.size else float("nan"),
+            "rms": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
+            "p99": float(np.percentile(np.abs(e), 99)) if e.size else float("nan")}
+
+
+def _bin_label(lo: float, hi: float) -> str:
+    return f"[{lo:g}, {hi:g})" if np.isfinite(lo) and np.isfinite(hi) else (f"< {hi:g}" if np.isfinite(hi) else f">= {lo:g}")
+
+
+def summary(task_ids: Sequence[str], seeds: Sequence[int], length_mm: float = 200.0, *,
+            by_force: bool = False) -> list[dict]:
+    """One row per (task, state set), and with ``by_force`` per mean-F_Y bin (N,
+    :data:`FORCE_BINS_N`) too: ``task, state, force_bin, n, bias, rms, p99`` of the relative error."""
     if not seeds or any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 for s in seeds):
         raise ValueError(f"seeds must be non-negative integers, got {list(seeds)}")
     rows = []
-    for d in drives:
-        per = [prediction_errors(d, s, length_mm) for s in seeds]
+    edges = (-np.inf, *FORCE_BINS_N, np.inf)
+    for tid in task_ids:
+        drive = REALISTIC_TASKS[check_choice("task_id", tid, tuple(REALISTIC_TASKS))]["drive"]
+        forces: list[float] = []
+        per = [prediction_errors(drive, s, length_mm, task_id=tid, force_out=forces) for s in seeds]
+        fy = np.asarray(forces)
         for name in STATE_SETS:
             e = np.concatenate([p[name] for p in per])
-            rows.append({"drive": d, "state": name, "n": int(e.size), "bias": float(e.mean()),
-                         "rms": float(np.sqrt(np.mean(e ** 2))), "p99": float(np.percentile(np.abs(e), 99))})
+            rows.append({"task": tid, "state": name, "force_bin": "all", **_stats(e)})
+            if by_force:
+                for lo, hi in zip(edges[:-1], edges[1:]):
+                    m = (fy >= lo) & (fy < hi)
+                    if m.any():
+                        rows.append({"task": tid, "state": name, "force_bin": _bin_label(lo, hi), **_stats(e[m])})
     return rows
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m eval.predictability", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--drive", nargs="+", default=["traditional", "dual"], choices=("traditional", "dual"))
+    ap.add_argument("--drive", nargs="+", default=["traditional", "dual"], choices=("traditional", "dual"),
+                    help="each drive's current realistic task (millenv.envs.REALISTIC_TASK_IDS)")
+    ap.add_argument("--task-id", nargs="+", choices=tuple(REALISTIC_TASKS), help="these tasks instead of --drive's")
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--length-mm", type=float, default=200.0)
+    ap.add_argument("--by-force", action="store_true", help="also split the errors by the interval's mean F_Y")
     a = ap.parse_args(argv)
+    tasks = a.task_id or [REALISTIC_TASK_IDS[d] for d in a.drive]
     try:
-        rows = summary(a.drive, a.seeds, a.length_mm)
+        rows = summary(tasks, a.seeds, a.length_mm, by_force=a.by_force)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"next-interval peak |delta_T|, twin prediction / plant - 1 (seeds {a.seeds}, {a.length_mm:g} mm passes)")
-    print("| drive | twin state before each interval | intervals | bias % | rms % | p99 of abs % |")
-    print("|---|---|---|---|---|---|")
+    print("| task | twin state before each interval | mean F_Y (N) | intervals | bias % | rms % | p99 of abs % |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['drive']} | {r['state']} | {r['n']} | {100 * r['bias']:.2f} | {100 * r['rms']:.2f} | "
-              f"{100 * r['p99']:.2f} |")
+        print(f"| {r['task']} | {r['state']} | {r['force_bin']} | {r['n']} | {100 * r['bias']:.2f} | "
+              f"{100 * r['rms']:.2f} | {100 * r['p99']:.2f} |")
     return 0
 
 

@@ -371,20 +371,47 @@ def test_request_recipe_differs_from_the_realistic_recipe_only_in_its_reward():
         assert req["train"][task] == base["train"][task]
 
 
+TRAD_V0, TRAD_V1 = "millenv/RoboticMilling-Traditional-Realistic-v0", "millenv/RoboticMilling-Traditional-Realistic-v1"
+
+
 def test_the_link_state_is_what_a_traditional_drive_twin_lacks():
-    """On the traditional drive the next interval's peak |delta_T| is predictable from the
-    plant's state, and it is the link angles and speeds (which no motor-side sensor gives) that
-    the model-propagated twin lacks (measured, 60 mm, seed 0: rms 6.1 % model, 2.4 % with every
-    drive-side state, 0.9 % with the link too, 0.9 % with the whole state)."""
+    """On the traditional drive's v0 task the next interval's peak |delta_T| is predictable
+    from the plant's state, and it is the link angles and speeds (which no motor-side sensor
+    gives) that the model-propagated twin lacks (measured, 60 mm, seed 0: rms 6.1 % model,
+    2.4 % with every drive-side state, 0.9 % with the link too, 0.9 % with the whole state).
+    On v1, where F_Y keeps the column's gear loaded, the model-propagated twin alone is off by
+    1.5 %."""
     from eval.predictability import prediction_errors
-    e = prediction_errors("traditional", 0, length_mm=60.0)
-    rms = {k: float(np.sqrt(np.mean(v ** 2))) for k, v in e.items()}
-    assert len(e["plant"]) > 50 and rms["plant"] < 0.02
-    assert rms["drive+link"] < 0.02 < 0.04 < rms["model"]
+    rms = {}
+    for tid in (TRAD_V0, TRAD_V1):
+        fy: list = []
+        e = prediction_errors("traditional", 0, length_mm=60.0, task_id=tid, force_out=fy)
+        assert len(fy) == len(e["plant"]) > 50
+        rms[tid] = {k: float(np.sqrt(np.mean(v ** 2))) for k, v in e.items()}
+    v0, v1 = rms[TRAD_V0], rms[TRAD_V1]
+    assert v0["plant"] < 0.02 and v0["drive+link"] < 0.02 < 0.04 < v0["model"]
+    assert v1["model"] < 0.03 < v0["model"] / 2
     with pytest.raises(ValueError, match="length_mm"):
         prediction_errors("traditional", 0, length_mm=5.0)
+    with pytest.raises(ValueError, match="task_id .* not 'dual'"):
+        prediction_errors("dual", 0, length_mm=60.0, task_id=TRAD_V1)
     from eval.predictability import main
     assert main(["--seeds", "-1"]) == 2 and main(["--length-mm", "5"]) == 2
+
+
+def test_traditional_v1_keeps_the_column_loaded_and_v0_reverses_it():
+    """The column's gear carries no gravity load, only F_Y's.  On v0's depths F_Y changes sign
+    inside the feed range (2.5 mm: -37 N at S_min, +26 N at 8 mm/s); on v1's it is positive at
+    every feed, and the deepest cut at S_min stays within delta_ADM (471 of 500 um)."""
+    from eval.authority import grid
+    v0, v1 = REALISTIC_TASKS[TRAD_V0], REALISTIC_TASKS[TRAD_V1]
+    lo, hi = v1["feed_min_mm_s"], v1["feed_max_mm_s"]
+    rows = grid("traditional", list(v1["depth_range_mm"]), [lo, hi], length_mm=60.0)
+    assert min(r["force_y_n"] for r in rows) > 30.0
+    deep_slow = next(r for r in rows if r["depth_mm"] == v1["depth_range_mm"][1] and r["feed_mm_s"] == lo)
+    assert deep_slow["peak_um"] < v1["admissible_deviation_um"]
+    f0 = [r["force_y_n"] for r in grid("traditional", [v0["depth_mm"]], [lo, 8.0], length_mm=60.0)]
+    assert f0[0] < -20.0 and f0[1] > 20.0
 
 
 def test_force_reference_is_reproducible_under_noisy_sensors():

@@ -26,8 +26,17 @@ Registered ids (``import millenv`` registers them):
   chip thickness to chip-load limit), and a depth range and delta_ADM per drive where the feed
   governs the deviation, every random workpiece feasible at S_min:
 
-  - ``millenv/RoboticMilling-Traditional-Realistic-v0``: radial depths 2-3 mm, delta_ADM 400 um;
+  - ``millenv/RoboticMilling-Traditional-Realistic-v1``: radial depths 3-3.4 mm, delta_ADM 500 um
+    (v0, still registered: 2-3 mm, 400 um, where the column's load reverses inside the feed
+    range, see :data:`REALISTIC_TASKS`);
   - ``millenv/RoboticMilling-DualMotor-Realistic-v0``: radial depths 3-4 mm, delta_ADM 50 um.
+
+  On each task's realistic suite (``python -m eval.compare --suite realistic --seeds 0 1 2
+  --baselines Oracle FixedFeed``; 18 passes traditional, 15 dual) the Oracle never exceeds
+  delta_ADM, and the best fixed feed removes 0.515 (traditional v1), 0.379 (dual) and 0.404
+  (traditional v0) of its mean MRR.
+
+  :data:`REALISTIC_TASK_IDS` names the current realistic task of each drive.
 
 ``max_episode_steps`` lets the default 200 mm pass finish at the slowest feed of the default
 range with 25 % margin (traditional: 0.5 mm/s, 400 s = 8000 steps of 50 ms; dual: 1 mm/s).
@@ -54,7 +63,7 @@ from typing import Any, Mapping
 
 from .milling_feed import INTERFACE_KWARGS, MillingFeedEnv
 
-__all__ = ["ENV_IDS", "INTERFACE_IDS", "REALISTIC_TASKS", "ENTRY_POINT", "register_envs", "make_milling_env", "resolve_params",
+__all__ = ["ENV_IDS", "INTERFACE_IDS", "REALISTIC_TASKS", "REALISTIC_TASK_IDS", "ENTRY_POINT", "register_envs", "make_milling_env", "resolve_params",
            "interface_env_id", "spawn_safe_id"]
 
 ENTRY_POINT = "millenv.envs:make_milling_env"
@@ -98,14 +107,33 @@ REALISTIC_COMMON = {"physics": "realistic", "observation_mode": "sensors", "forc
 #: cutter's diameter, outweighs the radial edge force (measured, traditional drive, 60 mm
 #: passes, `python -m eval.authority`: h = 3 mm, S = 2.3 -> 33 mm/s: peak 319 -> 1472 um; at h = 1 mm only
 #: 413 -> 380 um).
+#:
+#: Traditional v1 moves v0's depths (2-3 mm, delta_ADM 400 um) to where the mean F_Y keeps its
+#: sign at every feed of the range.  The column is a vertical axis: gravity does not preload its
+#: gear, only F_Y does, and in v0's range F_Y reverses inside the feed range (2.5 mm: -37 N at
+#: S_min, +26 N at 8 mm/s), so that the column crosses its backlash gap (2 x 0.49 arcmin, 250 um
+#: of tool travel at 0.885 m reach) and floats in it.  No motor-side sensor sees the link state
+#: there: the nominal twin's next-interval peak |delta_T| is off by 35.7 % rms where
+#: |F_Y| < 10 N against 3.5 % where F_Y > 60 N (v0, with every drive-side state).  From 3 mm
+#: F_Y > 49 N at every feed, and the model-propagated twin's error is 4.4 % rms against 13.1 %
+#: on v0 (``python -m eval.predictability --task-id ... --by-force``).  A process engineer
+#: preloads a backlash axis the same way, by the choice of the cut.  At 3.4 mm the deviation at
+#: S_min is 471 um and at 3.0 mm 500 um is reached near 9.5 mm/s, where the spindle draws 1.95
+#: of its 2 kW.
 REALISTIC_TASKS = {
     "millenv/RoboticMilling-Traditional-Realistic-v0": {
         **REALISTIC_COMMON, "drive": "traditional", "depth_mm": 2.5, "depth_range_mm": (2.0, 3.0),
         "admissible_deviation_um": 400.0},
+    "millenv/RoboticMilling-Traditional-Realistic-v1": {
+        **REALISTIC_COMMON, "drive": "traditional", "depth_mm": 3.2, "depth_range_mm": (3.0, 3.4),
+        "admissible_deviation_um": 500.0},
     "millenv/RoboticMilling-DualMotor-Realistic-v0": {
         **REALISTIC_COMMON, "drive": "dual", "depth_mm": 3.5, "depth_range_mm": (3.0, 4.0),
         "admissible_deviation_um": 50.0},
 }
+#: drive -> its current realistic task id (the suites of eval.compare and eval.predictability)
+REALISTIC_TASK_IDS = {"traditional": "millenv/RoboticMilling-Traditional-Realistic-v1",
+                      "dual": "millenv/RoboticMilling-DualMotor-Realistic-v0"}
 
 #: id -> (registered kwargs, max_episode_steps)
 ENV_IDS = {

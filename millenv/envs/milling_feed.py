@@ -438,6 +438,10 @@ class MillingFeedEnv(gym.Env):
       (defaults: v0's mapping, bit for bit).
     * ``millenv/RoboticMilling-Traditional-MRR-v1``: the MRR-v0 interface with the iso-deviation
       feed-forward, a rise limit of 1.25 per interval and a 0.1 mm lookahead.
+    * ``millenv/RoboticMilling-Traditional-Realistic-v1``: the traditional realistic task on
+      radial depths of 3-3.4 mm with delta_ADM = 500 um (v0: 2-3 mm, 400 um), where F_Y keeps
+      the column's gear loaded at every feed of the range; on v0's depths it reverses inside the
+      range and the column floats in its backlash gap (``millenv.envs.REALISTIC_TASKS``).
     * Later, without a version bump: the "mrr" mode's ``mrr_hold_on_change`` (default None:
       the earlier mapping, bit for bit).  Then the feed shapers ``feed_ramp_s`` and
       ``feed_zv_period_s`` / ``feed_zv_damping`` (default 0: the earlier dynamics, bit for bit)

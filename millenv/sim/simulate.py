@@ -89,6 +89,11 @@ def merge_stats(into: np.ndarray, part: np.ndarray) -> None:
     into[_MINIMA] = np.minimum(into[_MINIMA], part[_MINIMA])
 
 
+#: state fields (per joint) the drive controller holds itself: the speed- and link-loop
+#: integrators, the motor- and link-angle observers, the current loops' torques
+CONTROLLER_FIELDS = (K.J_IV, K.J_U, K.J_THE, K.J_OME, K.J_QE, K.J_QDE, K.J_TQ, K.J_TQL)
+
+
 @dataclass(frozen=True)
 class SimSnapshot:
     """The dynamic state of a :class:`PassSimulator` (see :meth:`PassSimulator.snapshot`)."""
@@ -803,6 +808,27 @@ class PassSimulator:
         self.stats[:] = snap.stats
         self.rng[:] = snap.rng
         self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = snap.init_force
+
+    def write_measured(self, state: np.ndarray) -> None:
+        """Write what the cell's CNC knows of this plant's drives into ``state``, a digital
+        twin's state vector of the same layout: the controller's own states (speed- and
+        link-loop integrators, the motor- and link-angle observers, the current loops' torques)
+        and the primary motors' angles and speeds as the resolver observers estimate them (the
+        true values where the sensors are ideal).  The links and the loader motors stay the
+        twin's own: a link encoder's estimate written into the link state made the dual drive's
+        next-interval predictions worse (21.6 % rms error against 12.5 % without, realistic
+        task, ``python -m eval.predictability``), since one of its counts moves the tool by
+        about half of that task's delta_ADM."""
+        if not isinstance(state, np.ndarray) or state.shape != self.state.shape:
+            raise ValueError(f"write_measured needs a state vector of shape {self.state.shape}")
+        st, e = self.state, self.eff
+        motor_obs = e[K.E_RES_STEP] > 0.0 or e[K.E_RES_NOISE] > 0.0
+        for j in range(K.N_JOINTS):
+            b = K.S_JOINT0 + j * K.S_JSTRIDE
+            for f in CONTROLLER_FIELDS:
+                state[b + f] = st[b + f]
+            state[b + K.J_THP] = st[b + (K.J_THE if motor_obs else K.J_THP)]
+            state[b + K.J_OMP] = st[b + (K.J_OME if motor_obs else K.J_OMP)]
 
     @property
     def feed_zv_half_s(self) -> float:

@@ -111,6 +111,8 @@ millenv/RoboticMilling-DualMotor-v0:
 # the paper recipe's: with its weights (w_violation 1, w_excess 5, target 0.95, w_above 1) the
 # first seed spent 5.9 % (traditional) and 4.0 % (dual) of its cycle above delta_ADM on the
 # realistic suite, trading overcut for the discounted removal reward.
+# Traditional-Realistic-v1 (the task on its preloaded depths, 3-3.4 mm) uses v0's entry with its
+# own depth range.
 millenv/RoboticMilling-Traditional-Realistic-v0: &realistic_traditional
   n_envs: 4
   n_timesteps: !!float 1e6
@@ -135,6 +137,18 @@ millenv/RoboticMilling-Traditional-Realistic-v0: &realistic_traditional
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
         depth_range_mm: [2.0, 3.0]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 0.9
+        w_above: 3.0
+
+# v1: the traditional task on its preloaded depths (millenv.envs.REALISTIC_TASKS)
+millenv/RoboticMilling-Traditional-Realistic-v1:
+  <<: *realistic_traditional
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [3.0, 3.4]
     - train.wrappers.DeviationGapShaping:
         w_gap: 1.0
         target: 0.9
@@ -187,6 +201,13 @@ train:
       - train.wrappers.WorkpieceMixture:
           kinds: [flat, step, ramp, random]
           depth_range_mm: [2.0, 3.0]
+          cycle: true
+    eval_episodes: 4
+  millenv/RoboticMilling-Traditional-Realistic-v1:
+    eval_env_wrapper:
+      - train.wrappers.WorkpieceMixture:
+          kinds: [flat, step, ramp, random]
+          depth_range_mm: [3.0, 3.4]
           cycle: true
     eval_episodes: 4
   millenv/RoboticMilling-DualMotor-Realistic-v0:

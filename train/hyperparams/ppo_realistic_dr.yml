@@ -48,6 +48,17 @@ millenv/RoboticMilling-Traditional-Realistic-v0: &realistic_traditional
         target: 0.9
         w_above: 3.0
 
+millenv/RoboticMilling-Traditional-Realistic-v1:
+  <<: *realistic_traditional
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [3.0, 3.4]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 0.9
+        w_above: 3.0
+
 millenv/RoboticMilling-DualMotor-Realistic-v0:
   <<: *realistic_traditional
   env_kwargs:
@@ -71,6 +82,13 @@ train:
       - train.wrappers.WorkpieceMixture:
           kinds: [flat, step, ramp, random]
           depth_range_mm: [2.0, 3.0]
+          cycle: true
+    eval_episodes: 4
+  millenv/RoboticMilling-Traditional-Realistic-v1:
+    eval_env_wrapper:
+      - train.wrappers.WorkpieceMixture:
+          kinds: [flat, step, ramp, random]
+          depth_range_mm: [3.0, 3.4]
           cycle: true
     eval_episodes: 4
   millenv/RoboticMilling-DualMotor-Realistic-v0:

@@ -45,6 +45,40 @@ millenv/RoboticMilling-Traditional-Realistic-v0:
       w_gap: 1.0
       target: 1.0
       w_above: 1.0
+millenv/RoboticMilling-Traditional-Realistic-v1:
+  n_envs: 4
+  n_timesteps: 1000000.0
+  policy: MlpPolicy
+  normalize: dict(norm_obs=True, norm_reward=True)
+  n_steps: 512
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: lin_3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)
+  env_kwargs:
+    w_mrr: 40.0
+    w_violation: 1.0
+    w_excess: 5.0
+  env_wrapper:
+  - train.wrappers.WorkpieceMixture:
+      kinds:
+      - flat
+      - step
+      - ramp
+      - random
+      depth_range_mm:
+      - 3.0
+      - 3.4
+  - train.wrappers.DeviationGapShaping:
+      w_gap: 1.0
+      target: 1.0
+      w_above: 1.0
 millenv/RoboticMilling-DualMotor-Realistic-v0:
   n_envs: 4
   n_timesteps: 1000000.0
@@ -91,6 +125,19 @@ train:
         depth_range_mm:
         - 2.0
         - 3.0
+        cycle: true
+    eval_episodes: 4
+  millenv/RoboticMilling-Traditional-Realistic-v1:
+    eval_env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds:
+        - flat
+        - step
+        - ramp
+        - random
+        depth_range_mm:
+        - 3.0
+        - 3.4
         cycle: true
     eval_episodes: 4
   millenv/RoboticMilling-DualMotor-Realistic-v0:
