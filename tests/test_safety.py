@@ -66,7 +66,9 @@ def test_filter_bad_input(step_env):
                      ({"margin": 0.0}, "margin"), ({"margin": 1.2}, "margin"), ({"margin": "x"}, "margin"),
                      ({"bisection_steps": 0}, "bisection_steps"), ({"adapt_rate": 0.0}, "adapt_rate"),
                      ({"fallback_decel": 2.0}, "fallback_decel"), ({"state_source": "link"}, "state_source"),
-                     ({"state_source": "model", "twin_noise": "plant"}, "twin_noise")):
+                     ({"state_source": "model", "twin_noise": "plant"}, "twin_noise"),
+                     ({"state_source": "measured", "twin_noise": "plant"}, "twin_noise"),
+                     ({"max_feed_rise": 0.0}, "max_feed_rise"), ({"max_feed_rise": 11.0}, "max_feed_rise")):
         with pytest.raises(ValueError, match=name):
             PredictiveSafetyFilter(pol, step_env, **kw)
     with pytest.raises(ValueError, match="millenv"):
@@ -156,6 +158,63 @@ def test_model_state_follows_the_cnc_clock_and_path():
     env.close()
 
 
+@pytest.mark.parametrize("drive", ["traditional", "dual"])
+def test_measured_state_is_what_the_cnc_holds(drive):
+    """state_source="measured": the model state with the CNC's controller states and the
+    resolver observers' estimates of the motors written in; the links stay the model's own."""
+    from millenv.sim import kernel as K
+    from millenv.sim.simulate import CONTROLLER_FIELDS
+    env = gym.make(f"millenv/RoboticMilling-{'Traditional' if drive == 'traditional' else 'DualMotor'}-Realistic-v0",
+                   length_mm=20.0, workpiece="flat")
+    f = GreedyTwin(env, state_source="measured")
+    obs, _ = env.reset(seed=0)
+    plant = env.unwrapped.simulator
+    obs, *_ = env.step(f.predict(obs)[0])            # from the second interval on (the first: the start)
+    for _ in range(8):
+        a, _ = f.predict(obs)
+        m, p = f._model_state.state, plant.state
+        for j in range(K.N_JOINTS):
+            b = K.S_JOINT0 + j * K.S_JSTRIDE
+            assert all(m[b + c] == p[b + c] for c in CONTROLLER_FIELDS)
+            assert m[b + K.J_THP] == p[b + K.J_THE] != p[b + K.J_THP]      # the resolver's estimate
+            assert m[b + K.J_Q] != p[b + K.J_Q]
+        obs, *_ = env.step(a)
+    with pytest.raises(ValueError, match="write_measured"):
+        plant.write_measured(np.zeros(3))
+    env.close()
+
+
+def test_measured_state_is_the_plant_state_with_ideal_sensors(step_env):
+    """On the paper preset (ideal sensors, no observers) the CNC's view of the motors is the
+    true state, and the measured-state filter decides as the plant-state one."""
+    obs, _ = step_env.reset(seed=0)
+    f_meas = PredictiveSafetyFilter(ConstantAction(1.0), step_env, margin=0.98, state_source="measured")
+    f_plant = PredictiveSafetyFilter(ConstantAction(1.0), step_env, margin=0.98)
+    r_meas = run_episode(step_env, f_meas, seed=0)
+    r_plant = run_episode(step_env, f_plant, seed=0)
+    assert f_meas.interventions == f_plant.interventions > 0
+    assert r_meas.mrr_mm3_s == pytest.approx(r_plant.mrr_mm3_s, rel=1e-3)
+    assert r_meas.violation_time_s == 0.0
+
+
+def test_max_feed_rise_bounds_every_rise_and_never_a_fall(step_env):
+    """max_feed_rise caps the feed's rise per interval (counted as an intervention); a fall is
+    never limited."""
+    f = PredictiveSafetyFilter(ConstantAction(1.0), step_env, margin=0.98, max_feed_rise=0.05)
+    obs, _ = step_env.reset(seed=0)
+    u = step_env.unwrapped
+    feeds, done = [u.feed_mm_s], False
+    while not done:
+        a, _ = f.predict(obs)
+        obs, _, term, trunc, _ = step_env.step(a)
+        feeds.append(u.feed_mm_s)
+        done = term or trunc
+    ratio = np.array(feeds[1:]) / np.array(feeds[:-1])
+    assert ratio.max() <= 1.05 + 1e-6 and ratio.max() > 1.04      # it binds, and holds
+    assert ratio.min() < 0.97                                      # the deep step still brakes harder
+    assert f.interventions > 0 and "max_feed_rise=0.05" in repr(f)
+
+
 def test_greedy_twin_is_admissible_and_faster_than_s_min(step_env):
     g = GreedyTwin(step_env)
     r = run_episode(step_env, g, seed=0)
@@ -214,11 +273,17 @@ def test_compare_model_mpc_row_and_filter_state(tmp_path):
     assert build_parser().parse_args(["--out", "x", "--filter-state", "model"]).filter_state == "model"
     assert tuple(build_parser()._option_string_actions["--filter-state"].choices) == \
         PredictiveSafetyFilter.STATE_SOURCES
-    assert "ModelMPC" in EXTRA_BASELINES
+    from eval.bench_env import FILTER_STATES
+    assert FILTER_STATES == PredictiveSafetyFilter.STATE_SOURCES
+    assert {"ModelMPC", "MeasuredMPC"} <= set(EXTRA_BASELINES)
     rows = run_compare(tmp_path / "c", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
-                       length_mm=12.0, baselines=["ModelMPC"], plots=False, progress=False)
-    mpc = next(r for r in rows if r["policy"] == "ModelMPC")
-    assert mpc["error"] == "" and mpc["finished"] and mpc["violation_time_s"] == 0.0
+                       length_mm=12.0, baselines=["ModelMPC", "MeasuredMPC"], plots=False, progress=False)
+    for name in ("ModelMPC", "MeasuredMPC"):
+        mpc = next(r for r in rows if r["policy"] == name)
+        assert mpc["error"] == "" and mpc["finished"] and mpc["violation_time_s"] == 0.0
+    with pytest.raises(ValueError, match="filter_max_rise"):
+        run_compare(tmp_path / "e", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
+                    length_mm=12.0, baselines=["ModelMPC"], filter_max_rise=0.0, plots=False, progress=False)
     with pytest.raises(ValueError, match="filter_state"):
         run_compare(tmp_path / "d", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
                     length_mm=12.0, baselines=["ModelMPC"], filter_state="snapshot", plots=False, progress=False)
@@ -366,3 +431,30 @@ def test_shipped_realistic_request_policy_behind_the_model_state_filter():
     assert alone.violation_time_s > 0.1
     assert filt.violation_time_s < 0.05 * alone.violation_time_s and filt.violation_time_s < 0.01 * filt.cycle_time_s
     assert filt.mrr_mm3_s > 3.0 * slow.mrr_mm3_s and f.interventions > 0
+
+
+def test_shipped_traditional_request_policy_behind_the_measured_state_filter():
+    """ppo_realistic_request_traditional (the v1 task) records its recipe and its filter
+    (state_source="measured", max_feed_rise 0.1); behind that filter it violates a small
+    fraction of what it violates alone, at more than twice S_min's removal rate (measured, 40
+    mm, seed 0: 2.38 s alone, 0.14 s filtered, MRR 2.6x S_min)."""
+    import json
+    from agents import POLICIES_DIR, load_policy
+    from train.cli import HYPERPARAMS_DIR, load_hyperparams
+    path = POLICIES_DIR / "ppo_realistic_request_traditional.zip"
+    meta = json.loads(path.with_suffix(".json").read_text())
+    hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"], HYPERPARAMS_DIR / "ppo_realistic_request.yml")))
+    assert meta["hyperparams"] == hp and meta["env"] == "millenv/RoboticMilling-Traditional-Realistic-v1"
+    assert "-conf train/hyperparams/ppo_realistic_request.yml" in meta["command"] and "/work" not in meta["command"]
+    kw = {k: v for k, v in meta["filter"].items() if k != "class"}
+    assert kw == {"horizon_s": 1.0, "margin": 0.98, "state_source": "measured", "max_feed_rise": 0.1}
+    pol = load_policy(path)
+    env = pol.make_env(workpiece="random", length_mm=40.0)
+    assert env.unwrapped.observation_mode == "sensors" and not env.unwrapped.force_sensor
+    alone = run_episode(env, pol, seed=0)
+    f = PredictiveSafetyFilter(pol, env, **kw)
+    filt = run_episode(env, f, seed=0)
+    slow = run_episode(env, ConstantAction(-1.0), seed=0)
+    assert alone.violation_time_s > 1.0
+    assert filt.violation_time_s < 0.1 * alone.violation_time_s
+    assert filt.mrr_mm3_s > 2.2 * slow.mrr_mm3_s and f.interventions > 0
