@@ -815,10 +815,10 @@ class PassSimulator:
         link-loop integrators, the motor- and link-angle observers, the current loops' torques)
         and the primary motors' angles and speeds as the resolver observers estimate them (the
         true values where the sensors are ideal).  The links and the loader motors stay the
-        twin's own: a link encoder's estimate written into the link state made the dual drive's
-        next-interval predictions worse (21.6 % rms error against 12.5 % without, realistic
-        task, ``python -m eval.predictability``), since one of its counts moves the tool by
-        about half of that task's delta_ADM."""
+        twin's own.  A version of this method that also wrote the link encoders' estimates
+        into the link states made the dual drive's next-interval predictions worse (21.6 %
+        rms error against 12.5 % without, realistic task, ``python -m eval.predictability``):
+        one encoder count moves the tool by about half of that task's delta_ADM."""
         if not isinstance(state, np.ndarray) or state.shape != self.state.shape:
             raise ValueError(f"write_measured needs a state vector of shape {self.state.shape}")
         st, e = self.state, self.eff
