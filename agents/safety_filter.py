@@ -126,6 +126,10 @@ class PredictiveSafetyFilter:
         elastic gears; a twin that measures no link state cannot follow that ringing, and its
         predictions err most right after a step (traditional drive, realistic task:
         ``agents/policies/README.md``).
+    ensemble : int
+        Members of the twin's state, in [1, 16] (default 1): each prediction is the largest
+        over the members, each propagated with its own draw of the sensor noise (with a model
+        state, its own estimate of the unmeasured states).  The cost grows with the members.
     name : str, optional
 
     Attributes
@@ -145,7 +149,7 @@ class PredictiveSafetyFilter:
     def __init__(self, policy: Any, env: Any, horizon_s: float | None = DEFAULT_HORIZON_S, margin: float = 0.98,
                  bisection_steps: int = 8, adapt: bool = True, adapt_rate: float = 0.3,
                  fallback_decel: float = 0.2, twin_noise: str = "own", state_source: str = "plant",
-                 max_feed_rise: float | None = None, name: str | None = None):
+                 max_feed_rise: float | None = None, ensemble: int = 1, name: str | None = None):
         if not hasattr(policy, "predict"):
             raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
         self.env = _millenv_env(env)
@@ -161,6 +165,11 @@ class PredictiveSafetyFilter:
         self.max_feed_rise = None if max_feed_rise is None else check_number("max_feed_rise", max_feed_rise,
                                                                              0.0, 10.0, lo_open=True)
         self.twin_noise = check_choice("twin_noise", twin_noise, ("own", "plant"))
+        if isinstance(ensemble, bool) or not isinstance(ensemble, (int, np.integer)) or not 1 <= ensemble <= 16:
+            raise ValueError(f"ensemble must be an integer in [1, 16], got {ensemble!r}")
+        if ensemble > 1 and self.twin_noise == "plant":
+            raise ValueError("ensemble > 1 needs twin_noise='own': with the plant's noise every member is the same")
+        self.ensemble = int(ensemble)
         self.state_source = check_choice("state_source", state_source, self.STATE_SOURCES)
         if self.state_source != "plant" and self.twin_noise == "plant":
             raise ValueError('twin_noise="plant" replays the plant\'s noise from its snapshot; '
@@ -209,35 +218,42 @@ class PredictiveSafetyFilter:
             if self.state_source != "plant":
                 # the pass starts in static equilibrium at the commanded feed, where the CNC is
                 self._twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
-                self._model_state = self._twin.snapshot()
+                self._model_states = [self._twin.snapshot() for _ in range(self.ensemble)]
         return self._twin
+
+    @property
+    def _model_state(self):
+        """The first ensemble member's model state."""
+        return self._model_states[0]
 
     def _own_noise(self, twin) -> None:
         """Give the twin a fresh draw of the sensor noise to come (one stream per rollout)."""
         self._rollouts += 1
         twin.rng[0] = np.uint64((0x2545F4914F6CDD1D + self._rollouts * 0x9E3779B97F4A7C15) % 2**64 or 1)
 
-    def _start_state(self, twin):
-        """The state a prediction starts from: the plant's, or the model's own (``state_source``),
-        advanced through the interval the env applied since the last call."""
+    def _start_state(self, twin) -> tuple:
+        """The states a prediction starts from, one per ensemble member: the plant's, or the
+        model's own (``state_source``), advanced through the interval the env applied since the
+        last call, each member with its own draw of the noise."""
         env = self.env
         if self.state_source == "plant":
-            return env.simulator.snapshot()
+            return (env.simulator.snapshot(),) * self.ensemble
+        from millenv.sim.simulate import SimulationDivergedError
         # the CNC's clock: the steps the plant ran since the model state's time
-        steps = int(round((env.simulator.time_s - self._model_state.state[K.S_T]) / twin.dt))
+        steps = int(round((env.simulator.time_s - self._model_states[0].state[K.S_T]) / twin.dt))
         if steps > 0:                    # the interval just applied, at the feed the CNC commanded
-            twin.restore(self._model_state)
-            self._own_noise(twin)
             self._tab[0] = env.feed_mm_s * 1e-3
-            from millenv.sim.simulate import SimulationDivergedError
-            try:
-                twin.advance(steps, self._tab, stats=twin.new_stats())
-            except SimulationDivergedError:
-                twin.reset(env.feed_mm_s, s0_mm=env.simulator.s_mm, seed=0)   # start over, in equilibrium
-            self._model_state = twin.snapshot()
-            if self.state_source == "measured":
-                env.simulator.write_measured(self._model_state.state)
-        return self._model_state
+            for i, member in enumerate(self._model_states):
+                twin.restore(member)
+                self._own_noise(twin)
+                try:
+                    twin.advance(steps, self._tab, stats=twin.new_stats())
+                except SimulationDivergedError:
+                    twin.reset(env.feed_mm_s, s0_mm=env.simulator.s_mm, seed=0)   # start over, in equilibrium
+                self._model_states[i] = twin.snapshot()
+                if self.state_source == "measured":
+                    env.simulator.write_measured(self._model_states[i].state)
+        return tuple(self._model_states)
 
     def _learn(self, obs: np.ndarray) -> None:
         """Compare the interval just measured with the twin's prediction for it."""
@@ -261,7 +277,26 @@ class PredictiveSafetyFilter:
             self._bias = (1 - r) * self._bias + r * max(0.0, err)
 
     # ------------------------------------------------------------------ prediction
-    def _rollout(self, twin, snap, action: float, limit: float = math.inf) -> tuple[float, float, float, float]:
+    def _rollout(self, twin, snaps: tuple, action: float, limit: float = math.inf) -> tuple[float, float, float, float]:
+        """Rollouts of ``action`` from every ensemble member's state (:meth:`_rollout_one`):
+        the largest peaks, and the members' mean force and power (what the material estimate
+        compares with the measurement: the mean has less of the members' noise).  Stops at the
+        first member whose peak exceeds ``limit`` (the candidate is rejected either way)."""
+        res = []
+        for snap in snaps:
+            r = self._rollout_one(twin, snap, action, limit)
+            res.append(r)
+            if not r[0] <= limit:
+                break
+        if len(res) == 1:
+            return res[0]
+
+        def mean(i: int) -> float:      # exactly the value when the members agree (noise-free presets)
+            x0 = res[0][i]
+            return x0 + sum(r[i] - x0 for r in res[1:]) / len(res)
+        return max(r[0] for r in res), mean(1), max(r[2] for r in res), mean(3)
+
+    def _rollout_one(self, twin, snap, action: float, limit: float = math.inf) -> tuple[float, float, float, float]:
         """Twin rollout of ``action`` for one interval, then the fallback, to ``horizon_s``.
         Returns (peak |delta_T| in um over the horizon, mean |F_Y|, peak and mean spindle power
         in the first interval); stops early once the peak exceeds ``limit`` (the candidate is
@@ -435,7 +470,8 @@ class PredictiveSafetyFilter:
 
     def __repr__(self) -> str:
         return (f"PredictiveSafetyFilter({self.policy!r}, horizon_s={self.horizon_s}, "
-                f"margin={self.margin}, state_source={self.state_source!r}, max_feed_rise={self.max_feed_rise})")
+                f"margin={self.margin}, state_source={self.state_source!r}, max_feed_rise={self.max_feed_rise}, "
+                f"ensemble={self.ensemble})")
 
 
 class GreedyTwin(PredictiveSafetyFilter):

@@ -123,11 +123,11 @@ def validate() -> float:
 
 
 def filter_cost(seconds: float, seed: int = 0, horizons: Sequence[float | None] = (None,),
-                state_source: str = "plant") -> dict:
+                state_source: str = "plant", ensemble: int = 1) -> dict:
     """Wall time (ms) per env step of the predictive safety filter (its checks only), around a
     constant S_max request and around each shipped traditional-drive policy, for each prediction
     horizon in ``horizons`` (s; None: the filter's default), with predictions from the plant's
-    state or the twin's own (``state_source``).  Returns ``{horizon: {case: ms,
+    state or the twin's own (``state_source``), with ``ensemble`` members.  Returns ``{horizon: {case: ms,
     case + " interventions": fraction}}``; each policy is loaded, and timed unfiltered, once."""
     from agents import POLICIES_DIR, ConstantAction, PredictiveSafetyFilter, load_policy
     kw = {"action_mode": "mrr", "max_feed_change": 0.04, "preview_points": 10, "workpiece": "step"}
@@ -153,7 +153,7 @@ def filter_cost(seconds: float, seed: int = 0, horizons: Sequence[float | None] 
         env = gym.make("millenv/RoboticMilling-Traditional-v0", **kw)
         plain = per_step(env, pol)
         for h in horizons:
-            filt = PredictiveSafetyFilter(pol, env, horizon_s=h, state_source=state_source)
+            filt = PredictiveSafetyFilter(pol, env, horizon_s=h, state_source=state_source, ensemble=ensemble)
             out[h][name] = 1e3 * (per_step(env, filt) - plain)
             out[h][name + " interventions"] = filt.interventions / max(filt.steps, 1)
     return out
@@ -173,18 +173,25 @@ def main(argv: list[str] | None = None) -> None:
                     help="the filter's prediction horizons (s) to measure, side by side (default: the filter's)")
     ap.add_argument("--filter-state", nargs="+", default=["plant"], choices=FILTER_STATES,
                     help="the filter's state sources to measure, one after the other (default: plant)")
+    ap.add_argument("--filter-ensemble", type=int, nargs="+", default=[1], metavar="K",
+                    help="the filter's ensemble sizes to measure, one after the other (default: 1)")
     args = ap.parse_args(argv)
     for h in args.filter_horizon:
         if h is not None:
             check_number("--filter-horizon", h, 0.0, 10.0, lo_open=True)
+    for k in args.filter_ensemble:
+        if not 1 <= k <= 16:
+            raise ValueError(f"--filter-ensemble must be an integer in [1, 16], got {k}")
     pin_to_core(0)                    # one core
     if args.filter:
         for src in args.filter_state:
-            for h, res in filter_cost(args.seconds, horizons=args.filter_horizon, state_source=src).items():
-                print(f"PredictiveSafetyFilter cost per env step, horizon {'the default' if h is None else f'{h:g} s'}, "
-                      f"state_source={src} (traditional, step workpiece, mrr interface, one core)")
-                for k, v in res.items():
-                    print(f"  {k:40s} {v:8.3f}" + ("" if "interventions" in k else " ms/step (goal <= 5)"))
+            for k in args.filter_ensemble:
+                for h, res in filter_cost(args.seconds, horizons=args.filter_horizon, state_source=src,
+                                          ensemble=k).items():
+                    print(f"PredictiveSafetyFilter cost per env step, horizon {'the default' if h is None else f'{h:g} s'}, "
+                          f"state_source={src}, ensemble={k} (traditional, step workpiece, mrr interface, one core)")
+                    for case, v in res.items():
+                        print(f"  {case:40s} {v:8.3f}" + ("" if "interventions" in case else " ms/step (goal <= 5)"))
         return
     print("env steps/s through the interface ids, random policy, one core, random stock 0.15-1.6 mm")
     for env_id in INTERFACE_BENCH_IDS:

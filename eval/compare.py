@@ -391,7 +391,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
                 length_mm: float = 200.0, baselines: Sequence[str] = BASELINES,
                 fixed_start: str = "steady", shield: float | None = None,
                 safety_filter: float | None = None, filter_horizon_s: float | None = None,
-                filter_state: str = "plant", filter_max_rise: float | None = None,
+                filter_state: str = "plant", filter_max_rise: float | None = None, filter_ensemble: int = 1,
                 mismatch: Sequence[str] | dict | None = None, workers: int = 1, resume: bool = False, oracle_cache: str | os.PathLike | None = None,
                 plots: bool = True, progress: bool = True, address: str | None = None) -> list[dict]:
     """Evaluate the policies on the suite and write the CSV, the Markdown table and the plots.
@@ -426,6 +426,8 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     filter_max_rise : float, optional
         The filter's ``max_feed_rise``: the feed rises by at most this fraction per interval
         (default: no limit).
+    filter_ensemble : int
+        The filter's ``ensemble``: members of its twin state (default 1).
     mismatch : list of "KEY=VALUE" or dict, optional
         The plant's truth (domain-randomisation keys, pinned); the baselines, the Oracle and the
         filters plan with the nominal model.
@@ -462,6 +464,9 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     filter_state = check_choice("filter_state", filter_state, PredictiveSafetyFilter.STATE_SOURCES)
     if filter_max_rise is not None:
         filter_max_rise = check_number("filter_max_rise", filter_max_rise, 0.0, 10.0, lo_open=True)
+    if isinstance(filter_ensemble, bool) or not isinstance(filter_ensemble, (int, np.integer)) \
+            or not 1 <= filter_ensemble <= 16:
+        raise ValueError(f"filter_ensemble must be an integer in [1, 16], got {filter_ensemble!r}")
     seeds = [int(s) if isinstance(s, (int, np.integer)) else s for s in seeds]
     _validate(out, drives, scenarios, seeds, length_mm)
     bad = [b for b in baselines if b not in BASELINES + EXTRA_BASELINES]
@@ -484,7 +489,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     out_abs = Path(out).resolve()
     job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
                (Path(oracle_cache) if oracle_cache else out_abs / ".oracle_cache").resolve(), out_abs, plots,
-               models_abs, filter_horizon_s, filter_state, filter_max_rise)
+               models_abs, filter_horizon_s, filter_state, filter_max_rise, int(filter_ensemble))
     # the workers start (Ray, imports, model loads) while this process checks the models: a
     # parallel run's fixed cost overlaps the check instead of following it
     with ThreadPoolExecutor(max_workers=1) as ex:      # leaving it waits for the check
@@ -670,6 +675,7 @@ class _Job:
     filter_horizon_s: float | None = None     # None: PredictiveSafetyFilter's default
     filter_state: str = "plant"               # the filter's state_source
     filter_max_rise: float | None = None      # the filter's max_feed_rise
+    filter_ensemble: int = 1                  # the filter's ensemble
 
     @property
     def mismatch_text(self) -> str:
@@ -754,7 +760,7 @@ def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict, float]
             from agents import PredictiveSafetyFilter
             pol = _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
                 _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s,
-                state_source=job.filter_state, max_feed_rise=job.filter_max_rise))
+                state_source=job.filter_state, max_feed_rise=job.filter_max_rise, ensemble=job.filter_ensemble))
     env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
     if isinstance(pol, _PerEnv):
         pol = pol(env)
@@ -1113,6 +1119,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "measurements and controller states written in (the last two: what a cell can run)")
     p.add_argument("--filter-max-rise", type=float, default=None, metavar="FRACTION",
                    help="the filter lets the feed rise by at most this fraction per interval (e.g. 0.05)")
+    p.add_argument("--filter-ensemble", type=int, default=1, metavar="K",
+                   help="members of the filter's twin state; each prediction is the largest over them (default 1)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                    help="seeds of the random and held-out scenarios")
     p.add_argument("--length-mm", type=float, default=200.0, help="pass length (mm)")
@@ -1154,7 +1162,7 @@ def main(argv: list[str] | None = None) -> int:
                            length_mm=length, baselines=args.baselines, fixed_start=args.fixed_start,
                            shield=args.shield, safety_filter=args.safety_filter,
                            filter_horizon_s=args.filter_horizon_s, filter_state=args.filter_state,
-                           filter_max_rise=args.filter_max_rise,
+                           filter_max_rise=args.filter_max_rise, filter_ensemble=args.filter_ensemble,
                            mismatch=args.mismatch,
                            workers=args.workers, resume=args.resume, oracle_cache=args.oracle_cache,
                            plots=not args.no_plots, progress=not args.no_progress, address=args.address)

@@ -68,7 +68,9 @@ def test_filter_bad_input(step_env):
                      ({"fallback_decel": 2.0}, "fallback_decel"), ({"state_source": "link"}, "state_source"),
                      ({"state_source": "model", "twin_noise": "plant"}, "twin_noise"),
                      ({"state_source": "measured", "twin_noise": "plant"}, "twin_noise"),
-                     ({"max_feed_rise": 0.0}, "max_feed_rise"), ({"max_feed_rise": 11.0}, "max_feed_rise")):
+                     ({"max_feed_rise": 0.0}, "max_feed_rise"), ({"max_feed_rise": 11.0}, "max_feed_rise"),
+                     ({"ensemble": 0}, "ensemble"), ({"ensemble": 17}, "ensemble"), ({"ensemble": 2.0}, "ensemble"),
+                     ({"ensemble": True}, "ensemble"), ({"ensemble": 2, "twin_noise": "plant"}, "ensemble")):
         with pytest.raises(ValueError, match=name):
             PredictiveSafetyFilter(pol, step_env, **kw)
     with pytest.raises(ValueError, match="millenv"):
@@ -215,6 +217,28 @@ def test_max_feed_rise_bounds_every_rise_and_never_a_fall(step_env):
     assert f.interventions > 0 and "max_feed_rise=0.05" in repr(f)
 
 
+def test_ensemble_members_are_the_model_state_drawn_again(step_env):
+    """An ensemble's members are the same model state where nothing is random (the paper
+    preset: the same decisions as one member), and their own draws of it under the realistic
+    preset's sensor noise, each on the plant's clock."""
+    from millenv.sim import kernel as K
+    one = PredictiveSafetyFilter(ConstantAction(1.0), step_env, margin=0.98, state_source="model")
+    three = PredictiveSafetyFilter(ConstantAction(1.0), step_env, margin=0.98, state_source="model", ensemble=3)
+    r1, r3 = run_episode(step_env, one, seed=0), run_episode(step_env, three, seed=0)
+    assert r3.mrr_mm3_s == pytest.approx(r1.mrr_mm3_s, rel=1e-9) and three.interventions == one.interventions
+    assert "ensemble=3" in repr(three)
+    env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v1", length_mm=20.0, workpiece="flat")
+    f = GreedyTwin(env, state_source="measured", ensemble=3)
+    obs, _ = env.reset(seed=0)
+    for _ in range(6):
+        obs, *_ = env.step(f.predict(obs)[0])
+    f.predict(obs)
+    a, b, c = (m.state for m in f._model_states)
+    assert a[K.S_T] == b[K.S_T] == c[K.S_T] == pytest.approx(env.unwrapped.simulator.time_s)
+    assert not np.array_equal(a, b) and not np.array_equal(b, c)
+    env.close()
+
+
 def test_greedy_twin_is_admissible_and_faster_than_s_min(step_env):
     g = GreedyTwin(step_env)
     r = run_episode(step_env, g, seed=0)
@@ -281,6 +305,9 @@ def test_compare_model_mpc_row_and_filter_state(tmp_path):
     for name in ("ModelMPC", "MeasuredMPC"):
         mpc = next(r for r in rows if r["policy"] == name)
         assert mpc["error"] == "" and mpc["finished"] and mpc["violation_time_s"] == 0.0
+    with pytest.raises(ValueError, match="filter_ensemble"):
+        run_compare(tmp_path / "f", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
+                    length_mm=12.0, baselines=["ModelMPC"], filter_ensemble=0, plots=False, progress=False)
     with pytest.raises(ValueError, match="filter_max_rise"):
         run_compare(tmp_path / "e", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
                     length_mm=12.0, baselines=["ModelMPC"], filter_max_rise=0.0, plots=False, progress=False)
@@ -382,7 +409,9 @@ def test_bench_env_filter_horizon_is_validated():
         bench_env.main(["--filter", "--filter-horizon", "0", "--seconds", "0.01"])
     with pytest.raises(SystemExit):                  # argparse: not one of plant, model
         bench_env.main(["--filter", "--filter-state", "snapshot", "--seconds", "0.01"])
-    res = bench_env.filter_cost(0.02, horizons=(0.2,), state_source="model")
+    with pytest.raises(ValueError, match="--filter-ensemble"):
+        bench_env.main(["--filter", "--filter-ensemble", "0", "--seconds", "0.01"])
+    res = bench_env.filter_cost(0.02, horizons=(0.2,), state_source="model", ensemble=2)
     assert 0.0 <= res[0.2]["constant S_max request interventions"] <= 1.0     # it ran (no timing asserted)
 
 
@@ -435,9 +464,9 @@ def test_shipped_realistic_request_policy_behind_the_model_state_filter():
 
 def test_shipped_traditional_request_policy_behind_the_measured_state_filter():
     """ppo_realistic_request_traditional (the v1 task) records its recipe and its filter
-    (state_source="measured", max_feed_rise 0.1); behind that filter it violates a small
-    fraction of what it violates alone, at more than twice S_min's removal rate (measured, 40
-    mm, seed 0: 2.38 s alone, 0.14 s filtered, MRR 2.6x S_min)."""
+    (state_source="measured", max_feed_rise 0.1, ensemble 4); behind that filter it violates a
+    small fraction of what it violates alone, at more than twice S_min's removal rate (measured,
+    40 mm, seed 0: 2.38 s alone, 0.002 s filtered, MRR 2.5x S_min)."""
     import json
     from agents import POLICIES_DIR, load_policy
     from train.cli import HYPERPARAMS_DIR, load_hyperparams
@@ -447,7 +476,7 @@ def test_shipped_traditional_request_policy_behind_the_measured_state_filter():
     assert meta["hyperparams"] == hp and meta["env"] == "millenv/RoboticMilling-Traditional-Realistic-v1"
     assert "-conf train/hyperparams/ppo_realistic_request.yml" in meta["command"] and "/work" not in meta["command"]
     kw = {k: v for k, v in meta["filter"].items() if k != "class"}
-    assert kw == {"horizon_s": 1.0, "margin": 0.98, "state_source": "measured", "max_feed_rise": 0.1}
+    assert kw == {"horizon_s": 1.0, "margin": 0.98, "state_source": "measured", "max_feed_rise": 0.1, "ensemble": 4}
     pol = load_policy(path)
     env = pol.make_env(workpiece="random", length_mm=40.0)
     assert env.unwrapped.observation_mode == "sensors" and not env.unwrapped.force_sensor
