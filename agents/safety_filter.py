@@ -53,7 +53,7 @@ import gymnasium as gym
 import numpy as np
 
 from millenv.sim import kernel as K
-from millenv.validation import check_choice, check_number
+from millenv.validation import check_choice, check_int, check_number
 
 __all__ = ["PredictiveSafetyFilter", "GreedyTwin", "ConstantAction", "SafetyFilterWrapper"]
 
@@ -145,6 +145,8 @@ class PredictiveSafetyFilter:
     DEFAULT_HORIZON_S = 0.5
     #: where a prediction starts (see ``state_source``)
     STATE_SOURCES = ("plant", "model", "measured")
+    #: the largest ``ensemble``
+    MAX_ENSEMBLE = 16
 
     def __init__(self, policy: Any, env: Any, horizon_s: float | None = DEFAULT_HORIZON_S, margin: float = 0.98,
                  bisection_steps: int = 8, adapt: bool = True, adapt_rate: float = 0.3,
@@ -156,27 +158,24 @@ class PredictiveSafetyFilter:
         horizon_s = check_number("horizon_s", self.DEFAULT_HORIZON_S if horizon_s is None else horizon_s,
                                  0.0, 10.0, lo_open=True)
         margin = check_number("margin", margin, 0.0, 1.0, lo_open=True)
-        if isinstance(bisection_steps, bool) or not isinstance(bisection_steps, (int, np.integer)) \
-                or not 1 <= bisection_steps <= 20:
-            raise ValueError(f"bisection_steps must be an integer in [1, 20], got {bisection_steps!r}")
+        bisection_steps = check_int("bisection_steps", bisection_steps, 1, 20)
         adapt_rate = check_number("adapt_rate", adapt_rate, 0.0, 1.0, lo_open=True)
         fallback_decel = check_number("fallback_decel", fallback_decel, 0.0, 1.0, lo_open=True)
         self.fallback_decel = fallback_decel
         self.max_feed_rise = None if max_feed_rise is None else check_number("max_feed_rise", max_feed_rise,
                                                                              0.0, 10.0, lo_open=True)
         self.twin_noise = check_choice("twin_noise", twin_noise, ("own", "plant"))
-        if isinstance(ensemble, bool) or not isinstance(ensemble, (int, np.integer)) or not 1 <= ensemble <= 16:
-            raise ValueError(f"ensemble must be an integer in [1, 16], got {ensemble!r}")
+        ensemble = check_int("ensemble", ensemble, 1, self.MAX_ENSEMBLE)
         if ensemble > 1 and self.twin_noise == "plant":
             raise ValueError("ensemble > 1 needs twin_noise='own': with the plant's noise every member is the same")
-        self.ensemble = int(ensemble)
+        self.ensemble = ensemble
         self.state_source = check_choice("state_source", state_source, self.STATE_SOURCES)
         if self.state_source != "plant" and self.twin_noise == "plant":
             raise ValueError('twin_noise="plant" replays the plant\'s noise from its snapshot; '
                              f'state_source={self.state_source!r} takes no plant snapshot (use twin_noise="own")')
         self.policy = policy
         self.horizon_s, self.margin = horizon_s, margin
-        self.bisection_steps = int(bisection_steps)
+        self.bisection_steps = bisection_steps
         self.adapt, self.adapt_rate = bool(adapt), adapt_rate
         self.name = name or f"{getattr(policy, 'name', type(policy).__name__)}+filter"
         names = list(self.env.obs_names)
@@ -389,9 +388,11 @@ class PredictiveSafetyFilter:
             # nothing measured yet (the material may differ from the model): do not speed up
             a_req = min(a_req, env.action_for_feed(env.feed_mm_s))
         rise_capped = False
-        if self.max_feed_rise is not None and env.feed_for_action(a_req)[0] > env.feed_mm_s * (1.0 + self.max_feed_rise):
+        if self.max_feed_rise is not None:
             # a step of the feed excites the link modes, which a twin without link sensors cannot follow
-            a_req, rise_capped = min(a_req, env.action_for_feed(env.feed_mm_s * (1.0 + self.max_feed_rise))), True
+            cap = env.feed_mm_s * (1.0 + self.max_feed_rise)
+            if env.feed_for_action(a_req)[0] > cap:
+                a_req, rise_capped = min(a_req, env.action_for_feed(cap)), True
         peak, f1, p1, w1 = self._rollout(twin, snap, a_req, limit)
         chosen, intervened, infeasible = a_req, rise_capped, False
         if not peak <= limit:

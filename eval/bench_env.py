@@ -32,7 +32,7 @@ import numpy as np
 
 import millenv
 from millenv.envs.milling_feed import MillingFeedEnv
-from millenv.validation import check_number
+from millenv.validation import check_int, check_number
 
 from .bench import pin_to_core
 
@@ -179,9 +179,10 @@ def main(argv: list[str] | None = None) -> None:
     for h in args.filter_horizon:
         if h is not None:
             check_number("--filter-horizon", h, 0.0, 10.0, lo_open=True)
-    for k in args.filter_ensemble:
-        if not 1 <= k <= 16:
-            raise ValueError(f"--filter-ensemble must be an integer in [1, 16], got {k}")
+    if args.filter:
+        from agents import PredictiveSafetyFilter
+        for k in args.filter_ensemble:
+            check_int("--filter-ensemble", k, 1, PredictiveSafetyFilter.MAX_ENSEMBLE)
     pin_to_core(0)                    # one core
     if args.filter:
         for src in args.filter_state:

@@ -49,7 +49,7 @@ from millenv.envs.milling_feed import DR_DEFAULT_RANGES
 from millenv.sim.workpiece import HELDOUT_KINDS, heldout_profile
 
 from millenv.io import atomic_write, atomic_write_text, check_out_dir, prepare_out_dir
-from millenv.validation import check_choice, check_number
+from millenv.validation import check_choice, check_int, check_number
 
 __all__ = ["main", "run_compare", "SCENARIOS", "CSV_COLUMNS", "scenario_workpiece"]
 
@@ -464,9 +464,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     filter_state = check_choice("filter_state", filter_state, PredictiveSafetyFilter.STATE_SOURCES)
     if filter_max_rise is not None:
         filter_max_rise = check_number("filter_max_rise", filter_max_rise, 0.0, 10.0, lo_open=True)
-    if isinstance(filter_ensemble, bool) or not isinstance(filter_ensemble, (int, np.integer)) \
-            or not 1 <= filter_ensemble <= 16:
-        raise ValueError(f"filter_ensemble must be an integer in [1, 16], got {filter_ensemble!r}")
+    filter_ensemble = check_int("filter_ensemble", filter_ensemble, 1, PredictiveSafetyFilter.MAX_ENSEMBLE)
     seeds = [int(s) if isinstance(s, (int, np.integer)) else s for s in seeds]
     _validate(out, drives, scenarios, seeds, length_mm)
     bad = [b for b in baselines if b not in BASELINES + EXTRA_BASELINES]
@@ -476,8 +474,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         raise ValueError(f"fixed_start must be 'steady' or 'env', got {fixed_start!r}")
     if shield is not None:
         shield = check_number("shield", shield, 0.0, 1.5, lo_open=True)
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or not 1 <= workers <= 256:
-        raise ValueError(f"workers must be an integer in [1, 256], got {workers!r}")
+    workers = check_int("workers", workers, 1, 256)
     specs = [parse_model(m) for m in models]
     names = [s.name for s in specs]
     if len(set(names)) != len(names) or set(names) & set(BASELINES + EXTRA_BASELINES):
@@ -489,7 +486,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     out_abs = Path(out).resolve()
     job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
                (Path(oracle_cache) if oracle_cache else out_abs / ".oracle_cache").resolve(), out_abs, plots,
-               models_abs, filter_horizon_s, filter_state, filter_max_rise, int(filter_ensemble))
+               models_abs, filter_horizon_s, filter_state, filter_max_rise, filter_ensemble)
     # the workers start (Ray, imports, model loads) while this process checks the models: a
     # parallel run's fixed cost overlaps the check instead of following it
     with ThreadPoolExecutor(max_workers=1) as ex:      # leaving it waits for the check

@@ -6,7 +6,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["check_number", "check_choice", "interval"]
+import numpy as np
+
+__all__ = ["check_number", "check_int", "check_choice", "interval"]
 
 
 def interval(lo: float, hi: float, lo_open: bool = False, hi_open: bool = False) -> str:
@@ -29,6 +31,14 @@ def check_number(name: str, value: Any, lo: float, hi: float, *, lo_open: bool =
     if not ok:
         raise ValueError(f"{name} must lie in {rng}, got {value!r}")
     return v
+
+
+def check_int(name: str, value: Any, lo: int, hi: int) -> int:
+    """``int(value)`` if it is an integer (not a bool) in ``[lo, hi]``, else a ValueError naming
+    ``name``, the value and the interval."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
+        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+    return int(value)
 
 
 def check_choice(name: str, value: Any, allowed: tuple) -> Any:

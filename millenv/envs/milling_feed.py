@@ -24,7 +24,7 @@ from ..sim.feasibility import FeasibilityReport, probe_feasibility
 from ..sim.interp import interp1
 from ..sim.steady import SteadyDeviationMap
 from ..sim.workpiece import Workpiece, random_profile
-from ..validation import check_choice, check_number
+from ..validation import check_choice, check_int, check_number
 from .actions import ACTION_TYPES, ActionState, ActionType, MrrAction, action_type, held_quantity
 
 __all__ = ["MillingFeedEnv", "FORCE_SCALE_N", "SLOG_X0_RAD", "slog", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS",
@@ -492,9 +492,7 @@ class MillingFeedEnv(gym.Env):
         self.mrr_lookahead_mm = check_number("mrr_lookahead_mm", mrr_lookahead_mm, 0.0, 50.0)
         self.mrr_hold_on_change = None if mrr_hold_on_change is None else check_number(
             "mrr_hold_on_change", mrr_hold_on_change, 0.0, 10.0, lo_open=True)
-        if isinstance(mrr_hold_settle_intervals, bool) or not isinstance(mrr_hold_settle_intervals, (int, np.integer)) \
-                or not 0 <= mrr_hold_settle_intervals <= 100:
-            raise ValueError(f"mrr_hold_settle_intervals must be an integer in [0, 100], got {mrr_hold_settle_intervals!r}")
+        check_int("mrr_hold_settle_intervals", mrr_hold_settle_intervals, 0, 100)
         if mrr_hold_settle_intervals and (self.mrr_hold_on_change is None or self.action_mode != "mrr"):
             raise ValueError(f"mrr_hold_settle_intervals = {mrr_hold_settle_intervals!r} extends the hold of "
                              f"mrr_hold_on_change (action_mode='mrr' only), which is off here")
@@ -513,9 +511,7 @@ class MillingFeedEnv(gym.Env):
                                  self.feed_min, self.feed_max)
         self.observation_mode = check_choice("observation_mode", observation_mode, OBSERVATION_MODES)
         self.force_sensor = check_choice("force_sensor", force_sensor, (True, False))
-        if isinstance(preview_points, bool) or not isinstance(preview_points, (int, np.integer)) \
-                or not 0 <= preview_points <= 20:
-            raise ValueError(f"preview_points must be an integer in [0, 20], got {preview_points!r}")
+        check_int("preview_points", preview_points, 0, 20)
         self.preview_points = int(preview_points)
         self.preview_spacing_mm = check_number("preview_spacing_mm", preview_spacing_mm, 0.0, 50.0, lo_open=True)
         self.control_interval_s = check_number("control_interval_s", control_interval_s, 1e-3, 1.0)
