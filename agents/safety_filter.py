@@ -37,7 +37,9 @@ its own draw of the plant's, and how far its predicted peaks stray from the plan
 price of not measuring the state.  ``state_source="measured"`` writes into that model state,
 before every prediction, what the CNC knows of the plant's drives
 (``PassSimulator.write_measured``): its controller's own states and the resolver observers'
-estimates of the motor angles and speeds.  Until the first interval has been measured the filter does not let the feed rise.  Around a constant request of the largest feed the filter is a model-predictive feed
+estimates of the motor angles and speeds; with ``link_gain`` it also moves the links toward the
+angles the CNC's load-torque observers imply (a traditional drive's only motor-side evidence of
+its links).  Until the first interval has been measured the filter does not let the feed rise.  Around a constant request of the largest feed the filter is a model-predictive feed
 controller: :class:`GreedyTwin`.
 
 Cost per check: one twin rollout of ``horizon_s`` (about 0.3 ms for 0.5 s at the fast fidelity);
@@ -126,6 +128,12 @@ class PredictiveSafetyFilter:
         elastic gears; a twin that measures no link state cannot follow that ringing, and its
         predictions err most right after a step (traditional drive, realistic task:
         ``agents/policies/README.md``).
+    link_gain : float
+        With ``state_source="measured"``, move each member's link angles this fraction, in
+        [0, 1] (default 0: not at all), toward the link angles the CNC's load-torque observers
+        imply (``PassSimulator.link_estimate``; traditional drive, realistic preset): the gear
+        torque they estimate from the rotor's response to its known torque, through the gear's
+        stiffness and backlash, is the only motor-side evidence of the link.
     ensemble : int
         Members of the twin's state, in [1, 16] (default 1): each prediction is the largest
         over the members, each propagated with its own draw of the sensor noise (with a model
@@ -151,7 +159,8 @@ class PredictiveSafetyFilter:
     def __init__(self, policy: Any, env: Any, horizon_s: float | None = DEFAULT_HORIZON_S, margin: float = 0.98,
                  bisection_steps: int = 8, adapt: bool = True, adapt_rate: float = 0.3,
                  fallback_decel: float = 0.2, twin_noise: str = "own", state_source: str = "plant",
-                 max_feed_rise: float | None = None, ensemble: int = 1, name: str | None = None):
+                 max_feed_rise: float | None = None, ensemble: int = 1, link_gain: float = 0.0,
+                 name: str | None = None):
         if not hasattr(policy, "predict"):
             raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
         self.env = _millenv_env(env)
@@ -170,6 +179,10 @@ class PredictiveSafetyFilter:
             raise ValueError("ensemble > 1 needs twin_noise='own': with the plant's noise every member is the same")
         self.ensemble = ensemble
         self.state_source = check_choice("state_source", state_source, self.STATE_SOURCES)
+        self.link_gain = check_number("link_gain", link_gain, 0.0, 1.0)
+        if self.link_gain > 0.0 and self.state_source != "measured":
+            raise ValueError(f"link_gain = {self.link_gain:g} corrects the measured state's links; "
+                             f"state_source is {self.state_source!r} (use 'measured')")
         if self.state_source != "plant" and self.twin_noise == "plant":
             raise ValueError('twin_noise="plant" replays the plant\'s noise from its snapshot; '
                              f'state_source={self.state_source!r} takes no plant snapshot (use twin_noise="own")')
@@ -214,6 +227,10 @@ class PredictiveSafetyFilter:
             self._rollouts = 0
             self._last_action = None
             self._pending = None                 # (predicted mean |F|, peak, mean power) of the interval applied
+            if self.link_gain > 0.0 and not plant.load_observer_on:
+                raise ValueError(f"link_gain = {self.link_gain:g} needs the plant's CNC to run load-torque "
+                                 "observers (effects.load_observer_hz > 0, a traditional drive with a resolver: "
+                                 "the realistic preset)")
             if self.state_source != "plant":
                 # the pass starts in static equilibrium at the commanded feed, where the CNC is
                 self._twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
@@ -251,7 +268,8 @@ class PredictiveSafetyFilter:
                     twin.reset(env.feed_mm_s, s0_mm=env.simulator.s_mm, seed=0)   # start over, in equilibrium
                 self._model_states[i] = twin.snapshot()
                 if self.state_source == "measured":
-                    env.simulator.write_measured(self._model_states[i].state)
+                    env.simulator.write_measured(self._model_states[i].state, link_gain=self.link_gain,
+                                                 model=twin)
         return tuple(self._model_states)
 
     def _learn(self, obs: np.ndarray) -> None:
@@ -472,7 +490,7 @@ class PredictiveSafetyFilter:
     def __repr__(self) -> str:
         return (f"PredictiveSafetyFilter({self.policy!r}, horizon_s={self.horizon_s}, "
                 f"margin={self.margin}, state_source={self.state_source!r}, max_feed_rise={self.max_feed_rise}, "
-                f"ensemble={self.ensemble})")
+                f"ensemble={self.ensemble}, link_gain={self.link_gain})")
 
 
 class GreedyTwin(PredictiveSafetyFilter):

@@ -2,16 +2,18 @@
 
 Runs the paper reproduction (``eval.reproduce``) and, when the agents layer is installed, the
 policy comparison (``eval.compare``) with the shipped policies behind and without the predictive
-safety filter, on the training families and on the held-out ones, and the sensor-only policies
-on the realistic tasks (one seed), so a new user sees the whole story in one command.  Results
-land in ``DIR/reproduction``, ``DIR/compare``, ``DIR/compare_heldout`` and
-``DIR/compare_realistic``; the comparisons use both cores (``--workers 2``).
+safety filter, on the training families and on the held-out ones, and the sensor-only request
+policies on the realistic tasks behind the filters their JSON files name (one seed), so a new
+user sees the whole story in one command.  Results land in ``DIR/reproduction``,
+``DIR/compare``, ``DIR/compare_heldout`` and ``DIR/compare_realistic`` (merged from
+``DIR/compare_realistic_<drive>``); the comparisons use both cores (``--workers 2``).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 from pathlib import Path
 
 from . import reproduce
@@ -46,12 +48,22 @@ def main(argv=None) -> int:
         compare.main(["--out", str(out / "compare_heldout"), "--suite", "heldout", "--drives", "traditional",
                       "--seeds", "0"] + common)
         print(f"   report: {out / 'compare_heldout' / 'compare.md'}")
-        realistic = shipped(("PPO-sensors", "ppo_realistic_traditional.zip", "traditional"),
-                            ("PPO-sensors-dual", "ppo_realistic_dual.zip", "dual"))
-        print("== 4/4 the realistic tasks: sensor-only policies vs fixed feed, spindle-power adaptive control, "
-              "GreedyTwin, oracle ==")
-        compare.main(["--out", str(out / "compare_realistic"), "--suite", "realistic", "--seeds", "0",
-                      "--workers", "2", "--oracle-cache", str(out / "oracle_cache"), "--no-plots"] + realistic)
+        print("== 4/4 the realistic tasks: sensor-only policies behind their own filters vs fixed feed, "
+              "spindle-power adaptive control, oracle ==")
+        parts = []
+        for name, file, drive in (("PPO-request", "ppo_realistic_request_traditional.zip", "traditional"),
+                                  ("PPO-request-dual", "ppo_realistic_request_dual.zip", "dual")):
+            path = POLICIES_DIR / file
+            if not path.exists():
+                continue
+            spec = json.loads(path.with_suffix(".json").read_text())["filter"]
+            part = out / f"compare_realistic_{drive}"
+            compare.main(["--out", str(part), "--suite", "realistic", "--drives", drive, "--seeds", "0",
+                          "--workers", "2", "--oracle-cache", str(out / "oracle_cache"), "--no-plots",
+                          "--model", f"{name}={path}@{drive}"] + compare.filter_cli_args(spec))
+            parts.append(str(part))
+        if parts:
+            compare.main(["--out", str(out / "compare_realistic"), "--merge"] + parts)
         print(f"   report: {out / 'compare_realistic' / 'compare.md'}")
     return 0
 

@@ -2,7 +2,7 @@
 
 ``python -m eval.bench [--seconds S]`` runs full 200 mm passes at the paper's high corner
 (S = 7 mm/s, h0 = 1.5 mm) on one core after compilation and prints, for each drive and force
-model (and the realistic preset with and without its cutter runout), the real-time factor (machine seconds simulated per wall second), ns per step and the
+model (and the realistic preset with and without its cutter runout and its load observers), the real-time factor (machine seconds simulated per wall second), ns per step and the
 wall time of the paper's 36-pass sweep estimated from it.  ``--against CHECKOUT [--repeats N]``
 compares this checkout with another one (e.g. ``git worktree add /tmp/old COMMIT``) in
 interleaved single-core runs, best of N.  ``--concurrent N`` measures the machine's parallel
@@ -156,9 +156,11 @@ def main(argv=None) -> int:
     sweep_machine_s = sum(200.0 / s for s in paper.FEEDS_MM_S) * len(paper.DEPTHS_MM) * 2
     print(f"one core, dt = {dt:g} s (converged step), full 200 mm pass at S = 7 mm/s, h0 = 1.5 mm")
     base = {}
-    # the realistic preset with its runout switched off: the cost of the runout table, side by side
+    # the realistic preset with its runout, and with its load observers, switched off: the cost of
+    # the runout table and of the observers, side by side
     cases = (("paper", None, None, ""), ("paper", "mechanistic", None, ""), ("realistic", None, None, ""),
-             ("realistic", None, {"cutter.radial_runout_m": 0.0}, "-no-runout"))
+             ("realistic", None, {"cutter.radial_runout_m": 0.0}, "-no-runout"),
+             ("realistic", None, {"effects.load_observer_hz": 0.0}, "-no-observer"))
     for preset, model, changes, tag in cases:
         for drive in ("traditional", "dual"):
             f, ns = rtf(drive, model, a.seconds, preset, changes)
@@ -167,7 +169,7 @@ def main(argv=None) -> int:
                 base[drive] = f
             verdict = "meets the 300x goal" if f >= 300 else ("above the 100x floor" if f >= 100 else "BELOW the 100x floor")
             rel = f" = paper / {base[drive] / f:.2f}" if label != "paper" else ""
-            print(f"  {label:18s} {drive:11s} real-time factor {f:7.0f}x{rel} ({ns:5.0f} ns/step; {verdict}); "
+            print(f"  {label:21s} {drive:11s} real-time factor {f:7.0f}x{rel} ({ns:5.0f} ns/step; {verdict}); "
                   f"36-pass sweep ({sweep_machine_s:.0f} machine-s) ~ {sweep_machine_s / f:5.1f} s on one core")
     return 0
 

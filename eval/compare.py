@@ -82,7 +82,7 @@ TASK_KEYS = ("physics", "depth_mm", "admissible_deviation_um", "feed_min_mm_s", 
 CSV_COLUMNS = ["policy", "drive", "scenario", "seed", "mrr_mm3_s", "cycle_time_s", "peak_deviation_um",
                "violation_time_s", "is_success", "violation_fraction", "d_um", "mrr_ratio_oracle",
                "finished", "diverged", "error", "mean_feed_mm_s", "wall_time_s", "intervention_fraction",
-               "mismatch"]
+               "mismatch", "filter"]
 BASELINES = ("Oracle", "FixedFeed", "AdaptiveFeedPI", "GreedyTwin")
 #: optional reference rows: "FeedMin" mills the whole pass at S_min (the slowest the action range
 #: allows: its violation is what no feed override can avoid on that plant); "TwinMPC" is the
@@ -255,6 +255,24 @@ def feedmin_admissible(kw: dict, wp: dict, seed: int) -> bool:
     return bool(r.finished and r.violation_time_s == 0.0)
 
 
+#: PredictiveSafetyFilter keyword -> this CLI's option (a shipped policy's JSON "filter" block)
+FILTER_OPTIONS = {"margin": "--filter", "horizon_s": "--filter-horizon", "state_source": "--filter-state",
+                  "max_feed_rise": "--filter-max-rise", "ensemble": "--filter-ensemble",
+                  "link_gain": "--filter-link-gain"}
+
+
+def filter_cli_args(spec: dict) -> list[str]:
+    """The options that put every model behind the filter a shipped policy's JSON names
+    (``{"class": "agents.PredictiveSafetyFilter", "margin": 0.98, ...}``)."""
+    kw = {k: v for k, v in dict(spec).items() if k != "class"}
+    if spec.get("class", "agents.PredictiveSafetyFilter") != "agents.PredictiveSafetyFilter" or "margin" not in kw:
+        raise ValueError(f"filter spec must name agents.PredictiveSafetyFilter and its margin, got {spec!r}")
+    bad = sorted(set(kw) - set(FILTER_OPTIONS))
+    if bad:
+        raise ValueError(f"filter spec keys {bad} have no eval.compare option; allowed: {sorted(FILTER_OPTIONS)}")
+    return [a for k, v in kw.items() for a in (FILTER_OPTIONS[k], str(v))]
+
+
 def realistic_task(drive: str) -> dict:
     """The kwargs of ``drive``'s current realistic task id (``millenv.envs.REALISTIC_TASK_IDS``)."""
     from millenv.envs import REALISTIC_TASK_IDS, REALISTIC_TASKS
@@ -392,7 +410,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
                 fixed_start: str = "steady", shield: float | None = None,
                 safety_filter: float | None = None, filter_horizon_s: float | None = None,
                 filter_state: str = "plant", filter_max_rise: float | None = None, filter_ensemble: int = 1,
-                mismatch: Sequence[str] | dict | None = None, workers: int = 1, resume: bool = False, oracle_cache: str | os.PathLike | None = None,
+                filter_link_gain: float = 0.0, mismatch: Sequence[str] | dict | None = None, workers: int = 1, resume: bool = False, oracle_cache: str | os.PathLike | None = None,
                 plots: bool = True, progress: bool = True, address: str | None = None) -> list[dict]:
     """Evaluate the policies on the suite and write the CSV, the Markdown table and the plots.
 
@@ -428,6 +446,9 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         (default: no limit).
     filter_ensemble : int
         The filter's ``ensemble``: members of its twin state (default 1).
+    filter_link_gain : float
+        The filter's ``link_gain`` (with ``filter_state="measured"``): how far the twin's links
+        move toward the CNC's load-observer estimate at each interval, in [0, 1] (default 0).
     mismatch : list of "KEY=VALUE" or dict, optional
         The plant's truth (domain-randomisation keys, pinned); the baselines, the Oracle and the
         filters plan with the nominal model.
@@ -440,7 +461,8 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         A Ray cluster for ``workers > 1`` (``HOST:PORT``, ``auto``; else ``RAY_ADDRESS``, else a
         private local instance), as in :mod:`train.sweep`.
     resume : bool
-        Keep the cases already complete in ``out/compare.csv`` (same policies and mismatch) and
+        Keep the cases already complete in ``out/compare.csv`` (same policies, mismatch and
+        filter settings, the ``filter`` column) and
         run only the rest.  Without it a previous ``compare.csv``/``compare.md`` is removed first.
     oracle_cache : path, optional
         Folder of the Oracle's plans (default ``out/.oracle_cache``): share it between the
@@ -465,6 +487,10 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     if filter_max_rise is not None:
         filter_max_rise = check_number("filter_max_rise", filter_max_rise, 0.0, 10.0, lo_open=True)
     filter_ensemble = check_int("filter_ensemble", filter_ensemble, 1, PredictiveSafetyFilter.MAX_ENSEMBLE)
+    filter_link_gain = check_number("filter_link_gain", filter_link_gain, 0.0, 1.0)
+    if filter_link_gain > 0.0 and filter_state != "measured":
+        raise ValueError(f"filter_link_gain = {filter_link_gain:g} needs filter_state='measured', "
+                         f"got {filter_state!r}")
     seeds = [int(s) if isinstance(s, (int, np.integer)) else s for s in seeds]
     _validate(out, drives, scenarios, seeds, length_mm)
     bad = [b for b in baselines if b not in BASELINES + EXTRA_BASELINES]
@@ -486,7 +512,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
     out_abs = Path(out).resolve()
     job = _Job(tuple(baselines), fixed_start, shield, safety_filter, mism, float(length_mm),
                (Path(oracle_cache) if oracle_cache else out_abs / ".oracle_cache").resolve(), out_abs, plots,
-               models_abs, filter_horizon_s, filter_state, filter_max_rise, filter_ensemble)
+               models_abs, filter_horizon_s, filter_state, filter_max_rise, filter_ensemble, filter_link_gain)
     # the workers start (Ray, imports, model loads) while this process checks the models: a
     # parallel run's fixed cost overlaps the check instead of following it
     with ThreadPoolExecutor(max_workers=1) as ex:      # leaving it waits for the check
@@ -509,7 +535,8 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         for r in read_csv(csv_path):
             done.setdefault((r["drive"], r["scenario"], int(r["seed"])), []).append(r)
         done = {c: rs for c, rs in done.items() if c in cases and {r["policy"] for r in rs} == set(job.policy_names(c[0]))
-                and all(r.get("mismatch", "") == job.mismatch_text for r in rs)}
+                and all(r.get("mismatch", "") == job.mismatch_text and r.get("filter", "") == job.filter_text(r["policy"])
+                        for r in rs)}
     elif not resume:
         for stale in (csv_path, out / "compare.md"):     # never leave a previous run's table beside new plots
             if stale.is_file():
@@ -673,10 +700,20 @@ class _Job:
     filter_state: str = "plant"               # the filter's state_source
     filter_max_rise: float | None = None      # the filter's max_feed_rise
     filter_ensemble: int = 1                  # the filter's ensemble
+    filter_link_gain: float = 0.0             # the filter's link_gain
 
     @property
     def mismatch_text(self) -> str:
         return ",".join(f"{k}={v:g}" for k, v in self.mismatch.items())
+
+    def filter_text(self, name: str) -> str:
+        """The filter settings of pass ``name`` (its CSV ``filter`` column; empty without a filter)."""
+        if not name.endswith("+filter") or self.safety_filter is None:
+            return ""
+        kw = {"margin": self.safety_filter, "horizon_s": self.filter_horizon_s, "state_source": self.filter_state,
+              "max_feed_rise": self.filter_max_rise, "ensemble": self.filter_ensemble,
+              "link_gain": self.filter_link_gain}
+        return " ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in kw.items() if v is not None)
 
     def pass_specs(self, drive: str) -> list[tuple[str, tuple | None, str | None]]:
         """The drive's passes in row order: ``(name, model, wrapper)``, ``model`` None for a
@@ -757,7 +794,8 @@ def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict, float]
             from agents import PredictiveSafetyFilter
             pol = _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
                 _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s,
-                state_source=job.filter_state, max_feed_rise=job.filter_max_rise, ensemble=job.filter_ensemble))
+                state_source=job.filter_state, max_feed_rise=job.filter_max_rise, ensemble=job.filter_ensemble,
+                link_gain=job.filter_link_gain))
     env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
     if isinstance(pol, _PerEnv):
         pol = pol(env)
@@ -778,7 +816,8 @@ def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict, float]
         r = None
     env.close()
     row = {"policy": name, "drive": drive, "scenario": sc, "seed": seed, "error": err,
-           "wall_time_s": round(time.perf_counter() - t0, 3), "mismatch": job.mismatch_text}
+           "wall_time_s": round(time.perf_counter() - t0, 3), "mismatch": job.mismatch_text,
+           "filter": job.filter_text(name)}
     if hasattr(pol, "interventions") and getattr(pol, "steps", 0):
         row["intervention_fraction"] = pol.interventions / pol.steps
     trace = None
@@ -811,7 +850,7 @@ def _case_rows(job: _Job, case: tuple, results: list[tuple], setup: tuple[dict, 
 
 
 _BOOL_COLS = ("is_success", "finished", "diverged")
-_TEXT_COLS = ("policy", "drive", "scenario", "error", "mismatch")
+_TEXT_COLS = ("policy", "drive", "scenario", "error", "mismatch", "filter")
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -1118,6 +1157,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the filter lets the feed rise by at most this fraction per interval (e.g. 0.05)")
     p.add_argument("--filter-ensemble", type=int, default=1, metavar="K",
                    help="members of the filter's twin state; each prediction is the largest over them (default 1)")
+    p.add_argument("--filter-link-gain", type=float, default=0.0, metavar="GAIN",
+                   help="with --filter-state measured: move the twin's links this fraction toward the CNC's "
+                        "load-observer estimate every interval (traditional drive, realistic preset; default 0)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                    help="seeds of the random and held-out scenarios")
     p.add_argument("--length-mm", type=float, default=200.0, help="pass length (mm)")
@@ -1160,7 +1202,7 @@ def main(argv: list[str] | None = None) -> int:
                            shield=args.shield, safety_filter=args.safety_filter,
                            filter_horizon_s=args.filter_horizon_s, filter_state=args.filter_state,
                            filter_max_rise=args.filter_max_rise, filter_ensemble=args.filter_ensemble,
-                           mismatch=args.mismatch,
+                           filter_link_gain=args.filter_link_gain, mismatch=args.mismatch,
                            workers=args.workers, resume=args.resume, oracle_cache=args.oracle_cache,
                            plots=not args.no_plots, progress=not args.no_progress, address=args.address)
     except (ValueError, ConnectionError) as e:

@@ -2,7 +2,7 @@
 peak |delta_T| from the state it knows.
 
 ``python -m eval.predictability [--drive traditional dual] [--task-id ID ...] [--seeds 0 1 2]
-[--length-mm 200] [--by-force]``
+[--length-mm 200] [--by-force] [--link-gain 0.4] [--load-observer-hz HZ]``
 
 A plant and its nominal twin (the same parameters, each with its own draw of the sensor noise)
 mill a random workpiece of the drive's current realistic task
@@ -16,6 +16,9 @@ with the plant's:
 * ``measured``: what the CNC knows of its drives (``PassSimulator.write_measured``: its
   controller's states and the resolver observers' estimates of the motors;
   ``state_source="measured"``);
+* ``observed``: ``measured``, and the link angles moved toward the CNC's load-torque observers'
+  estimate by ``link_gain`` (``write_measured(link_gain=...)``; traditional drive, where the
+  preset runs the observers);
 * ``drive``: every drive-side state the controller measures or holds itself (motor angles and
   speeds, the velocity observers, the speed-loop and link-loop integrators, the current-loop
   torques, the loader motor);
@@ -67,10 +70,14 @@ def _joint(*fields: int) -> list[int]:
 _DRIVE = _joint(K.J_THP, K.J_OMP, K.J_IV, K.J_U, K.J_THL, K.J_OML, K.J_THE, K.J_OME, K.J_QE, K.J_QDE,
                 K.J_TQ, K.J_TQL)
 #: state set name -> the state-vector indices copied from the plant before each prediction
-STATE_SETS = {"model": [], "measured": [], "drive": _DRIVE, "drive+link": _DRIVE + _joint(K.J_Q, K.J_QD),
+STATE_SETS = {"model": [], "measured": [], "observed": [], "drive": _DRIVE, "drive+link": _DRIVE + _joint(K.J_Q, K.J_QD),
               "plant": list(range(K.STATE_SIZE))}
 #: the state set that takes the CNC's view (``PassSimulator.write_measured``) instead of indices
 MEASURED = "measured"
+#: ... and the CNC's view with its load observers' link estimate (where the plant runs them)
+OBSERVED = "observed"
+#: the default link gain of ``observed``: the shipped traditional filter's
+LINK_GAIN = 0.4
 
 
 def _task(drive: str, task_id: str | None) -> dict:
@@ -84,15 +91,22 @@ def _task(drive: str, task_id: str | None) -> dict:
 
 
 def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_id: str | None = None,
-                      force_out: list | None = None) -> dict[str, np.ndarray]:
-    """Relative errors ``pred / true - 1`` of the twin's next-interval peak |delta_T|, per state set.
+                      force_out: list | None = None, link_gain: float = LINK_GAIN,
+                      load_observer_hz: float | None = None) -> dict[str, np.ndarray]:
+    """Relative errors ``pred / true - 1`` of the twin's next-interval peak |delta_T|, per state set
+    (``observed`` only where the plant runs load observers).
 
     ``task_id`` names a realistic task of ``drive`` (default: its current one); ``force_out``,
-    if given, receives each counted interval's mean F_Y (N) of the plant.
+    if given, receives each counted interval's mean F_Y (N) of the plant; ``link_gain`` is the
+    ``observed`` set's, in [0, 1]; ``load_observer_hz`` overrides the preset's
+    ``effects.load_observer_hz``.
     """
     check_number("length_mm", length_mm, 10.0, 1000.0)
+    link_gain = check_number("link_gain", link_gain, 0.0, 1.0)
     task = _task(drive, task_id)
     params = P.preset(task["physics"])
+    if load_observer_hz is not None:
+        params = P.replace(params, {"effects.load_observer_hz": float(load_observer_hz)})
     rng = np.random.default_rng(seed)
     wp = random_profile(rng, length_mm, task["depth_range_mm"], clip_mm=task["depth_range_mm"])
     lo, hi = task["feed_min_mm_s"], task["feed_max_mm_s"]
@@ -102,23 +116,24 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
                              admissible_deviation_um=task["admissible_deviation_um"])
 
     plant, twin = sim(), sim()
+    sets = [n for n in STATE_SETS if n != OBSERVED or plant.load_observer_on]
     feed = float(np.sqrt(lo * hi) / 2)
     plant.reset(feed, seed=2 * seed + 1)
     twin.reset(feed, seed=2 * seed + 2)
     n = int(round(INTERVAL_S / plant.dt))
-    own = {name: twin.snapshot() for name in STATE_SETS}
+    own = {name: twin.snapshot() for name in sets}
     tab = np.zeros(1)
-    errs: dict[str, list[float]] = {name: [] for name in STATE_SETS}
+    errs: dict[str, list[float]] = {name: [] for name in sets}
     k = 0
     while plant.s_mm < length_mm - 1.0:
         feed = float(np.clip(feed * np.exp(rng.normal(0.0, FEED_WALK_SIGMA)), lo, hi))
         tab[0] = feed * 1e-3
         preds = {}
-        for name, idx in STATE_SETS.items():
+        for name in sets:
             snap = own[name]
-            snap.state[idx] = plant.state[idx]
-            if name == MEASURED:
-                plant.write_measured(snap.state)
+            snap.state[STATE_SETS[name]] = plant.state[STATE_SETS[name]]
+            if name in (MEASURED, OBSERVED):
+                plant.write_measured(snap.state, link_gain=link_gain if name == OBSERVED else 0.0, model=twin)
             twin.restore(snap)
             twin.rng[0] = np.uint64(0x9E3779B97F4A7C15 + 7919 * k)    # the twin's own noise to come
             st = twin.new_stats()
@@ -128,7 +143,7 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
         sp = plant.new_stats()
         plant.advance(n, tab, stats=sp)
         if k >= WARMUP_INTERVALS and sp[K.ST_MAX_ABS] > 0:
-            for name in STATE_SETS:
+            for name in sets:
                 errs[name].append(preds[name] / sp[K.ST_MAX_ABS] - 1.0)
             if force_out is not None:
                 force_out.append(sp[K.ST_INT_FY] / sp[K.ST_TIME])
@@ -147,9 +162,11 @@ def _bin_label(lo: float, hi: float) -> str:
 
 
 def summary(task_ids: Sequence[str], seeds: Sequence[int], length_mm: float = 200.0, *,
-            by_force: bool = False) -> list[dict]:
+            by_force: bool = False, link_gain: float = LINK_GAIN,
+            load_observer_hz: float | None = None) -> list[dict]:
     """One row per (task, state set), and with ``by_force`` per mean-F_Y bin (N,
-    :data:`FORCE_BINS_N`) too: ``task, state, force_bin, n, bias, rms, p99`` of the relative error."""
+    :data:`FORCE_BINS_N`) too: ``task, state, force_bin, n, bias, rms, p99`` of the relative error
+    (``link_gain``, ``load_observer_hz``: as :func:`prediction_errors`)."""
     if not seeds or any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 for s in seeds):
         raise ValueError(f"seeds must be non-negative integers, got {list(seeds)}")
     rows = []
@@ -157,9 +174,10 @@ def summary(task_ids: Sequence[str], seeds: Sequence[int], length_mm: float = 20
     for tid in task_ids:
         drive = REALISTIC_TASKS[check_choice("task_id", tid, tuple(REALISTIC_TASKS))]["drive"]
         forces: list[float] = []
-        per = [prediction_errors(drive, s, length_mm, task_id=tid, force_out=forces) for s in seeds]
+        per = [prediction_errors(drive, s, length_mm, task_id=tid, force_out=forces, link_gain=link_gain,
+                                 load_observer_hz=load_observer_hz) for s in seeds]
         fy = np.asarray(forces)
-        for name in STATE_SETS:
+        for name in per[0]:
             e = np.concatenate([p[name] for p in per])
             rows.append({"task": tid, "state": name, "force_bin": "all", **_stats(e)})
             if by_force:
@@ -178,10 +196,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--length-mm", type=float, default=200.0)
     ap.add_argument("--by-force", action="store_true", help="also split the errors by the interval's mean F_Y")
+    ap.add_argument("--link-gain", type=float, default=LINK_GAIN,
+                    help=f"the observed set's link gain, [0, 1] (default {LINK_GAIN}, the shipped filter's)")
+    ap.add_argument("--load-observer-hz", type=float, default=None, metavar="HZ",
+                    help="the plant's load-observer bandwidth instead of the preset's (0: none)")
     a = ap.parse_args(argv)
     tasks = a.task_id or [REALISTIC_TASK_IDS[d] for d in a.drive]
     try:
-        rows = summary(tasks, a.seeds, a.length_mm, by_force=a.by_force)
+        rows = summary(tasks, a.seeds, a.length_mm, by_force=a.by_force, link_gain=a.link_gain,
+                       load_observer_hz=a.load_observer_hz)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -440,6 +440,12 @@ class EffectParams:
                                  bounds=POS)
     current_loop_hz: float = _p(0.0, "Hz", "assumed", "0 = ideal torque; else first-order current loop",
                                 bounds=NONNEG)
+    load_observer_hz: float = _p(0.0, "Hz", "assumed",
+                                 "0 = none; else the CNC's load-torque observer on each traditional "
+                                 "drive's resolver (a rotor model driven by the known motor torque, four "
+                                 "poles at this frequency): it estimates the gear torque, and from it the "
+                                 "link angle, which no motor-side sensor measures; it feeds no loop",
+                                 bounds=NONNEG)
     cutter_compliance: bool = _p(False, "-", "assumed", "cutter as a carbide cantilever in series with the robot")
 
 
@@ -483,7 +489,8 @@ def preset(name: str = "paper") -> MillingParams:
         with the effects that bind on a real cell, each switchable in ``effects``, and a cutter with
         5 um radial runout (TIR, ``REALISTIC_RUNOUT_M``): the paper's
         resolver (2047 counts/rev) and link encoder (250 000 counts/rev) with 0.1-count noise
-        and tracking speed observers, a 1.6 kHz current loop (PWM 16 kHz / 10), torque and
+        and tracking speed observers, load-torque observers on the traditional drive's motors
+        (``LOAD_OBSERVER_HZ``; they feed no loop), a 1.6 kHz current loop (PWM 16 kHz / 10), torque and
         speed saturation, the cutter's cantilever compliance, and the mechanistic force model
         with published edge coefficients.
     """
@@ -508,11 +515,15 @@ def preset(name: str = "paper") -> MillingParams:
 
 #: the realistic preset's cutter runout (TIR, m): an ER collet chuck's 5-10 um class, at its good end
 REALISTIC_RUNOUT_M = 5e-6
+#: the realistic preset's load-observer bandwidth (Hz): the most accurate next-interval peak
+#: predictions of its link estimate on the traditional task's feed walk, seeds 100-102 (2.26 % rms
+#: against 2.94 % without; 15-80 Hz tried; ``python -m eval.predictability``)
+LOAD_OBSERVER_HZ = 40.0
 # paper's sensor resolutions; 1.6 kHz ~ PWM/10; noise and observers assumed (see the fields)
 REALISTIC_EFFECTS = EffectParams(backlash=True, resolver_counts=2047, encoder_counts=250000,
                                  torque_saturation=True, speed_saturation=True,
                                  sensor_noise_counts=0.1, observer_hz=150.0, link_observer_hz=20.0,
-                                 current_loop_hz=1600.0,
+                                 current_loop_hz=1600.0, load_observer_hz=LOAD_OBSERVER_HZ,
                                  cutter_compliance=True)
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from eval.compare import CSV_COLUMNS, main, parse_model, run_compare, scenario_workpiece
+from eval.compare import CSV_COLUMNS, main, parse_model, read_csv, run_compare, scenario_workpiece
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -96,6 +96,14 @@ def test_compare_parallel_equals_serial_and_resumes(tmp_path, monkeypatch):
     c = (tmp_path / "s" / "compare.csv").read_text().splitlines()
     assert [drop(x) for x in c] == [drop(x) for x in a]
     assert [x for x in c if ",flat_h0.5," in x] == [x for x in a if ",flat_h0.5," in x]
+    rows = read_csv(tmp_path / "s" / "compare.csv")
+    assert {r["filter"] for r in rows if r["policy"] == "PPO+filter"} == {"margin=0.98 state_source=plant ensemble=1 link_gain=0"}
+    assert all(r["filter"] == "" for r in rows if r["policy"] != "PPO+filter")
+    # a resume with other filter settings keeps no case: the table never mixes two filters
+    run_compare(tmp_path / "s", resume=True, **{**kw, "safety_filter": 0.9})
+    rows = read_csv(tmp_path / "s" / "compare.csv")
+    assert {r["filter"] for r in rows if r["policy"] == "PPO+filter"} == {"margin=0.9 state_source=plant ensemble=1 link_gain=0"}
+    assert len(rows) == 2 * 5
     # without resume, a previous table is removed before the run (here the run fails at once)
     with pytest.raises(ValueError, match="workers"):
         run_compare(tmp_path / "s", workers=0, **kw)

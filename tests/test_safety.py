@@ -308,6 +308,12 @@ def test_compare_model_mpc_row_and_filter_state(tmp_path):
     with pytest.raises(ValueError, match="filter_ensemble"):
         run_compare(tmp_path / "f", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
                     length_mm=12.0, baselines=["ModelMPC"], filter_ensemble=0, plots=False, progress=False)
+    for gain, state in ((1.5, "measured"), (0.4, "model")):
+        with pytest.raises(ValueError, match="filter_link_gain"):
+            run_compare(tmp_path / "g", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
+                        length_mm=12.0, baselines=["ModelMPC"], filter_state=state, filter_link_gain=gain,
+                        plots=False, progress=False)
+    assert build_parser().parse_args(["--out", "x", "--filter-link-gain", "0.4"]).filter_link_gain == 0.4
     with pytest.raises(ValueError, match="filter_max_rise"):
         run_compare(tmp_path / "e", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
                     length_mm=12.0, baselines=["ModelMPC"], filter_max_rise=0.0, plots=False, progress=False)
@@ -464,9 +470,9 @@ def test_shipped_realistic_request_policy_behind_the_model_state_filter():
 
 def test_shipped_traditional_request_policy_behind_the_measured_state_filter():
     """ppo_realistic_request_traditional (the v1 task) records its recipe and its filter
-    (state_source="measured", max_feed_rise 0.1, ensemble 4); behind that filter it violates a
-    small fraction of what it violates alone, at more than twice S_min's removal rate (measured,
-    40 mm, seed 0: 2.38 s alone, 0.002 s filtered, MRR 2.5x S_min)."""
+    (state_source="measured", max_feed_rise 0.1, ensemble 2, link_gain 0.4); behind that filter
+    it violates a small fraction of what it violates alone, at more than twice S_min's removal
+    rate (measured, 40 mm, seed 0: 2.38 s alone, 0.003 s filtered, MRR 2.6x S_min)."""
     import json
     from agents import POLICIES_DIR, load_policy
     from train.cli import HYPERPARAMS_DIR, load_hyperparams
@@ -476,7 +482,8 @@ def test_shipped_traditional_request_policy_behind_the_measured_state_filter():
     assert meta["hyperparams"] == hp and meta["env"] == "millenv/RoboticMilling-Traditional-Realistic-v1"
     assert "-conf train/hyperparams/ppo_realistic_request.yml" in meta["command"] and "/work" not in meta["command"]
     kw = {k: v for k, v in meta["filter"].items() if k != "class"}
-    assert kw == {"horizon_s": 1.0, "margin": 0.98, "state_source": "measured", "max_feed_rise": 0.1, "ensemble": 4}
+    assert kw == {"horizon_s": 1.0, "margin": 0.98, "state_source": "measured", "max_feed_rise": 0.1, "ensemble": 2,
+                  "link_gain": 0.4}
     pol = load_policy(path)
     env = pol.make_env(workpiece="random", length_mm=40.0)
     assert env.unwrapped.observation_mode == "sensors" and not env.unwrapped.force_sensor
@@ -487,3 +494,23 @@ def test_shipped_traditional_request_policy_behind_the_measured_state_filter():
     assert alone.violation_time_s > 1.0
     assert filt.violation_time_s < 0.1 * alone.violation_time_s
     assert filt.mrr_mm3_s > 2.2 * slow.mrr_mm3_s and f.interventions > 0
+
+
+def test_filter_cli_args_carry_a_shipped_filter_into_eval_compare():
+    """The main job runs each shipped request policy behind the filter its JSON names: the CLI
+    options round-trip to the same settings, and every option is a filter keyword."""
+    import inspect
+    import json
+    from agents import POLICIES_DIR
+    from eval.compare import FILTER_OPTIONS, build_parser, filter_cli_args
+    assert set(FILTER_OPTIONS) <= set(inspect.signature(PredictiveSafetyFilter).parameters)
+    dest = {"margin": "safety_filter", "horizon_s": "filter_horizon_s", "state_source": "filter_state",
+            "max_feed_rise": "filter_max_rise", "ensemble": "filter_ensemble", "link_gain": "filter_link_gain"}
+    for file in ("ppo_realistic_request_traditional.json", "ppo_realistic_request_dual.json"):
+        spec = json.loads((POLICIES_DIR / file).read_text())["filter"]
+        args = build_parser().parse_args(["--out", "x"] + filter_cli_args(spec))
+        assert {k: getattr(args, dest[k]) for k in spec if k != "class"} == {k: v for k, v in spec.items() if k != "class"}
+    with pytest.raises(ValueError, match="no eval.compare option"):
+        filter_cli_args({"class": "agents.PredictiveSafetyFilter", "margin": 0.98, "adapt_rate": 0.3})
+    with pytest.raises(ValueError, match="margin"):
+        filter_cli_args({"class": "agents.PredictiveSafetyFilter", "horizon_s": 1.0})

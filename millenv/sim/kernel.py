@@ -88,6 +88,8 @@ JOINT_FIELDS = (
     "J_QE", "J_QDE",              # link-angle observer
     "J_TQ", "J_TQL",              # actual torques (current loop)
     "J_NR", "J_NE",               # held sensor noise: resolver, encoder
+    "J_DTH", "J_DOM",             # load-torque observer: motor angle and speed
+    "J_DLD", "J_DLR",             # load-torque observer: gear torque on the motor (N m), its rate
 )
 _layout(JOINT_FIELDS, "S_JSTRIDE")
 STATE_SIZE = S_JOINT0 + N_JOINTS * S_JSTRIDE
@@ -116,7 +118,7 @@ _layout(RUNOUT_FIELDS, "RUNOUT_CHANNELS")
 EFFECT_FIELDS = ("E_RES_STEP", "E_ENC_STEP", "E_SAT", "E_AMAX", "E_DIVERGE", "E_ADM", "E_RES_NOISE",
                  "E_ENC_NOISE", "E_OBS_W", "E_CUR_A", "E_SPD_SAT", "E_KCUT", "E_FZ_MAX", "E_P_MAX",
                  "E_F_MAX", "E_LOBS_W", "E_DIVERGE_Q", "E_SENSOR_DT", "E_RAMP_T",
-                 "E_ZV_HALF", "E_ZV_A1")
+                 "E_ZV_HALF", "E_ZV_A1", "E_DOB_W")
 _layout(EFFECT_FIELDS, "EFFECT_SIZE")
 
 # ---- statistics accumulated at full rate -------------------------------------------------------
@@ -669,10 +671,28 @@ def _speed_command(st, b, dp, j, q, qd, qref, qdref, dt, sensors):
 
 
 @njit(cache=True, inline="always")
-def _joint_drive(st, dp, j, q, qd, qref, qdref, dqv, dt, sensors, loops, acc, rec_n):
+def _load_observer(st, b, th_meas, tau_m, Jm, bm, dt, dob):
+    """One step of the CNC's load-torque observer of a motor: a model of the rotor driven by
+    the known motor torque ``tau_m``, corrected toward the measured angle ``th_meas``, with the
+    gear's torque on the rotor (``J_DLD``) and its rate (``J_DLR``) as states that the model
+    does not drive.  ``dob = (on, w)``: the error dynamics' four poles at ``-w``."""
+    w = dob[1]
+    e = th_meas - st[b + J_DTH]
+    om = st[b + J_DOM]
+    ld = st[b + J_DLD]
+    st[b + J_DTH] += (om + 4.0 * w * e) * dt
+    st[b + J_DOM] += ((tau_m - bm * om - ld) / Jm + 6.0 * w * w * e) * dt
+    st[b + J_DLD] += (st[b + J_DLR] - 4.0 * Jm * w * w * w * e) * dt
+    st[b + J_DLR] -= Jm * w * w * w * w * e * dt
+    _keep_alive((st,))
+
+
+@njit(cache=True, inline="always")
+def _joint_drive(st, dp, j, q, qd, qref, qdref, dqv, dt, sensors, loops, dob, acc, rec_n):
     """Advance the drive of joint ``j`` (primary motor, and the loader motor of a dual drive).
 
-    ``loops = (spd_sat, sat, ideal_current, cur_a)``.  Adds the joint's recorded channels to
+    ``loops = (spd_sat, sat, ideal_current, cur_a)``; ``dob``: the load-torque observer
+    (:func:`_load_observer`; traditional drive with a resolver only).  Adds the joint's recorded channels to
     ``acc`` when recording.  Returns ``(tau_link, torque_ratio)``: the gear torque(s) on the
     link and the primary's |torque command| / peak torque.
     """
@@ -704,6 +724,8 @@ def _joint_drive(st, dp, j, q, qd, qref, qdref, dqv, dt, sensors, loops, acc, re
     tau_m = _current_loop(st, b + J_TQ, tau_cmd, cur_a, ideal_current)
     ratio = abs(tau_cmd) / tmax
     tg = _gear_torque(thp, omp, N, q, qd, C, chi, bl)
+    if dob[0] and sensors[0] and dp[j, D_DUAL] < 0.5:
+        _load_observer(st, b, _quant(thp + st[b + J_NR], sensors[1]), tau_m, Jm, bm, dt, dob)
     st[b + J_OMP] = _rotor_speed(omp, tau_m, tg, N, bm, Jm, dt)
     tl_link = tg
     tau_l = 0.0
@@ -890,6 +912,7 @@ def run(st, n_steps, dt, dp, fp, eff,
     sensors = (eff[E_RES_STEP] > 0.0 or res_noise > 0.0, eff[E_RES_STEP], 2.0 * w_o * dt, w_o * w_o * dt,
                eff[E_ENC_STEP] > 0.0 or enc_noise > 0.0, eff[E_ENC_STEP], 2.0 * w_l * dt, w_l * w_l * dt)
     cur_a = eff[E_CUR_A]
+    dob = (eff[E_DOB_W] > 0.0, eff[E_DOB_W])
     loops = (eff[E_SPD_SAT] > 0.5, eff[E_SAT] > 0.5, cur_a >= 1.0, cur_a)
     k_cut = eff[E_KCUT]
     runout = rtab.shape[0] > 1                    # a (1, 1, RUNOUT_CHANNELS) table: no runout
@@ -971,7 +994,7 @@ def run(st, n_steps, dt, dp, fp, eff,
         max_torq = 0.0
         for j in range(N_JOINTS):
             tlink[j], ratio = _joint_drive(st, dp, j, q[j], qd[j], qref[j], qdref[j], dqv[j], dt,
-                                           sensors, loops, acc, rec_n)
+                                           sensors, loops, dob, acc, rec_n)
             if ratio > max_torq:
                 max_torq = ratio
 

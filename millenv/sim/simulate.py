@@ -538,6 +538,7 @@ class PassSimulator:
         self.eff[K.E_ENC_NOISE] = e.sensor_noise_counts * enc
         self.eff[K.E_OBS_W] = 2 * math.pi * e.observer_hz
         self.eff[K.E_LOBS_W] = 2 * math.pi * e.link_observer_hz
+        self.eff[K.E_DOB_W] = 2 * math.pi * check_number("effects.load_observer_hz", e.load_observer_hz, 0.0, 1e4)
         self.eff[K.E_SENSOR_DT] = 1.0 / check_number("effects.sensor_rate_hz", e.sensor_rate_hz, 0.0, 1e7,
                                                      lo_open=True)
         self.eff[K.E_CUR_A] = (1.0 - math.exp(-2 * math.pi * e.current_loop_hz * self.dt)
@@ -790,6 +791,9 @@ class PassSimulator:
             st[b + K.J_OME] = st[b + K.J_OMP]
             st[b + K.J_QE] = st[b + K.J_Q]
             st[b + K.J_QDE] = st[b + K.J_QD]
+            st[b + K.J_DTH] = st[b + K.J_THP]      # the load observer too, on the equilibrium's gear torque
+            st[b + K.J_DOM] = st[b + K.J_OMP]
+            st[b + K.J_DLD] = tgp / N[j]
         return st
 
     def snapshot(self) -> "SimSnapshot":
@@ -809,7 +813,36 @@ class PassSimulator:
         self.rng[:] = snap.rng
         self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = snap.init_force
 
-    def write_measured(self, state: np.ndarray) -> None:
+    @property
+    def load_observer_on(self) -> bool:
+        """Whether the CNC runs its load-torque observers (``effects.load_observer_hz > 0``, a
+        traditional drive with a resolver)."""
+        e = self.eff
+        return bool(e[K.E_DOB_W] > 0.0 and self.drive != "dual" and (e[K.E_RES_STEP] > 0.0 or e[K.E_RES_NOISE] > 0.0))
+
+    def link_estimate(self, model: "PassSimulator | None" = None) -> tuple[np.ndarray, np.ndarray]:
+        """(4,), (4,): the link angles (rad) and speeds (rad/s) the CNC's load-torque observers
+        imply: the observed rotor angle through the gear, less the elastic wind-up that carries
+        the observed gear torque and the backlash on its side.  Needs :attr:`load_observer_on`.
+
+        ``model``: the simulator whose gear parameters (ratio, stiffness, damping, backlash)
+        interpret the observers, as the CNC knows them (a digital twin's nominal ones: a plant's
+        own may differ, e.g. under ``eval.compare --mismatch``); default this one's."""
+        if not self.load_observer_on:
+            raise ValueError("link_estimate needs the load-torque observer (effects.load_observer_hz > 0, "
+                             "traditional drive with a resolver)")
+        if model is not None and (not isinstance(model, PassSimulator) or model.drive != self.drive):
+            raise ValueError(f"model must be a PassSimulator of the {self.drive} drive")
+        st, dp = self.state, (self if model is None else model).dp
+        b = K.S_JOINT0 + np.arange(K.N_JOINTS) * K.S_JSTRIDE
+        N, C, chi, B = dp[:, K.D_N], dp[:, K.D_C], dp[:, K.D_CHI], dp[:, K.D_B]
+        x_rate = N * st[b + K.J_DLR] / C                  # wind-up rate from the gear torque's rate
+        x = (N * st[b + K.J_DLD] - chi * x_rate) / C
+        q = st[b + K.J_DTH] / N - (x + B * np.sign(x))
+        return q, st[b + K.J_DOM] / N - x_rate
+
+    def write_measured(self, state: np.ndarray, link_gain: float = 0.0,
+                       model: "PassSimulator | None" = None) -> None:
         """Write what the cell's CNC knows of this plant's drives into ``state``, a digital
         twin's state vector of the same layout: the controller's own states (speed- and
         link-loop integrators, the motor- and link-angle observers, the current loops' torques)
@@ -818,9 +851,20 @@ class PassSimulator:
         twin's own.  A version of this method that also wrote the link encoders' estimates
         into the link states made the dual drive's next-interval predictions worse (21.6 %
         rms error against 12.5 % without, realistic task, ``python -m eval.predictability``):
-        one encoder count moves the tool by about half of that task's delta_ADM."""
+        one encoder count moves the tool by about half of that task's delta_ADM.
+
+        ``link_gain`` in [0, 1] moves the link angles that fraction toward :meth:`link_estimate`
+        (interpreted with ``model``'s gear parameters; it needs :attr:`load_observer_on`), and
+        leaves the link speeds the twin's own: on the traditional realistic task the estimate's
+        speed, the rotor's less the wind-up's rate, errs by more than the link speed's own spread
+        (2.6 against 1.4 mm/s at the tool), while its angle errs by about half the twin's
+        (11.4 against 20.3 um rms; 40 Hz observers, staircase seed 1)."""
         if not isinstance(state, np.ndarray) or state.shape != self.state.shape:
             raise ValueError(f"write_measured needs a state vector of shape {self.state.shape}")
+        link_gain = check_number("link_gain", link_gain, 0.0, 1.0)
+        if link_gain > 0.0 and not self.load_observer_on:
+            raise ValueError(f"link_gain = {link_gain:g} needs the CNC's load-torque observer "
+                             "(effects.load_observer_hz > 0, traditional drive with a resolver)")
         st, e = self.state, self.eff
         motor_obs = e[K.E_RES_STEP] > 0.0 or e[K.E_RES_NOISE] > 0.0
         for j in range(K.N_JOINTS):
@@ -829,6 +873,13 @@ class PassSimulator:
                 state[b + f] = st[b + f]
             state[b + K.J_THP] = st[b + (K.J_THE if motor_obs else K.J_THP)]
             state[b + K.J_OMP] = st[b + (K.J_OME if motor_obs else K.J_OMP)]
+        if link_gain > 0.0:
+            # the angle only: the estimate's speed (rotor speed less the wind-up rate) is noisier
+            # than the twin's own (traditional drive, realistic task, module docstring)
+            q, _ = self.link_estimate(model)
+            for j in range(K.N_JOINTS):
+                b = K.S_JOINT0 + j * K.S_JSTRIDE
+                state[b + K.J_Q] += link_gain * (q[j] - state[b + K.J_Q])
 
     @property
     def feed_zv_half_s(self) -> float:
