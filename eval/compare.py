@@ -45,6 +45,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from millenv.envs import realistic_task
 from millenv.envs.milling_feed import DR_DEFAULT_RANGES
 from millenv.sim.workpiece import HELDOUT_KINDS, heldout_profile
 
@@ -271,12 +272,6 @@ def filter_cli_args(spec: dict) -> list[str]:
     if bad:
         raise ValueError(f"filter spec keys {bad} have no eval.compare option; allowed: {sorted(FILTER_OPTIONS)}")
     return [a for k, v in kw.items() for a in (FILTER_OPTIONS[k], str(v))]
-
-
-def realistic_task(drive: str) -> dict:
-    """The kwargs of ``drive``'s current realistic task id (``millenv.envs.REALISTIC_TASK_IDS``)."""
-    from millenv.envs import REALISTIC_TASK_IDS, REALISTIC_TASKS
-    return REALISTIC_TASKS[REALISTIC_TASK_IDS[drive]]
 
 
 def parse_mismatch(items: Sequence[str] | dict | None) -> dict:

@@ -45,7 +45,7 @@ from typing import Sequence
 import numpy as np
 
 from millenv import params as P
-from millenv.envs import REALISTIC_TASK_IDS, REALISTIC_TASKS
+from millenv.envs import REALISTIC_TASK_IDS, REALISTIC_TASKS, realistic_task
 from millenv.sim import kernel as K
 from millenv.sim.simulate import PassSimulator
 from millenv.sim.workpiece import random_profile
@@ -80,16 +80,6 @@ OBSERVED = "observed"
 LINK_GAIN = 0.4
 
 
-def _task(drive: str, task_id: str | None) -> dict:
-    check_choice("drive", drive, ("traditional", "dual"))
-    if task_id is None:
-        return REALISTIC_TASKS[REALISTIC_TASK_IDS[drive]]
-    task = REALISTIC_TASKS[check_choice("task_id", task_id, tuple(REALISTIC_TASKS))]
-    if task["drive"] != drive:
-        raise ValueError(f"task_id {task_id!r} is a {task['drive']} drive task, not {drive!r}")
-    return task
-
-
 def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_id: str | None = None,
                       force_out: list | None = None, link_gain: float = LINK_GAIN,
                       load_observer_hz: float | None = None) -> dict[str, np.ndarray]:
@@ -103,7 +93,7 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
     """
     check_number("length_mm", length_mm, 10.0, 1000.0)
     link_gain = check_number("link_gain", link_gain, 0.0, 1.0)
-    task = _task(drive, task_id)
+    task = realistic_task(drive, task_id)
     params = P.preset(task["physics"])
     if load_observer_hz is not None:
         params = P.replace(params, {"effects.load_observer_hz": float(load_observer_hz)})

@@ -428,3 +428,18 @@ def test_force_reference_is_reproducible_under_noisy_sensors():
         adaptive._FREF_CACHE.clear()
         refs.append(adaptive.force_reference(kw, signal="spindle_power", depth_mm=3.0, calib_mm=2.0))
     assert refs[0] == refs[1] > 0
+
+
+def test_realistic_task_names_each_drives_current_task_once():
+    """millenv.envs.realistic_task is the one lookup behind eval.compare's realistic suite and
+    eval.predictability."""
+    from millenv.envs import REALISTIC_TASK_IDS, REALISTIC_TASKS, realistic_task
+    for drive, tid in REALISTIC_TASK_IDS.items():
+        assert realistic_task(drive) is REALISTIC_TASKS[tid] and realistic_task(drive)["drive"] == drive
+    assert realistic_task("traditional", "millenv/RoboticMilling-Traditional-Realistic-v0")["depth_range_mm"] == (2.0, 3.0)
+    with pytest.raises(ValueError, match="drive"):
+        realistic_task("hydraulic")
+    with pytest.raises(ValueError, match="task_id"):
+        realistic_task("dual", "millenv/RoboticMilling-Traditional-Realistic-v1")
+    with pytest.raises(ValueError, match="task_id"):
+        realistic_task("dual", "millenv/RoboticMilling-v0")

@@ -63,7 +63,7 @@ from typing import Any, Mapping
 
 from .milling_feed import INTERFACE_KWARGS, MillingFeedEnv
 
-__all__ = ["ENV_IDS", "INTERFACE_IDS", "REALISTIC_TASKS", "REALISTIC_TASK_IDS", "ENTRY_POINT", "register_envs", "make_milling_env", "resolve_params",
+__all__ = ["ENV_IDS", "INTERFACE_IDS", "REALISTIC_TASKS", "REALISTIC_TASK_IDS", "realistic_task", "ENTRY_POINT", "register_envs", "make_milling_env", "resolve_params",
            "interface_env_id", "spawn_safe_id"]
 
 ENTRY_POINT = "millenv.envs:make_milling_env"
@@ -134,6 +134,20 @@ REALISTIC_TASKS = {
 #: drive -> its current realistic task id (the suites of eval.compare and eval.predictability)
 REALISTIC_TASK_IDS = {"traditional": "millenv/RoboticMilling-Traditional-Realistic-v1",
                       "dual": "millenv/RoboticMilling-DualMotor-Realistic-v0"}
+
+
+def realistic_task(drive: str, task_id: str | None = None) -> dict:
+    """The kwargs of the realistic task ``task_id`` of ``drive`` (default: the drive's current
+    one, :data:`REALISTIC_TASK_IDS`); a ValueError for an unknown drive or id, or an id of the
+    other drive."""
+    from millenv.validation import check_choice
+    check_choice("drive", drive, tuple(REALISTIC_TASK_IDS))
+    if task_id is None:
+        return REALISTIC_TASKS[REALISTIC_TASK_IDS[drive]]
+    task = REALISTIC_TASKS[check_choice("task_id", task_id, tuple(REALISTIC_TASKS))]
+    if task["drive"] != drive:
+        raise ValueError(f"task_id {task_id!r} is a {task['drive']} drive task, not {drive!r}")
+    return task
 
 #: id -> (registered kwargs, max_episode_steps)
 ENV_IDS = {
