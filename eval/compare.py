@@ -701,14 +701,19 @@ class _Job:
     def mismatch_text(self) -> str:
         return ",".join(f"{k}={v:g}" for k, v in self.mismatch.items())
 
+    @property
+    def filter_kwargs(self) -> dict:
+        """The :class:`agents.PredictiveSafetyFilter` keywords of the ``+filter`` passes."""
+        return {"margin": float(self.safety_filter), "horizon_s": self.filter_horizon_s,
+                "state_source": self.filter_state, "max_feed_rise": self.filter_max_rise,
+                "ensemble": self.filter_ensemble, "link_gain": self.filter_link_gain}
+
     def filter_text(self, name: str) -> str:
         """The filter settings of pass ``name`` (its CSV ``filter`` column; empty without a filter)."""
         if not name.endswith("+filter") or self.safety_filter is None:
             return ""
-        kw = {"margin": self.safety_filter, "horizon_s": self.filter_horizon_s, "state_source": self.filter_state,
-              "max_feed_rise": self.filter_max_rise, "ensemble": self.filter_ensemble,
-              "link_gain": self.filter_link_gain}
-        return " ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in kw.items() if v is not None)
+        return " ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                        for k, v in self.filter_kwargs.items() if v is not None)
 
     def pass_specs(self, drive: str) -> list[tuple[str, tuple | None, str | None]]:
         """The drive's passes in row order: ``(name, model, wrapper)``, ``model`` None for a
@@ -787,10 +792,7 @@ def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict, float]
             senv.close()
         elif wrapper == "filter":
             from agents import PredictiveSafetyFilter
-            pol = _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(
-                _p, e, margin=float(job.safety_filter), horizon_s=job.filter_horizon_s,
-                state_source=job.filter_state, max_feed_rise=job.filter_max_rise, ensemble=job.filter_ensemble,
-                link_gain=job.filter_link_gain))
+            pol = _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(_p, e, **job.filter_kwargs))
     env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
     if isinstance(pol, _PerEnv):
         pol = pol(env)

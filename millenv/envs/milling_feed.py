@@ -511,8 +511,7 @@ class MillingFeedEnv(gym.Env):
                                  self.feed_min, self.feed_max)
         self.observation_mode = check_choice("observation_mode", observation_mode, OBSERVATION_MODES)
         self.force_sensor = check_choice("force_sensor", force_sensor, (True, False))
-        check_int("preview_points", preview_points, 0, 20)
-        self.preview_points = int(preview_points)
+        self.preview_points = check_int("preview_points", preview_points, 0, 20)
         self.preview_spacing_mm = check_number("preview_spacing_mm", preview_spacing_mm, 0.0, 50.0, lo_open=True)
         self.control_interval_s = check_number("control_interval_s", control_interval_s, 1e-3, 1.0)
         # 1 um, not 0: the stock and preview tables sample the pass at L / 2000, which underflows

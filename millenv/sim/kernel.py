@@ -633,8 +633,9 @@ def _rotor_speed(om, tau, tg, N, bm, Jm, dt):
 
 @njit(cache=True, inline="always")
 def _speed_command(st, b, dp, j, q, qd, qref, qdref, dt, sensors):
-    """Sensors and position loop of joint ``j``: returns ``(om_ref, omp_meas, qd_meas)``, the
-    motor-speed command, the measured motor speed and the measured link speed.
+    """Sensors and position loop of joint ``j``: returns ``(om_ref, omp_meas, qd_meas,
+    thp_meas)``, the motor-speed command, the measured motor speed and link speed, and the
+    resolver's reading of the motor angle.
 
     ``sensors = (motor_obs, res_step, k1, k2, link_obs, enc_step, k1l, k2l)``: without a
     sensor effect (``*_obs`` False) the angle and speed are ideal.  The dual drive closes an
@@ -667,7 +668,7 @@ def _speed_command(st, b, dp, j, q, qd, qref, qdref, dt, sensors):
         th_ref = N * qref
         om_ref = dp[j, D_KPP] * (th_ref - thp_meas) + N * qdref
     _keep_alive((st, dp))
-    return om_ref, omp_meas, qd_meas
+    return om_ref, omp_meas, qd_meas, thp_meas
 
 
 @njit(cache=True, inline="always")
@@ -706,7 +707,7 @@ def _joint_drive(st, dp, j, q, qd, qref, qdref, dqv, dt, sensors, loops, dob, ac
     bm = dp[j, D_BM]
     thp = st[b + J_THP]
     omp = st[b + J_OMP]
-    om_ref, omp_meas, qd_meas = _speed_command(st, b, dp, j, q, qd, qref, qdref, dt, sensors)
+    om_ref, omp_meas, qd_meas, thp_meas = _speed_command(st, b, dp, j, q, qd, qref, qdref, dt, sensors)
     if spd_sat:
         wmax_j = dp[j, D_WMAX]
         if om_ref > wmax_j:
@@ -725,7 +726,7 @@ def _joint_drive(st, dp, j, q, qd, qref, qdref, dqv, dt, sensors, loops, dob, ac
     ratio = abs(tau_cmd) / tmax
     tg = _gear_torque(thp, omp, N, q, qd, C, chi, bl)
     if dob[0] and sensors[0] and dp[j, D_DUAL] < 0.5:
-        _load_observer(st, b, _quant(thp + st[b + J_NR], sensors[1]), tau_m, Jm, bm, dt, dob)
+        _load_observer(st, b, thp_meas, tau_m, Jm, bm, dt, dob)
     st[b + J_OMP] = _rotor_speed(omp, tau_m, tg, N, bm, Jm, dt)
     tl_link = tg
     tau_l = 0.0

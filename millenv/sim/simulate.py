@@ -814,11 +814,16 @@ class PassSimulator:
         self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = snap.init_force
 
     @property
+    def _resolver_on(self) -> bool:
+        """Whether the motor angles are read through a resolver and its observer (quantised or
+        noisy; else the controller sees the true ones), as the kernel decides."""
+        return bool(self.eff[K.E_RES_STEP] > 0.0 or self.eff[K.E_RES_NOISE] > 0.0)
+
+    @property
     def load_observer_on(self) -> bool:
         """Whether the CNC runs its load-torque observers (``effects.load_observer_hz > 0``, a
         traditional drive with a resolver)."""
-        e = self.eff
-        return bool(e[K.E_DOB_W] > 0.0 and self.drive != "dual" and (e[K.E_RES_STEP] > 0.0 or e[K.E_RES_NOISE] > 0.0))
+        return bool(self.eff[K.E_DOB_W] > 0.0 and self.drive != "dual" and self._resolver_on)
 
     def link_estimate(self, model: "PassSimulator | None" = None) -> tuple[np.ndarray, np.ndarray]:
         """(4,), (4,): the link angles (rad) and speeds (rad/s) the CNC's load-torque observers
@@ -865,8 +870,7 @@ class PassSimulator:
         if link_gain > 0.0 and not self.load_observer_on:
             raise ValueError(f"link_gain = {link_gain:g} needs the CNC's load-torque observer "
                              "(effects.load_observer_hz > 0, traditional drive with a resolver)")
-        st, e = self.state, self.eff
-        motor_obs = e[K.E_RES_STEP] > 0.0 or e[K.E_RES_NOISE] > 0.0
+        st, motor_obs = self.state, self._resolver_on
         for j in range(K.N_JOINTS):
             b = K.S_JOINT0 + j * K.S_JSTRIDE
             for f in CONTROLLER_FIELDS:
