@@ -91,6 +91,20 @@ def _normalizes_obs(v: Any) -> bool | None:
     return bool(v)
 
 
+def registered_interface(env_id: str | None) -> dict:
+    """The drive and interface kwargs a registered id's registration carries ({} for none)."""
+    import gymnasium as gym
+
+    import millenv  # noqa: F401  (registers the ids)
+    from millenv.envs import RETIRED_KWARGS
+    from millenv.envs.milling_feed import INTERFACE_KWARGS
+    if not env_id or env_id not in gym.registry:
+        return {}
+    # a run on a retired id keeps the interface that id registered
+    kw = RETIRED_KWARGS.get(env_id) or gym.spec(env_id).kwargs
+    return {k: v for k, v in kw.items() if k in INTERFACE_KWARGS or k == "drive"}
+
+
 def policy_metadata(model_path: str | os.PathLike) -> dict:
     """What is recorded about a model: its env id, interface and normalisation.
 
@@ -117,7 +131,9 @@ def policy_metadata(model_path: str | os.PathLike) -> dict:
     if js.is_file():
         meta = _read(js)
         hp = meta.get("hyperparams") or {}
-        kw = dict(meta.get("eval_env_kwargs") or {})
+        # a task id's registered kwargs are its interface; eval_env_kwargs (older files) add to them
+        kw = registered_interface(meta.get("env"))
+        kw.update(meta.get("eval_env_kwargs") or {})
         if "drive" in (hp.get("env_kwargs") or {}):
             kw.setdefault("drive", hp["env_kwargs"]["drive"])
         return {"source": js, "env": meta.get("env"), "env_kwargs": kw,
@@ -231,18 +247,72 @@ class SB3Policy:
                              f"{self.model.action_space.shape} do not match the env's "
                              f"{env.observation_space.shape}/{env.action_space.shape}")
 
+    @property
+    def filter_spec(self) -> dict | None:
+        """The safety filter the policy ships behind (its metadata's ``filter`` block, without
+        ``class``), or None if it runs alone."""
+        spec = self.metadata.get("filter")
+        return None if not spec else {k: v for k, v in spec.items() if k != "class"}
+
+    def controller(self, env: Any) -> Any:
+        """The policy as shipped, for ``env``: behind the
+        :class:`~agents.safety_filter.PredictiveSafetyFilter` its metadata names, or alone.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            An env with this policy's spaces (e.g. :meth:`make_env`); the filter's twin copies it.
+
+        Returns
+        -------
+        object with ``predict``
+        """
+        self.check_env(env)
+        spec = self.filter_spec
+        if spec is None:
+            return self
+        from .safety_filter import PredictiveSafetyFilter
+        return PredictiveSafetyFilter(self, env, **spec)
+
     def __repr__(self) -> str:
         return f"SB3Policy({self.name})"
 
 
+def shipped_policy_path(task_id: str) -> Path:
+    """The shipped policy zip of a learning task (``millenv.TASKS[task_id].policy``).
+
+    Raises
+    ------
+    ValueError
+        For an unknown or retired id (the message lists the current ids), or a task without a
+        shipped policy.
+    """
+    from millenv.tasks import check_task_id, learning_ids
+    task = check_task_id(task_id)
+    if task.policy is None:
+        raise ValueError(f"task {task_id!r} has no shipped policy; the tasks that have one: {learning_ids()}")
+    from . import POLICIES_DIR
+    return POLICIES_DIR / f"{task.policy}.zip"
+
+
+def _is_task_id(path: str | os.PathLike) -> bool:
+    """A registered-id-shaped string that is not a file: ``millenv/<Name>-v<N>``."""
+    s = str(path)
+    return s.startswith("millenv/") and not s.endswith(".zip") and not Path(s).exists()
+
+
 def load_policy(path: str | os.PathLike, *, algo: str | None = None,
                 vecnormalize: str | os.PathLike | None | bool = True, name: str | None = None) -> SB3Policy:
-    """Load a PPO/SAC model zip as an :class:`SB3Policy`.
+    """Load a PPO/SAC model zip, or a learning task's shipped policy, as an :class:`SB3Policy`.
+
+    >>> pol = load_policy("millenv/RoboticMilling-Traditional-Realistic-v2")     # doctest: +SKIP
+    >>> env = pol.make_env()
+    >>> ctrl = pol.controller(env)          # behind the safety filter it ships with
 
     Parameters
     ----------
-    path : path
-        The model ``.zip``.
+    path : path or str
+        The model ``.zip``, or a learning task's id (``millenv.TASKS``): its shipped policy.
     algo : {"ppo", "ppo_lag", "sac"}, optional
         Detected from the file if not given.
     vecnormalize : path, True or False
@@ -254,14 +324,19 @@ def load_policy(path: str | os.PathLike, *, algo: str | None = None,
     Raises
     ------
     ValueError
-        If the file is missing or not a PPO/SAC model, or if the model's metadata
+        If a task id is unknown or retired (the message lists the current ids) or has no
+        shipped policy; if the file is missing or not a PPO/SAC model, or if the model's metadata
         (:func:`policy_metadata`) says it was trained with VecNormalize and ``vecnormalize`` is
         True but no statistics file is found (the message names the files looked for).
     """
     import torch
     from stable_baselines3 import PPO, SAC
 
-    p = Path(path)
+    if _is_task_id(path):
+        p = shipped_policy_path(str(path))
+        name = name or p.stem
+    else:
+        p = Path(path)
     if not p.is_file():
         raise ValueError(f"model file not found: {p}")
     algo = algo or _detect_algo(p)
@@ -289,4 +364,5 @@ def load_policy(path: str | os.PathLike, *, algo: str | None = None,
             rms = v.obs_rms
         clip, eps = float(v.clip_obs), float(v.epsilon)
     return SB3Policy(model, rms, clip, eps, name=name or f"{algo.upper()}:{p.stem}",
-                     metadata={k: meta[k] for k in ("source", "env", "env_kwargs", "normalize")})
+                     metadata={**{k: meta[k] for k in ("source", "env", "env_kwargs", "normalize")},
+                               "filter": (meta["raw"] or {}).get("filter")})

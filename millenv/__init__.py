@@ -5,6 +5,7 @@
 
 Importing the package registers the Gymnasium ids (:mod:`millenv.envs`); a process that has
 not imported it (a spawn or forkserver worker) resolves them as ``"millenv:<id>"``.
+:data:`millenv.TASKS` is the catalogue of those ids (``python -m millenv.tasks`` prints it).
 """
 
 from . import params
@@ -14,5 +15,13 @@ from .envs import register_envs
 
 register_envs()
 
-__all__ = ["params", "simulate_pass", "PassResult", "PassSimulator", "SimulationDivergedError", "Workpiece"]
-__version__ = "0.1.0"
+__all__ = ["params", "simulate_pass", "PassResult", "PassSimulator", "SimulationDivergedError", "Workpiece", "TASKS"]
+
+
+def __getattr__(name: str):
+    # the catalogue loads on first use, so that ``python -m millenv.tasks`` runs its module once
+    if name == "TASKS":
+        from .tasks import TASKS
+        return TASKS
+    raise AttributeError(f"module 'millenv' has no attribute {name!r}")
+__version__ = "0.2.0"

@@ -1,42 +1,29 @@
 """Gymnasium environments (thin adapters over millenv.sim).
 
-Registered ids (``import millenv`` registers them):
+``import millenv`` registers the ids below.  :data:`millenv.TASKS` (:mod:`millenv.tasks`) is the
+catalogue that says what each is for, and ``python -m millenv.tasks`` prints it.
 
-* ``millenv/RoboticMilling-v0``: :class:`~millenv.envs.milling_feed.MillingFeedEnv`, pass
-  ``drive="traditional" | "dual"`` (default traditional);
-* ``millenv/RoboticMilling-Traditional-v0``: the traditional single-motor drives;
-* ``millenv/RoboticMilling-DualMotor-v0``: the precision dual-motor drives;
-* interface ids, whose defaults *are* a trained policy's interface (what it observes and how
-  it acts, :data:`~millenv.envs.milling_feed.INTERFACE_KWARGS`), so that tools which cannot
-  carry env kwargs everywhere (RL Zoo builds its evaluation env without the YAML's
-  ``env_kwargs``), and plain SB3 code, get the right spaces from the id alone:
+Current ids:
 
-  - ``millenv/RoboticMilling-Traditional-MRR-v0``: traditional drive, ``action_mode="mrr"``,
-    ``max_feed_change=0.04``, ``preview_points=10`` (the shipped ``ppo_traditional`` policy);
-  - ``millenv/RoboticMilling-Traditional-MRR-v1``: MRR-v0 with the depth feed-forward that
-    holds the nominal steady deviation (``mrr_feedforward="iso_deviation"``), a feed-forward
-    rise of at most 25 % per interval (``mrr_max_feed_rise=1.25``) and the feed set for the
-    deepest cut over the next interval's reachable travel plus 0.1 mm
-    (``mrr_lookahead_mm=0.1``) instead of 0.9 mm ahead;
-  - ``millenv/RoboticMilling-DualMotor-Relative-v0``: dual drive, ``action_mode="relative"``,
-    ``max_feed_change=0.05`` (the dual-drive recipe of ``train/hyperparams``).
+* ``millenv/RoboticMilling-v0``: :class:`~millenv.envs.milling_feed.MillingFeedEnv` on the paper
+  preset, ``drive="traditional" | "dual"`` as a kwarg (default traditional): the generic entry;
+* ``millenv/RoboticMilling-Traditional-v0`` and ``millenv/RoboticMilling-DualMotor-v0``: the
+  paper's two manipulators (the fixed-feed reproduction's envs);
+* the learning tasks (:data:`LEARNING_TASKS`), each id carrying the whole interface its shipped
+  policy was trained and evaluated on (action mapping, observation, feed range, reward
+  weights), so that a bare ``gymnasium.make(id)`` is that env:
 
-* realistic tasks (:data:`REALISTIC_TASKS`): ``physics="realistic"`` with
-  ``observation_mode="sensors"`` (no delta_T, no force), the feed range of the cutter (minimum
-  chip thickness to chip-load limit), and a depth range and delta_ADM per drive where the feed
-  governs the deviation, every random workpiece feasible at S_min:
+  - ``millenv/RoboticMilling-Traditional-MRR-v2``: paper preset, traditional drive, the
+    removal-rate action with the iso-deviation depth feed-forward, a hold on feed-forward
+    changes and a ZV input shaper;
+  - ``millenv/RoboticMilling-Traditional-Realistic-v2`` and
+    ``millenv/RoboticMilling-DualMotor-Realistic-v1``: the realistic preset with what a cell
+    measures (``observation_mode="sensors"``), the cutter's feed range, random stock in a depth
+    range where the feed governs delta_T and S_min holds every cost component at 0.
 
-  - ``millenv/RoboticMilling-Traditional-Realistic-v1``: radial depths 3-3.4 mm, delta_ADM 500 um
-    (v0, still registered: 2-3 mm, 400 um, where the column's load reverses inside the feed
-    range, see :data:`REALISTIC_TASKS`);
-  - ``millenv/RoboticMilling-DualMotor-Realistic-v0``: radial depths 3-4 mm, delta_ADM 50 um.
-
-  On each task's realistic suite (``python -m eval.compare --suite realistic --seeds 0 1 2
-  --baselines Oracle FixedFeed``; 18 passes traditional, 15 dual) the Oracle never exceeds
-  delta_ADM, and the best fixed feed removes 0.515 (traditional v1), 0.379 (dual) and 0.404
-  (traditional v0) of its mean MRR.
-
-  :data:`REALISTIC_TASK_IDS` names the current realistic task of each drive.
+Retired ids (:data:`RETIRED_IDS`) stay registered so that making one raises a
+``gymnasium.error.DeprecatedEnv`` naming its replacement (Gymnasium's rule: a change of
+dynamics, observation or interface is a new version).
 
 ``max_episode_steps`` lets the default 200 mm pass finish at the slowest feed of the default
 range with 25 % margin (traditional: 0.5 mm/s, 400 s = 8000 steps of 50 ms; dual: 1 mm/s).
@@ -45,10 +32,6 @@ The ids resolve without ``import millenv`` in the calling process as ``"millenv:
 (Gymnasium imports the module before the lookup), e.g. in spawn or forkserver workers::
 
     gymnasium.make("millenv:millenv/RoboticMilling-Traditional-v0")
-
-(Gymnasium >= 1.0 no longer loads ``gymnasium.envs`` entry points, so a bare id needs the
-import; an ``EnvSpec``, e.g. ``gymnasium.spec(id)`` pickled to a worker, also works, since its
-entry point imports millenv.)
 
 The entry point, :func:`make_milling_env`, accepts ``params`` as a preset name or a dict of
 overrides as well as a :class:`~millenv.params.MillingParams`, so that ``env.spec`` survives
@@ -63,25 +46,18 @@ from typing import Any, Mapping
 
 from .milling_feed import INTERFACE_KWARGS, MillingFeedEnv
 
-__all__ = ["ENV_IDS", "INTERFACE_IDS", "REALISTIC_TASKS", "REALISTIC_TASK_IDS", "realistic_task", "ENTRY_POINT", "register_envs", "make_milling_env", "resolve_params",
-           "interface_env_id", "spawn_safe_id"]
+__all__ = ["ENV_IDS", "INTERFACE_IDS", "LEARNING_TASKS", "RETIRED_IDS", "RETIRED_KWARGS", "MRR_TASK", "SHIPPED_REWARD", "REALISTIC_TASKS", "REALISTIC_TASK_IDS",
+           "realistic_task", "ENTRY_POINT", "RETIRED_ENTRY_POINT", "register_envs", "make_milling_env",
+           "make_retired_env", "resolve_params", "interface_env_id", "spawn_safe_id"]
 
 ENTRY_POINT = "millenv.envs:make_milling_env"
+RETIRED_ENTRY_POINT = "millenv.envs:make_retired_env"
 
-#: interface ids -> their kwargs (see the module docstring)
-INTERFACE_IDS = {
-    "millenv/RoboticMilling-Traditional-MRR-v0": {"drive": "traditional", "action_mode": "mrr",
-                                                  "max_feed_change": 0.04, "preview_points": 10},
-    "millenv/RoboticMilling-DualMotor-Relative-v0": {"drive": "dual", "action_mode": "relative",
-                                                     "max_feed_change": 0.05},
-    # v1's feed-forward settings are assumed: picked by hand, not swept, from traces of the v0
-    # policy on held-out passes (agents/policies/README.md): a rise of at most 25 % per interval
-    # (dimensionless factor) and 0.1 mm beyond the next interval's reachable travel
-    "millenv/RoboticMilling-Traditional-MRR-v1": {"drive": "traditional", "action_mode": "mrr",
-                                                  "max_feed_change": 0.04, "preview_points": 10,
-                                                  "mrr_feedforward": "iso_deviation", "mrr_max_feed_rise": 1.25,
-                                                  "mrr_lookahead_mm": 0.1},
-}
+#: the reward weights of the shipped recipes (dimensionless): one fully violating interval weighs
+#: as much as 40 intervals of full removal, and 1 % above delta_ADM costs 0.05 per interval (on the
+#: realistic tasks the policy asks for removal and the safety filter trims the request)
+SHIPPED_REWARD = {"w_mrr": 40.0, "w_violation": 1.0, "w_excess": 5.0}
+
 
 def _realistic_feed_range() -> tuple[float, float]:
     from ..params import preset
@@ -101,39 +77,98 @@ _S_MIN, _S_MAX = _realistic_feed_range()
 REALISTIC_COMMON = {"physics": "realistic", "observation_mode": "sensors", "force_sensor": False,
                     "feed_min_mm_s": _S_MIN, "feed_max_mm_s": _S_MAX, "action_mode": "mrr",
                     "max_feed_change": 0.1, "preview_points": 10, "workpiece": "random",
-                    "check_feasibility": True}
+                    "check_feasibility": True, **SHIPPED_REWARD}
 #: realistic task ids -> kwargs.  Radial depths where the feed governs delta_T: in up-milling the
 #: tangential chip force's normal component grows with f_z and, past about a third of the
-#: cutter's diameter, outweighs the radial edge force (measured, traditional drive, 60 mm
-#: passes, `python -m eval.authority`: h = 3 mm, S = 2.3 -> 33 mm/s: peak 319 -> 1472 um; at h = 1 mm only
-#: 413 -> 380 um).
-#:
-#: Traditional v1 moves v0's depths (2-3 mm, delta_ADM 400 um) to where the mean F_Y keeps its
-#: sign at every feed of the range.  The column is a vertical axis: gravity does not preload its
-#: gear, only F_Y does, and in v0's range F_Y reverses inside the feed range (2.5 mm: -37 N at
-#: S_min, +26 N at 8 mm/s), so that the column crosses its backlash gap (2 x 0.49 arcmin, 250 um
-#: of tool travel at 0.885 m reach) and floats in it.  No motor-side sensor sees the link state
-#: there: the nominal twin's next-interval peak |delta_T| is off by 35.7 % rms where
-#: |F_Y| < 10 N against 3.5 % where F_Y > 60 N (v0, with every drive-side state).  From 3 mm
-#: F_Y > 49 N at every feed, and the model-propagated twin's error is 4.4 % rms against 13.1 %
-#: on v0 (``python -m eval.predictability --task-id ... --by-force``).  A process engineer
-#: preloads a backlash axis the same way, by the choice of the cut.  At 3.4 mm the deviation at
-#: S_min is 471 um and at 3.0 mm 500 um is reached near 9.5 mm/s, where the spindle draws 1.95
-#: of its 2 kW.
+#: cutter's diameter, outweighs the radial edge force (traditional drive, 60 mm passes,
+#: ``python -m eval.authority``: h = 3 mm, S = 2.3 -> 33 mm/s: peak 319 -> 1472 um; at h = 1 mm
+#: only 413 -> 380 um).  The traditional task's depths keep the mean F_Y of one sign at every
+#: feed (from 3 mm F_Y > 49 N), so the column, a vertical axis that gravity does not preload,
+#: stays on one flank of its backlash (docs/tasks.md).  At 3.4 mm the deviation at S_min is
+#: 471 um, and at 3.0 mm 500 um is reached near 9.5 mm/s.
 REALISTIC_TASKS = {
-    "millenv/RoboticMilling-Traditional-Realistic-v0": {
-        **REALISTIC_COMMON, "drive": "traditional", "depth_mm": 2.5, "depth_range_mm": (2.0, 3.0),
-        "admissible_deviation_um": 400.0},
-    "millenv/RoboticMilling-Traditional-Realistic-v1": {
+    "millenv/RoboticMilling-Traditional-Realistic-v2": {
         **REALISTIC_COMMON, "drive": "traditional", "depth_mm": 3.2, "depth_range_mm": (3.0, 3.4),
         "admissible_deviation_um": 500.0},
-    "millenv/RoboticMilling-DualMotor-Realistic-v0": {
+    "millenv/RoboticMilling-DualMotor-Realistic-v1": {
         **REALISTIC_COMMON, "drive": "dual", "depth_mm": 3.5, "depth_range_mm": (3.0, 4.0),
         "admissible_deviation_um": 50.0},
 }
 #: drive -> its current realistic task id (the suites of eval.compare and eval.predictability)
-REALISTIC_TASK_IDS = {"traditional": "millenv/RoboticMilling-Traditional-Realistic-v1",
-                      "dual": "millenv/RoboticMilling-DualMotor-Realistic-v0"}
+REALISTIC_TASK_IDS = {"traditional": "millenv/RoboticMilling-Traditional-Realistic-v2",
+                      "dual": "millenv/RoboticMilling-DualMotor-Realistic-v1"}
+
+#: the paper-preset learning task: the removal-rate action (the feed follows the nominal depth
+#: ahead; the policy scales it, at most 4 % per 50 ms interval, over 10 mm of depth preview), the
+#: depth feed-forward that holds the nominal steady deviation, a rise of at most 25 % per interval
+#: and the feed set for the deepest cut over the next interval's reach plus 0.1 mm (assumed: from
+#: traces of earlier policies), the action held for one interval after a feed-forward change of
+#: over 5 %, and a zero-vibration shaper on the structure's first mode (74.3 ms, damping 0.057:
+#: the feed no longer rings it), on the depths of the training families
+MRR_TASK = {"drive": "traditional", "action_mode": "mrr", "max_feed_change": 0.04, "preview_points": 10,
+            "mrr_feedforward": "iso_deviation", "mrr_max_feed_rise": 1.25, "mrr_lookahead_mm": 0.1,
+            "mrr_hold_on_change": 0.05, "mrr_hold_settle_intervals": 1,
+            "feed_zv_period_s": 0.0743, "feed_zv_damping": 0.057, "depth_range_mm": (0.15, 1.6),
+            **SHIPPED_REWARD}
+
+#: learning task ids -> kwargs (each the complete interface of the task's shipped policy)
+LEARNING_TASKS = {"millenv/RoboticMilling-Traditional-MRR-v2": MRR_TASK, **REALISTIC_TASKS}
+#: interface ids -> their kwargs: the ids whose registered kwargs are a policy's interface, so that
+#: tools which cannot carry env kwargs everywhere (RL Zoo builds its evaluation env without the
+#: YAML's ``env_kwargs``) get the right spaces from the id alone (train/zoo.py)
+INTERFACE_IDS = dict(LEARNING_TASKS)
+
+#: retired id -> (its replacement, what changed).  Making a retired id raises DeprecatedEnv.
+RETIRED_IDS = {
+    "millenv/RoboticMilling-Traditional-MRR-v0": (
+        "millenv/RoboticMilling-Traditional-MRR-v2",
+        "v2 adds the iso-deviation feed-forward, the rise limit, the hold and the ZV shaper"),
+    "millenv/RoboticMilling-Traditional-MRR-v1": (
+        "millenv/RoboticMilling-Traditional-MRR-v2",
+        "v2 adds the hold on feed-forward changes and the ZV shaper its shipped policy uses"),
+    "millenv/RoboticMilling-DualMotor-Relative-v0": (
+        "millenv/RoboticMilling-DualMotor-v0",
+        "the paper-preset dual drive is no learning task; pass action_mode='relative', "
+        "max_feed_change=0.05 for the old interface"),
+    "millenv/RoboticMilling-Traditional-Realistic-v0": (
+        "millenv/RoboticMilling-Traditional-Realistic-v2",
+        "v1 moved the depths to 3-3.4 mm (the column's load keeps its sign); v2 the cutter's "
+        "overload limit to its fatigue strength and the feasibility probe to every cost"),
+    "millenv/RoboticMilling-Traditional-Realistic-v1": (
+        "millenv/RoboticMilling-Traditional-Realistic-v2",
+        "v2: the cutter's overload limit at its fatigue strength (700 N instead of 571 N, which "
+        "the force at S_min exceeded) and the feasibility probe over every cost component"),
+    "millenv/RoboticMilling-DualMotor-Realistic-v0": (
+        "millenv/RoboticMilling-DualMotor-Realistic-v1",
+        "v1: the cutter's overload limit at its fatigue strength (700 N instead of 571 N, which "
+        "the force at S_min exceeded) and the feasibility probe over every cost component"),
+}
+
+
+_REALISTIC_V0 = {k: v for k, v in REALISTIC_COMMON.items() if k not in SHIPPED_REWARD}
+#: retired id -> the kwargs it registered: ``gymnasium.make("millenv/RoboticMilling-v0", **kwargs)``
+#: rebuilds its env on today's physics (the realistic ones with today's cutter limit), to
+#: reproduce an old result or to study why a task moved (docs/tasks.md)
+RETIRED_KWARGS = {
+    "millenv/RoboticMilling-Traditional-MRR-v0": {"drive": "traditional", "action_mode": "mrr",
+                                                  "max_feed_change": 0.04, "preview_points": 10},
+    "millenv/RoboticMilling-Traditional-MRR-v1": {"drive": "traditional", "action_mode": "mrr",
+                                                  "max_feed_change": 0.04, "preview_points": 10,
+                                                  "mrr_feedforward": "iso_deviation", "mrr_max_feed_rise": 1.25,
+                                                  "mrr_lookahead_mm": 0.1},
+    "millenv/RoboticMilling-DualMotor-Relative-v0": {"drive": "dual", "action_mode": "relative",
+                                                     "max_feed_change": 0.05},
+    "millenv/RoboticMilling-Traditional-Realistic-v0": {
+        **_REALISTIC_V0, "drive": "traditional", "depth_mm": 2.5, "depth_range_mm": (2.0, 3.0),
+        "admissible_deviation_um": 400.0},
+    "millenv/RoboticMilling-Traditional-Realistic-v1": {
+        **_REALISTIC_V0, "drive": "traditional", "depth_mm": 3.2, "depth_range_mm": (3.0, 3.4),
+        "admissible_deviation_um": 500.0},
+    "millenv/RoboticMilling-DualMotor-Realistic-v0": {
+        **_REALISTIC_V0, "drive": "dual", "depth_mm": 3.5, "depth_range_mm": (3.0, 4.0),
+        "admissible_deviation_um": 50.0},
+}
+assert set(RETIRED_KWARGS) == set(RETIRED_IDS)
 
 
 def realistic_task(drive: str, task_id: str | None = None) -> dict:
@@ -144,25 +179,33 @@ def realistic_task(drive: str, task_id: str | None = None) -> dict:
     check_choice("drive", drive, tuple(REALISTIC_TASK_IDS))
     if task_id is None:
         return REALISTIC_TASKS[REALISTIC_TASK_IDS[drive]]
+    if task_id in RETIRED_IDS:
+        raise ValueError(f"task_id {task_id!r} is retired: use {RETIRED_IDS[task_id][0]!r}")
     task = REALISTIC_TASKS[check_choice("task_id", task_id, tuple(REALISTIC_TASKS))]
     if task["drive"] != drive:
         raise ValueError(f"task_id {task_id!r} is a {task['drive']} drive task, not {drive!r}")
     return task
 
-#: id -> (registered kwargs, max_episode_steps)
+#: id -> (registered kwargs, max_episode_steps) of the current ids
 ENV_IDS = {
     "millenv/RoboticMilling-v0": ({}, 10_000),
     "millenv/RoboticMilling-Traditional-v0": ({"drive": "traditional"}, 10_000),
     "millenv/RoboticMilling-DualMotor-v0": ({"drive": "dual"}, 5_000),
-    "millenv/RoboticMilling-Traditional-MRR-v0": (INTERFACE_IDS["millenv/RoboticMilling-Traditional-MRR-v0"],
-                                                  10_000),
-    "millenv/RoboticMilling-DualMotor-Relative-v0": (INTERFACE_IDS["millenv/RoboticMilling-DualMotor-Relative-v0"],
-                                                     5_000),
-    "millenv/RoboticMilling-Traditional-MRR-v1": (INTERFACE_IDS["millenv/RoboticMilling-Traditional-MRR-v1"],
-                                                  10_000),
+    "millenv/RoboticMilling-Traditional-MRR-v2": (MRR_TASK, 10_000),
     # a 200 mm pass at S_min (85.7 s, 1714 steps of 50 ms) with 25 % margin
     **{k: (v, 2_200) for k, v in REALISTIC_TASKS.items()},
 }
+
+
+def make_retired_env(*, retired_id: str, **_: Any) -> None:
+    """Entry point of a retired id: raises ``gymnasium.error.DeprecatedEnv`` naming its
+    replacement (:data:`RETIRED_IDS`)."""
+    from gymnasium.error import DeprecatedEnv
+    replacement, why = RETIRED_IDS[retired_id]
+    raise DeprecatedEnv(f"{retired_id} is retired: use {replacement} ({why}).  "
+                        f"`python -m millenv.tasks` lists the current ids; "
+                        f"millenv.envs.RETIRED_KWARGS[{retired_id!r}] rebuilds the old env through "
+                        f"millenv/RoboticMilling-v0.")
 
 
 def _rebuild(template: Any, tree: Mapping, path: str) -> Any:
@@ -215,20 +258,36 @@ def resolve_params(params: Any, physics: str = "paper"):
         For any other type, an unknown preset, path or field, or a value outside its bounds.
     """
     from .. import params as P
+    from ..validation import is_choice
     if params is None or isinstance(params, P.MillingParams):
         return params
     if isinstance(params, str):
-        return P.preset(params)
+        return P.preset(_preset_name("params", params))
     if isinstance(params, Mapping):
         top = {f.name for f in dataclasses.fields(P.MillingParams)}
         if set(params) == top:                       # a whole tree (EnvSpec.to_json of an object)
-            name = params["name"] if params["name"] in P.PRESETS else physics
+            name = params["name"] if is_choice(params["name"], P.PRESETS) else physics
             return P.validate(_rebuild(P.preset(name), params, ""))
         changes = dict(params)
-        base = changes.pop("preset", physics)
-        return P.replace(P.preset(base), changes) if changes else P.preset(base)
+        base = _preset_name("params['preset']", changes.pop("preset")) if "preset" in changes else physics
+        try:
+            return P.replace(P.preset(base), changes) if changes else P.preset(base)
+        except ValueError as e:                      # name the argument the paths came in
+            raise ValueError(f"params: {e}") from None
     raise ValueError(f"params must be None, a preset name {list(P.PRESETS)}, a mapping of dotted-path overrides "
                      f"or a millenv.params.MillingParams, got {type(params).__name__}")
+
+
+def _preset_name(where: str, name: Any) -> str:
+    """``name`` if it is a preset's name, else a ValueError saying that ``where`` is not one and
+    listing the presets (and the other forms ``params`` may take)."""
+    from .. import params as P
+    from ..validation import check_choice, shown
+    try:
+        return check_choice(where, name, P.PRESETS)
+    except ValueError:
+        raise ValueError(f"{where} {shown(name)} is not a preset: the presets are {list(P.PRESETS)} (params may "
+                         f"also be a mapping of dotted-path overrides or a millenv.params.MillingParams)") from None
 
 
 def make_milling_env(**kwargs: Any) -> MillingFeedEnv:
@@ -239,13 +298,18 @@ def make_milling_env(**kwargs: Any) -> MillingFeedEnv:
     ``physics`` is given and differs (``ValueError``).
     """
     from ..params import MillingParams
+    from ..validation import is_choice, shown
     params = kwargs.get("params")
     if params is not None and not isinstance(params, MillingParams):
-        name = params if isinstance(params, str) else (params.get("preset") if isinstance(params, Mapping) else None)
+        # the preset params names, if any: checked first (a name that is no preset is the error,
+        # not the physics that differs from it)
+        name = (_preset_name("params", params) if isinstance(params, str) else
+                _preset_name("params['preset']", params["preset"])
+                if isinstance(params, Mapping) and "preset" in params else None)
         if name is not None:
-            if "physics" in kwargs and kwargs["physics"] != name:
+            if "physics" in kwargs and not is_choice(kwargs["physics"], (name,)):
                 raise ValueError(f"physics must be {name!r} (the preset params names) or left out, "
-                                 f"got {kwargs['physics']!r}")
+                                 f"got {shown(kwargs['physics'])}")
             kwargs["physics"] = name
         kwargs["params"] = resolve_params(params, kwargs.get("physics", "paper"))
     return MillingFeedEnv(**kwargs)
@@ -253,6 +317,7 @@ def make_milling_env(**kwargs: Any) -> MillingFeedEnv:
 
 # gymnasium.make reads the creator's metadata for its render-mode checks
 make_milling_env.metadata = MillingFeedEnv.metadata  # type: ignore[attr-defined]
+make_retired_env.metadata = MillingFeedEnv.metadata  # type: ignore[attr-defined]
 
 
 def _filled(kwargs: Mapping) -> dict:
@@ -266,9 +331,9 @@ def interface_env_id(kwargs: Mapping) -> str | None:
     """The registered interface id whose defaults equal ``kwargs``' drive and interface kwargs
     (unspecified ones at the env's defaults), or None.
 
-    >>> interface_env_id({"drive": "traditional", "action_mode": "mrr", "max_feed_change": 0.04,
-    ...                   "preview_points": 10, "w_mrr": 40.0})
-    'millenv/RoboticMilling-Traditional-MRR-v0'
+    >>> from millenv.envs import MRR_TASK
+    >>> interface_env_id({**MRR_TASK, "w_mrr": 1.0})
+    'millenv/RoboticMilling-Traditional-MRR-v2'
     """
     want = _filled(kwargs)
     for env_id, kw in INTERFACE_IDS.items():
@@ -288,7 +353,9 @@ def register_envs() -> None:
     import gymnasium
 
     for env_id, (kwargs, max_steps) in ENV_IDS.items():
-        if env_id in gymnasium.registry:
-            continue
-        gymnasium.register(id=env_id, entry_point=ENTRY_POINT, kwargs=dict(kwargs),
-                           max_episode_steps=max_steps)
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=ENTRY_POINT, kwargs=dict(kwargs),
+                               max_episode_steps=max_steps)
+    for env_id in RETIRED_IDS:
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=RETIRED_ENTRY_POINT, kwargs={"retired_id": env_id})

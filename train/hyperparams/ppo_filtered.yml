@@ -10,7 +10,7 @@
 # peak and caps the request), so the policy can ask for the limit itself.  Alone it violates
 # (1.6 % of the cycle on the held-out suite, seed 0): run it behind the filter only.
 
-millenv/RoboticMilling-Traditional-MRR-v0: &traditional
+millenv/RoboticMilling-Traditional-v0: &traditional
   n_envs: 4
   n_timesteps: !!float 5.4e6
   policy: MlpPolicy
@@ -39,21 +39,16 @@ millenv/RoboticMilling-Traditional-MRR-v0: &traditional
         target: 0.99
         w_above: 1.0
 
-millenv/RoboticMilling-Traditional-v0:
-  <<: *traditional
-
 # python -m train only (RL Zoo never reads this section), as in ppo.yml
 train:
-  millenv/RoboticMilling-Traditional-MRR-v0: &traditional_train
+  millenv/RoboticMilling-Traditional-v0: &traditional_train
     eval_env_wrapper:
       - train.wrappers.WorkpieceMixture:
           kinds: [flat, step, ramp, random]
           depth_range_mm: [0.15, 1.6]
           cycle: true
     eval_episodes: 4
-  millenv/RoboticMilling-Traditional-v0:
-    <<: *traditional_train
-    env_kwargs:
+    env_kwargs:               # the interface of the retired MRR-v0 id
       action_mode: mrr
       max_feed_change: 0.04
       preview_points: 10

@@ -1,19 +1,19 @@
-# PPO recipe for the traditional drive on millenv/RoboticMilling-Traditional-MRR-v1, trained through
+# PPO recipe for the traditional drive on millenv/RoboticMilling-Traditional-MRR-v2, trained through
 # the "mrr" mode's hold on positive actions during feed-forward transients (mrr_hold_on_change=0.05,
 # millenv.envs.actions.MrrAction).  Train with
-#   python -m train --algo ppo --env millenv/RoboticMilling-Traditional-MRR-v1 --seed S -conf train/hyperparams/ppo_iso_hold.yml
+#   python -m train --algo ppo --env millenv/RoboticMilling-Traditional-MRR-v2 --seed S -conf train/hyperparams/ppo_iso_hold.yml
 # (RL Zoo reads it the same way: -conf, --gym-packages millenv).
 #
 # It is ppo_iso.yml with two changes:
 # * env_kwargs mrr_hold_on_change: 0.05 (dimensionless fraction of the depth at the tool; assumed:
 #   set before any evaluation, not tuned).  The four ppo_iso.yml networks, evaluated through the hold
-#   without retraining, halved their held-out violation (agents/policies/README.md); here the policy
+#   without retraining, halved their held-out violation (docs/ablations.md); here the policy
 #   learns with the hold in the loop, so it need not learn to fight it;
 # * 2 M steps (ppo_iso.yml: 4 M).  The ppo_iso.yml runs' evaluation return was on its plateau by
 #   1 M steps (33-36 from 1 M to 4 M where the evaluation saw no violation), and 2 M steps fit the
 #   30 min per seed budget on one core of this machine (~1500 steps/s).
 
-millenv/RoboticMilling-Traditional-MRR-v1: &traditional
+millenv/RoboticMilling-Traditional-MRR-v2: &traditional
   n_envs: 4
   n_timesteps: !!float 2e6
   policy: MlpPolicy
@@ -30,6 +30,9 @@ millenv/RoboticMilling-Traditional-MRR-v1: &traditional
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
   env_kwargs:                 # the reward weights (they change no space) and the hold
+    mrr_hold_settle_intervals: 0  # ablation: the hold without the settle interval and the shaper
+    feed_zv_period_s: 0.0
+    feed_zv_damping: 0.0
     mrr_hold_on_change: 0.05
     w_mrr: 40.0
     w_violation: 1.0
@@ -45,7 +48,7 @@ millenv/RoboticMilling-Traditional-MRR-v1: &traditional
 
 # python -m train only (RL Zoo never reads this section), as in ppo_iso.yml
 train:
-  millenv/RoboticMilling-Traditional-MRR-v1:
+  millenv/RoboticMilling-Traditional-MRR-v2:
     eval_env_wrapper:
       - train.wrappers.WorkpieceMixture:
           kinds: [flat, step, ramp, random]

@@ -1,6 +1,6 @@
-# PPO recipe for the traditional drive on millenv/RoboticMilling-Traditional-MRR-v1 with the feed
+# PPO recipe for the traditional drive on millenv/RoboticMilling-Traditional-MRR-v2 with the feed
 # shaped by a ZV input shaper and the hold extended over stale readings.  Train with
-#   python -m train --algo ppo --env millenv/RoboticMilling-Traditional-MRR-v1 --seed S -conf train/hyperparams/ppo_iso_zv.yml
+#   python -m train --algo ppo --env millenv/RoboticMilling-Traditional-MRR-v2 --seed S -conf train/hyperparams/ppo_iso_zv.yml
 # (RL Zoo reads it the same way: -conf, --gym-packages millenv).
 #
 # It is ppo_iso_hold.yml with three env_kwargs more (all interface: a policy trained with them is
@@ -14,7 +14,7 @@
 #   covers the interval after a transient or after the depth at the tool moved by more than 5 %,
 #   and the first interval of the episode (no reading yet).
 # Everything else, the reward shaping and the 2 M steps included, is ppo_iso_hold.yml's.
-millenv/RoboticMilling-Traditional-MRR-v1: &traditional
+millenv/RoboticMilling-Traditional-MRR-v2: &traditional
   n_envs: 4
   n_timesteps: !!float 2e6
   policy: MlpPolicy
@@ -49,7 +49,7 @@ millenv/RoboticMilling-Traditional-MRR-v1: &traditional
 
 # python -m train only (RL Zoo never reads this section), as in ppo_iso.yml
 train:
-  millenv/RoboticMilling-Traditional-MRR-v1:
+  millenv/RoboticMilling-Traditional-MRR-v2:
     eval_env_wrapper:
       - train.wrappers.WorkpieceMixture:
           kinds: [flat, step, ramp, random]

@@ -1,7 +1,7 @@
 # Recipe v3 of the realistic tasks' sensor-only PPO: ppo.yml's v2 (the shipped
 # agents/policies/ppo_realistic_*.zip) trained on a randomised plant.  Not shipped (see
-# agents/policies/README.md, "Randomised plants").  Train with
-#   python -m train --algo ppo --env millenv/RoboticMilling-DualMotor-Realistic-v0 --seed 0 -conf train/hyperparams/ppo_realistic_dr.yml
+# docs/ablations.md, "Randomised plants").  Train with
+#   python -m train --algo ppo --env millenv/RoboticMilling-DualMotor-Realistic-v1 --seed 0 -conf train/hyperparams/ppo_realistic_dr.yml
 # (RL Zoo reads it the same way: -conf, --gym-packages millenv).
 #
 # v2, trained on the nominal plant only, spends 7-12 % (traditional) and 1.3-2.1 % (dual) of its
@@ -14,7 +14,7 @@
 #   margin everywhere.  With half the ranges, two of three seeds (0 and 2) still crept (0.67
 #   and 0.14 of the Oracle).
 
-millenv/RoboticMilling-Traditional-Realistic-v0: &realistic_traditional
+millenv/RoboticMilling-Traditional-Realistic-v2: &realistic_traditional
   n_envs: 4
   n_timesteps: !!float 1e6
   policy: MlpPolicy
@@ -42,24 +42,13 @@ millenv/RoboticMilling-Traditional-Realistic-v0: &realistic_traditional
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
-        depth_range_mm: [2.0, 3.0]
-    - train.wrappers.DeviationGapShaping:
-        w_gap: 1.0
-        target: 0.9
-        w_above: 3.0
-
-millenv/RoboticMilling-Traditional-Realistic-v1:
-  <<: *realistic_traditional
-  env_wrapper:
-    - train.wrappers.WorkpieceMixture:
-        kinds: [flat, step, ramp, random]
         depth_range_mm: [3.0, 3.4]
     - train.wrappers.DeviationGapShaping:
         w_gap: 1.0
         target: 0.9
         w_above: 3.0
 
-millenv/RoboticMilling-DualMotor-Realistic-v0:
+millenv/RoboticMilling-DualMotor-Realistic-v1:
   <<: *realistic_traditional
   env_kwargs:
     w_mrr: 40.0
@@ -77,21 +66,14 @@ millenv/RoboticMilling-DualMotor-Realistic-v0:
 
 # python -m train only (RL Zoo never reads this section), as in ppo.yml
 train:
-  millenv/RoboticMilling-Traditional-Realistic-v0:
-    eval_env_wrapper:
-      - train.wrappers.WorkpieceMixture:
-          kinds: [flat, step, ramp, random]
-          depth_range_mm: [2.0, 3.0]
-          cycle: true
-    eval_episodes: 4
-  millenv/RoboticMilling-Traditional-Realistic-v1:
+  millenv/RoboticMilling-Traditional-Realistic-v2:
     eval_env_wrapper:
       - train.wrappers.WorkpieceMixture:
           kinds: [flat, step, ramp, random]
           depth_range_mm: [3.0, 3.4]
           cycle: true
     eval_episodes: 4
-  millenv/RoboticMilling-DualMotor-Realistic-v0:
+  millenv/RoboticMilling-DualMotor-Realistic-v1:
     eval_env_wrapper:
       - train.wrappers.WorkpieceMixture:
           kinds: [flat, step, ramp, random]

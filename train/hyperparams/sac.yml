@@ -7,7 +7,7 @@
 # the first recipe, relative override without shaping, reached 0.40).
 # One env, a gradient step every other env step (CPU budget).
 
-millenv/RoboticMilling-Traditional-MRR-v0: &traditional
+millenv/RoboticMilling-Traditional-v0: &traditional
   n_envs: 1
   n_timesteps: !!float 2e5
   policy: MlpPolicy
@@ -37,40 +37,31 @@ millenv/RoboticMilling-Traditional-MRR-v0: &traditional
 
 # the plain ids: RL Zoo trains them with the env's default interface; python -m train adds the
 # interface of the train: section below
-millenv/RoboticMilling-Traditional-v0:
-  <<: *traditional
-
 millenv/RoboticMilling-v0:
   <<: *traditional
 
-millenv/RoboticMilling-DualMotor-Relative-v0: &dual
+millenv/RoboticMilling-DualMotor-v0: &dual
   <<: *traditional
   n_timesteps: !!float 1e5
-
-millenv/RoboticMilling-DualMotor-v0:
-  <<: *dual
 
 # python -m train only (RL Zoo never reads this section): per env id, merged into the entry
 # above (env_kwargs merged key by key)
 train:
-  millenv/RoboticMilling-Traditional-MRR-v0: &traditional_train
+  millenv/RoboticMilling-Traditional-v0: &traditional_train
     eval_env_wrapper:
       - train.wrappers.WorkpieceMixture:
           kinds: [flat, step, ramp, random]
           depth_range_mm: [0.15, 1.6]
           cycle: true
     eval_episodes: 4
-  millenv/RoboticMilling-Traditional-v0: &traditional_plain
-    <<: *traditional_train
-    env_kwargs:               # = the defaults of millenv/RoboticMilling-Traditional-MRR-v0
+    env_kwargs:               # the interface of the retired MRR-v0 id
       action_mode: mrr
       max_feed_change: 0.04
       preview_points: 10
   millenv/RoboticMilling-v0:
-    <<: *traditional_plain
-  millenv/RoboticMilling-DualMotor-Relative-v0: *traditional_train
+    <<: *traditional_train
   millenv/RoboticMilling-DualMotor-v0:
     <<: *traditional_train
-    env_kwargs:               # = the defaults of millenv/RoboticMilling-DualMotor-Relative-v0
+    env_kwargs:               # the interface of the retired DualMotor-Relative-v0 id
       action_mode: relative
       max_feed_change: 0.05
