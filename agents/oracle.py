@@ -48,6 +48,7 @@ calibration file, or a new version of this code, never reuses a stale plan.
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any, Mapping
@@ -158,16 +159,20 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
     if cache_dir is not None:
         path = Path(cache_dir) / f"oracle_{hashlib.sha1(repr(key).encode()).hexdigest()[:16]}.json"
         if path.is_file():
+            import warnings
             try:
                 res = json.loads(path.read_text())
-                res = {k: (np.asarray(v) if isinstance(v, list) else v) for k, v in res.items()}
+                res = {k: (np.asarray(v) if isinstance(v, list) else v) for k, v in res.items()} \
+                    if isinstance(res, dict) else res
             except (json.JSONDecodeError, UnicodeDecodeError, OSError) as e:
-                import warnings
                 warnings.warn(f"Oracle cache file {path} is unreadable ({e}); recomputing it", stacklevel=2)
             else:
-                _CACHE[key] = res
-                env.close()
-                return res
+                why = cached_plan_problem(res, env, seed, lookahead_mm)
+                if why is None:
+                    _CACHE[key] = res
+                    env.close()
+                    return res
+                warnings.warn(f"Oracle cache file {path} is not a valid plan ({why}); recomputing it", stacklevel=2)
 
     spec = FeedEnvSpec.from_env(env)
     target = spec.admissible_um * (1.0 - margin)
@@ -287,6 +292,57 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
                    violation_time_s=float(g.violation_time_s), cycle_time_s=float(g.cycle_time_s),
                    mrr_mm3_s=float(g.mrr_mm3_s), greedy_margin=float(g_margin), greedy_interface=dict(g_itf))
     return _store(key, path, res)
+
+
+#: the fields of a stored plan and their kinds ("array": the knots and feeds)
+PLAN_FIELDS = {"x_mm": "array", "feed_mm_s": "array", "peak_deviation_um": "number",
+               "violation_time_s": "number", "cycle_time_s": "number", "mrr_mm3_s": "number",
+               "method": ("schedule", "greedy_twin", "infeasible"), "admissible": "bool"}
+
+
+def cached_plan_problem(res: Any, env: Any, seed: int, lookahead_mm: float) -> str | None:
+    """Why a plan read from the cache cannot be used, or None if it can.
+
+    A plan must have every field of :data:`PLAN_FIELDS` with finite values, knots that lie on the
+    pass in order and feeds within the env's range; a schedule plan is then rolled out once on
+    the nominal model (the pass its figures came from, same seed), and must give the same
+    removal rate and peak, and no violation where it says it is admissible.
+    """
+    if not isinstance(res, dict):
+        return f"a {type(res).__name__}, not a plan"
+    missing = [k for k in PLAN_FIELDS if k not in res]
+    if missing:
+        return f"missing {missing}"
+    for k, kind in PLAN_FIELDS.items():
+        v = res[k]
+        if kind == "array":
+            a = np.asarray(v)
+            if a.ndim != 1 or a.size == 0 or a.dtype.kind not in "fi" or not np.all(np.isfinite(a)):
+                return f"{k} is not a finite 1-d array"
+        elif kind == "number":
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                return f"{k} = {v!r} is not a finite non-negative number"
+        elif kind == "bool":
+            if not isinstance(v, bool):
+                return f"{k} = {v!r} is not a bool"
+        elif v not in kind:
+            return f"{k} = {v!r} is not one of {list(kind)}"
+    x, f = np.asarray(res["x_mm"], float), np.asarray(res["feed_mm_s"], float)
+    spec = FeedEnvSpec.from_env(env)
+    if x.shape != f.shape or np.any(np.diff(x) <= 0) or x[0] < -1e-9 or x[-1] > spec.length_mm + 1e-9:
+        return "the knots are not increasing positions on the pass, one feed each"
+    if np.any(f < spec.feed_min_mm_s * (1 - 1e-9)) or np.any(f > spec.feed_max_mm_s * (1 + 1e-9)):
+        return f"a feed lies outside the env's range [{spec.feed_min_mm_s:g}, {spec.feed_max_mm_s:g}] mm/s"
+    if res["method"] != "schedule":
+        return None                    # a GreedyTwin plan acts live; "infeasible" records S_min's pass
+    r = run_episode(env, ScheduleFeed(spec, x, f, lookahead_mm), seed=seed, on_diverge="stop")
+    if not (math.isclose(r.mrr_mm3_s, res["mrr_mm3_s"], rel_tol=1e-9)
+            and math.isclose(r.peak_deviation_um, res["peak_deviation_um"], rel_tol=1e-9)):
+        return (f"its pass on the nominal model gives {r.mrr_mm3_s:.6g} mm^3/s and a {r.peak_deviation_um:.6g} um "
+                f"peak, not the recorded {res['mrr_mm3_s']:.6g} and {res['peak_deviation_um']:.6g}")
+    if res["admissible"] and not _admissible(r, spec.admissible_um):
+        return "it says it is admissible, but its pass violates delta_ADM"
+    return None
 
 
 def _store(key: tuple, path: Path | None, res: dict) -> dict:

@@ -75,6 +75,14 @@ class ConstantAction:
         return act.copy(), state
 
 
+def _has_load_observer(env: Any) -> bool:
+    """Whether ``env``'s plant runs the CNC's load-torque observers, from its nominal parameters
+    before any reset: ``PassSimulator.load_observer_on`` (domain randomisation leaves the
+    effects alone, so every episode's plant agrees)."""
+    eff = env.base_params.effects
+    return bool(eff.load_observer_hz > 0.0 and env.drive != "dual" and eff.resolver_counts > 0)
+
+
 def _millenv_env(env: Any):
     from millenv.envs.milling_feed import MillingFeedEnv
     u = getattr(env, "unwrapped", env)
@@ -127,7 +135,7 @@ class PredictiveSafetyFilter:
         limit).  A step of the feed steps the cutting force, which rings the links behind their
         elastic gears; a twin that measures no link state cannot follow that ringing, and its
         predictions err most right after a step (traditional drive, realistic task:
-        ``agents/policies/README.md``).
+        ``docs/safe-control.md``).
     link_gain : float
         With ``state_source="measured"``, move each member's link angles this fraction, in
         [0, 1] (default 0: not at all), toward the link angles the CNC's load-torque observers
@@ -140,13 +148,35 @@ class PredictiveSafetyFilter:
         state, its own estimate of the unmeasured states).  The cost grows with the members.
     name : str, optional
 
+    Raises
+    ------
+    ValueError
+        If a parameter is out of range, or ``link_gain > 0`` on an env whose CNC runs no
+        load-torque observers (``effects.load_observer_hz == 0``, a dual drive, no resolver).
+
     Attributes
     ----------
-    interventions, steps, infeasible_steps, twin_failures : int
-        Counters since construction (or :meth:`reset_counters`).
+    interventions, steps, infeasible_steps, twin_failures, bad_requests : int
+        Counters since construction (or :meth:`reset_counters`); ``bad_requests``: steps
+        without a request to filter (a non-finite action, a policy that raised or returned
+        no single number), each one an intervention too.
     last : dict
-        The last decision: ``requested_feed_mm_s``, ``feed_mm_s``, ``predicted_peak_um``,
-        ``intervened``, ``infeasible``, ``twin_failed``, ``force_scale``, ``deviation_bias_um``.
+        The last decision: ``requested_feed_mm_s`` (NaN without a finite request),
+        ``feed_mm_s``, ``predicted_peak_um``, ``intervened`` (the filter changed the request:
+        bounded it, or applied its fallback for want of one), ``infeasible``, ``twin_failed``,
+        ``force_scale``, ``deviation_bias_um``, ``requested_action`` (as the policy gave it;
+        NaN if it gave none), ``action`` (the one applied), ``clipped`` (the request lay
+        outside [-1, 1], which the env clips the same way: the env's mapping, not an
+        intervention) and ``reason`` (why the filter intervened, e.g. ``"predicted
+        violation"``, ``"nothing measured yet: no rise"``, ``"non-finite request"``, ``"policy
+        raised ValueError: ..."``; None if it did not).
+
+    Notes
+    -----
+    :meth:`predict` never passes a policy's exception out (``KeyboardInterrupt`` and
+    ``SystemExit`` aside): a policy that raises, or returns NaN, +-inf or an action of the
+    wrong shape, gets the fallback (braking by ``fallback_decel``, or -1 if that is predicted
+    better) and the report says why.
     """
 
     #: the prediction horizon (s) when none is given
@@ -183,6 +213,15 @@ class PredictiveSafetyFilter:
         if self.link_gain > 0.0 and self.state_source != "measured":
             raise ValueError(f"link_gain = {self.link_gain:g} corrects the measured state's links; "
                              f"state_source is {self.state_source!r} (use 'measured')")
+        if self.link_gain > 0.0 and not _has_load_observer(self.env):
+            # refused here, not at the first predict: there it would fail every step
+            eff = self.env.base_params.effects
+            raise ValueError(f"link_gain = {self.link_gain:g} with state_source='measured' needs the CNC's "
+                             f"load-torque observers (effects.load_observer_hz > 0 on a traditional drive with "
+                             f"a resolver, effects.resolver_counts > 0: the realistic preset, e.g. "
+                             f"millenv/RoboticMilling-Traditional-Realistic-v2); this env has "
+                             f"load_observer_hz = {eff.load_observer_hz:g}, drive = {self.env.drive!r}, "
+                             f"resolver_counts = {eff.resolver_counts} (use link_gain=0 here)")
         if self.state_source != "plant" and self.twin_noise == "plant":
             raise ValueError('twin_noise="plant" replays the plant\'s noise from its snapshot; '
                              f'state_source={self.state_source!r} takes no plant snapshot (use twin_noise="own")')
@@ -205,7 +244,7 @@ class PredictiveSafetyFilter:
     # ------------------------------------------------------------------ bookkeeping
     def reset_counters(self) -> None:
         """Zero the intervention counters."""
-        self.interventions = self.steps = self.infeasible_steps = self.twin_failures = 0
+        self.interventions = self.steps = self.infeasible_steps = self.twin_failures = self.bad_requests = 0
         self.last: dict = {}
 
     def new_episode(self) -> None:
@@ -220,21 +259,26 @@ class PredictiveSafetyFilter:
         if plant is None:
             raise RuntimeError("PredictiveSafetyFilter: reset the env before predict()")
         if self._twin is None or self._twin_for is not plant:
-            self._twin = PassSimulator(env.drive, env.workpiece, env.base_params, length_mm=env.length_mm,
-                                       admissible_deviation_um=env.admissible_um, **env.shaper_kwargs)
-            self._twin_for = plant
-            self._scale, self._bias, self._n_meas = 1.0, 0.0, 0
-            self._rollouts = 0
-            self._last_action = None
-            self._pending = None                 # (predicted mean |F|, peak, mean power) of the interval applied
             if self.link_gain > 0.0 and not plant.load_observer_on:
                 raise ValueError(f"link_gain = {self.link_gain:g} needs the plant's CNC to run load-torque "
                                  "observers (effects.load_observer_hz > 0, a traditional drive with a resolver: "
                                  "the realistic preset)")
+            twin = PassSimulator(env.drive, env.workpiece, env.base_params, length_mm=env.length_mm,
+                                 admissible_deviation_um=env.admissible_um, **env.shaper_kwargs)
+            model_states = None
             if self.state_source != "plant":
                 # the pass starts in static equilibrium at the commanded feed, where the CNC is
-                self._twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
-                self._model_states = [self._twin.snapshot() for _ in range(self.ensemble)]
+                twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
+                model_states = [twin.snapshot() for _ in range(self.ensemble)]
+            # committed only once all of it is built: a failure above leaves no half-built episode
+            # (the next call builds it again)
+            self._twin, self._twin_for = twin, plant
+            if model_states is not None:
+                self._model_states = model_states
+            self._scale, self._bias, self._n_meas = 1.0, 0.0, 0
+            self._rollouts = 0
+            self._last_action = None
+            self._pending = None                 # (predicted mean |F|, peak, mean power) of the interval applied
         return self._twin
 
     @property
@@ -259,17 +303,18 @@ class PredictiveSafetyFilter:
         steps = int(round((env.simulator.time_s - self._model_states[0].state[K.S_T]) / twin.dt))
         if steps > 0:                    # the interval just applied, at the feed the CNC commanded
             self._tab[0] = env.feed_mm_s * 1e-3
-            for i, member in enumerate(self._model_states):
+            states = list(self._model_states)    # replaced whole: a failure leaves the members in step
+            for i, member in enumerate(states):
                 twin.restore(member)
                 self._own_noise(twin)
                 try:
                     twin.advance(steps, self._tab, stats=twin.new_stats())
                 except SimulationDivergedError:
                     twin.reset(env.feed_mm_s, s0_mm=env.simulator.s_mm, seed=0)   # start over, in equilibrium
-                self._model_states[i] = twin.snapshot()
+                states[i] = twin.snapshot()
                 if self.state_source == "measured":
-                    env.simulator.write_measured(self._model_states[i].state, link_gain=self.link_gain,
-                                                 model=twin)
+                    env.simulator.write_measured(states[i].state, link_gain=self.link_gain, model=twin)
+            self._model_states = states
         return tuple(self._model_states)
 
     def _learn(self, obs: np.ndarray) -> None:
@@ -393,63 +438,129 @@ class PredictiveSafetyFilter:
     #: the search stops when the feeds at the bracket's ends differ by this fraction
     FEED_RTOL = 0.005
 
+    #: actions closer than this are the same action (float rounding of the action <-> feed maps)
+    ACTION_ATOL = 1e-9
+    #: the longest policy error message a report quotes
+    REASON_CHARS = 200
+
     def filter_action(self, action: float, obs: np.ndarray | None = None) -> float:
-        """The filtered action for the env's current state (one env, one action)."""
+        """The filtered action for the env's current state (one env, one action).
+
+        Parameters
+        ----------
+        action : float
+            The requested normalised action; outside [-1, 1] it is clipped as the env clips it
+            (``last["clipped"]``).  NaN or +-inf is no request: the filter applies its fallback
+            and reports it (``last["reason"] == "non-finite request"``).
+        obs : numpy.ndarray, optional
+            The observation the request answers (what the twin adapts from).
+
+        Returns
+        -------
+        float
+            The action to apply; :attr:`last` reports the decision.
+
+        Raises
+        ------
+        ValueError
+            If ``action`` is not a real number.
+        """
+        try:
+            a = float(action)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be a real number (a finite one is filtered), got {action!r}") from None
+        return self._decide(a, obs, None if math.isfinite(a) else "non-finite request")
+
+    def _brake_harder(self, twin, snap, limit: float, a_fb: float, lo_r: tuple) -> tuple[float, tuple]:
+        """The fallback ``a_fb`` (rollout ``lo_r``), or action -1 where the fallback is predicted
+        to violate and -1 is predicted better."""
+        if not lo_r[0] <= limit and a_fb > -1.0:
+            hard = self._rollout(twin, snap, -1.0)
+            if hard[0] < lo_r[0]:
+                return -1.0, hard
+        return a_fb, lo_r
+
+    def _decide(self, action: float, obs: np.ndarray | None, bad: str | None) -> float:
+        """:meth:`filter_action` for a float ``action``; ``bad``: why there is no request to
+        filter (a non-finite action, a failed policy), the fallback then applies."""
         env = self.env
         twin = self._episode_twin()
         if obs is not None:
             self._learn(np.asarray(obs, float).reshape(-1))
         snap = self._start_state(twin)
         limit = self.margin * env.admissible_um
-        a_req = min(1.0, max(-1.0, float(action)))
-        if self.adapt and self._n_meas == 0:
-            # nothing measured yet (the material may differ from the model): do not speed up
-            a_req = min(a_req, env.action_for_feed(env.feed_mm_s))
-        rise_capped = False
-        if self.max_feed_rise is not None:
-            # a step of the feed excites the link modes, which a twin without link sensors cannot follow
-            cap = env.feed_mm_s * (1.0 + self.max_feed_rise)
-            if env.feed_for_action(a_req)[0] > cap:
-                a_req, rise_capped = min(a_req, env.action_for_feed(cap)), True
-        peak, f1, p1, w1 = self._rollout(twin, snap, a_req, limit)
-        chosen, intervened, infeasible = a_req, rise_capped, False
-        if not peak <= limit:
-            intervened = True
-            # the lower bracket is the fallback's own next action (the plan the last check accepted)
+        reasons = []
+        if bad is not None:
+            # no request to bound: the fallback the last check's plan ends in (the filter's answer
+            # to an unsafe request), never a silent -1 nor a clip of +-inf to the action's range
+            reasons.append(bad)
             cur = env.feed_mm_s
-            a_fb = min(a_req, env.action_for_feed(max(env.feed_for_action(-1.0)[0], cur * (1.0 - self.fallback_decel))))
-            hi_r = (peak, f1, p1, w1)
-            # warm start: the last chosen action, where the limit was last found, is usually admissible
-            a_prev = self._last_action
-            if a_prev is not None and a_fb < a_prev < a_req:
-                r_prev = self._rollout(twin, snap, a_prev, limit)
-                if r_prev[0] <= limit:
-                    chosen, (peak, f1, p1, w1) = self._search(twin, snap, limit, (a_prev, r_prev), (a_req, hi_r))
-                    a_fb = None
-                else:
-                    a_req, hi_r = a_prev, r_prev
-            if a_fb is not None:
-                lo_r = self._rollout(twin, snap, a_fb) if a_fb < a_req else hi_r
-                if not lo_r[0] <= limit and a_fb > -1.0:       # harder braking than the plan?
-                    hard = self._rollout(twin, snap, -1.0)
-                    if hard[0] < lo_r[0]:
-                        a_fb, lo_r = -1.0, hard
-                if not lo_r[0] <= limit:
-                    chosen, infeasible = a_fb, True
-                    peak, f1, p1, w1 = lo_r
-                else:
-                    chosen, (peak, f1, p1, w1) = self._search(twin, snap, limit, (a_fb, lo_r), (a_req, hi_r))
+            a_fb = env.action_for_feed(max(env.feed_for_action(-1.0)[0], cur * (1.0 - self.fallback_decel)))
+            chosen, (peak, f1, p1, w1) = self._brake_harder(twin, snap, limit, a_fb, self._rollout(twin, snap, a_fb))
+            intervened, infeasible, clipped = True, not peak <= limit, False
+            if infeasible:
+                reasons.append("the fallback is predicted to violate (infeasible)")
+        else:
+            a_req = min(1.0, max(-1.0, action))
+            clipped = a_req != action        # the env clips it the same way: not the filter's doing
+            capped = False
+            if self.adapt and self._n_meas == 0:
+                # nothing measured yet (the material may differ from the model): do not speed up
+                a_cap = env.action_for_feed(env.feed_mm_s)
+                if a_req > a_cap + self.ACTION_ATOL:
+                    capped = True
+                    reasons.append("nothing measured yet: no rise")
+                a_req = min(a_req, a_cap)
+            rise_capped = False
+            if self.max_feed_rise is not None:
+                # a step of the feed excites the link modes, which a twin without link sensors cannot follow
+                cap = env.feed_mm_s * (1.0 + self.max_feed_rise)
+                if env.feed_for_action(a_req)[0] > cap:
+                    a_req, rise_capped = min(a_req, env.action_for_feed(cap)), True
+                    reasons.append("max_feed_rise")
+            peak, f1, p1, w1 = self._rollout(twin, snap, a_req, limit)
+            chosen, intervened, infeasible = a_req, rise_capped or capped, False
+            if not peak <= limit:
+                intervened = True
+                reasons.append("predicted violation")
+                # the lower bracket is the fallback's own next action (the plan the last check accepted)
+                cur = env.feed_mm_s
+                a_fb = min(a_req, env.action_for_feed(max(env.feed_for_action(-1.0)[0], cur * (1.0 - self.fallback_decel))))
+                hi_r = (peak, f1, p1, w1)
+                # warm start: the last chosen action, where the limit was last found, is usually admissible
+                a_prev = self._last_action
+                if a_prev is not None and a_fb < a_prev < a_req:
+                    r_prev = self._rollout(twin, snap, a_prev, limit)
+                    if r_prev[0] <= limit:
+                        chosen, (peak, f1, p1, w1) = self._search(twin, snap, limit, (a_prev, r_prev), (a_req, hi_r))
+                        a_fb = None
+                    else:
+                        a_req, hi_r = a_prev, r_prev
+                if a_fb is not None:
+                    lo_r = self._rollout(twin, snap, a_fb) if a_fb < a_req else hi_r
+                    a_fb, lo_r = self._brake_harder(twin, snap, limit, a_fb, lo_r)
+                    if not lo_r[0] <= limit:
+                        chosen, infeasible = a_fb, True
+                        peak, f1, p1, w1 = lo_r
+                        reasons.append("the fallback is predicted to violate (infeasible)")
+                    else:
+                        chosen, (peak, f1, p1, w1) = self._search(twin, snap, limit, (a_fb, lo_r), (a_req, hi_r))
         twin_failed = not math.isfinite(peak)
+        if twin_failed:
+            reasons.append("twin failed")
         self._last_action = chosen
         self.steps += 1
         self.interventions += int(intervened)
         self.infeasible_steps += int(infeasible)
         self.twin_failures += int(twin_failed)
+        self.bad_requests += int(bad is not None)
         self._pending = (f1, p1, w1) if not twin_failed else None
-        self.last = {"requested_feed_mm_s": env.feed_for_action(action)[0],
+        self.last = {"requested_feed_mm_s": env.feed_for_action(action)[0] if bad is None else math.nan,
                      "feed_mm_s": env.feed_for_action(chosen)[0], "predicted_peak_um": peak,
                      "intervened": intervened, "infeasible": infeasible, "twin_failed": twin_failed,
-                     "force_scale": self._scale, "deviation_bias_um": self._bias}
+                     "force_scale": self._scale, "deviation_bias_um": self._bias,
+                     "requested_action": action, "action": chosen, "clipped": clipped,
+                     "reason": "; ".join(reasons) if intervened else None}
         return chosen
 
     def applied(self, action: float) -> None:
@@ -475,11 +586,27 @@ class PredictiveSafetyFilter:
             obs = obs[0]
         if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
             self.new_episode()
-        action, state = self.policy.predict(observation, state=state, episode_start=episode_start,
-                                            deterministic=deterministic)
-        a = float(np.asarray(action, float).reshape(-1)[0])
-        out = np.array([self.filter_action(a, obs)], dtype=np.float32)
+        try:
+            action, state = self.policy.predict(observation, state=state, episode_start=episode_start,
+                                                deterministic=deterministic)
+            a, bad = self._policy_action(action)
+        except Exception as e:       # noqa: BLE001 -- a failing policy gets the fallback, not the cell stopped
+            msg = f"policy raised {type(e).__name__}: {e}"
+            a, bad = math.nan, (msg if len(msg) <= self.REASON_CHARS else msg[:self.REASON_CHARS - 3] + "...")
+        out = np.array([self._decide(a, obs, bad)], dtype=np.float32)
         return (out if np.asarray(observation).ndim == 1 else out[None]), state
+
+    @staticmethod
+    def _policy_action(action: Any) -> tuple[float, str | None]:
+        """The policy's action as a float, and why it is no request (None if it is one)."""
+        try:
+            arr = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            return math.nan, f"policy returned a non-numeric action {action!r:.80}"
+        if arr.size != 1:
+            return math.nan, f"policy returned an action of shape {arr.shape}, expected (1,)"
+        a = float(arr.reshape(-1)[0])
+        return a, (None if math.isfinite(a) else "non-finite request")
 
     def check_env(self, env: Any) -> None:
         if _millenv_env(env) is not self.env:
@@ -508,9 +635,11 @@ class SafetyFilterWrapper(gym.Wrapper):
     filtered before the env applies it, and ``info`` reports the decision.
 
     Use it to put any agent (a training run included) behind the filter.  ``info`` gains
-    ``filter_intervened`` (bool), ``filter_infeasible`` (bool), ``filter_twin_failed`` (bool),
+    ``filter_<key>`` for every key of :attr:`PredictiveSafetyFilter.last`: ``filter_intervened``
+    (bool), ``filter_infeasible`` (bool), ``filter_twin_failed`` (bool),
     ``filter_requested_feed_mm_s``, ``filter_feed_mm_s``, ``filter_predicted_peak_um``,
-    ``filter_force_scale`` and ``filter_deviation_bias_um``.
+    ``filter_force_scale``, ``filter_deviation_bias_um``, ``filter_requested_action``,
+    ``filter_action``, ``filter_clipped`` (bool) and ``filter_reason`` (str or None).
 
     Parameters
     ----------

@@ -1,70 +1,126 @@
 """The main job: ``python -m eval --out DIR``.
 
-Runs the paper reproduction (``eval.reproduce``) and, when the agents layer is installed, the
-policy comparison (``eval.compare``) with the shipped policies behind and without the predictive
-safety filter, on the training families and on the held-out ones, and the sensor-only request
-policies on the realistic tasks behind the filters their JSON files name (one seed), so a new
-user sees the whole story in one command.  Results land in ``DIR/reproduction``,
-``DIR/compare``, ``DIR/compare_heldout`` and ``DIR/compare_realistic`` (merged from
-``DIR/compare_realistic_<drive>``); the comparisons use both cores (``--workers 2``).
+1. The paper's fixed-feed reproduction (:mod:`eval.reproduce`), into ``DIR/reproduction``.
+2. Every current learning task of :data:`millenv.TASKS`, in catalogue order: its shipped policy
+   as shipped (behind the safety filter its metadata names, or alone) against the best
+   admissible fixed feed, the adaptive feed controller and the Oracle (:mod:`eval.compare`), one
+   folder per task (``DIR/<task>``), on one seed: the paper-preset task's six scenarios, and
+   :data:`QUICK_REALISTIC` on the realistic tasks.
+3. ``DIR/summary.md``: one row per task and policy, from those folders' ``compare.csv``.
+
+The Oracle's plans and pass rows for the default job ship with the package
+(``eval/data/oracle_cache``) and are copied into ``DIR/oracle_cache`` first; a plan whose key (the
+parameters, the workpiece, the planner's version) has changed is recomputed, and so is its row.  ``--full`` runs the complete suites: seeds 0-2,
+the held-out workpiece families too on the paper-preset task, and the GreedyTwin baseline.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import csv
 import json
+import shutil
+import time
 from pathlib import Path
 
 from . import reproduce
 
+#: the Oracle's plans and pass rows of the default job (a derived artefact: tests/test_main_job.py
+#: checks that today's code finds every one of them and recomputes some)
+ORACLE_CACHE = Path(__file__).with_name("data") / "oracle_cache"
+#: the default job's realistic scenarios: random stock and two held-out families, where the
+#: filtered pass is cheapest (the whole suite: ``--full``)
+QUICK_REALISTIC = ("realistic_random", "realistic_staircase", "realistic_sawtooth")
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+
+def task_jobs(full: bool = False) -> list[tuple[str, list[str]]]:
+    """``(task id, eval.compare arguments without --out)`` for every current learning task."""
+    from agents import POLICIES_DIR
+    from millenv.tasks import TASKS, learning_ids
+
+    from .compare import filter_cli_args
+    jobs = []
+    for tid in learning_ids():
+        t = TASKS[tid]
+        path = POLICIES_DIR / f"{t.policy}.zip"
+        meta = json.loads(path.with_suffix(".json").read_text())
+        suites = ["realistic"] if t.physics == "realistic" else (["standard", "heldout"] if full else ["standard"])
+        baselines = ["Oracle", "FixedFeed", "AdaptiveFeedPI"] + (["GreedyTwin"] if full else [])
+        spec = meta.get("filter")
+        for suite in suites:
+            args = ["--drives", t.drive, "--suite", suite, "--seeds", *(["0", "1", "2"] if full else ["0"]),
+                    "--baselines", *baselines, "--model", f"PPO={path}@{t.drive}", "--no-plots"]
+            if suite == "realistic" and not full:
+                args += ["--scenarios", *QUICK_REALISTIC]
+            if spec:
+                # eval.compare adds the "PPO+filter" row, the controller as shipped; the "PPO" row
+                # is the request policy alone, shown for what the filter does
+                args += filter_cli_args(spec)
+            jobs.append((tid, args))
+    return jobs
+
+
+def summary(folders: list[tuple[str, Path]]) -> str:
+    """The Markdown summary of the task folders' ``compare.csv``: per task and policy, the mean
+    MRR ratio to the Oracle, the violation share of the cycle and the largest peak / delta_ADM."""
+    from millenv.tasks import TASKS
+    lines = ["| task | policy | passes | MRR ÷ Oracle | violation % of the cycle | max peak ÷ δ_ADM |",
+             "|---|---|---|---|---|---|"]
+    for tid, folder in folders:
+        with open(folder / "compare.csv", newline="") as f:
+            rows = [r for r in csv.DictReader(f) if not r.get("error")]
+        adm = TASKS[tid].admissible_deviation_um
+        shipped = "PPO+filter" if any(r["policy"] == "PPO+filter" for r in rows) else "PPO"
+        for pol in dict.fromkeys(r["policy"] for r in rows):
+            rs = [r for r in rows if r["policy"] == pol]
+            ratios = [float(r["mrr_ratio_oracle"]) for r in rs if r["mrr_ratio_oracle"] not in ("", "nan")]
+            viol = sum(float(r["violation_time_s"]) for r in rs) / max(sum(float(r["cycle_time_s"]) for r in rs), 1e-12)
+            peak = max(float(r["peak_deviation_um"]) for r in rs) / adm
+            ratio = f"{sum(ratios) / len(ratios):.3f}" if ratios else ""
+            label = f"**{pol} (shipped)**" if pol == shipped else (f"{pol} alone" if pol == "PPO" else pol)
+            lines.append(f"| `{tid.split('/')[-1]}` | {label} | {len(rs)} | {ratio} | {100 * viol:.3f} | {peak:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m eval", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="out", help="output directory (default: ./out)")
-    ap.add_argument("--quick", action="store_true", help="small comparison suite")
+    ap.add_argument("--full", action="store_true", help="the complete suites: seeds 0-2, held-out work, GreedyTwin")
+    ap.add_argument("--workers", type=int, default=2, help="parallel passes (default 2: both cores)")
     a = ap.parse_args(argv)
+    from millenv.validation import check_int
+    check_int("--workers", a.workers, 1, 256)
     out = Path(a.out)
-    print("== 1/4 reproduction of the paper's fixed-feed results ==")
+    jobs = task_jobs(a.full)
+    n = 1 + len(jobs)
+    t0 = time.time()
+    print(f"== 1/{n} reproduction of the paper's fixed-feed results ==", flush=True)
     reproduce.main(["--out", str(out / "reproduction")])
-    print(f"   report: {out / 'reproduction' / 'report.md'}")
-    if importlib.util.find_spec("eval.compare") is not None:
-        from agents import POLICIES_DIR
+    print(f"   report: {out / 'reproduction' / 'report.md'} ({time.time() - t0:.0f} s)", flush=True)
 
-        from . import compare
-
-        def shipped(*entries: tuple[str, str, str]) -> list[str]:
-            """``--model NAME=PATH@DRIVE`` for each shipped policy file that exists."""
-            return [a for name, file, drive in entries if (POLICIES_DIR / file).exists()
-                    for a in ("--model", f"{name}={POLICIES_DIR / file}@{drive}")]
-        models = shipped(("PPOLag", "ppo_lag_traditional.zip", "traditional"),
-                         ("PPO", "ppo_traditional.zip", "traditional"))
-        common = ["--filter", "0.98", "--workers", "2", "--oracle-cache", str(out / "oracle_cache")] + models
-        print("== 2/4 policies on the training families: shipped policies vs fixed feed, adaptive control, "
-              "GreedyTwin, oracle ==")
-        compare.main(["--out", str(out / "compare")] + (["--quick"] if a.quick else []) + common)
-        print(f"   report: {out / 'compare' / 'compare.md'}")
-        print("== 3/4 the same on held-out workpiece families (never drawn in training) ==")
-        compare.main(["--out", str(out / "compare_heldout"), "--suite", "heldout", "--drives", "traditional",
-                      "--seeds", "0"] + common)
-        print(f"   report: {out / 'compare_heldout' / 'compare.md'}")
-        print("== 4/4 the realistic tasks: sensor-only policies behind their own filters vs fixed feed, "
-              "spindle-power adaptive control, oracle ==")
-        parts = []
-        for name, file, drive in (("PPO-request", "ppo_realistic_request_traditional.zip", "traditional"),
-                                  ("PPO-request-dual", "ppo_realistic_request_dual.zip", "dual")):
-            path = POLICIES_DIR / file
-            if not path.exists():
-                continue
-            spec = json.loads(path.with_suffix(".json").read_text())["filter"]
-            part = out / f"compare_realistic_{drive}"
-            compare.main(["--out", str(part), "--suite", "realistic", "--drives", drive, "--seeds", "0",
-                          "--workers", "2", "--oracle-cache", str(out / "oracle_cache"), "--no-plots",
-                          "--model", f"{name}={path}@{drive}"] + compare.filter_cli_args(spec))
-            parts.append(str(part))
-        if parts:
-            compare.main(["--out", str(out / "compare_realistic"), "--merge"] + parts)
-        print(f"   report: {out / 'compare_realistic' / 'compare.md'}")
+    from . import compare
+    cache = out / "oracle_cache"
+    cache.mkdir(parents=True, exist_ok=True)
+    for f in sorted(ORACLE_CACHE.glob("*.json")):
+        if not (cache / f.name).exists():
+            shutil.copyfile(f, cache / f.name)
+    folders = []
+    for i, (tid, args) in enumerate(jobs, start=2):
+        suite = args[args.index("--suite") + 1]
+        folder = out / (tid.split("/")[-1] + ("" if suite in ("standard", "realistic") else f"_{suite}"))
+        print(f"== {i}/{n} {tid} ({suite} suite): the shipped policy as shipped, fixed feed, adaptive "
+              f"control, Oracle ==", flush=True)
+        rc = compare.main(["--out", str(folder), "--workers", str(a.workers), "--oracle-cache", str(cache),
+                           "--no-progress", *args])
+        if rc:
+            return rc
+        folders.append((tid, folder))
+        print(f"   report: {folder / 'compare.md'} ({time.time() - t0:.0f} s)", flush=True)
+    from millenv.io import atomic_write_text, command_header
+    text = command_header("eval", argv) + f"# Shipped policies on the learning tasks\n\n{summary(folders)}"
+    atomic_write_text(out / "summary.md", text)
+    print(text)
+    print(f"main job done in {time.time() - t0:.0f} s -> {out}/summary.md")
     return 0
 
 

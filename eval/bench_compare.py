@@ -23,9 +23,9 @@ from pathlib import Path
 
 __all__ = ["main", "run_pair", "MAIN_JOB_ARGS"]
 
-#: the main job's comparison (python -m eval, step 2/4)
-MAIN_JOB_ARGS = ("--model", "PPOLag=agents/policies/ppo_lag_traditional.zip@traditional",
-                 "--model", "PPO=agents/policies/ppo_traditional.zip@traditional", "--filter", "0.98")
+#: a comparison of the main job's kind: the paper-preset learning task's shipped policy, with the
+#: predictive safety filter around it too (the costliest pass of that suite)
+MAIN_JOB_ARGS = ("--model", "PPO=agents/policies/Traditional-MRR-v2.zip@traditional", "--filter", "0.98")
 _OWN = ("--out", "--workers", "--resume", "--merge")
 
 

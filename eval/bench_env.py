@@ -3,6 +3,9 @@
 Run ``python -m eval.bench_env`` (``--seconds`` per case, ``--no-validate`` to skip the
 fidelity check).  Prints:
 
+0. a fresh process's ``import gymnasium, millenv`` and first ``reset`` for both drives (median
+   of 3 processes, ``--first-reset`` for this part only);
+
 1. env steps per second on one core with a random policy, through ``gymnasium.make`` (so the
    TimeLimit/OrderEnforcing/PassiveEnvChecker wrappers are included), for both drives and both
    fidelities, on the default 200 mm flat pass with resets at the end of each pass;
@@ -11,14 +14,15 @@ fidelity check).  Prints:
    and over the step / ramp / random workpieces through the environment (fixed feed), with the
    worst relative error (acceptance: 5 %), plus a 50 mm pass under a seeded random feed
    sequence (feed steps every 50 ms: acceleration transients);
-3. env steps per second through the traditional drive's interface ids side by side
-   (``--interfaces`` for this part only): ``...-MRR-v0`` (removal-rate feed-forward) and
-   ``...-MRR-v1`` (the nominal steady deviation map's feed-forward), random stock of the
+3. env steps per second through the traditional drive's two removal-rate interfaces side by
+   side (``--interfaces`` for this part only): the removal-rate feed-forward
+   (``action_mode="mrr"`` on ``...-Traditional-v0``) and ``...-Traditional-MRR-v2`` (the nominal
+   steady deviation map's feed-forward, the hold and the ZV shaper), random stock of the
    training mixture's depths (0.15-1.6 mm), random policy;
 4. the cost of :class:`agents.PredictiveSafetyFilter` per env step (``--filter``): the filter
    around a constant S_max request (every step intervenes: the worst case) and around the
-   shipped PPO policy, on the traditional drive's step workpiece in the "mrr" interface, as
-   wall time per step minus the unfiltered step.
+   shipped PPO policy, on ``...-Traditional-MRR-v2``'s step workpiece, as wall time per step
+   minus the unfiltered step.
 """
 
 from __future__ import annotations
@@ -59,16 +63,19 @@ def bench(drive: str, fidelity: str, seconds: float, seed: int = 0) -> float:
     return steps_per_second(gym.make("millenv/RoboticMilling-v0", drive=drive, fidelity=fidelity), seconds, seed)
 
 
-#: the interface ids :func:`bench_interface` compares
-INTERFACE_BENCH_IDS = ("millenv/RoboticMilling-Traditional-MRR-v0", "millenv/RoboticMilling-Traditional-MRR-v1")
+#: the interfaces :func:`bench_interface` compares: label -> (env id, kwargs)
+INTERFACE_BENCH = {
+    "removal-rate feed-forward (Traditional-v0, mrr)": (
+        "millenv/RoboticMilling-Traditional-v0", {"action_mode": "mrr", "max_feed_change": 0.04, "preview_points": 10}),
+    "millenv/RoboticMilling-Traditional-MRR-v2": ("millenv/RoboticMilling-Traditional-MRR-v2", {}),
+}
 
 
-def bench_interface(env_id: str, seconds: float, seed: int = 0) -> float:
-    """Env steps/s through an interface id on random stock (0.15-1.6 mm), random policy."""
-    import warnings
-    with warnings.catch_warnings():          # "v0 is out of date": it is measured on purpose
-        warnings.simplefilter("ignore", DeprecationWarning)
-        env = gym.make(env_id, workpiece="random", depth_range_mm=(0.15, 1.6))
+def bench_interface(label: str, seconds: float, seed: int = 0) -> float:
+    """Env steps/s through an interface of :data:`INTERFACE_BENCH` on random stock (0.15-1.6 mm),
+    random policy."""
+    env_id, kw = INTERFACE_BENCH[label]
+    env = gym.make(env_id, **kw, workpiece="random", depth_range_mm=(0.15, 1.6))
     return steps_per_second(env, seconds, seed, warmup=300)     # the map's rows come in the warm-up
 
 
@@ -122,6 +129,10 @@ def validate() -> float:
     return worst
 
 
+#: the task :func:`filter_cost` times the filter on (with its shipped policy)
+FILTER_BENCH_ID = "millenv/RoboticMilling-Traditional-MRR-v2"
+
+
 def filter_cost(seconds: float, seed: int = 0, horizons: Sequence[float | None] = (None,),
                 state_source: str = "plant", ensemble: int = 1) -> dict:
     """Wall time (ms) per env step of the predictive safety filter (its checks only), around a
@@ -129,12 +140,9 @@ def filter_cost(seconds: float, seed: int = 0, horizons: Sequence[float | None] 
     horizon in ``horizons`` (s; None: the filter's default), with predictions from the plant's
     state or the twin's own (``state_source``), with ``ensemble`` members.  Returns ``{horizon: {case: ms,
     case + " interventions": fraction}}``; each policy is loaded, and timed unfiltered, once."""
-    from agents import POLICIES_DIR, ConstantAction, PredictiveSafetyFilter, load_policy
-    kw = {"action_mode": "mrr", "max_feed_change": 0.04, "preview_points": 10, "workpiece": "step"}
-    cases = [("constant S_max request", ConstantAction(1.0))]
-    for label, fname in (("shipped PPO", "ppo_traditional.zip"), ("shipped PPO for the filter", "ppo_filtered_traditional.zip")):
-        if (POLICIES_DIR / fname).is_file():
-            cases.append((label, load_policy(POLICIES_DIR / fname)))
+    from agents import ConstantAction, PredictiveSafetyFilter, load_policy
+    kw = {"workpiece": "step"}
+    cases = [("constant S_max request", ConstantAction(1.0)), ("shipped PPO", load_policy(FILTER_BENCH_ID))]
 
     def per_step(env, actor) -> float:
         obs, _ = env.reset(seed=seed)
@@ -150,13 +158,55 @@ def filter_cost(seconds: float, seed: int = 0, horizons: Sequence[float | None] 
 
     out: dict = {h: {} for h in horizons}
     for name, pol in cases:
-        env = gym.make("millenv/RoboticMilling-Traditional-v0", **kw)
+        env = gym.make(FILTER_BENCH_ID, **kw)
         plain = per_step(env, pol)
         for h in horizons:
             filt = PredictiveSafetyFilter(pol, env, horizon_s=h, state_source=state_source, ensemble=ensemble)
             out[h][name] = 1e3 * (per_step(env, filt) - plain)
             out[h][name + " interventions"] = filt.interventions / max(filt.steps, 1)
     return out
+
+
+#: what a fresh process times (:func:`first_reset_seconds`): the import, then the first reset
+_FIRST_RESET_CODE = """
+import time
+t0 = time.perf_counter()
+import gymnasium, millenv
+t1 = time.perf_counter()
+env = gymnasium.make({env_id!r})
+t2 = time.perf_counter()
+env.reset(seed=0)
+print(t1 - t0, time.perf_counter() - t2)
+"""
+
+
+def first_reset_seconds(env_id: str = "millenv/RoboticMilling-Traditional-v0", runs: int = 3) -> dict[str, float]:
+    """Start-up cost of a new process: ``import gymnasium, millenv`` and the first ``reset``.
+
+    Parameters
+    ----------
+    env_id : str
+        The id made and reset.
+    runs : int
+        Fresh processes timed; one untimed process runs first, so that numba's on-disk cache is
+        compiled (the first run after an install or an edit of the kernel compiles for ~20 s).
+
+    Returns
+    -------
+    dict
+        ``import_s`` and ``first_reset_s``: medians over the runs (s).
+    """
+    import statistics
+    import subprocess
+    import sys
+    runs = check_int("runs", runs, 1, 100)
+    code = _FIRST_RESET_CODE.format(env_id=env_id)
+    times = []
+    for _ in range(runs + 1):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+        times.append([float(v) for v in out.split()[-2:]])
+    imp, reset = zip(*times[1:])
+    return {"import_s": statistics.median(imp), "first_reset_s": statistics.median(reset)}
 
 
 #: PredictiveSafetyFilter.STATE_SOURCES, written out so that parsing the CLI does not import agents
@@ -169,6 +219,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--no-validate", action="store_true", help="skip the fidelity validation")
     ap.add_argument("--filter", action="store_true", help="only measure the predictive safety filter's cost")
     ap.add_argument("--interfaces", action="store_true", help="only measure the interface ids side by side")
+    ap.add_argument("--first-reset", action="store_true",
+                    help="only measure a fresh process's import and first reset (median of 3 processes)")
     ap.add_argument("--filter-horizon", type=float, nargs="+", default=[None], metavar="S",
                     help="the filter's prediction horizons (s) to measure, side by side (default: the filter's)")
     ap.add_argument("--filter-state", nargs="+", default=["plant"], choices=FILTER_STATES,
@@ -184,6 +236,12 @@ def main(argv: list[str] | None = None) -> None:
         for k in args.filter_ensemble:
             check_int("--filter-ensemble", k, 1, PredictiveSafetyFilter.MAX_ENSEMBLE)
     pin_to_core(0)                    # one core
+    for env_id in ("millenv/RoboticMilling-Traditional-v0", "millenv/RoboticMilling-DualMotor-v0"):
+        t = first_reset_seconds(env_id)
+        print(f"fresh process, {env_id}: import {t['import_s']:.2f} s, first reset {t['first_reset_s']:.2f} s "
+              f"(median of 3, numba cache compiled; goal <= 1 s)")
+    if args.first_reset:
+        return
     if args.filter:
         for src in args.filter_state:
             for k in args.filter_ensemble:
@@ -194,9 +252,9 @@ def main(argv: list[str] | None = None) -> None:
                     for case, v in res.items():
                         print(f"  {case:40s} {v:8.3f}" + ("" if "interventions" in case else " ms/step (goal <= 5)"))
         return
-    print("env steps/s through the interface ids, random policy, one core, random stock 0.15-1.6 mm")
-    for env_id in INTERFACE_BENCH_IDS:
-        print(f"  {env_id:45s} {bench_interface(env_id, args.seconds):8.0f} steps/s")
+    print("env steps/s through the removal-rate interfaces, random policy, one core, random stock 0.15-1.6 mm")
+    for label in INTERFACE_BENCH:
+        print(f"  {label:48s} {bench_interface(label, args.seconds):8.0f} steps/s")
     if args.interfaces:
         return
     print("env steps/s, random policy, one core, gymnasium.make('millenv/RoboticMilling-v0'), "

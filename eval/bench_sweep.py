@@ -18,7 +18,7 @@ slowest trial's learning (Ray's and Tune's start-up and shutdown, the trial's im
 construction).
 
 The default is the shipped recipe (``train/hyperparams/ppo_iso_zv_t9875.yml`` on
-``millenv/RoboticMilling-Traditional-MRR-v1``) shortened to 200 000 steps, with the CLI's
+``millenv/RoboticMilling-Traditional-MRR-v2``) shortened to 200 000 steps, with the CLI's
 default evaluation and checkpoint frequencies.  (The figures in the README's Speed table were
 measured with the recipe shipped before it, ``ppo_iso_hold.yml``: the same network and steps,
 without the feed shaper, whose per-step cost is one branch of the kernel.)
@@ -39,7 +39,7 @@ from train.sweep import plan_trials, trial_argv
 
 __all__ = ["main", "run_pair", "DEFAULT_ENV", "DEFAULT_YAML"]
 
-DEFAULT_ENV = "millenv/RoboticMilling-Traditional-MRR-v1"
+DEFAULT_ENV = "millenv/RoboticMilling-Traditional-MRR-v2"
 DEFAULT_YAML = "train/hyperparams/ppo_iso_zv_t9875.yml"
 
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import io
 import math
 import os
@@ -49,7 +50,7 @@ from millenv.envs import realistic_task
 from millenv.envs.milling_feed import DR_DEFAULT_RANGES
 from millenv.sim.workpiece import HELDOUT_KINDS, heldout_profile
 
-from millenv.io import atomic_write, atomic_write_text, check_out_dir, prepare_out_dir
+from millenv.io import atomic_write, atomic_write_json, atomic_write_text, check_out_dir, prepare_out_dir
 from millenv.validation import check_choice, check_int, check_number
 
 __all__ = ["main", "run_compare", "SCENARIOS", "CSV_COLUMNS", "scenario_workpiece"]
@@ -113,57 +114,32 @@ class ModelSpec:
     env_overrides: dict = field(default_factory=dict)
 
 
-def _metadata(path: Path) -> dict:
-    """A model's metadata: ``<stem>.json`` beside it, else the run's ``config.yml`` (the model's
-    directory or, for a checkpoint, its parent)."""
-    import json
+def _trained_interface(meta: dict) -> dict:
+    """The interface env kwargs a model was trained with, from its :func:`agents.sb3.policy_metadata`.
 
-    import yaml
-    for meta in (path.with_suffix(".json"), path.with_name("config.yml"), path.parent.parent / "config.yml"):
-        if meta.is_file():
-            try:
-                d = json.loads(meta.read_text()) if meta.suffix == ".json" else yaml.safe_load(meta.read_text())
-            except Exception:   # noqa: BLE001 - metadata is optional
-                continue
-            if isinstance(d, dict):
-                return d
-    return {}
+    Parameters
+    ----------
+    meta : dict
+        The model's metadata (``env``, ``env_kwargs``).
 
-
-def model_env_id(path: Path, meta: dict) -> str | None:
-    """The env id a model was trained on: its metadata's ``env``, else the run's ``args.yml``."""
-    if meta.get("env"):
-        return str(meta["env"])
-    import yaml
-    for args in (path.with_name("args.yml"), path.parent.parent / "args.yml"):
-        if args.is_file():
-            try:
-                d = yaml.safe_load(args.read_text())
-            except Exception:   # noqa: BLE001 - metadata is optional
-                continue
-            if isinstance(d, dict) and d.get("env"):
-                return str(d["env"])
-    return None
-
-
-def interface_overrides(meta: dict, env_id: str | None = None) -> dict:
-    """The interface env kwargs a model was trained with: those its env id registers (an
-    interface or realistic-task id), updated by ``eval_env_kwargs`` or ``env_kwargs``."""
-    import gymnasium as gym
-
-    import millenv  # noqa: F401
+    Returns
+    -------
+    dict
+        The interface kwargs its env id registers (an interface or realistic-task id), updated
+        by its recorded ``env_kwargs``: the passes run on the drive's plain id
+        (:data:`ENV_IDS`), so the trained id's registered interface must be carried over.
+    """
+    from agents.sb3 import registered_interface
     from millenv.envs.milling_feed import INTERFACE_KWARGS
-    kw = {}
-    if env_id and env_id in gym.registry:
-        kw.update(gym.spec(env_id).kwargs)
-    kw.update(meta.get("eval_env_kwargs") or meta.get("env_kwargs") or {})
+    kw = {**registered_interface(meta.get("env")), **(meta.get("env_kwargs") or {})}
     return {k: v for k, v in kw.items() if k in INTERFACE_KWARGS}
 
 
 def _infer_drives(path: Path, meta: dict) -> tuple[str, ...]:
-    """Drive of a model from its metadata or its name; both drives if unknown."""
-    drive = meta.get("drive") or (meta.get("env_kwargs") or {}).get("drive")
-    env_id = str(meta.get("env", ""))
+    """Drive of a model from its metadata (:func:`agents.sb3.policy_metadata`) or its name;
+    both drives if unknown."""
+    drive = (meta.get("env_kwargs") or {}).get("drive") or (meta.get("raw") or {}).get("drive")
+    env_id = str(meta.get("env") or "")
     if drive in DRIVES:
         return (drive,)
     if "DualMotor" in env_id:
@@ -195,14 +171,17 @@ def parse_model(arg: str) -> ModelSpec:
         bad = [d for d in drives if d not in DRIVES]
         if bad:
             raise ValueError(f"--model {arg!r}: unknown drive(s) {bad}; allowed: {list(DRIVES)}")
-    meta = _metadata(path)
+    from agents.sb3 import policy_metadata
+    # the one metadata lookup (shipped JSON, python -m train's or RL Zoo's run files), shared
+    # with load_policy, so the passes run in the interface the model was trained with
+    meta = policy_metadata(path)
     if not drives_s:
         drives = _infer_drives(path, meta)
     if name is None:
         stem = path.stem if path.stem not in ("best_model",) else path.parent.name
         algo = "SAC" if "sac" in str(path).lower() else "PPO"
         name = stem if stem.lower().startswith(("ppo", "sac")) else f"{algo}:{stem}"
-    return ModelSpec(name, path, drives, interface_overrides(meta, model_env_id(path, meta)))
+    return ModelSpec(name, path, drives, _trained_interface(meta))
 
 
 def scenario_workpiece(scenario: str, drive: str, seed: int, length_mm: float) -> tuple[dict, dict]:
@@ -292,12 +271,20 @@ def parse_mismatch(items: Sequence[str] | dict | None) -> dict:
     for k, v in pairs:
         if k not in DR_DEFAULT_RANGES:
             raise ValueError(f"--mismatch: unknown key {k!r}; allowed: {sorted(DR_DEFAULT_RANGES)}")
+        if k in out:
+            raise ValueError(f"--mismatch: {k} is given twice ({out[k]!r} and {v!r}); give each key once")
         try:
             out[k] = float(v)
         except (TypeError, ValueError):
             raise ValueError(f"--mismatch {k}: expected a number, got {v!r}") from None
         if not math.isfinite(out[k]):
             raise ValueError(f"--mismatch {k}: expected a finite number, got {v!r}")
+    # the env's own limits, checked here so that a bad value fails before any plan is made
+    from millenv.envs.milling_feed import MillingFeedEnv
+    try:
+        MillingFeedEnv._check_dr(plant_kwargs(out)["domain_randomization"])
+    except ValueError as e:
+        raise ValueError(f"--mismatch: {e}".replace("domain_randomization", "mismatch")) from None
     return out
 
 
@@ -406,7 +393,8 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
                 safety_filter: float | None = None, filter_horizon_s: float | None = None,
                 filter_state: str = "plant", filter_max_rise: float | None = None, filter_ensemble: int = 1,
                 filter_link_gain: float = 0.0, mismatch: Sequence[str] | dict | None = None, workers: int = 1, resume: bool = False, oracle_cache: str | os.PathLike | None = None,
-                plots: bool = True, progress: bool = True, address: str | None = None) -> list[dict]:
+                plots: bool = True, progress: bool = True, address: str | None = None,
+                command: str | None = None) -> list[dict]:
     """Evaluate the policies on the suite and write the CSV, the Markdown table and the plots.
 
     Parameters
@@ -463,14 +451,15 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         Folder of the Oracle's plans (default ``out/.oracle_cache``): share it between the
         suites and mismatch runs of one workpiece set.
     plots, progress : bool
+    command : str, optional
+        The command line the report names in its first line (``python -m eval.compare`` passes
+        its own).
 
     Returns
     -------
     list of dict
         The CSV rows.
     """
-    from tqdm.auto import tqdm
-
     drives, scenarios = list(drives), list(scenarios)
     mism = parse_mismatch(mismatch)
     if safety_filter is not None:
@@ -514,28 +503,102 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
         # fail early on a model that does not load (in a thread: Ray starts in this one)
         check = ex.submit(lambda: [_policy(s) for s in specs])
         pool = _Workers(int(workers), address, job) if workers > 1 else None
+    lock = None
     try:
         check.result()
         out = prepare_out_dir(out)
+        prepare_out_dir(job.cache, "--oracle-cache")        # writable before the first plan is made
+        lock = _lock_out_dir(out)
     except BaseException:
         if pool is not None:
             pool.close()
         raise
+    try:
+        return _run_locked(job, out, specs, cases, drives, scenarios, resume, pool, progress, length_mm,
+                           fixed_start, command)
+    finally:
+        Path(lock.name).unlink(missing_ok=True)             # while still held: no other run is inside
+        lock.close()                                        # releases the flock
+
+
+def _lock_out_dir(out: Path) -> Any:
+    """An exclusive lock on ``out`` for this run (``out/.compare.lock``): two runs writing one
+    folder would overwrite each other's rows."""
+    import fcntl
+    f = open(out / ".compare.lock", "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        raise ValueError(f"--out {out}: another eval.compare run is writing to this folder; wait for it "
+                         f"or choose another --out") from None
+    return f
+
+
+#: the sidecar of compare.csv: the settings that shaped its rows (``--resume`` keeps rows only
+#: where they all match)
+SETTINGS_FILE = "compare.settings.json"
+
+
+def _file_digest(path: str) -> str:
+    import hashlib
+    h = hashlib.sha1()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+def run_settings(job: "_Job", drives: Sequence[str]) -> dict:
+    """Every setting that shapes a row of this run, except which cases it has: the pass length,
+    the FixedFeed start, the shield, the plant's mismatch, each policy's filter, each model's
+    file (by content) and interface, the simulator's parameter sets, the Oracle's version."""
+    import millenv
+    from agents.oracle import ORACLE_VERSION
+    from millenv import params as P
+    models = {name: {"sha1": _file_digest(path), "overrides": json.loads(json.dumps(ov, default=str))}
+              for name, path, _, ov in job.models}
+    policies = sorted({n for d in drives for n in job.policy_names(d)})
+    return {"length_mm": job.length_mm, "fixed_start": job.fixed_start, "shield": job.shield,
+            "mismatch": job.mismatch_text, "filters": {n: job.filter_text(n) for n in policies},
+            "models": models, "oracle_version": ORACLE_VERSION, "millenv": millenv.__version__,
+            "params": {k: __import__("hashlib").sha1(repr(P.preset(k)).encode()).hexdigest()[:16]
+                       for k in P.PRESETS}}
+
+
+def _run_locked(job: "_Job", out: Path, specs: list, cases: list, drives: Sequence[str],
+                scenarios: Sequence[str], resume: bool, pool: Any, progress: bool, length_mm: float,
+                fixed_start: str, command: str | None) -> list[dict]:
+    """:func:`run_compare` once ``out`` is locked: resume, run the cases, write the report."""
+    from tqdm.auto import tqdm
+
     for (d, sc), why in SKIPPED_CASES.items():
         if d in drives and sc in scenarios:
             print(f"skipped: {d} {sc}: {why}", file=sys.stderr)
     done: dict[tuple, list[dict]] = {}
     csv_path = out / "compare.csv"
+    settings = run_settings(job, drives)
+    if resume and csv_path.is_file():
+        try:
+            before = json.loads((out / SETTINGS_FILE).read_text())
+        except (OSError, ValueError):
+            before = None
+        if before != settings:
+            changed = sorted(k for k in settings if not isinstance(before, dict) or before.get(k) != settings[k])
+            print(f"--resume: {csv_path} was made with other settings ({', '.join(changed)}): every case "
+                  f"runs again", file=sys.stderr)
+            resume = False
     if resume and csv_path.is_file():
         for r in read_csv(csv_path):
             done.setdefault((r["drive"], r["scenario"], int(r["seed"])), []).append(r)
         done = {c: rs for c, rs in done.items() if c in cases and {r["policy"] for r in rs} == set(job.policy_names(c[0]))
                 and all(r.get("mismatch", "") == job.mismatch_text and r.get("filter", "") == job.filter_text(r["policy"])
                         for r in rs)}
-    elif not resume:
+    else:
         for stale in (csv_path, out / "compare.md"):     # never leave a previous run's table beside new plots
             if stale.is_file():
                 stale.unlink()
+    atomic_write_json(out / SETTINGS_FILE, settings)      # before the first row: the CSV always matches it
     todo = [c for c in cases if c not in done]
     bar = tqdm(total=len(cases), initial=len(cases) - len(todo), disable=not progress, unit="case",
                dynamic_ncols=True)
@@ -559,8 +622,9 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, drives: S
             pool.close()
     bar.close()
     rows = [r for c in cases for r in done[c]]
-    atomic_write_text(out / "compare.md", markdown_report(rows, specs, length_mm=length_mm,
-                                                          fixed_start=fixed_start))
+    header = f"<!-- {command} -->\n" if command else ""
+    atomic_write_text(out / "compare.md", header + markdown_report(rows, specs, length_mm=length_mm,
+                                                                   fixed_start=fixed_start))
     return rows
 
 
@@ -793,6 +857,10 @@ def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict, float]
         elif wrapper == "filter":
             from agents import PredictiveSafetyFilter
             pol = _PerEnv(lambda e, _p=pol: PredictiveSafetyFilter(_p, e, **job.filter_kwargs))
+    row_path = _oracle_row_path(job, case, kw, wp, overrides, pol) if name == "Oracle" else None
+    cached = _read_oracle_row(row_path) if row_path is not None else None
+    if cached is not None:
+        return cached, None
     env = gym.make(env_id, **{**base, "workpiece": wp, **overrides, **plant})
     if isinstance(pol, _PerEnv):
         pol = pol(env)
@@ -826,7 +894,45 @@ def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict, float]
         row["mean_feed_mm_s"] = float(np.mean(r.feed_mm_s)) if len(r.feed_mm_s) else float("nan")
         if job.plots:
             trace = {"x": r.x_mm, "S": r.feed_mm_s, "dev": r.deviation_um, "h": r.depth_mm}
+    if row_path is not None and not err:
+        atomic_write_json(row_path, row)
     return row, trace
+
+
+#: the Oracle's pass row beside its plan (``oracle_row_<key>.json`` in the Oracle's cache folder):
+#: its plan is mostly the GreedyTwin controller, whose pass costs as much as a filtered one, and
+#: the pass is the same whenever the plan, the env and the noise seed are
+ORACLE_ROW_FIELDS = ("mrr_mm3_s", "cycle_time_s", "peak_deviation_um", "violation_time_s", "violation_fraction",
+                     "d_um", "mean_feed_mm_s")
+
+
+def _oracle_row_path(job: _Job, case: tuple, kw: dict, wp: dict, overrides: dict, pol: Any) -> Path | None:
+    """Where the Oracle's row of ``case`` is kept, or None where it is not kept (a mismatched
+    plant, the plots wanting its trace): the key covers the plan's content, the env kwargs and
+    overrides, the workpiece and the seed."""
+    import hashlib
+
+    from agents._sim import kwargs_key, workpiece_key
+    if job.mismatch or job.plots:
+        return None
+    plan = json.dumps({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in pol.schedule.items()},
+                      sort_keys=True, default=str)
+    key = repr((hashlib.sha1(plan.encode()).hexdigest(), kwargs_key({**kw, **overrides}), workpiece_key(wp),
+                int(case[2]), job.length_mm))
+    return job.cache / f"oracle_row_{hashlib.sha1(key.encode()).hexdigest()[:16]}.json"
+
+
+def _read_oracle_row(path: Path) -> dict | None:
+    """A kept Oracle row, or None if there is none or it is not a complete, finite row (then the
+    pass runs again and overwrites it)."""
+    try:
+        row = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    ok = isinstance(row, dict) and row.get("policy") == "Oracle" and all(
+        isinstance(row.get(k), (int, float)) and not isinstance(row.get(k), bool) and math.isfinite(row[k])
+        for k in ORACLE_ROW_FIELDS)
+    return row if ok else None
 
 
 def _case_rows(job: _Job, case: tuple, results: list[tuple], setup: tuple[dict, dict, float]) -> list[dict]:
@@ -872,7 +978,7 @@ def read_csv(path: Path) -> list[dict]:
     return out
 
 
-def merge_results(csvs: Sequence[str | os.PathLike], out: str | os.PathLike) -> list[dict]:
+def merge_results(csvs: Sequence[str | os.PathLike], out: str | os.PathLike, command: str | None = None) -> list[dict]:
     """Merge the ``compare.csv`` of several runs on the same suite (e.g. the seeds of a recipe
     evaluated at different times) into ``out/compare.csv`` and ``out/compare.md``.
 
@@ -899,7 +1005,7 @@ def merge_results(csvs: Sequence[str | os.PathLike], out: str | os.PathLike) -> 
         r["mrr_ratio_oracle"] = r["mrr_mm3_s"] / o["mrr_mm3_s"] if o and "mrr_mm3_s" in r else float("nan")
     out = Path(out)
     write_csv(out / "compare.csv", rows)
-    atomic_write_text(out / "compare.md", markdown_report(rows))
+    atomic_write_text(out / "compare.md", (f"<!-- {command} -->\n" if command else "") + markdown_report(rows))
     return rows
 
 
@@ -1181,6 +1287,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from millenv.io import command_line
     args = build_parser().parse_args(argv)
     import torch
     torch.set_num_threads(1)
@@ -1189,7 +1296,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         t0 = time.time()
         if args.merge:
-            rows = merge_results(args.merge, args.out)
+            rows = merge_results(args.merge, args.out, command=command_line("eval.compare", argv))
             print(Path(args.out, "compare.md").read_text())
             print(f"{len(rows)} rows merged -> {args.out}/compare.csv, compare.md")
             return 0
@@ -1201,7 +1308,8 @@ def main(argv: list[str] | None = None) -> int:
                            filter_max_rise=args.filter_max_rise, filter_ensemble=args.filter_ensemble,
                            filter_link_gain=args.filter_link_gain, mismatch=args.mismatch,
                            workers=args.workers, resume=args.resume, oracle_cache=args.oracle_cache,
-                           plots=not args.no_plots, progress=not args.no_progress, address=args.address)
+                           plots=not args.no_plots, progress=not args.no_progress, address=args.address,
+                           command=command_line("eval.compare", argv))
     except (ValueError, ConnectionError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -82,18 +82,19 @@ LINK_GAIN = 0.4
 
 def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_id: str | None = None,
                       force_out: list | None = None, link_gain: float = LINK_GAIN,
-                      load_observer_hz: float | None = None) -> dict[str, np.ndarray]:
+                      load_observer_hz: float | None = None, task: dict | None = None) -> dict[str, np.ndarray]:
     """Relative errors ``pred / true - 1`` of the twin's next-interval peak |delta_T|, per state set
     (``observed`` only where the plant runs load observers).
 
-    ``task_id`` names a realistic task of ``drive`` (default: its current one); ``force_out``,
+    ``task_id`` names a realistic task of ``drive`` (default: its current one), or ``task`` gives
+    a task's kwargs instead (e.g. a retired one's, ``millenv.envs.RETIRED_KWARGS``); ``force_out``,
     if given, receives each counted interval's mean F_Y (N) of the plant; ``link_gain`` is the
     ``observed`` set's, in [0, 1]; ``load_observer_hz`` overrides the preset's
     ``effects.load_observer_hz``.
     """
     check_number("length_mm", length_mm, 10.0, 1000.0)
     link_gain = check_number("link_gain", link_gain, 0.0, 1.0)
-    task = realistic_task(drive, task_id)
+    task = realistic_task(drive, task_id) if task is None else dict(task)
     params = P.preset(task["physics"])
     if load_observer_hz is not None:
         params = P.replace(params, {"effects.load_observer_hz": float(load_observer_hz)})

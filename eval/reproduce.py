@@ -23,7 +23,6 @@ import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from importlib import resources
-from pathlib import Path
 
 import numpy as np
 
@@ -397,7 +396,8 @@ def main(argv=None) -> int:
     if not a.no_realistic:
         real = run_realistic(a.length_mm, a.workers, progress=not a.no_progress)
         write_csv(out / "realistic.csv", real, COLUMNS + ["config", "cutter_deflection_mean_um"])
-    atomic_write_text(out / "report.md", report_md(rows, wall, curve, real))
+    from millenv.io import command_header
+    atomic_write_text(out / "report.md", command_header("eval.reproduce", argv) + report_md(rows, wall, curve, real))
     print(f"{len(rows)} passes in {wall:.1f} s wall; wrote {out}/fixed_feed.csv, figures and report.md")
     g = admissible_gain(rows, paper.ADMISSIBLE_UM)
     print(f"gain at {paper.ADMISSIBLE_UM:g} um: {g['gain']:.2f} (paper {paper.GAIN:g})")

@@ -59,3 +59,18 @@ def prepare_out_dir(path: str | os.PathLike, name: str = "--out") -> Path:
     if not os.access(p, os.W_OK | os.X_OK):
         raise ValueError(f"{name} {p}: the directory is not writable")
     return p
+
+
+def command_line(module: str, argv: "list[str] | tuple[str, ...] | None") -> str:
+    """The command a report was made with, as a user types it: ``python -m MODULE ARGS``
+    (``argv`` None: this process's own arguments).  A report names it in its first line, so that
+    every results table says how to make it again."""
+    import shlex
+    import sys
+    args = list(sys.argv[1:] if argv is None else argv)
+    return " ".join(["python", "-m", module, *(shlex.quote(str(a)) for a in args)])
+
+
+def command_header(module: str, argv: "list[str] | tuple[str, ...] | None") -> str:
+    """:func:`command_line` as a report's first line (a Markdown comment, invisible when rendered)."""
+    return f"<!-- {command_line(module, argv)} -->\n"

@@ -29,6 +29,12 @@ violation is a ``ValueError`` naming the dotted path, the value and the allowed 
 ``joints.0.gear.ratio must lie in (0, inf), got -5.0``.  ``describe(p, with_bounds=True)``
 lists the bounds with the units and sources.
 
+Some fields also have a ``physical`` range inside their bounds: where the model is defined
+(``bounds``) is wider than what a milling cell can be, and values beyond the physical range
+hang or exhaust memory before any result (a diameter typed in mm for m builds a force table of
+82 GiB).  The field's note states the range's reason, and the ``ValueError`` quotes it, e.g.
+``cutter.teeth must be an integer in [1, 20] (physical range), got 1000000: ...``.
+
 Examples
 --------
 >>> from millenv import params
@@ -55,6 +61,8 @@ import typing
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Iterator, Mapping
+
+from .validation import is_choice, shown
 
 ARCMIN = math.pi / (180.0 * 60.0)
 
@@ -107,7 +115,8 @@ class Bounds:
     @property
     def interval(self) -> str:
         """The interval in interval notation, e.g. ``"(0, inf)"``."""
-        return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+        fmt = (lambda x: f"{int(x)}" if math.isfinite(x) else f"{x:g}") if self.integer else (lambda x: f"{x:g}")
+        return f"{'(' if self.lo_open else '['}{fmt(self.lo)}, {fmt(self.hi)}{')' if self.hi_open else ']'}"
 
     def __str__(self) -> str:
         return f"integers in {self.interval}" if self.integer else self.interval
@@ -125,7 +134,7 @@ AT_LEAST_1 = "[1, inf)"   # counts of things that must exist (teeth, slices)
 
 
 def _p(default: Any, unit: str, source: str, note: str = "", *, bounds: str | None = None,
-       choices: tuple | None = None) -> Any:
+       choices: tuple | None = None, physical: str | None = None) -> Any:
     """A dataclass field carrying its unit, source tag and allowed values.
 
     Parameters
@@ -139,9 +148,13 @@ def _p(default: Any, unit: str, source: str, note: str = "", *, bounds: str | No
         ``float`` and ``int`` fields unless ``choices`` is given.
     choices : tuple, optional
         The complete set of allowed values (e.g. a sign, a model name).
+    physical : str, optional
+        The physical range, an interval inside ``bounds``: what a milling cell can be (and what
+        the simulator can afford).  ``note`` must give its reason: the error message quotes it.
     """
     meta = {"unit": unit, "source": source, "note": note,
-            "bounds": None if bounds is None else Bounds.parse(bounds), "choices": choices}
+            "bounds": None if bounds is None else Bounds.parse(bounds), "choices": choices,
+            "physical": None if physical is None else Bounds.parse(physical)}
     return field(default=default, metadata=meta)
 
 
@@ -170,23 +183,48 @@ def _cal(key: str, fallback: float) -> float:
 class RobotParams:
     """4-DOF manipulator: column yaw + planar shoulder/elbow/wrist pitch (paper Fig. 2)."""
 
-    column_height_m: float = _p(1.25, "m", "assumed", "base to shoulder axis", bounds=POS)
-    shoulder_offset_m: float = _p(0.15, "m", "assumed", "horizontal offset of shoulder axis from column axis",
-                                  bounds=NONNEG)
-    column_mass_kg: float = _p(60.0, "kg", "assumed", "rotating part of the column", bounds=POS)
-    column_izz_kgm2: float = _p(3.0, "kg m^2", "assumed", "column yaw inertia (0.3 m radius housing)",
-                                bounds=POS)
-    shoulder_length_m: float = _p(0.68, "m", "paper", bounds=POS)
-    shoulder_mass_kg: float = _p(38.0, "kg", "paper", bounds=POS)
-    elbow_length_m: float = _p(0.68, "m", "paper", bounds=POS)
-    elbow_mass_kg: float = _p(35.0, "kg", "paper", bounds=POS)
-    link_radius_m: float = _p(0.06, "m", "assumed", "links modelled as uniform solid rods", bounds=POS)
-    wrist_mass_kg: float = _p(18.0, "kg", "assumed", "wrist housing + ~2 kW HF spindle", bounds=POS)
-    wrist_com_m: float = _p(0.12, "m", "assumed", "wrist+spindle COM below the wrist axis",
-                            bounds=NONNEG)      # measured downward: the modelled layout
-    wrist_inertia_kgm2: float = _p(0.15, "kg m^2", "assumed", "about the COM, each axis", bounds=POS)
-    tool_offset_m: float = _p(0.25, "m", "assumed", "wrist axis to the centre of the engaged flute",
-                              bounds=POS)
+    # physical ranges: an arm between a desktop robot's and the largest industrial arms' (links of
+    # 5 cm to 5 m, 0.1 kg to 5 t), so that the path's kinematics and the mass matrix stay well
+    # conditioned (a 5e15 m link put the tool "outside the workspace" by rounding alone)
+    column_height_m: float = _p(1.25, "m", "assumed",
+                                "base to shoulder axis; physical range: 0.1-5 m, a bench to a gantry column",
+                                bounds=POS, physical="[0.1, 5]")
+    shoulder_offset_m: float = _p(0.15, "m", "assumed",
+                                  "horizontal offset of shoulder axis from column axis; physical range: "
+                                  "0-2 m, up to the longest links", bounds=NONNEG, physical="[0, 2]")
+    column_mass_kg: float = _p(60.0, "kg", "assumed",
+                               "rotating part of the column; physical range: 0.1 kg to 5 t", bounds=POS,
+                               physical="[0.1, 5000]")
+    column_izz_kgm2: float = _p(3.0, "kg m^2", "assumed",
+                                "column yaw inertia (0.3 m radius housing); physical range: 1e-4 to 1e4 kg m^2 "
+                                "(0.1 kg to 5 t within 2 m of the axis)", bounds=POS, physical="[1e-4, 1e4]")
+    shoulder_length_m: float = _p(0.68, "m", "paper",
+                                  "physical range: 5 cm (desktop arms) to 5 m (the largest industrial arms "
+                                  "reach about 4 m)", bounds=POS, physical="[0.05, 5]")
+    shoulder_mass_kg: float = _p(38.0, "kg", "paper", "physical range: 0.1 kg to 5 t", bounds=POS,
+                                 physical="[0.1, 5000]")
+    elbow_length_m: float = _p(0.68, "m", "paper",
+                               "physical range: 5 cm (desktop arms) to 5 m (the largest industrial arms reach "
+                               "about 4 m)", bounds=POS, physical="[0.05, 5]")
+    elbow_mass_kg: float = _p(35.0, "kg", "paper", "physical range: 0.1 kg to 5 t", bounds=POS,
+                              physical="[0.1, 5000]")
+    link_radius_m: float = _p(0.06, "m", "assumed",
+                              "links modelled as uniform solid rods; physical range: 5 mm to 0.5 m", bounds=POS,
+                              physical="[0.005, 0.5]")
+    wrist_mass_kg: float = _p(18.0, "kg", "assumed",
+                              "wrist housing + ~2 kW HF spindle; physical range: 0.1 kg to 5 t", bounds=POS,
+                              physical="[0.1, 5000]")
+    wrist_com_m: float = _p(0.12, "m", "assumed",
+                            "wrist+spindle COM below the wrist axis; physical range: a wrist housing "
+                            "and spindle reach well under 0.5 m below the axis (the tool point is "
+                            "tool_offset_m = 0.25 m below it; a COM metres away makes the mass matrix singular)",
+                            bounds=NONNEG, physical="[0, 0.5]")      # measured downward: the modelled layout
+    wrist_inertia_kgm2: float = _p(0.15, "kg m^2", "assumed",
+                                   "about the COM, each axis; physical range: 1e-5 to 100 kg m^2", bounds=POS,
+                                   physical="[1e-5, 100]")
+    tool_offset_m: float = _p(0.25, "m", "assumed",
+                              "wrist axis to the centre of the engaged flute; physical range: 1 cm to 1 m",
+                              bounds=POS, physical="[0.01, 1]")
 
 
 # --------------------------------------------------------------------------------------------
@@ -195,32 +233,48 @@ class RobotParams:
 @dataclass(frozen=True)
 class MotorParams:
     name: str = _p("KEB 44.SM.203-34B5", "-", "paper")
-    rated_power_w: float = _p(2670.0, "W", "paper", bounds=POS)
-    rated_torque_nm: float = _p(8.5, "N m", "paper", bounds=POS)
-    rated_speed_rpm: float = _p(3000.0, "rpm", "paper", bounds=POS)
-    peak_torque_nm: float = _p(25.5, "N m", "assumed", "3x rated, typical PM servo overload", bounds=POS)
+    # physical ranges: servo motors from a watt-class micro motor to a 100 kW spindle-class one
+    rated_power_w: float = _p(2670.0, "W", "paper", "physical range: 1 W to 100 kW servo motors", bounds=POS,
+                              physical="[1, 1e5]")
+    rated_torque_nm: float = _p(8.5, "N m", "paper", "physical range: 1 mN m to 10 kN m servo motors",
+                                bounds=POS, physical="[1e-3, 1e4]")
+    rated_speed_rpm: float = _p(3000.0, "rpm", "paper", "physical range: 1 to 100 000 rpm", bounds=POS,
+                                physical="[1, 1e5]")
+    peak_torque_nm: float = _p(25.5, "N m", "assumed",
+                               "3x rated, typical PM servo overload; physical range: 1 mN m to 30 kN m",
+                               bounds=POS, physical="[1e-3, 3e4]")
     rotor_inertia_kgm2: float = _p(
         1.2e-3, "kg m^2", "datasheet:typical 8-11 Nm/3000 rpm PM servo (e.g. Siemens 1FK7063 1.5e-3)",
-        "value of the class, not read off the KEB sheet", bounds=POS)
-    viscous_nms_per_rad: float = _p(2e-4, "N m s/rad", "assumed", "bearing + seal friction", bounds=NONNEG)
-    max_speed_rpm: float = _p(3000.0, "rpm", "paper", "speed limit = rated speed (used when speed saturation is on)",
-                              bounds=POS)
+        "value of the class, not read off the KEB sheet; physical range: 1e-8 kg m^2 (micro motors) to "
+        "1 kg m^2", bounds=POS, physical="[1e-8, 1]")
+    viscous_nms_per_rad: float = _p(2e-4, "N m s/rad", "assumed",
+                                    "bearing + seal friction; physical range: 0 to 10 N m s/rad",
+                                    bounds=NONNEG, physical="[0, 10]")
+    max_speed_rpm: float = _p(3000.0, "rpm", "paper",
+                              "speed limit = rated speed (used when speed saturation is on); physical range: "
+                              "1 to 100 000 rpm", bounds=POS, physical="[1, 1e5]")
 
 
 @dataclass(frozen=True)
 class GearParams:
     name: str = _p("Harmonic Drive HFUC-50-2A-GR", "-", "paper")
-    ratio: float = _p(120.0, "-", "paper", bounds=POS)
-    stiffness_nm_per_rad: float = _p(400000.0, "N m/rad", "paper", bounds=POS)
+    ratio: float = _p(120.0, "-", "paper",
+                      "physical range: 1 (direct drive) to 1000 (multi-stage gears; harmonic drives are "
+                      "30-320); the tuning divides by ratio^2", bounds=POS, physical="[1, 1000]")
+    stiffness_nm_per_rad: float = _p(400000.0, "N m/rad", "paper",
+                                     "physical range: 100 N m/rad (a small servo gear is ~1e3) to 1e9 N m/rad "
+                                     "(the largest robot gears are ~1e7)", bounds=POS, physical="[100, 1e9]")
     backlash_rad: float = _p(_cal("backlash_arcmin", 1.0) * ARCMIN, "rad", CAL,
-                             "total play at the output; paper: 'about 1 arcmin', fitted in [0.8, 1.2]",
-                             bounds=NONNEG)
+                             "total play at the output; paper: 'about 1 arcmin', fitted in [0.8, 1.2]; "
+                             "physical range: 0 to 0.1 rad (6 deg, a badly worn spur gear)",
+                             bounds=NONNEG, physical="[0, 0.1]")
     wg_inertia_kgm2: float = _p(
         4.0e-4, "kg m^2", "datasheet:typical Harmonic Drive HFUC-50 wave generator class",
-        "added to the rotor inertia", bounds=NONNEG)
+        "added to the rotor inertia; physical range: 0 to 1 kg m^2", bounds=NONNEG, physical="[0, 1]")
     damping_ratio: float = _p(0.05, "-", "assumed",
-                              "internal damping chi expressed as a ratio of the link/gear mode",
-                              bounds=NONNEG)
+                              "internal damping chi expressed as a ratio of the link/gear mode; physical "
+                              "range: 0 to 10 (gears are lightly damped, 0.01-0.1)",
+                              bounds=NONNEG, physical="[0, 10]")
 
 
 @dataclass(frozen=True)
@@ -231,9 +285,15 @@ class ControllerParams:
     T_i = 4/omega_v; K_p = omega_v/5), so the four joints are tuned consistently.
     """
 
-    velocity_bandwidth_rad_s: float = _p(300.0, "rad/s", "assumed", "velocity-loop crossover", bounds=POS)
-    pi_integral_ratio: float = _p(4.0, "-", "assumed", "T_i = ratio/omega_v (symmetric optimum)", bounds=POS)
-    position_ratio: float = _p(5.0, "-", "assumed", "K_p = omega_v/ratio", bounds=POS)
+    velocity_bandwidth_rad_s: float = _p(300.0, "rad/s", "assumed",
+                                         "velocity-loop crossover; physical range: 0.1 to 1e6 rad/s (beyond "
+                                         "any current loop: a loop faster than the step diverges, as the "
+                                         "simulator reports)", bounds=POS, physical="[0.1, 1e6]")
+    pi_integral_ratio: float = _p(4.0, "-", "assumed",
+                                  "T_i = ratio/omega_v (symmetric optimum); physical range: 0.01 to 1000",
+                                  bounds=POS, physical="[0.01, 1000]")
+    position_ratio: float = _p(5.0, "-", "assumed", "K_p = omega_v/ratio; physical range: 0.01 to 1000",
+                               bounds=POS, physical="[0.01, 1000]")
 
 
 @dataclass(frozen=True)
@@ -246,15 +306,18 @@ class DualParams:
     ``LinearModel.closed_loop_poles``; the column's K_imp of ~3 would make the light wrist
     unstable)."""
 
-    integral_time_s: float = _p(0.1, "s", "assumed", "T of W_PC = 1/(T p), eq. (9)", bounds=POS)
+    integral_time_s: float = _p(0.1, "s", "assumed",
+                                "T of W_PC = 1/(T p), eq. (9); physical range: 0.1 ms to 100 s",
+                                bounds=POS, physical="[1e-4, 100]")
     impedance_gain: float = _p(0.5, "-", "assumed",
-                               "corrective link-velocity loop gain (rad/s per rad/s), stable with margin",
-                               bounds=NONNEG)
+                               "corrective link-velocity loop gain (rad/s per rad/s), stable with margin; "
+                               "physical range: 0 to 100", bounds=NONNEG, physical="[0, 100]")
     preload_fraction: float = _p(0.3, "-", "assumed",
                                  "loader preload as a fraction of the motor's rated torque x ratio",
                                  bounds=FRACTION)
     loader_damping_ratio: float = _p(0.5, "-", "assumed",
-                                     "active damping of the loader rotor on its gear", bounds=NONNEG)
+                                     "active damping of the loader rotor on its gear; physical range: 0 to 100",
+                                     bounds=NONNEG, physical="[0, 100]")
 
 
 @dataclass(frozen=True)
@@ -262,9 +325,11 @@ class ColumnDualParams(DualParams):
     """The column's dual-drive loop, fitted to the paper's dual-drive figures."""
 
     integral_time_s: float = _p(_cal("integral_time_s", 0.1), "s", CAL,
-                                "T of W_PC = 1/(T p), eq. (9)", bounds=POS)
+                                "T of W_PC = 1/(T p), eq. (9); physical range: 0.1 ms to 100 s",
+                                bounds=POS, physical="[1e-4, 100]")
     impedance_gain: float = _p(_cal("impedance_gain", 0.5), "-", CAL,
-                               "corrective link-velocity loop gain (rad/s per rad/s)", bounds=NONNEG)
+                               "corrective link-velocity loop gain (rad/s per rad/s); physical range: 0 to 100",
+                               bounds=NONNEG, physical="[0, 100]")
 
 
 @dataclass(frozen=True)
@@ -311,20 +376,38 @@ def _wrist() -> JointParams:
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class CutterParams:
-    teeth: int = _p(5, "-", "paper", bounds=AT_LEAST_1)
-    diameter_m: float = _p(6e-3, "m", "paper", bounds=POS)
+    teeth: int = _p(5, "-", "paper",
+                    "physical range: end mills have 1-2 (roughing soft stock) to 12-16 (finishing) "
+                    "flutes, 20 at the most; the runout table grows with teeth^2",
+                    bounds=AT_LEAST_1, physical="[1, 20]")
+    diameter_m: float = _p(6e-3, "m", "paper",
+                           "physical range: end mills for a robot's ~2 kW HF spindle are 1 mm to a few "
+                           "cm across; the force tables have a row per 50 um of D (D = 6.0, mm typed "
+                           "for m, took 82 GiB)",
+                           bounds=POS, physical="[1e-3, 0.05]")
     # tan(helix) enters the flute lag; the kernel treats a negative lag as straight flutes
     helix_deg: float = _p(20.0, "deg", "paper", bounds="[0, 90)")
     flute_length_m: float = _p(12e-3, "m", "paper", bounds=POS)
-    spindle_rpm: float = _p(10000.0, "rpm", "paper", bounds=POS)
-    stickout_m: float = _p(0.025, "m", "assumed", "holder face to cutter tip (12 mm flutes + 13 mm shank)",
-                           bounds=POS)
+    spindle_rpm: float = _p(10000.0, "rpm", "paper",
+                            "physical range: 10 rpm to 200 000 rpm (HF micro-milling spindles run at up to "
+                            "150 000); also below one revolution per step of sim.dt_s (validate)",
+                            bounds=POS, physical="[10, 2e5]")
+    stickout_m: float = _p(0.025, "m", "assumed",
+                           "holder face to cutter tip (12 mm flutes + 13 mm shank); physical range: 5 mm to "
+                           "0.5 m (long-reach tools are ~10 x D); also beyond half of process.width_m (validate)",
+                           bounds=POS, physical="[5e-3, 0.5]")
     youngs_modulus_pa: float = _p(600e9, "Pa", "datasheet:cemented carbide WC-Co (typ. 550-650 GPa)",
                                   bounds=POS)
     core_diameter_ratio: float = _p(0.8, "-", "assumed",     # the core lies inside the cutter
                                     "equivalent bending diameter of the fluted section / D", bounds="(0, 1]")
-    allowed_stress_pa: float = _p(1.0e9, "Pa", "assumed",
-                                  "bending-stress limit for overload (carbide TRS ~3.5 GPa / safety 3.5)",
+    # A fatigue limit, not a static one: the root stress cycles once per revolution (10^7 cycles
+    # in about 17 h of spindle time at 10 000 rpm), and the edge (ploughing) force alone takes
+    # the peak force at S_min to 590-665 N on 3-4 mm radial depths
+    allowed_stress_pa: float = _p(1.225e9, "Pa",
+                                  "datasheet:Nakajima et al., Mater. Sci. Forum 534-536 (2007) 1201 "
+                                  "(WC-Co 10^7-cycle bending fatigue strength ~0.7 x flexural strength)",
+                                  "root bending-stress limit for tool overload: 0.7 x transverse rupture "
+                                  "strength 3.5 GPa (K10-K20 end-mill grades) / safety factor 2 (assumed)",
                                   bounds=POS)
     max_chip_load_m: float = _p(4e-5, "m", "datasheet:typical end-mill maker feed tables, D6 carbide in aluminium (0.03-0.06 mm/tooth)",
                                 bounds=POS)
@@ -389,15 +472,20 @@ class EmpiricalLaw:
 
 @dataclass(frozen=True)
 class ProcessParams:
-    width_m: float = _p(12e-3, "m", "paper", "B, width of the removed layer (axial engagement)", bounds=POS)
+    width_m: float = _p(12e-3, "m", "paper",
+                        "B, width of the removed layer (axial engagement); physical range: 0.1 mm to 0.1 m "
+                        "(the flutes of the longest end mills)", bounds=POS, physical="[1e-4, 0.1]")
     up_milling: bool = _p(True, "-", "paper")
     force_model: str = _p("empirical", "-", "assumed",
                           "'empirical' (eq. 2 + helical ripple shape) or 'mechanistic' (Altintas)",
                           choices=("empirical", "mechanistic"))   # = millenv.sim.cutting.MODELS
     empirical: EmpiricalLaw = EmpiricalLaw()
     mechanistic: MechanisticCoeffs = MechanisticCoeffs()
-    axial_slices: int = _p(24, "-", "assumed", "slices of the helical flute in the mechanistic model",
-                           bounds=AT_LEAST_1)
+    axial_slices: int = _p(24, "-", "assumed",
+                           "slices of the helical flute in the mechanistic model; physical range: 200 "
+                           "slices (0.06 mm of the 12 mm width) resolve the chip along the flute far "
+                           "beyond the force coefficients' accuracy, and the tables' cost grows with them",
+                           bounds=AT_LEAST_1, physical="[1, 200]")
     spindle_power_w: float = _p(2000.0, "W", "assumed", "rating of the wrist's HF spindle (process limit)",
                                 bounds=POS)
 
@@ -408,11 +496,13 @@ class ProcessParams:
 @dataclass(frozen=True)
 class CellParams:
     reach_mid_m: float = _p(_cal("reach_mid_m", 0.9), "m", CAL,
-                            "horizontal distance column axis -> tool at mid-path", bounds=POS)
+                            "horizontal distance column axis -> tool at mid-path; physical range: 5 cm to 10 m "
+                            "(twice the longest links)", bounds=POS, physical="[0.05, 10]")
     elbow_angle_mid_deg: float = _p(45.0, "deg", "paper",
                                     "angle between shoulder and elbow link directions mid-path",
                                     bounds="(0, 180)")      # 0: stretched arm (singular)
-    path_length_m: float = _p(0.2, "m", "paper", bounds=POS)
+    path_length_m: float = _p(0.2, "m", "paper", "physical range: 1 mm to 10 m (twice the longest links)",
+                              bounds=POS, physical="[1e-3, 10]")
     max_path_accel_m_s2: float = _p(0.5, "m/s^2", "assumed", "CNC path-acceleration limit on feed changes",
                                     bounds=POS)
 
@@ -422,8 +512,14 @@ class EffectParams:
     """Switchable effects beyond the paper's idealised model (all off in ``"paper"``)."""
 
     backlash: bool = _p(True, "-", "paper")
-    resolver_counts: int = _p(0, "counts/rev", "assumed", "0 = ideal; paper's resolver: 2047", bounds=NONNEG)
-    encoder_counts: int = _p(0, "counts/rev", "assumed", "0 = ideal; paper's encoder: 250000", bounds=NONNEG)
+    resolver_counts: int = _p(0, "counts/rev", "assumed",
+                              "0 = ideal; paper's resolver: 2047; physical range: up to a 32-bit count "
+                              "(2^32 per revolution), the finest any angle sensor reports", bounds=NONNEG,
+                              physical="[0, 4294967296]")
+    encoder_counts: int = _p(0, "counts/rev", "assumed",
+                             "0 = ideal; paper's encoder: 250000; physical range: up to a 32-bit count "
+                             "(2^32 per revolution), the finest any angle sensor reports", bounds=NONNEG,
+                             physical="[0, 4294967296]")
     torque_saturation: bool = _p(False, "-", "assumed", "motor torque limited to peak_torque_nm")
     speed_saturation: bool = _p(False, "-", "assumed", "motor speed reference limited to max_speed_rpm")
     sensor_noise_counts: float = _p(0.0, "counts (1 sigma)", "assumed",
@@ -451,14 +547,22 @@ class EffectParams:
 
 @dataclass(frozen=True)
 class SimParams:
-    dt_s: float = _p(5e-5, "s", "assumed", "fixed step; convergence shown in tests (halving: <1 %)",
-                     bounds="(0, 1e-3]")     # the simulator's own limit
+    dt_s: float = _p(5e-5, "s", "assumed",
+                     "fixed step; convergence shown in tests (halving: <1 %); physical range: from 1 us "
+                     "(50 x finer than this, 60 x finer than the 16 kHz sensor sampling: finer steps only "
+                     "cost time, 1e8 steps for a 200 mm pass at 2 mm/s) to the simulator's limit of 1 ms",
+                     bounds="(0, 1e-3]", physical="[1e-6, 1e-3]")     # the simulator's own limit
     divergence_rad: float = _p(0.2, "rad", "assumed", "any |q - q_ref| beyond this is a numerical or control blow-up",
                                bounds=POS)
-    record_dt_s: float = _p(2e-3, "s", "assumed", "decimated output window (min/mean/max kept)", bounds=POS)
+    record_dt_s: float = _p(2e-3, "s", "assumed",
+                            "decimated output window (min/mean/max kept); physical range: from 1 us (at "
+                            "most one row per step) to 10 s (a longer window leaves a pass of seconds "
+                            "without a row)", bounds=POS, physical="[1e-6, 10]")
     node_spacing_m: float = _p(1e-3, "m", "assumed",
-                               "Pinocchio refresh along the path (M, g, dg/dq, J); M changes 0.2 %/mm",
-                               bounds=POS)
+                               "Pinocchio refresh along the path (M, g, dg/dq, J); M changes 0.2 %/mm; "
+                               "physical range: 10 um (the tables hold one Pinocchio evaluation per node: "
+                               "finer only costs time) to 10 mm (M then changes 2 % between nodes)",
+                               bounds=POS, physical="[1e-5, 1e-2]")
     divergence_m: float = _p(0.05, "m", "assumed", "|deviation| beyond this is a numerical blow-up",
                              bounds=POS)
 
@@ -494,8 +598,8 @@ def preset(name: str = "paper") -> MillingParams:
         speed saturation, the cutter's cantilever compliance, and the mechanistic force model
         with published edge coefficients.
     """
-    if name not in PRESETS:
-        raise ValueError(f"preset name must be one of {list(PRESETS)}, got {name!r}")
+    if not is_choice(name, PRESETS):
+        raise ValueError(f"preset name must be one of {list(PRESETS)}, got {shown(name)}")
     p = MillingParams(
         name="paper",
         robot=RobotParams(),
@@ -564,9 +668,12 @@ class _Slot:
     bounds: Bounds | None = None
     choices: tuple | None = None
     meta: Mapping[str, Any] | None = None   # unit/source/note, for describe()
+    physical: Bounds | None = None          # inside ``bounds``: what a cell can be (see _p)
 
 
 _SLOTS: dict[type, tuple[_Slot, ...]] = {}
+#: where a field's note gives the reason of its physical range (quoted by the error message)
+_PHYSICAL = "physical range:"
 
 
 def _slots(cls: type) -> tuple[_Slot, ...]:
@@ -597,9 +704,16 @@ def _slots(cls: type) -> tuple[_Slot, ...]:
                 raise TypeError(f"{cls.__name__}.{f.name}: a numeric parameter needs bounds= or choices=")
             if not numeric and b is not None:
                 raise TypeError(f"{cls.__name__}.{f.name}: bounds= only applies to numbers")
+            phys = meta.get("physical") if meta else None
+            if phys is not None and (b is None or not (phys.lo in b or phys.lo == b.lo)
+                                     or not (phys.hi in b or phys.hi == b.hi)
+                                     or _PHYSICAL not in meta.get("note", "")):
+                raise TypeError(f"{cls.__name__}.{f.name}: physical= must lie inside bounds= and the "
+                                f"note must give its reason after {_PHYSICAL!r}")
             if t is int and b is not None:
                 b = dataclasses.replace(b, integer=True)
-            slots.append(_Slot(f.name, "leaf", t, bounds=b, choices=choices, meta=meta))
+                phys = None if phys is None else dataclasses.replace(phys, integer=True)
+            slots.append(_Slot(f.name, "leaf", t, bounds=b, choices=choices, meta=meta, physical=phys))
         else:
             raise TypeError(f"{cls.__name__}.{f.name}: unsupported parameter type {t}")
     _SLOTS[cls] = out = tuple(slots)
@@ -612,7 +726,7 @@ def _type_name(v: Any) -> str:
 
 def _shown(v: Any) -> str:
     """A value for an error message: parameter parts by class (their repr runs to pages)."""
-    return f"a {_type_name(v)}" if dataclasses.is_dataclass(v) else f"{v!r} ({_type_name(v)})"
+    return f"a {_type_name(v)}" if dataclasses.is_dataclass(v) else f"{shown(v)} ({_type_name(v)})"
 
 
 def _check_leaf(path: str, v: Any, s: _Slot) -> None:
@@ -620,19 +734,30 @@ def _check_leaf(path: str, v: Any, s: _Slot) -> None:
     t, b = s.typ, s.bounds
     if t is float:
         # fast path for the common case; a bool is an int to Python but never a number here
-        if type(v) is not float and (isinstance(v, bool) or not isinstance(v, numbers.Real)):
+        if type(v) is not float:
             allowed = b.interval if b is not None else f"{list(s.choices or ())}"
-            raise ValueError(f"{path} must be a number in {allowed}, got {v!r} ({_type_name(v)})")
+            if isinstance(v, bool) or not isinstance(v, numbers.Real):
+                raise ValueError(f"{path} must be a number in {allowed}, got {_shown(v)}")
+            try:                   # an int beyond a float's range would overflow downstream
+                float(v)
+            except OverflowError:
+                raise ValueError(f"{path} must lie in {allowed}, got {_shown(v)}") from None
     elif t is int:
         if isinstance(v, bool) or not isinstance(v, numbers.Integral):
             raise ValueError(f"{path} must be an integer in {b.interval if b else s.choices}, "
-                             f"got {v!r} ({_type_name(v)})")
+                             f"got {_shown(v)}")
     elif not isinstance(v, t):
-        raise ValueError(f"{path} must be a {t.__name__}, got {v!r} ({_type_name(v)})")
+        raise ValueError(f"{path} must be a {t.__name__}, got {_shown(v)}")
     if b is not None and v not in b:
-        raise ValueError(f"{path} must {'be an integer in' if b.integer else 'lie in'} {b.interval}, got {v!r}")
+        raise ValueError(f"{path} must {'be an integer in' if b.integer else 'lie in'} {b.interval}, "
+                         f"got {shown(v)}")
     if s.choices is not None and v not in s.choices:
-        raise ValueError(f"{path} must be one of {list(s.choices)}, got {v!r}")
+        raise ValueError(f"{path} must be one of {list(s.choices)}, got {shown(v)}")
+    ph = s.physical
+    if ph is not None and v not in ph:
+        why = s.meta["note"].split(_PHYSICAL, 1)[1].strip()
+        raise ValueError(f"{path} must {'be an integer in' if ph.integer else 'lie in'} {ph.interval} "
+                         f"(physical range), got {shown(v)}: {why}")
 
 
 def _validate(obj: Any, prefix: str) -> None:
@@ -672,16 +797,29 @@ def validate(p: Any) -> Any:
     ------
     ValueError
         At the first offending leaf, naming its dotted path, its value and what is allowed,
-        e.g. ``joints.0.gear.ratio must lie in (0, inf), got -5.0``.
+        e.g. ``joints.0.gear.ratio must lie in (0, inf), got -5.0`` (its bounds first, then its
+        physical range); then for the cross-field limits: the runout within the cutter's
+        radius, the stick-out beyond half the engaged width, and less than one spindle
+        revolution per step of ``sim.dt_s``.
     """
     if not dataclasses.is_dataclass(p) or isinstance(p, type):
-        raise ValueError(f"expected a millenv parameter dataclass, got {p!r}")
+        raise ValueError(f"expected a millenv parameter dataclass, got {shown(p)}")
     _validate(p, "")
     cutter = p.cutter if isinstance(p, MillingParams) else p if isinstance(p, CutterParams) else None
     if cutter is not None and cutter.radial_runout_m > cutter.diameter_m / 2:
         pre = "cutter." if isinstance(p, MillingParams) else ""
         raise ValueError(f"{pre}radial_runout_m must lie in [0, cutter radius = {cutter.diameter_m / 2:g} m], "
                          f"got {cutter.radial_runout_m!r}")
+    # the cutting force acts at the middle of the engaged width: the cutter's lever
+    if isinstance(p, MillingParams) and not p.cutter.stickout_m > p.process.width_m / 2:
+        raise ValueError(f"cutter.stickout_m = {p.cutter.stickout_m!r} m must exceed half of process.width_m = "
+                         f"{p.process.width_m!r} m (the force acts at the middle of the engaged width)")
+    # the simulator advances the spindle angle by omega dt and wraps it once per step: a step of a
+    # revolution or more leaves the angle outside the runout table (read out of bounds)
+    if isinstance(p, MillingParams) and p.cutter.spindle_rpm / 60.0 * p.sim.dt_s >= 1.0:
+        raise ValueError(f"cutter.spindle_rpm = {p.cutter.spindle_rpm!r} rpm turns the spindle a revolution or more "
+                         f"per step of sim.dt_s = {p.sim.dt_s!r} s: sim.dt_s must be below 60 / rpm = "
+                         f"{60.0 / p.cutter.spindle_rpm:.4g} s (or the speed below {60.0 / p.sim.dt_s:.4g} rpm)")
     return p
 
 
@@ -707,9 +845,11 @@ def replace(p: Any, changes: Mapping[str, Any]) -> Any:
     ValueError
         For an unknown path or index, and for any value outside its field's type or bounds.
     """
+    if not isinstance(changes, Mapping):
+        raise ValueError(f"changes must be a mapping of dotted paths to values, got {shown(changes)}")
     for path, value in changes.items():
         if not isinstance(path, str):
-            raise ValueError(f"parameter paths must be dotted strings, got {path!r}")
+            raise ValueError(f"parameter paths must be dotted strings, got {shown(path)}")
         p = _replace_one(p, path.split("."), value, path)
     # the whole result is checked once (~0.1 ms): this also catches a bad node or tuple value
     return validate(p)

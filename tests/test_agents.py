@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import millenv  # noqa: F401
-from agents import (POLICIES_DIR, AdaptiveFeedPI, FeedEnvSpec, FixedFeed, Oracle, ScheduleFeed,
+from agents import (AdaptiveFeedPI, FeedEnvSpec, FixedFeed, Oracle, ScheduleFeed,
                     best_fixed_feed, force_reference, load_policy, oracle_schedule, run_episode)
 from agents import model_env
 from agents.oracle import GREEDY_INTERFACES
@@ -187,47 +187,17 @@ def test_oracle_rejects_domain_randomisation():
         Oracle({**SHORT, "domain_randomization": True}, "flat")
 
 
-SHIPPED = POLICIES_DIR / "ppo_traditional.zip"
-
-
-@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped policy")
-def test_shipped_policy_recipe_is_the_hyperparameter_file():
-    """The shipped policy's recorded hyperparameters are train/hyperparams/ppo.yml's entry, so
-    its training command (``python -m train --algo ppo --env ... --seed 0``) reproduces it."""
+def test_shipped_mrr_policy_records_its_recipe_and_interface():
+    """Traditional-MRR-v2's policy records its recipe (ppo.yml's entry for the id), and the bare
+    id carries the interface it was trained with: the iso-deviation feed-forward, the hold and
+    its settle interval, and the ZV feed shaper."""
     import json
-    from train.cli import load_hyperparams
-    meta = json.loads(SHIPPED.with_suffix(".json").read_text())
-    hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"])))
-    assert meta["hyperparams"] == hp
-    assert "-yaml" not in meta["command"] and "--seed 0" in meta["command"]
 
-
-def test_shipped_filter_policy_records_its_recipe():
-    """ppo_filtered_traditional's hyperparameters are ppo_filtered.yml's entry, and its command
-    (repository-relative) names that file."""
-    import json
-    from train.cli import HYPERPARAMS_DIR, load_hyperparams
-    meta = json.loads((POLICIES_DIR / "ppo_filtered_traditional.json").read_text())
-    hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"], HYPERPARAMS_DIR / "ppo_filtered.yml")))
-    assert meta["hyperparams"] == hp
-    assert "-conf train/hyperparams/ppo_filtered.yml" in meta["command"] and "/work" not in meta["command"]
-    gap = [w for w in hp["env_wrapper"] if "train.wrappers.DeviationGapShaping" in w][0]
-    assert gap["train.wrappers.DeviationGapShaping"]["target"] == 0.99
-
-
-def test_shipped_v1_policy_records_its_recipe_and_interface():
-    """ppo_iso_traditional's hyperparameters are ppo_iso_zv_t9875.yml's entry, its command names that
-    file, and it loads with the MRR-v1 interface (the iso-deviation feed-forward), the hold and its
-    settle interval, and the ZV feed shaper it was trained with."""
-    import json
-    from train.cli import HYPERPARAMS_DIR, load_hyperparams
-    path = POLICIES_DIR / "ppo_iso_traditional.zip"
+    from agents.sb3 import shipped_policy_path
+    from tests.helpers import assert_recorded_recipe
+    path = shipped_policy_path("millenv/RoboticMilling-Traditional-MRR-v2")
     meta = json.loads(path.with_suffix(".json").read_text())
-    hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"], HYPERPARAMS_DIR / "ppo_iso_zv_t9875.yml")))
-    assert meta["hyperparams"] == hp and meta["env"] == "millenv/RoboticMilling-Traditional-MRR-v1"
-    assert "-conf train/hyperparams/ppo_iso_zv_t9875.yml" in meta["command"] and "/work" not in meta["command"]
-    for k in ("mrr_hold_on_change", "mrr_hold_settle_intervals", "feed_zv_period_s", "feed_zv_damping"):
-        assert meta["eval_env_kwargs"][k] == hp["env_kwargs"][k]
+    assert_recorded_recipe(meta)
     pol = load_policy(path)
     env = pol.make_env(workpiece="step", length_mm=10.0)
     assert env.unwrapped.mrr_feedforward == "iso_deviation" and env.unwrapped.mrr_max_feed_rise == 1.25
@@ -238,19 +208,23 @@ def test_shipped_v1_policy_records_its_recipe_and_interface():
     assert env.action_space.contains(a)
 
 
-@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped policy")
+MRR_V2 = "millenv/RoboticMilling-Traditional-MRR-v2"
+
+
 def test_shipped_policy_loads_and_acts():
     import json
-    assert SHIPPED.stat().st_size < 1_000_000
-    meta = json.loads(SHIPPED.with_suffix(".json").read_text())
+
+    from agents.sb3 import shipped_policy_path
+    path = shipped_policy_path(MRR_V2)
+    assert path.stat().st_size < 1_000_000
+    meta = json.loads(path.with_suffix(".json").read_text())
     assert "command" in meta and meta["drive"] == "traditional"
-    pol = load_policy(SHIPPED)
+    pol = load_policy(MRR_V2)
     assert pol.obs_rms is not None                      # trained with VecNormalize
-    env = gym.make("millenv/RoboticMilling-Traditional-v0", length_mm=15.0, **meta["eval_env_kwargs"])
+    env = gym.make(MRR_V2, length_mm=15.0)
     pol.check_env(env)
     with pytest.raises(ValueError):                     # another interface: refused, not misread
-        pol.check_env(gym.make("millenv/RoboticMilling-Traditional-v0", length_mm=15.0,
-                               preview_points=meta["eval_env_kwargs"].get("preview_points", 5) + 1))
+        pol.check_env(gym.make(MRR_V2, length_mm=15.0, preview_points=11))
     r = run_episode(env, pol, seed=0)
     assert r.finished and r.steps > 10
     assert np.all(np.isfinite(r.feed_mm_s)) and np.ptp(r.feed_mm_s) > 0.1   # it adapts the feed

@@ -69,10 +69,11 @@ def test_random_scenario_is_the_envs_draw_and_seeded():
     assert (wp1["depth_mm"] == wp2["depth_mm"]).all() and not (wp1["depth_mm"] == wp3["depth_mm"]).all()
 
 
+@pytest.mark.xdist_group("ray")          # a private Ray instance on both cores (see test_sweep.py)
 def test_compare_parallel_equals_serial_and_resumes(tmp_path, monkeypatch):
     kw = dict(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
               baselines=["Oracle", "FixedFeed", "GreedyTwin"], plots=False, progress=False,
-              models=[f"PPO={ROOT / 'agents/policies/ppo_traditional.zip'}@traditional"], safety_filter=0.98)
+              models=[f"PPO={ROOT / 'agents/policies/Traditional-MRR-v2.zip'}@traditional"], safety_filter=0.98)
     run_compare(tmp_path / "s", **kw)
     run_compare(tmp_path / "p", workers=2, **{**kw, "plots": True})      # Ray workers, a task per pass
     with monkeypatch.context() as m:
@@ -117,6 +118,7 @@ def test_compare_unreachable_ray_address_fails_fast(tmp_path):
         run_compare(tmp_path / "a", workers=2, address="127.0.0.1:1", **kw)
 
 
+@pytest.mark.xdist_group("ray")
 def test_compare_parallel_bad_model_fails_before_writing(tmp_path):
     """The workers start while the driver checks the models; a model that does not load still
     fails the run before its folder exists, and the private Ray instance is shut down."""
@@ -231,5 +233,5 @@ def test_twin_mpc_is_the_oracles_greedy_twin_without_noise_foresight(tmp_path):
     ref = _greedy_rollout(kw, wp, 1.0 - TWIN_MPC_MARGIN, 0, GREEDY_INTERFACES[0])     # replays the noise
     assert rows[0]["error"] == "" and rows[0]["mrr_mm3_s"] != pytest.approx(ref.metrics()["mrr_mm3_s"], rel=1e-6)
     with pytest.raises(ValueError, match="differ from the baselines"):
-        run_compare(tmp_path / "q", models=["TwinMPC=agents/policies/ppo_traditional.zip@traditional"],
+        run_compare(tmp_path / "q", models=["TwinMPC=agents/policies/Traditional-MRR-v2.zip@traditional"],
                     drives=["traditional"], scenarios=["step"], baselines=["TwinMPC"], progress=False)

@@ -12,8 +12,8 @@ import millenv  # noqa: F401
 from agents import POLICIES_DIR, ConstantAction, PredictiveSafetyFilter, load_policy
 from train import distill as D
 
-ID = "millenv/RoboticMilling-Traditional-v0"
-TEACHER = str(POLICIES_DIR / "ppo_filtered_traditional.zip")
+ID = "millenv/RoboticMilling-Traditional-MRR-v2"     # the teacher's task
+TEACHER = str(POLICIES_DIR / "Traditional-MRR-v2.zip")
 STEP = {"x_mm": [0.0, 12.0, 12.001, 30.0], "depth_mm": [0.5, 0.5, 1.2, 1.2]}
 KF = {"k_f_scale": (1.15, 1.15), "backlash_scale": (1.0, 1.0), "gear_stiffness_scale": (1.0, 1.0),
       "reach_offset_m": (0.0, 0.0)}
@@ -22,7 +22,7 @@ KF = {"k_f_scale": (1.15, 1.15), "backlash_scale": (1.0, 1.0), "gear_stiffness_s
 def _label_while_other_acts(tell: bool) -> float:
     """The filter labels every state while a slow constant action is applied (DAgger's setting);
     returns its force-scale estimate at the end."""
-    env = gym.make(ID, length_mm=30.0, workpiece=STEP, domain_randomization=KF)
+    env = gym.make("millenv/RoboticMilling-Traditional-v0", length_mm=30.0, workpiece=STEP, domain_randomization=KF)
     f = PredictiveSafetyFilter(ConstantAction(1.0), env)
     obs, _ = env.reset(seed=0)
     done = False
@@ -98,7 +98,7 @@ def test_distill_runs_resumes_and_loads_as_a_policy(tmp_path):
     assert meta["iterations_done"] == 3 and [h["iteration"] for h in meta["history"]] == [0, 1, 2]
     assert len(meta["segments"]) == 2
     # the student is a policy like the others: load_policy, its env, the teacher's statistics
-    pol = load_policy(run / "millenv-RoboticMilling-Traditional-v0.zip")
+    pol = load_policy(run / "millenv-RoboticMilling-Traditional-MRR-v2.zip")
     teacher = load_policy(TEACHER)
     assert pol.env_id == ID and pol.env_kwargs == teacher.env_kwargs
     np.testing.assert_array_equal(pol.obs_rms.mean, teacher.obs_rms.mean)

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings, strategies as st
+from hypothesis import HealthCheck, event, example, given, settings, strategies as st
 
 from millenv.envs.milling_feed import (ACTION_MODES, DR_DEFAULT_RANGES, MIN_ADMISSIBLE_UM, MIN_LENGTH_MM,
                                        OBSERVATION_MODES, WORKPIECE_KINDS, MillingFeedEnv)
@@ -44,9 +44,8 @@ def test_fuzzed_actions_keep_everything_finite(drive, obs_mode, action_mode, wp,
 
 
 # ---------------------------------------------------------------------------- kwargs fuzzing
-#: the domain-randomisation limits of the env's Arguments section (``_check_dr``)
-_DR_LIMITS = {"k_f_scale": (0.1, 10.0), "backlash_scale": (0.0, 10.0),
-              "gear_stiffness_scale": (0.1, 10.0), "reach_offset_m": (-0.2, 0.2)}
+#: the domain-randomisation limits the env enforces (``_check_dr``)
+from millenv.envs.milling_feed import DR_LIMITS as _DR_LIMITS  # noqa: E402
 
 
 def _pos(hi: float) -> st.SearchStrategy:
@@ -134,6 +133,20 @@ _KWARGS = dict(kw=env_kwargs(), seed=st.integers(0, 2**31 - 1),
 _HEALTH = [HealthCheck.too_slow, HealthCheck.data_too_large]
 
 
+@settings(max_examples=40, derandomize=True, deadline=None, suppress_health_check=_HEALTH)
+@given(**_KWARGS)
+@example(kw={"drive": "traditional", "feed_max_mm_s": 100.0, "initial_feed_mm_s": 50.0, "length_mm": 2.0},
+         seed=0, actions=[0.0])                                         # a start without an equilibrium
+@example(kw={"drive": "traditional", "depth_mm": 1.5, "terminate_on_overload": True, "overload_factor": 1.0,
+             "length_mm": 2.0}, seed=0, actions=[1.0, 1.0, 1.0, 1.0])  # an overload ends the pass
+def test_fuzzed_kwargs_never_crash_reset_or_step_fixed_examples(kw, seed, actions):
+    """The default suite's case: the same 40 drawn examples every run (derandomized: a few
+    seconds, and no new draw turns it red) and the two branches a short draw may miss; the random
+    searches below (300 and 2000 examples) run with ``-m slow``."""
+    _check_env_kwargs(kw, seed, actions)
+
+
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=_HEALTH)
 @given(**_KWARGS)
 def test_fuzzed_kwargs_never_crash_reset_or_step(kw, seed, actions):

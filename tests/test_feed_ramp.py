@@ -10,14 +10,13 @@ import numpy as np
 import pytest
 
 import millenv  # noqa: F401  (registers the ids)
-from millenv.envs import INTERFACE_IDS
+from millenv.envs import MRR_TASK
 from millenv.envs.milling_feed import INTERFACE_KWARGS, MillingFeedEnv
 from millenv.params import preset
 from millenv.sim.linear import LinearModel
 from millenv.sim.simulate import PassSimulator
 from millenv.sim.workpiece import Workpiece
 
-V1 = "millenv/RoboticMilling-Traditional-MRR-v1"
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +95,8 @@ def test_bad_ramp_is_refused_by_name(bad):
 
 
 def _v1(**kw) -> dict:
-    base = {k: v for k, v in INTERFACE_IDS[V1].items() if k.startswith("mrr_") or k in ("action_mode", "max_feed_change")}
+    base = {k: MRR_TASK[k] for k in ("action_mode", "max_feed_change", "mrr_feedforward", "mrr_max_feed_rise",
+                                     "mrr_lookahead_mm")}     # the iso-deviation feed-forward alone
     return {**base, "mrr_hold_on_change": 0.05, **kw}
 
 

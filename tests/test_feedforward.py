@@ -1,5 +1,5 @@
 """The "mrr" mode's depth feed-forward options (the interface of
-``millenv/RoboticMilling-Traditional-MRR-v1``) and the steady deviation map behind them."""
+``millenv/RoboticMilling-Traditional-MRR-v2``) and the steady deviation map behind them."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 import millenv  # noqa: F401  (registers the ids)
-from millenv.envs import INTERFACE_IDS
+from millenv.envs import MRR_TASK
 from millenv.envs.actions import ActionState, MrrAction, action_type
 from millenv.envs.milling_feed import MillingFeedEnv
 from millenv.params import preset
@@ -21,7 +21,10 @@ from millenv.sim.simulate import PassSimulator
 from millenv.sim.steady import DEPTH_STEP_MM, SteadyDeviationMap
 from millenv.sim.workpiece import Workpiece
 
-V1 = "millenv/RoboticMilling-Traditional-MRR-v1"
+V2 = "millenv/RoboticMilling-Traditional-MRR-v2"
+#: the iso-deviation feed-forward's settings (the retired MRR-v1 interface; MRR-v2 adds the hold and the shaper)
+ISO_FF = {k: MRR_TASK[k] for k in ("action_mode", "max_feed_change", "mrr_feedforward", "mrr_max_feed_rise",
+                                   "mrr_lookahead_mm")}
 LO, HI, MFC = 0.5, 8.0, 0.04
 
 
@@ -163,7 +166,7 @@ def _step_pass(h0: float, h1: float, feed: float, **kw) -> tuple[float, float, f
 
 
 def test_v1_feed_forward_holds_the_deviation_where_v0_dips_and_overshoots():
-    kw = {k: v for k, v in INTERFACE_IDS[V1].items() if k.startswith("mrr_")}
+    kw = {k: v for k, v in ISO_FF.items() if k.startswith("mrr_")}
     # a rise 0.5 -> 1.0 mm at 2 mm/s.  v0 slows down 0.9 mm early: the deviation dips 10 %
     # before the rise (where a policy speeds up, and meets the rise too fast); v1 slows down
     # over the interval's own travel (measured: dip 0.903 vs 0.960)
@@ -185,7 +188,7 @@ def test_env_kwargs_validation_and_interface():
                      ({"mrr_feedforward": "iso_deviation", "mrr_depth_exponent": 1.5}, "mrr_depth_exponent")):
         with pytest.raises(ValueError, match=name):
             MillingFeedEnv(action_mode="mrr", **kw)
-    env = gym.make(V1)
+    env = gym.make(V2)
     u = env.unwrapped
     assert (u.mrr_feedforward, u.mrr_max_feed_rise, u.mrr_lookahead_mm) == ("iso_deviation", 1.25, 0.1)
     assert isinstance(u.deviation_map, SteadyDeviationMap)
@@ -199,55 +202,62 @@ def test_env_kwargs_validation_and_interface():
 
 
 def _recipe(name: str) -> dict:
-    """The YAML table of ``train/hyperparams/<name>``."""
+    """The YAML table of ``train/hyperparams/<name>`` (of ppo.yml: its MRR-v2 entry alone, the shipped recipe)."""
     from pathlib import Path
-    return yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / name).read_text())
+    table = yaml.safe_load((Path(__file__).resolve().parents[1] / "train" / "hyperparams" / name).read_text())
+    if name == "ppo.yml":
+        table = {V2: table[V2], "train": {V2: table["train"][V2]}}
+    return table
 
 
 def _gap_shaping(table: dict) -> dict:
-    """The kwargs of the MRR-v1 entry's DeviationGapShaping wrapper (the table's own dict)."""
-    return [w for w in table[V1]["env_wrapper"] if "train.wrappers.DeviationGapShaping" in w][0][
+    """The kwargs of the MRR-v2 entry's DeviationGapShaping wrapper (the table's own dict)."""
+    return [w for w in table[V2]["env_wrapper"] if "train.wrappers.DeviationGapShaping" in w][0][
         "train.wrappers.DeviationGapShaping"]
 
 
-@pytest.mark.parametrize("recipe", ["ppo_iso.yml", "ppo_iso_hold.yml", "ppo_iso_zv.yml", "ppo_iso_zv_t9875.yml"])
-def test_recipe_yaml_names_the_v1_interface_and_holds_only_rl_zoo_keys(recipe):
+@pytest.mark.parametrize("recipe", ["ppo_iso.yml", "ppo_iso_hold.yml", "ppo_iso_zv.yml", "ppo.yml"])
+def test_recipe_yaml_names_the_v2_interface_and_holds_only_rl_zoo_keys(recipe):
     from stable_baselines3 import PPO
 
     from train.zoo import PROJECT_SECTION, zoo_unknown_keys
     table = _recipe(recipe)
-    assert V1 in table and V1 in gym.registry
+    assert V2 in table and V2 in gym.registry
     assert all(zoo_unknown_keys(e, PPO) == [] for k, e in table.items() if k != PROJECT_SECTION)
-    assert _gap_shaping(table)["target"] == (0.9875 if recipe == "ppo_iso_zv_t9875.yml" else 0.985)
+    assert _gap_shaping(table)["target"] == (0.9875 if recipe == "ppo.yml" else 0.985)
     # the hold recipe is ppo_iso.yml with the hold and half the steps, nothing else
     if recipe == "ppo_iso_hold.yml":
         base = _recipe("ppo_iso.yml")
-        assert table[V1]["env_kwargs"].pop("mrr_hold_on_change") == 0.05 and table[V1].pop("n_timesteps") == 2e6
-        base[V1].pop("n_timesteps")
+        assert table[V2]["env_kwargs"].pop("mrr_hold_on_change") == 0.05 and table[V2].pop("n_timesteps") == 2e6
+        assert base[V2]["env_kwargs"].pop("mrr_hold_on_change") is None      # ppo_iso.yml undoes MRR-v2's hold
+        base[V2].pop("n_timesteps")
         assert table == base
     # the ZV recipe is the hold recipe with the shaper and the settle hold, nothing else; its
     # shaper is the nominal model's dominant mode
     if recipe == "ppo_iso_zv.yml":
         from millenv.sim.linear import LinearModel
         base = _recipe("ppo_iso_hold.yml")
-        kw = table[V1]["env_kwargs"]
+        kw, kb = table[V2]["env_kwargs"], base[V2]["env_kwargs"]
         period, zeta = LinearModel("traditional").dominant_mode()
         assert kw.pop("feed_zv_period_s") == pytest.approx(period, abs=1e-4)
         assert kw.pop("feed_zv_damping") == pytest.approx(zeta, abs=1e-3)
         assert kw.pop("mrr_hold_settle_intervals") == 1
+        assert (kb.pop("feed_zv_period_s"), kb.pop("feed_zv_damping"), kb.pop("mrr_hold_settle_intervals")) == (0, 0, 0)
         assert table == base
-    # the shipped recipe is the ZV recipe with the shaping target 0.9875 (asserted above), nothing else
-    if recipe == "ppo_iso_zv_t9875.yml":
+    # the shipped recipe is the ZV recipe with the shaping target 0.9875 (asserted above), nothing else:
+    # the ZV recipe's env_kwargs are MRR-v2's registered kwargs, which the shipped recipe leaves to the id
+    if recipe == "ppo.yml":
         base = _recipe("ppo_iso_zv.yml")
         _gap_shaping(table).pop("target")
         _gap_shaping(base).pop("target")
+        assert all(MRR_TASK[k] == v for k, v in base[V2].pop("env_kwargs").items())
         assert table == base
 
 
 def test_bench_env_measures_both_interfaces():
     from eval import bench_env
-    rates = [bench_env.bench_interface(i, 0.05) for i in bench_env.INTERFACE_BENCH_IDS]
-    assert all(r > 0 for r in rates) and V1 in bench_env.INTERFACE_BENCH_IDS
+    rates = [bench_env.bench_interface(i, 0.05) for i in bench_env.INTERFACE_BENCH]
+    assert all(r > 0 for r in rates) and V2 in bench_env.INTERFACE_BENCH
 
 
 def test_interp1_equals_numpy_interp_bit_for_bit():
@@ -270,7 +280,7 @@ def test_depth_ahead_equals_its_numpy_form():
     # the env's per-step lookup on Python lists against the numpy expression it replaced
     steps = Workpiece(np.array([0.0, 40.0, 40.1, 90.0, 90.2, 200.0]), np.array([0.4, 0.4, 1.1, 1.1, 0.6, 0.6]))
     for options in ({"workpiece": steps}, None):           # steps; then the id's random stock
-        env = gym.make(V1).unwrapped
+        env = gym.make("millenv/RoboticMilling-Traditional-v0", **ISO_FF, preview_points=10).unwrapped
         env.reset(seed=4, options=options)
         assert (env._wp_x.size == 6) == (options is not None)
         _check_depth_ahead(env)
@@ -318,7 +328,7 @@ def test_hold_on_change_holds_the_action_while_the_tool_is_short_of_the_deeper_s
 
 
 def test_env_hold_on_change_reads_the_depth_at_the_tool():
-    kw = {k: v for k, v in INTERFACE_IDS[V1].items() if k.startswith("mrr_") or k in ("action_mode", "max_feed_change")}
+    kw = dict(ISO_FF)
     wp = {"x_mm": [0.0, 8.0, 8.2, 16.0], "depth_mm": [0.5, 0.5, 1.0, 1.0]}
     env = MillingFeedEnv("traditional", **kw, mrr_hold_on_change=0.05, length_mm=16.0, workpiece=wp,
                          initial_feed_mm_s=2.0, check_feasibility=False)

@@ -8,7 +8,10 @@ import pytest
 
 import millenv  # noqa: F401
 from millenv import params as P
-from millenv.envs import REALISTIC_TASKS
+from millenv.envs import REALISTIC_TASKS, RETIRED_KWARGS
+
+#: the retired v0 task (2-3 mm, where F_Y reverses inside the feed range) and the current one
+TRAD_V0, TRAD_V2 = "millenv/RoboticMilling-Traditional-Realistic-v0", "millenv/RoboticMilling-Traditional-Realistic-v2"
 from millenv.envs.milling_feed import MillingFeedEnv
 from millenv.sim.cutting import chip_load_m, feed_range_mm_s, min_chip_thickness_m
 from millenv.sim.feasibility import probe_feasibility
@@ -127,7 +130,7 @@ def test_realistic_ids_see_only_sensors(env_id):
 
 def test_spindle_power_afc_needs_the_sensor_and_regulates_power():
     from agents import AdaptiveFeedPI
-    kw = {k: v for k, v in REALISTIC_TASKS["millenv/RoboticMilling-Traditional-Realistic-v0"].items()
+    kw = {k: v for k, v in RETIRED_KWARGS["millenv/RoboticMilling-Traditional-Realistic-v0"].items()
           if k not in ("workpiece",)}
     kw.update(length_mm=30.0, workpiece="flat", depth_mm=2.5, action_mode="absolute")
     priv = MillingFeedEnv(**{**kw, "observation_mode": "privileged"})
@@ -160,13 +163,15 @@ def test_compare_reads_a_task_ids_interface_for_its_models(tmp_path):
     """A run trained on a realistic id keeps its interface (sensors, mrr...) in eval.compare."""
     import yaml
 
-    from eval.compare import model_env_id, interface_overrides
+    from eval.compare import parse_model
     run = tmp_path / "run"
     run.mkdir()
-    (run / "args.yml").write_text(yaml.safe_dump({"env": "millenv/RoboticMilling-DualMotor-Realistic-v0"}))
-    eid = model_env_id(run / "best_model.zip", {})
-    assert eid == "millenv/RoboticMilling-DualMotor-Realistic-v0"
-    kw = interface_overrides({"env_kwargs": {"w_mrr": 40.0}}, eid)
+    (run / "args.yml").write_text(yaml.safe_dump({"env": "millenv/RoboticMilling-DualMotor-Realistic-v1"}))
+    (run / "config.yml").write_text(yaml.safe_dump({"env_kwargs": {"w_mrr": 40.0}}))
+    (run / "best_model.zip").write_bytes(b"")            # parse_model reads only the metadata
+    spec = parse_model(str(run / "best_model.zip"))
+    assert spec.drives == ("dual",)
+    kw = spec.env_overrides
     assert kw["observation_mode"] == "sensors" and kw["force_sensor"] is False
     assert kw["action_mode"] == "mrr" and kw["preview_points"] == 10
     assert "w_mrr" not in kw and "physics" not in kw          # reward and plant are not interface
@@ -176,7 +181,7 @@ def test_probe_sees_a_depth_step_transient():
     """Dual drive, realistic task: a sudden 3 -> 4 mm step (over 0.2 mm) is infeasible at S_min
     through its transient although each depth alone is feasible; the probe through the step sees
     it, and a full pass at S_min agrees."""
-    task = REALISTIC_TASKS["millenv/RoboticMilling-DualMotor-Realistic-v0"]
+    task = REALISTIC_TASKS["millenv/RoboticMilling-DualMotor-Realistic-v1"]
     L = 40.0
     step = Workpiece(np.array([0.0, 20.0, 20.2, L]), np.array([3.0, 3.0, 4.0, 4.0]))
     p = P.preset("realistic")
@@ -194,7 +199,7 @@ def test_twin_noise_choice():
     """The filter's twin draws its own sensor noise unless told to replay the plant's (the
     Oracle's hindsight); the two differ on the realistic preset's noisy sensors."""
     from agents import GreedyTwin, run_episode
-    kw = dict(REALISTIC_TASKS["millenv/RoboticMilling-Traditional-Realistic-v0"], length_mm=8.0,
+    kw = dict(RETIRED_KWARGS["millenv/RoboticMilling-Traditional-Realistic-v0"], length_mm=8.0,
               workpiece="flat", depth_mm=2.5)
     with pytest.raises(ValueError, match="twin_noise"):
         GreedyTwin(MillingFeedEnv(**kw), twin_noise="future")
@@ -207,18 +212,13 @@ def test_twin_noise_choice():
     assert peaks["own"] != peaks["plant"]
 
 
-@pytest.mark.parametrize("name, env_id", [("ppo_realistic_traditional", "millenv/RoboticMilling-Traditional-Realistic-v0"),
-                                          ("ppo_realistic_dual", "millenv/RoboticMilling-DualMotor-Realistic-v0")])
-def test_shipped_sensor_policies_act_on_their_task(name, env_id):
-    """The shipped sensor-only policies load with their metadata, fit their id's spaces, and
-    change the removal rate along a pass with a depth step (a constant output fails)."""
-    import json
-
-    from agents import POLICIES_DIR, load_policy
-    meta = json.loads((POLICIES_DIR / f"{name}.json").read_text())
-    assert meta["env"] == env_id and meta["eval_env_kwargs"]["observation_mode"] == "sensors"
-    assert not any("/work/" in c or "/tmp/" in c for c in meta["commands"])
-    pol = load_policy(POLICIES_DIR / f"{name}.zip")
+@pytest.mark.parametrize("env_id", list(REALISTIC_TASKS))
+def test_shipped_sensor_policies_act_on_their_task(env_id):
+    """The shipped sensor-only policies load by their task id, fit its spaces, and change the
+    removal rate along a pass with a depth step (a constant output fails)."""
+    from agents import load_policy
+    pol = load_policy(env_id)
+    assert pol.env_id == env_id and pol.env_kwargs["observation_mode"] == "sensors"
     lo, hi = REALISTIC_TASKS[env_id]["depth_range_mm"]
     env = gym.make(env_id, length_mm=30.0,
                    workpiece={"x_mm": [0.0, 15.0, 15.2, 30.0], "depth_mm": [lo, lo, hi, hi]})
@@ -289,7 +289,8 @@ def test_k_f_scale_scales_the_mechanistic_material():
     for s in (0.85, 1.15):
         dr = {"k_f_scale": (s, s), "backlash_scale": (1, 1), "gear_stiffness_scale": (1, 1),
               "reach_offset_m": (0, 0)}
-        env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v0", domain_randomization=dr, workpiece="flat", depth_mm=2.5)
+        env = gym.make("millenv/RoboticMilling-v0", **{**RETIRED_KWARGS[TRAD_V0], "workpiece": "flat"},
+                       domain_randomization=dr)
         env.reset(seed=0)
         peak, power = 0.0, []
         for _ in range(60):
@@ -318,11 +319,11 @@ def test_a_material_scale_shares_the_cached_cutting_tables():
 
 
 def test_randomised_recipe_is_the_shipped_one_plus_domain_randomisation():
-    """train/hyperparams/ppo_realistic_dr.yml (recipe v3) differs from ppo.yml's realistic
-    entries (v2, shipped) by the domain-randomisation ranges only, and each range is valid."""
+    """train/hyperparams/ppo_realistic_dr.yml differs from ppo_realistic_sensors.yml (the first
+    sensor-only recipe) by the domain-randomisation ranges only, and each range is valid."""
     from train.cli import HYPERPARAMS_DIR, load_hyperparams
     for env_id in REALISTIC_TASKS:
-        v2 = load_hyperparams("ppo", env_id)
+        v2 = load_hyperparams("ppo", env_id, HYPERPARAMS_DIR / "ppo_realistic_sensors.yml")
         v3 = load_hyperparams("ppo", env_id, HYPERPARAMS_DIR / "ppo_realistic_dr.yml")
         dr = v3["env_kwargs"].pop("domain_randomization")
         assert "domain_randomization" not in v2["env_kwargs"] and v3 == v2
@@ -339,8 +340,8 @@ def test_filter_learns_the_material_from_spindle_power_without_a_force_sensor():
     from agents.safety_filter import ConstantAction
     dr = {"k_f_scale": (1.15, 1.15), "backlash_scale": (1, 1), "gear_stiffness_scale": (1, 1),
           "reach_offset_m": (0, 0)}
-    env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v0", domain_randomization=dr,
-                   workpiece="flat", depth_mm=2.8, length_mm=60.0)
+    env = gym.make("millenv/RoboticMilling-v0", **{**RETIRED_KWARGS[TRAD_V0], "workpiece": "flat", "depth_mm": 2.8},
+                   domain_randomization=dr, length_mm=60.0)
     assert "force_y" not in env.unwrapped.obs_names
     obs, _ = env.reset(seed=0)
     filt = PredictiveSafetyFilter(ConstantAction(1.0), env)
@@ -354,24 +355,25 @@ def test_filter_learns_the_material_from_spindle_power_without_a_force_sensor():
 
 
 def test_request_recipe_differs_from_the_realistic_recipe_only_in_its_reward():
-    """``ppo_realistic_request.yml`` (the policy that runs behind the model-state filter) is
-    ``ppo.yml``'s realistic entries with the light violation weights and the gap shaping at
-    delta_ADM, nothing else."""
+    """``ppo.yml``'s realistic entries (the shipped request recipe, behind the safety filter) are
+    ``ppo_realistic_sensors.yml``'s (the first sensor-only recipe) with the light violation
+    weights (the task id's own) and the gap shaping at delta_ADM, nothing else."""
     import yaml
+
+    from millenv.envs import SHIPPED_REWARD
     from train.cli import HYPERPARAMS_DIR
-    base, req = (yaml.safe_load((HYPERPARAMS_DIR / n).read_text()) for n in ("ppo.yml", "ppo_realistic_request.yml"))
-    assert set(req) - {"train"} == set(REALISTIC_TASKS)
+    base, req = (yaml.safe_load((HYPERPARAMS_DIR / n).read_text()) for n in ("ppo_realistic_sensors.yml", "ppo.yml"))
+    assert set(base) - {"train"} == set(REALISTIC_TASKS) <= set(req)
     for task in REALISTIC_TASKS:
         a, b = dict(base[task]), dict(req[task])
-        assert b.pop("env_kwargs") == {"w_mrr": 40.0, "w_violation": 1.0, "w_excess": 5.0}
-        a.pop("env_kwargs")
+        assert "env_kwargs" not in b and {k: gym.spec(task).kwargs[k] for k in SHIPPED_REWARD} == SHIPPED_REWARD
+        assert a.pop("env_kwargs") == {"w_mrr": 40.0, "w_violation": 10.0, "w_excess": 20.0}
         wa, wb = a.pop("env_wrapper"), b.pop("env_wrapper")
         assert a == b and wa[0] == wb[0]                           # the same PPO and workpiece mixture
         assert wb[1] == {"train.wrappers.DeviationGapShaping": {"w_gap": 1.0, "target": 1.0, "w_above": 1.0}}
         assert req["train"][task] == base["train"][task]
 
 
-TRAD_V0, TRAD_V1 = "millenv/RoboticMilling-Traditional-Realistic-v0", "millenv/RoboticMilling-Traditional-Realistic-v1"
 
 
 def test_the_link_state_is_what_a_traditional_drive_twin_lacks():
@@ -383,18 +385,19 @@ def test_the_link_state_is_what_a_traditional_drive_twin_lacks():
     1.5 %."""
     from eval.predictability import prediction_errors
     rms = {}
-    for tid in (TRAD_V0, TRAD_V1):
+    for tid in (TRAD_V0, TRAD_V2):
         fy: list = []
-        e = prediction_errors("traditional", 0, length_mm=60.0, task_id=tid, force_out=fy)
+        e = prediction_errors("traditional", 0, length_mm=60.0, force_out=fy,
+                              **({"task": RETIRED_KWARGS[tid]} if tid == TRAD_V0 else {"task_id": tid}))
         assert len(fy) == len(e["plant"]) > 50
         rms[tid] = {k: float(np.sqrt(np.mean(v ** 2))) for k, v in e.items()}
-    v0, v1 = rms[TRAD_V0], rms[TRAD_V1]
+    v0, v1 = rms[TRAD_V0], rms[TRAD_V2]
     assert v0["plant"] < 0.02 and v0["drive+link"] < 0.02 < 0.04 < v0["model"]
     assert v1["model"] < 0.03 < v0["model"] / 2
     with pytest.raises(ValueError, match="length_mm"):
         prediction_errors("traditional", 0, length_mm=5.0)
     with pytest.raises(ValueError, match="task_id .* not 'dual'"):
-        prediction_errors("dual", 0, length_mm=60.0, task_id=TRAD_V1)
+        prediction_errors("dual", 0, length_mm=60.0, task_id=TRAD_V2)
     from eval.predictability import main
     assert main(["--seeds", "-1"]) == 2 and main(["--length-mm", "5"]) == 2
 
@@ -404,7 +407,7 @@ def test_traditional_v1_keeps_the_column_loaded_and_v0_reverses_it():
     inside the feed range (2.5 mm: -37 N at S_min, +26 N at 8 mm/s); on v1's it is positive at
     every feed, and the deepest cut at S_min stays within delta_ADM (471 of 500 um)."""
     from eval.authority import grid
-    v0, v1 = REALISTIC_TASKS[TRAD_V0], REALISTIC_TASKS[TRAD_V1]
+    v0, v1 = RETIRED_KWARGS[TRAD_V0], REALISTIC_TASKS[TRAD_V2]
     lo, hi = v1["feed_min_mm_s"], v1["feed_max_mm_s"]
     rows = grid("traditional", list(v1["depth_range_mm"]), [lo, hi], length_mm=60.0)
     assert min(r["force_y_n"] for r in rows) > 30.0
@@ -419,7 +422,7 @@ def test_force_reference_is_reproducible_under_noisy_sensors():
     reference in every process (unseeded, it moved by about 0.1 % from run to run, and
     AdaptiveFeedPI's comparison rows with it)."""
     from agents import adaptive
-    task = REALISTIC_TASKS["millenv/RoboticMilling-Traditional-Realistic-v0"]
+    task = RETIRED_KWARGS["millenv/RoboticMilling-Traditional-Realistic-v0"]
     kw = {k: task[k] for k in ("physics", "drive", "admissible_deviation_um", "feed_min_mm_s", "feed_max_mm_s",
                                "observation_mode", "force_sensor")}
     kw["length_mm"] = 20.0
@@ -436,10 +439,12 @@ def test_realistic_task_names_each_drives_current_task_once():
     from millenv.envs import REALISTIC_TASK_IDS, REALISTIC_TASKS, realistic_task
     for drive, tid in REALISTIC_TASK_IDS.items():
         assert realistic_task(drive) is REALISTIC_TASKS[tid] and realistic_task(drive)["drive"] == drive
-    assert realistic_task("traditional", "millenv/RoboticMilling-Traditional-Realistic-v0")["depth_range_mm"] == (2.0, 3.0)
+    assert realistic_task("traditional", TRAD_V2)["depth_range_mm"] == (3.0, 3.4)
+    with pytest.raises(ValueError, match="retired: use 'millenv/RoboticMilling-Traditional-Realistic-v2'"):
+        realistic_task("traditional", TRAD_V0)
     with pytest.raises(ValueError, match="drive"):
         realistic_task("hydraulic")
     with pytest.raises(ValueError, match="task_id"):
-        realistic_task("dual", "millenv/RoboticMilling-Traditional-Realistic-v1")
+        realistic_task("dual", TRAD_V2)
     with pytest.raises(ValueError, match="task_id"):
         realistic_task("dual", "millenv/RoboticMilling-v0")

@@ -13,6 +13,7 @@ import millenv  # noqa: F401
 from agents import ConstantAction, GreedyTwin, PredictiveSafetyFilter, run_episode
 from millenv.sim.simulate import PassSimulator, SimulationDivergedError
 from millenv.sim.workpiece import HELDOUT_KINDS, HELDOUT_DEPTH_RANGE_MM, Workpiece, heldout_profile
+from tests.helpers import assert_recorded_recipe
 
 ID = "millenv/RoboticMilling-Traditional-v0"
 STEP = {"x_mm": [0.0, 12.0, 12.001, 30.0], "depth_mm": [0.5, 0.5, 1.2, 1.2]}
@@ -144,7 +145,7 @@ def test_model_state_follows_the_cnc_clock_and_path():
     """With noisy sensors the model's state is its own (it cannot know the plant's noise), but it
     stays on the plant's clock and path position, interval by interval."""
     from millenv.sim import kernel as K
-    env = gym.make("millenv/RoboticMilling-DualMotor-Realistic-v0", length_mm=20.0, workpiece="flat")
+    env = gym.make("millenv/RoboticMilling-DualMotor-Realistic-v1", length_mm=20.0, workpiece="flat")
     f = GreedyTwin(env, state_source="model")
     obs, _ = env.reset(seed=0)
     plant = env.unwrapped.simulator
@@ -166,8 +167,8 @@ def test_measured_state_is_what_the_cnc_holds(drive):
     resolver observers' estimates of the motors written in; the links stay the model's own."""
     from millenv.sim import kernel as K
     from millenv.sim.simulate import CONTROLLER_FIELDS
-    env = gym.make(f"millenv/RoboticMilling-{'Traditional' if drive == 'traditional' else 'DualMotor'}-Realistic-v0",
-                   length_mm=20.0, workpiece="flat")
+    from millenv.envs import REALISTIC_TASK_IDS
+    env = gym.make(REALISTIC_TASK_IDS[drive], length_mm=20.0, workpiece="flat")
     f = GreedyTwin(env, state_source="measured")
     obs, _ = env.reset(seed=0)
     plant = env.unwrapped.simulator
@@ -227,7 +228,7 @@ def test_ensemble_members_are_the_model_state_drawn_again(step_env):
     r1, r3 = run_episode(step_env, one, seed=0), run_episode(step_env, three, seed=0)
     assert r3.mrr_mm3_s == pytest.approx(r1.mrr_mm3_s, rel=1e-9) and three.interventions == one.interventions
     assert "ensemble=3" in repr(three)
-    env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v1", length_mm=20.0, workpiece="flat")
+    env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v2", length_mm=20.0, workpiece="flat")
     f = GreedyTwin(env, state_source="measured", ensemble=3)
     obs, _ = env.reset(seed=0)
     for _ in range(6):
@@ -421,39 +422,17 @@ def test_bench_env_filter_horizon_is_validated():
     assert 0.0 <= res[0.2]["constant S_max request interventions"] <= 1.0     # it ran (no timing asserted)
 
 
-def test_shipped_filter_policy_is_faster_than_ppo_and_admissible_behind_the_filter():
-    """The policy trained for the filter asks for more than the standalone PPO; behind the filter
-    (the Oracle's 0.5 % margin, a 1 s horizon) a held-out pocket is cut with no violation."""
-    from agents import POLICIES_DIR, load_policy
-    wp = heldout_profile("pocket", np.random.default_rng([4, HELDOUT_KINDS.index("pocket")]), 40.0)
-    res = {}
-    for name in ("ppo_filtered_traditional", "ppo_traditional"):
-        pol = load_policy(POLICIES_DIR / f"{name}.zip")
-        env = pol.make_env(workpiece=wp, length_mm=40.0)
-        res[name] = run_episode(env, pol, seed=0)
-        if name == "ppo_filtered_traditional":
-            filt = PredictiveSafetyFilter(pol, env, margin=0.995, horizon_s=1.0)
-            res["filtered"] = run_episode(env, filt, seed=0)
-            assert filt.interventions > 0
-    assert res["filtered"].finished and res["filtered"].violation_time_s == 0.0
-    assert res["filtered"].peak_deviation_um <= 180.0
-    assert res["ppo_filtered_traditional"].mrr_mm3_s > res["ppo_traditional"].mrr_mm3_s
-    assert res["filtered"].mrr_mm3_s > res["ppo_traditional"].mrr_mm3_s
-
-
 def test_shipped_realistic_request_policy_behind_the_model_state_filter():
-    """ppo_realistic_request_dual records its recipe, violates alone, and behind the sensor-only
+    """The dual realistic task's policy records its recipe, violates alone, and behind the sensor-only
     filter (state_source="model") keeps almost all of the cycle admissible at several times
     S_min's removal rate (measured, 40 mm, seeds 0 / 1: violation 0.69 / 0.32 s alone, 0.002 /
     0.013 s filtered, MRR 3.6x / 3.9x S_min)."""
     import json
-    from agents import POLICIES_DIR, load_policy
-    from train.cli import HYPERPARAMS_DIR, load_hyperparams
-    path = POLICIES_DIR / "ppo_realistic_request_dual.zip"
+    from agents import load_policy
+    from agents.sb3 import shipped_policy_path
+    path = shipped_policy_path("millenv/RoboticMilling-DualMotor-Realistic-v1")
     meta = json.loads(path.with_suffix(".json").read_text())
-    hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"], HYPERPARAMS_DIR / "ppo_realistic_request.yml")))
-    assert meta["hyperparams"] == hp and meta["env"] == "millenv/RoboticMilling-DualMotor-Realistic-v0"
-    assert "-conf train/hyperparams/ppo_realistic_request.yml" in meta["command"] and "/work" not in meta["command"]
+    assert_recorded_recipe(meta)
     assert meta["filter"]["state_source"] == "model"
     pol = load_policy(path)
     env = pol.make_env(workpiece="random", length_mm=40.0)
@@ -469,18 +448,16 @@ def test_shipped_realistic_request_policy_behind_the_model_state_filter():
 
 
 def test_shipped_traditional_request_policy_behind_the_measured_state_filter():
-    """ppo_realistic_request_traditional (the v1 task) records its recipe and its filter
+    """The traditional realistic task's policy records its recipe and its filter
     (state_source="measured", max_feed_rise 0.1, ensemble 2, link_gain 0.4); behind that filter
     it violates a small fraction of what it violates alone, at more than twice S_min's removal
     rate (measured, 40 mm, seed 0: 2.38 s alone, 0.003 s filtered, MRR 2.6x S_min)."""
     import json
-    from agents import POLICIES_DIR, load_policy
-    from train.cli import HYPERPARAMS_DIR, load_hyperparams
-    path = POLICIES_DIR / "ppo_realistic_request_traditional.zip"
+    from agents import load_policy
+    from agents.sb3 import shipped_policy_path
+    path = shipped_policy_path("millenv/RoboticMilling-Traditional-Realistic-v2")
     meta = json.loads(path.with_suffix(".json").read_text())
-    hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"], HYPERPARAMS_DIR / "ppo_realistic_request.yml")))
-    assert meta["hyperparams"] == hp and meta["env"] == "millenv/RoboticMilling-Traditional-Realistic-v1"
-    assert "-conf train/hyperparams/ppo_realistic_request.yml" in meta["command"] and "/work" not in meta["command"]
+    assert_recorded_recipe(meta)
     kw = {k: v for k, v in meta["filter"].items() if k != "class"}
     assert kw == {"horizon_s": 1.0, "margin": 0.98, "state_source": "measured", "max_feed_rise": 0.1, "ensemble": 2,
                   "link_gain": 0.4}
@@ -506,7 +483,7 @@ def test_filter_cli_args_carry_a_shipped_filter_into_eval_compare():
     assert set(FILTER_OPTIONS) <= set(inspect.signature(PredictiveSafetyFilter).parameters)
     dest = {"margin": "safety_filter", "horizon_s": "filter_horizon_s", "state_source": "filter_state",
             "max_feed_rise": "filter_max_rise", "ensemble": "filter_ensemble", "link_gain": "filter_link_gain"}
-    for file in ("ppo_realistic_request_traditional.json", "ppo_realistic_request_dual.json"):
+    for file in ("Traditional-Realistic-v2.json", "DualMotor-Realistic-v1.json"):
         spec = json.loads((POLICIES_DIR / file).read_text())["filter"]
         args = build_parser().parse_args(["--out", "x"] + filter_cli_args(spec))
         assert {k: getattr(args, dest[k]) for k in spec if k != "class"} == {k: v for k, v in spec.items() if k != "class"}

@@ -19,6 +19,10 @@ import yaml
 
 ray = pytest.importorskip("ray", reason="python -m train.sweep needs the [scale] extra (ray[tune])")
 
+# under pytest-xdist these run in one worker, one after another, with the other Ray tests: each
+# starts a Ray instance (or a head) whose trials take both cores
+pytestmark = pytest.mark.xdist_group("ray")
+
 from train.cli import env_slug  # noqa: E402
 from train.sweep import (build_parser, check_address, main, parse_grid, plan_trials,  # noqa: E402
                          run_sweep, trial_argv)

@@ -20,15 +20,15 @@ import pytest
 import yaml
 
 import millenv  # noqa: F401  (registers the ids in this process)
-from millenv.envs import INTERFACE_IDS
+from millenv.envs.milling_feed import INTERFACE_KWARGS
 from train.cli import env_slug, load_hyperparams, main
 
 pytest.importorskip("rl_zoo3")
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = "millenv/RoboticMilling-Traditional-v0"
-MRR = "millenv/RoboticMilling-Traditional-MRR-v0"
-SHIPPED = REPO / "agents" / "policies" / "ppo_traditional.zip"
+MRR = "millenv/RoboticMilling-Traditional-MRR-v2"
+SHIPPED = REPO / "agents" / "policies" / "Traditional-MRR-v2.zip"
 SUBPROCESS_ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
@@ -53,11 +53,10 @@ def test_hyperparameter_entries_hold_only_rl_zoo_keys(algo):
         if env_id != PROJECT_SECTION:
             assert zoo_unknown_keys(entry, cls) == [], (algo, env_id)
             assert env_id in gym.registry, env_id
-    # the plain ids' interface in the project section is the interface id's registration
+    # the plain ids' interface lives in the project section, as interface kwargs only
     section = table[PROJECT_SECTION]
-    assert {"drive": "traditional", **section[ENV]["env_kwargs"]} == INTERFACE_IDS[MRR]
-    dual = "millenv/RoboticMilling-DualMotor-Relative-v0"
-    assert {"drive": "dual", **section["millenv/RoboticMilling-DualMotor-v0"]["env_kwargs"]} == INTERFACE_IDS[dual]
+    for env_id in (ENV, "millenv/RoboticMilling-DualMotor-v0"):
+        assert set(section[env_id]["env_kwargs"]) <= set(INTERFACE_KWARGS), env_id
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
@@ -81,18 +80,21 @@ def test_rl_zoo_builds_the_plain_id_with_matching_eval_env(algo, tmp_path):
 
 
 def test_shipped_recipe_is_the_interface_id_entry_plus_the_project_section():
-    """``python -m train --env millenv/RoboticMilling-Traditional-v0`` still reads the shipped
-    recipe (the entry RL Zoo sees, plus the project section's interface and evaluation
-    settings), and RL Zoo's view of the interface id builds the same env."""
+    """``python -m train --env millenv/RoboticMilling-Traditional-MRR-v2 -conf
+    train/hyperparams/ppo.yml`` reads the shipped policy's recipe: the entry RL Zoo
+    sees plus the project section's evaluation settings, with the env kwargs the policy was
+    trained with now the id's own registered kwargs (RL Zoo builds the same env from the id)."""
     meta = json.loads(SHIPPED.with_suffix(".json").read_text())
-    hp = load_hyperparams("ppo", ENV)
-    assert json.loads(json.dumps(hp)) == meta["hyperparams"]
-    zoo_view = yaml.safe_load((REPO / "train" / "hyperparams" / "ppo.yml").read_text())[MRR]
+    conf = REPO / "train" / "hyperparams" / "ppo.yml"
+    hp = load_hyperparams("ppo", MRR, conf)
+    recorded = json.loads(json.dumps(meta["hyperparams"]))
+    trained_kwargs = recorded.pop("env_kwargs")
+    assert {k: v for k, v in json.loads(json.dumps(hp)).items() if k != "env_kwargs"} == recorded
+    assert all(gym.spec(MRR).kwargs[k] == v for k, v in trained_kwargs.items())
+    zoo_view = yaml.safe_load(conf.read_text())[MRR]
     for k in ("eval_env_wrapper", "eval_episodes"):
         assert k not in zoo_view and k in hp
-    built = {**gym.spec(MRR).kwargs, **zoo_view["env_kwargs"]}
-    assert built == {"drive": "traditional", **hp["env_kwargs"]}
-    assert meta["interface_env_id"] == MRR
+    assert meta["interface_env_id"] == MRR and meta["env"] == MRR
 
 
 def test_rl_zoo_trains_and_enjoy_replays_the_interface_id(tmp_path):
@@ -158,7 +160,7 @@ def test_train_run_replays_in_rl_zoo_enjoy_and_exports_portably(tmp_path, monkey
     assert meta["source"] == f"logs/ppo/{env_slug(ENV)}_1/{env_slug(ENV)}.zip"
     assert "-conf train/hyperparams/ppo.yml" in meta["command"] and "-f logs" in meta["command"]
     assert meta["note"] == "trained in logs for a test"
-    assert meta["interface_env_id"] == MRR
+    assert meta["interface_env_id"] is None      # the plain id's recipe: the retired MRR-v0 interface
     from agents import load_policy
     pol = load_policy(out.with_suffix(".zip"))
     assert pol.make_env(length_mm=2.0).observation_space.shape == (20,)
@@ -209,7 +211,7 @@ def test_shipped_policy_makes_its_env_and_refuses_missing_statistics(tmp_path):
     # normalised in training, statistics missing: refused, naming the file
     for f in (SHIPPED, SHIPPED.with_suffix(".json")):
         shutil.copy(f, tmp_path / f.name)
-    with pytest.raises(ValueError, match="ppo_traditional_vecnormalize.pkl"):
+    with pytest.raises(ValueError, match="Traditional-MRR-v2_vecnormalize.pkl"):
         load_policy(tmp_path / SHIPPED.name)
     assert load_policy(tmp_path / SHIPPED.name, vecnormalize=False).obs_rms is None   # deliberate
 

@@ -5,8 +5,8 @@ Example
 -------
 ::
 
-    python -m train.distill --teacher agents/policies/ppo_filtered_traditional.zip --seed 0 -f logs
-    python -m train.distill --teacher agents/policies/ppo_filtered_traditional.zip --seed 0 -f logs --resume
+    python -m train.distill --teacher agents/policies/Traditional-MRR-v2.zip --seed 0 -f logs
+    python -m train.distill --teacher agents/policies/Traditional-MRR-v2.zip --seed 0 -f logs --resume
     python -m train.export logs/dagger/millenv-RoboticMilling-Traditional-v0_1 --out agents/policies/NAME
 
 Why: behind :class:`agents.PredictiveSafetyFilter` a policy keeps ``|delta_T| <= delta_ADM`` on
@@ -38,7 +38,7 @@ weights, with the teacher's observation statistics (frozen): it loads with
 :func:`agents.load_policy`, and :mod:`eval.compare` evaluates it like any other model.  The
 twin plans with the nominal parameters, so the labels need nothing a controller cannot know.
 
-Measured (``agents/policies/README.md``, three seeds of the defaults): the students reach
+Measured (``docs/ablations.md``, three seeds of the defaults): the students reach
 0.83-0.90 of the Oracle alone on the held-out suite with 0.12-3.4 % violation, and overshoot
 where the depth steps up, like the PPO they were distilled from; the filter at run time is
 still the safe controller.
@@ -111,9 +111,11 @@ def _check(a: argparse.Namespace) -> None:
     for k, lo in (("iterations", 1), ("episodes", 1), ("epochs", 1), ("batch_size", 1), ("eval_episodes", 0)):
         check_number(k, getattr(a, k), lo, 1_000_000)          # integers already (argparse)
     check_number("seed", a.seed, 0, 2**32 - 1)
+    from millenv.envs.milling_feed import DR_LIMITS
     lo, hi = a.k_f_range
-    if not 0.2 <= lo <= hi <= 5.0:
-        raise ValueError(f"--k-f-range must satisfy 0.2 <= low <= high <= 5, got {a.k_f_range}")
+    kmin, kmax = DR_LIMITS["k_f_scale"]                   # the env's own limits, checked before any work
+    if not kmin <= lo <= hi <= kmax:
+        raise ValueError(f"--k-f-range must satisfy {kmin:g} <= low <= high <= {kmax:g}, got {a.k_f_range}")
     if not Path(a.teacher).is_file():
         raise ValueError(f"--teacher: model file not found: {a.teacher}")
 

@@ -118,7 +118,7 @@ def export(run_dir: str | Path, out_prefix: str | Path, model: str = "final", no
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m train.export", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir")
-    p.add_argument("--out", required=True, help="output prefix, e.g. agents/policies/ppo_traditional")
+    p.add_argument("--out", required=True, help="output prefix, e.g. agents/policies/Traditional-MRR-v2")
     p.add_argument("--model", default="final", help="final | best | <checkpoint steps>")
     p.add_argument("--note", default="")
     a = p.parse_args(argv)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -35,7 +36,35 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from millenv.validation import check_number
 
-__all__ = ["PPOLag", "LagrangianCostPenalty", "pid_lagrangian_update"]
+__all__ = ["PPOLag", "LagrangianCostPenalty", "pid_lagrangian_update", "check_lagrangian_params",
+           "LAGRANGIAN_PARAMS"]
+
+#: PPOLag's own constructor arguments: True where the value must be > 0, False where >= 0
+LAGRANGIAN_PARAMS = {"cost_limit": False, "lagrangian_kp": False, "lagrangian_ki": False,
+                     "lagrangian_kd": False, "lambda_init": False, "lambda_max": True,
+                     "lagrangian_error_clip": True}
+
+
+def check_lagrangian_params(params: Mapping[str, Any]) -> dict[str, float]:
+    """The :data:`LAGRANGIAN_PARAMS` among ``params`` as floats, each checked.
+
+    Parameters
+    ----------
+    params : mapping
+        Any hyperparameters; keys that are not PPOLag's own are ignored.
+
+    Returns
+    -------
+    dict
+        The PPOLag settings found, as floats.
+
+    Raises
+    ------
+    ValueError
+        Naming the setting, its value and the allowed range (finite; ``> 0`` or ``>= 0``).
+    """
+    return {nm: check_number(nm, params[nm], 0.0, math.inf, lo_open=positive, hi_open=True)
+            for nm, positive in LAGRANGIAN_PARAMS.items() if nm in params}
 
 
 def pid_lagrangian_update(state: dict, ep_cost: float, cost_limit: float, kp: float, ki: float, kd: float,
@@ -119,12 +148,10 @@ class PPOLag(PPO):
     def __init__(self, *args: Any, cost_limit: float = 0.5, lagrangian_kp: float = 0.05,
                  lagrangian_ki: float = 0.01, lagrangian_kd: float = 0.01, lambda_init: float = 0.0,
                  lambda_max: float = 100.0, lagrangian_error_clip: float = 20.0, **kwargs: Any):
-        for nm, v in (("cost_limit", cost_limit), ("lagrangian_kp", lagrangian_kp),
-                      ("lagrangian_ki", lagrangian_ki), ("lagrangian_kd", lagrangian_kd),
-                      ("lambda_init", lambda_init)):
-            check_number(nm, v, 0.0, math.inf, hi_open=True)
-        for nm, v in (("lambda_max", lambda_max), ("lagrangian_error_clip", lagrangian_error_clip)):
-            check_number(nm, v, 0.0, math.inf, lo_open=True, hi_open=True)
+        check_lagrangian_params({"cost_limit": cost_limit, "lagrangian_kp": lagrangian_kp,
+                                 "lagrangian_ki": lagrangian_ki, "lagrangian_kd": lagrangian_kd,
+                                 "lambda_init": lambda_init, "lambda_max": lambda_max,
+                                 "lagrangian_error_clip": lagrangian_error_clip})
         self.lagrangian_error_clip = float(lagrangian_error_clip)
         self.cost_limit = float(cost_limit)
         self.lagrangian_kp, self.lagrangian_ki, self.lagrangian_kd = (float(lagrangian_kp), float(lagrangian_ki),

@@ -53,9 +53,10 @@ import yaml
 
 from millenv.io import atomic_write_text
 
-from .cli import ALGOS, _META_KEYS, _ZOO_ONLY_KEYS, env_slug, load_hyperparams
+from .cli import (ALGOS, _META_KEYS, _ZOO_ONLY_KEYS, check_cli_args, check_config, env_slug, load_hyperparams,
+                  parse_kv, resolve_hyperparams)
 
-__all__ = ["main", "build_parser", "parse_grid", "allowed_hyperparams", "check_params", "plan_trials",
+__all__ = ["main", "build_parser", "parse_grid", "allowed_hyperparams", "check_params", "check_values", "plan_trials",
            "check_address", "resolve_address", "init_ray", "trial_argv", "run_sweep"]
 
 TUNE_NAME = "tune"                 #: Tune's experiment folder inside DIR
@@ -184,6 +185,33 @@ def check_params(algo: str, env_id: str, grid: dict[str, list[str]], yaml_file: 
                          f"allowed: {sorted(allowed)}")
 
 
+def check_values(algo: str, env_id: str, grid: dict[str, list[str]], env_kwargs: list[str],
+                 yaml_file: str | None = None) -> None:
+    """Check every grid point as its trial's ``python -m train`` will, before Ray starts: the
+    hyperparameters each trial resolves (YAML entry, its ``-params``, ``--env-kwargs``) go
+    through :func:`train.cli.check_config` (:func:`train.cli.check_hyperparams` and the env
+    kwargs' check), so a bad value fails here and not in every trial after Ray's start-up.
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter and the bad value (and, for a combination, the grid point).
+    """
+    try:
+        env_kv = [parse_kv(kv) for kv in env_kwargs]
+    except argparse.ArgumentTypeError as e:
+        raise ValueError(f"--env-kwargs: {e}") from None
+    keys = list(grid)
+    for combo in itertools.product(*(grid[k] for k in keys)):
+        point = [(k, yaml.safe_load(v)) for k, v in zip(keys, combo)]
+        hp = resolve_hyperparams(algo, env_id, yaml_file, point, env_kv)
+        try:
+            check_config(algo, env_id, hp)
+        except ValueError as e:
+            where = f" (grid point {' '.join(f'{k}:{v}' for k, v in zip(keys, combo))})" if len(keys) > 1 else ""
+            raise ValueError(f"-params: {e}{where}") from None
+
+
 def _slug(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.=-]+", "-", s).strip("-")[:40]
 
@@ -220,7 +248,9 @@ def _check_spec(spec: dict[str, Any]) -> None:
         raise ValueError(f"--cpus-per-trial must be an integer >= 1, got {spec['cpus_per_trial']}")
     if spec["n_timesteps"] is not None and spec["n_timesteps"] < 1:
         raise ValueError(f"-n must be an integer >= 1, got {spec['n_timesteps']}")
+    check_cli_args(eval_episodes=spec["eval_episodes"])
     check_params(spec["algo"], spec["env"], spec["params"], spec["yaml_file"])
+    check_values(spec["algo"], spec["env"], spec["params"], spec["env_kwargs"], spec["yaml_file"])
 
 
 # ---------------------------------------------------------------------------------- cluster

@@ -17,7 +17,7 @@ and it builds its evaluation env from ``--eval-env-kwargs`` only, never from the
   not its evaluation env, which then fails on the observation shape (or, for the action mode,
   silently evaluates another controller).  An env wrapper cannot supply them either (the spaces
   are fixed when the env is built).  So ``millenv`` registers *interface ids* whose defaults
-  are the interface (``millenv/RoboticMilling-Traditional-MRR-v0`` is the shipped PPO policy's,
+  are the interface (``millenv/RoboticMilling-Traditional-MRR-v2`` is the shipped PPO policy's,
   :data:`millenv.envs.INTERFACE_IDS`), and the entries of those ids carry only kwargs that
   change no space (the reward weights).  Every RL Zoo tool (training, evaluation,
   ``rl_zoo3.enjoy``) and plain ``gymnasium.make`` then builds the same interface from the id.

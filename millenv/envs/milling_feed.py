@@ -19,16 +19,17 @@ from gymnasium import spaces
 
 from .. import params as P
 from ..params import MillingParams
-from ..sim.simulate import COVER_TOL_MM, FEED_RANGE_MM_S, IntervalStats, PassSimulator, feed_shaper
+from ..sim.simulate import (COVER_TOL_MM, FEED_RANGE_MM_S, IntervalStats, PassSimulator, check_table_cost,
+                            check_workspace, feed_shaper)
 from ..sim.feasibility import FeasibilityReport, probe_feasibility
 from ..sim.interp import interp1
 from ..sim.steady import SteadyDeviationMap
 from ..sim.workpiece import Workpiece, random_profile
-from ..validation import check_choice, check_int, check_number
+from ..validation import as_float_array, check_choice, check_int, check_keys, check_number, check_pair, shown
 from .actions import ACTION_TYPES, ActionState, ActionType, MrrAction, action_type, held_quantity
 
 __all__ = ["MillingFeedEnv", "FORCE_SCALE_N", "SLOG_X0_RAD", "slog", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS",
-           "FIDELITIES", "DR_DEFAULT_RANGES", "INTERFACE_KWARGS", "ACTION_MODES"]
+           "FIDELITIES", "DR_DEFAULT_RANGES", "DR_LIMITS", "INTERFACE_KWARGS", "ACTION_MODES"]
 
 #: default action range [S_min, S_max] (mm/s) per drive: wide enough for the 180 um constraint to bind
 DEFAULT_FEED_RANGE_MM_S = {"traditional": (0.5, 8.0), "dual": (1.0, 30.0)}
@@ -56,6 +57,22 @@ DR_DEFAULT_RANGES = {
     "backlash_scale": (0.5, 1.5),
     "gear_stiffness_scale": (0.8, 1.2),
     "reach_offset_m": (-0.05, 0.05),
+}
+#: the physical limits of the domain-randomisation ranges (``_check_dr``).  The material
+#: coefficient: aluminium alloys' specific cutting forces span about a factor 2 either way of a
+#: nominal alloy (assumed, from tool makers' ISO N tables); at 10 x the paper's traditional drive
+#: diverged in its first interval at S_min.  The play: from none (a preloaded gear) to 3 x a
+#: Harmonic Drive's ~1 arcmin (a worn one).  The gear stiffness: a harmonic drive's torsional
+#: stiffness rises by about 2-3 x from its low-torque K1 to its K3 region (makers' stiffness
+#: curves), and the nominal lies between; at 0.3 x the traditional drive's start at S_max had
+#: no static equilibrium on 1.5 mm stock (at S_min the deviation was 670 um, at 0.1 x 8 450 um).
+#: The reach: +-0.2 m of fixture placement around the path's mid-point (each extreme must keep
+#: the pass in the arm's workspace).
+DR_LIMITS = {
+    "k_f_scale": (0.5, 2.0),
+    "backlash_scale": (0.0, 3.0),
+    "gear_stiffness_scale": (0.5, 2.0),
+    "reach_offset_m": (-0.2, 0.2),
 }
 #: reach offsets are rounded to this grid so the (Pinocchio) path tables are cached and reused
 DR_REACH_GRID_M = 0.005
@@ -235,7 +252,7 @@ class MillingFeedEnv(gym.Env):
       limit (``cutter.max_chip_load_m``, 0.04 mm: S > 33.3 mm/s);
     * ``cost_spindle_power``: fraction above the spindle rating (``process.spindle_power_w``);
     * ``cost_tool_overload``: fraction with the cutting force above the cutter's bending limit
-      (``millenv.sim.cutting.cutter_overload_force_n``, 571 N);
+      (``millenv.sim.cutting.cutter_overload_force_n``, 700 N: a fatigue limit);
     * ``cost_diverged``: 1 in the interval where the simulation diverged, else 0.
 
     All but ``cost_deviation`` and ``cost_overload`` are 0 throughout the paper preset's default
@@ -298,7 +315,11 @@ class MillingFeedEnv(gym.Env):
     ``x_mm``, ``depth_mm`` (nominal at the tool), ``time_s``, ``force_y_n``, ``spindle_power_w``
     (interval mean), ``cost``,
     ``cost_deviation``, ``cost_overload``, ``cost_chip_load``, ``cost_spindle_power``,
-    ``cost_tool_overload``, ``cost_diverged``, ``diverged`` (bool), ``interval_s``, ``reward_*``.
+    ``cost_tool_overload``, ``cost_diverged``, ``diverged`` (bool), ``interval_s``, ``reward_*``,
+    and the episode's ``domain``, ``feasible``, ``feasibility_peak_um``, ``feasibility_depth_mm``.
+    ``reset``'s ``info`` has the same keys with the same types (0 / False for the interval's
+    statistics, costs and reward terms: no interval has run), so a vector env's autoreset never
+    hides a key; the terminal step adds the episode keys listed under Episode End.
 
     ## Arguments
 
@@ -380,7 +401,8 @@ class MillingFeedEnv(gym.Env):
         ``depth_range_mm``) plus smooth surface deviations dh0 (+-0.1 mm), drawn per episode from
         ``self.np_random``; or a user profile ``{"x_mm": ..., "depth_mm": ...}`` (x from 0,
         depth in [0, 6] mm, covering ``[0, length_mm]``: ``ValueError`` naming the covered range
-        otherwise; a longer profile is fine).  Can be changed per episode by
+        otherwise; a longer profile is fine), whose arrays the env copies (read-only: a later
+        change of the caller's arrays does not reach it).  Can be changed per episode by
         ``reset(options={"workpiece": ...})``.
     admissible_deviation_um : float, optional
         delta_ADM, [0.001, 1e4] um.  Default per preset and drive: 180 um under "paper" (the
@@ -402,13 +424,21 @@ class MillingFeedEnv(gym.Env):
         ``True`` uses ``DR_DEFAULT_RANGES``; a dict overrides some of its ranges
         (``{"k_f_scale": (lo, hi), ...}``).  Scales: the material (``k_f_scale``: the empirical
         k_f, or every mechanistic coefficient), backlash (play), gear stiffness; ``reach_offset_m`` adds to ``cell.reach_mid_m`` (rounded to 5 mm so path
-        tables are cached).  The drawn values are in ``info["domain"]`` after reset.
+        tables are cached).  The drawn values are in ``info["domain"]`` after reset.  Each range
+        must lie in its physical limits, ``DR_LIMITS`` (``ValueError`` naming the key, the value
+        and the limits): k_f_scale [0.5, 2], backlash_scale [0, 3], gear_stiffness_scale
+        [0.5, 2], reach_offset_m [-0.2, 0.2] m (the reach's extremes must keep the pass in the
+        arm's workspace).
     fidelity : {"fast", "reference"}, optional
-        ``"reference"``: the parameter set's ``sim.dt_s`` (5e-5 s); ``"fast"``:
+        ``"reference"``: the parameter set's ``sim.dt_s`` (5e-5 s in the presets); ``"fast"``:
         ``sim.dt_s = 2e-4`` s, d within 1 % of the reference over the paper's grid (see
         ``python -m eval.bench_env``), about 4x the speed.  Default: ``"fast"`` for the paper
         preset, ``"reference"`` for the realistic one (its quantised, noisy sensors sampled at
         16 kHz make d depend on the step: +5 % at 1e-4 s, +13 % at 2e-4 s on the dual drive).
+        A ``sim.dt_s`` of ``params`` other than the presets' 5e-5 s is the user's own step and
+        is honoured: the default is then the fidelity of that step (``"fast"`` for 2e-4 s, else
+        ``"reference"``, which integrates with it), and an explicit ``fidelity="fast"`` that
+        would replace it raises ``ValueError``.
     physics : {"paper", "realistic"}
         Parameter preset when ``params`` is not given (``millenv.params.preset``).
     params : MillingParams, str or mapping, optional
@@ -416,7 +446,10 @@ class MillingFeedEnv(gym.Env):
         preset name, a mapping of dotted-path overrides (``{"preset": "realistic",
         "joints.*.gear.backlash_rad": 0.0}``) or a ``dataclasses.asdict`` tree are resolved by
         :func:`millenv.envs.resolve_params` (JSON-friendly, so ``env.spec`` survives
-        ``EnvSpec.to_json``).
+        ``EnvSpec.to_json``).  Checked at construction: every leaf against its bounds and
+        physical range (:func:`millenv.params.validate`), the cost of its cutting tables
+        (:func:`millenv.sim.simulate.check_table_cost`) and the pass's workspace
+        (:func:`millenv.sim.simulate.check_workspace`).
     render_mode : {"rgb_array", "human"}, optional
 
     ## Version History
@@ -446,6 +479,12 @@ class MillingFeedEnv(gym.Env):
       the earlier mapping, bit for bit).  Then the feed shapers ``feed_ramp_s`` and
       ``feed_zv_period_s`` / ``feed_zv_damping`` (default 0: the earlier dynamics, bit for bit)
       and ``mrr_hold_settle_intervals`` (default 0).
+    * Later, without a version bump (results on valid input bit for bit): a kwarg or an action
+      of any type fails with a ``ValueError`` naming it; a user workpiece's arrays are copied;
+      the domain-randomisation ranges must lie in ``DR_LIMITS`` (k_f_scale and
+      gear_stiffness_scale [0.5, 2], backlash_scale [0, 3]; they were [0.1, 10], [0.1, 10],
+      [0, 10]); a ``sim.dt_s`` of ``params`` is honoured instead of being replaced by the fast
+      fidelity's step.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -476,13 +515,19 @@ class MillingFeedEnv(gym.Env):
         if params is not None and not isinstance(params, MillingParams):
             from . import resolve_params     # preset name, dotted overrides or an asdict tree
             params = resolve_params(params, self.physics)
+        elif params is not None:             # a tree built by hand has not been through replace()
+            P.validate(params)
         defaults = PRESET_DEFAULTS.get((params.name if params is not None else self.physics, drive),
                                        PRESET_DEFAULTS[("paper", drive)])
         lo_def, hi_def = defaults["feed"]
         flo, fhi = FEED_RANGE_MM_S
         self.feed_min = check_number("feed_min_mm_s", lo_def if feed_min_mm_s is None else feed_min_mm_s, flo, fhi)
-        self.feed_max = check_number("feed_max_mm_s", hi_def if feed_max_mm_s is None else feed_max_mm_s,
-                             self.feed_min, fhi, lo_open=True)
+        try:
+            self.feed_max = check_number("feed_max_mm_s", hi_def if feed_max_mm_s is None else feed_max_mm_s,
+                                         self.feed_min, fhi, lo_open=True)
+        except ValueError as e:          # the lower end is feed_min_mm_s: say so (its default too)
+            default = " (its default here)" if feed_max_mm_s is None else ""
+            raise ValueError(f"{e}{default}: feed_max_mm_s must exceed feed_min_mm_s = {self.feed_min:g}") from None
         self.action_mode = check_choice("action_mode", action_mode, ACTION_MODES)
         self.max_feed_change = check_number("max_feed_change", max_feed_change, 0.0, 1.0, lo_open=True)
         self.mrr_depth_exponent = check_number("mrr_depth_exponent", mrr_depth_exponent, 0.0, 3.0)
@@ -518,15 +563,8 @@ class MillingFeedEnv(gym.Env):
         # for a denormal length (5e-324 mm gave an OverflowError in step)
         self.length_mm = check_number("length_mm", length_mm, MIN_LENGTH_MM, 300.0)
         self.depth_mm = check_number("depth_mm", depth_mm, 0.0, 6.0, lo_open=True)
-        if depth_range_mm is None:
-            self.depth_range_mm = None
-        else:
-            try:
-                lo_h, hi_h = (float(v) for v in depth_range_mm)
-            except (TypeError, ValueError):
-                raise ValueError(f"depth_range_mm must be a (low, high) pair in mm, got {depth_range_mm!r}") from None
-            lo_h = check_number("depth_range_mm low", lo_h, 0.0, 6.0, lo_open=True)
-            self.depth_range_mm = (lo_h, check_number("depth_range_mm high", hi_h, lo_h, 6.0))
+        self.depth_range_mm = None if depth_range_mm is None else check_pair(
+            "depth_range_mm", depth_range_mm, 0.0, 6.0, lo_open=True, what="in mm")
         self.check_feasibility = check_choice("check_feasibility", check_feasibility, (True, False))
         self.require_feasible = check_choice("require_feasible", require_feasible, (True, False))
         if self.require_feasible and not self.check_feasibility:
@@ -541,12 +579,39 @@ class MillingFeedEnv(gym.Env):
         self.overload_factor = check_number("overload_factor", overload_factor, 1.0, 1000.0)
         self.dr_ranges = self._check_dr(domain_randomization)
         preset_name = params.name if params is not None else self.physics
-        if fidelity is None:        # "fast" is validated for the paper preset only (eval.bench_env)
+        # the user's own step (the presets' is 5e-5 s): honoured, never silently replaced
+        own_dt = params.sim.dt_s if params is not None and params.sim.dt_s != P.SimParams().dt_s else None
+        if fidelity is None and own_dt is not None:
+            fidelity = next((k for k, v in FIDELITIES.items() if v == own_dt), "reference")
+        elif fidelity is None:      # "fast" is validated for the paper preset only (eval.bench_env)
             fidelity = "fast" if preset_name == "paper" else "reference"
         self.fidelity = check_choice("fidelity", fidelity, tuple(FIDELITIES))
+        step = FIDELITIES[self.fidelity]
+        if own_dt is not None and step is not None and step != own_dt:
+            raise ValueError(f"fidelity={self.fidelity!r} would replace params' own sim.dt_s = {own_dt:g} s by "
+                             f"{step:g} s: pass fidelity='reference' (or leave fidelity out) to integrate with "
+                             f"params' step, or leave sim.dt_s out of params")
         base = P.preset(self.physics) if params is None else params
-        if FIDELITIES[self.fidelity] is not None:
-            base = P.replace(base, {"sim.dt_s": FIDELITIES[self.fidelity]})
+        if step is not None:
+            base = P.replace(base, {"sim.dt_s": step})
+        # what the episode's tables will cost, and the randomised plants' parameters and workspace
+        # at the ranges' ends (each scale moves its own fields monotonically): refused here, not
+        # at some reset
+        check_table_cost(base)
+        ends = [None] if self.dr_ranges is None else [
+            {k: r[i] for k, r in self.dr_ranges.items()} for i in (0, 1)]
+        for end, d in zip(("low", "high"), ends):
+            try:
+                q = base
+                if d is not None:
+                    d["reach_offset_m"] = round(d["reach_offset_m"] / DR_REACH_GRID_M) * DR_REACH_GRID_M
+                    q = P.replace(base, self._dr_changes(base, d))
+                check_workspace(q, self.length_mm * 1e-3 + 2e-3)
+            except ValueError as e:
+                if d is None:
+                    raise
+                draw = ", ".join(f"{k} = {v:g}" for k, v in d.items())
+                raise ValueError(f"{e} (domain_randomization at its ranges' {end} ends: {draw})") from None
         self.base_params = base
         # "iso_deviation": the nominal steady map (what a controller knows), rows probed when needed
         self.deviation_map = (SteadyDeviationMap(self.drive, base, (self.feed_min, self.feed_max), self.length_mm)
@@ -579,30 +644,19 @@ class MillingFeedEnv(gym.Env):
     # ------------------------------------------------------------------ validation helpers
     @staticmethod
     def _check_dr(dr: bool | Mapping) -> dict | None:
-        if dr is False or dr is None:
+        """The randomisation ranges of ``domain_randomization``: each a (low, high) pair inside
+        its physical limits (``DR_LIMITS``), else a ValueError naming the key and the limits."""
+        if dr is None or (isinstance(dr, (bool, np.bool_)) and not dr):
             return None
-        if dr is True:
+        if isinstance(dr, (bool, np.bool_)):
             return dict(DR_DEFAULT_RANGES)
         if not isinstance(dr, Mapping):
             raise ValueError(f"domain_randomization must be a bool or a dict with keys "
-                             f"{sorted(DR_DEFAULT_RANGES)}, got {dr!r}")
-        unknown = set(dr) - set(DR_DEFAULT_RANGES)
-        if unknown:
-            raise ValueError(f"domain_randomization: unknown key(s) {sorted(unknown)}; allowed: "
-                             f"{sorted(DR_DEFAULT_RANGES)}")
+                             f"{sorted(DR_DEFAULT_RANGES)}, got {shown(dr)}")
         out = dict(DR_DEFAULT_RANGES)
-        limits = {"k_f_scale": (0.1, 10.0), "backlash_scale": (0.0, 10.0),
-                  "gear_stiffness_scale": (0.1, 10.0), "reach_offset_m": (-0.2, 0.2)}
-        for k, v in dr.items():
-            try:
-                a, b = (float(x) for x in v)
-            except (TypeError, ValueError):
-                raise ValueError(f"domain_randomization[{k!r}] must be a (low, high) pair, got {v!r}") from None
-            lo, hi = limits[k]
-            name = f"domain_randomization[{k!r}]"
-            check_number(name + " low", a, lo, hi)
-            check_number(name + " high", b, a, hi)
-            out[k] = (a, b)
+        for k, v in check_keys("domain_randomization", dr, DR_DEFAULT_RANGES).items():
+            out[k] = check_pair(f"domain_randomization[{k!r}]", v, *DR_LIMITS[k],
+                                what=f"in its physical limits {list(DR_LIMITS[k])}")
         return out
 
     def _check_workpiece(self, wp: Any, name: str) -> str | Workpiece:
@@ -612,9 +666,9 @@ class MillingFeedEnv(gym.Env):
             if set(wp) != {"x_mm", "depth_mm"}:
                 raise ValueError(f"{name} as a dict must have exactly the keys 'x_mm' and 'depth_mm', "
                                  f"got {sorted(wp)}")
-            try:
-                wp = Workpiece(np.asarray(wp["x_mm"], dtype=float), np.asarray(wp["depth_mm"], dtype=float))
-            except (TypeError, ValueError) as e:
+            try:                            # Workpiece copies the arrays: the caller's stay theirs
+                wp = Workpiece(wp["x_mm"], wp["depth_mm"])
+            except ValueError as e:
                 raise ValueError(f"{name}: {e}") from None
         if isinstance(wp, Workpiece):
             x_end = float(wp.x_mm[-1])
@@ -623,7 +677,7 @@ class MillingFeedEnv(gym.Env):
                                  f"long (length_mm); give a profile over the whole pass (it may extend beyond it)")
             return wp
         raise ValueError(f"{name} must be one of {list(WORKPIECE_KINDS)}, a dict with 'x_mm' and "
-                         f"'depth_mm', or a Workpiece; got {wp!r}")
+                         f"'depth_mm', or a Workpiece; got {shown(wp)}")
 
     # ------------------------------------------------------------------ spaces
     def _obs_layout(self) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -700,6 +754,12 @@ class MillingFeedEnv(gym.Env):
         d = {k: float(rng.uniform(*r[k])) for k in ("k_f_scale", "backlash_scale",
                                                      "gear_stiffness_scale", "reach_offset_m")}
         d["reach_offset_m"] = round(d["reach_offset_m"] / DR_REACH_GRID_M) * DR_REACH_GRID_M
+        return P.replace(p, self._dr_changes(p, d)), d
+
+    @staticmethod
+    def _dr_changes(p: MillingParams, d: Mapping[str, float]) -> dict[str, Any]:
+        """The :func:`~millenv.params.replace` changes of the domain draw ``d`` (one value per
+        ``DR_DEFAULT_RANGES`` key, the reach offset on its grid) on ``p``."""
         # k_f_scale scales the material under either force model (empirical k_f, or every
         # mechanistic coefficient): the realistic preset is mechanistic
         changes: dict[str, Any] = {**P.force_scale_changes(p, d["k_f_scale"]),
@@ -707,7 +767,7 @@ class MillingFeedEnv(gym.Env):
         for j, jp in enumerate(p.joints):
             changes[f"joints.{j}.gear.backlash_rad"] = jp.gear.backlash_rad * d["backlash_scale"]
             changes[f"joints.{j}.gear.stiffness_nm_per_rad"] = jp.gear.stiffness_nm_per_rad * d["gear_stiffness_scale"]
-        return P.replace(p, changes), d
+        return changes
 
     def _build_sim(self, params: MillingParams, wp: Workpiece) -> None:
         if self._sim is not None and self._sim.workpiece is wp and self._sim_key == params:
@@ -733,10 +793,7 @@ class MillingFeedEnv(gym.Env):
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = {} if options is None else dict(options)
-        unknown = set(options) - {"workpiece"}
-        if unknown:
-            raise ValueError(f"reset options: unknown key(s) {sorted(unknown)}; allowed: ['workpiece']")
+        options = {} if options is None else check_keys("reset options", options, ("workpiece",))
         if "workpiece" in options:
             self._workpiece_spec = self._check_workpiece(options["workpiece"], "options['workpiece']")
         self._ready = False              # until the new episode's start is set up (it may raise)
@@ -774,15 +831,36 @@ class MillingFeedEnv(gym.Env):
         self._ready = True
         self._history = {"x_mm": [0.0], "feed_mm_s": [self._feed], "dev_um": [np.nan],
                          "depth_mm": [float(np.interp(0.0, self._wp_x, self._wp_h))]}
-        info = {"x_mm": 0.0, "time_s": 0.0, "feed_mm_s": self._feed,
-                "depth_mm": self._history["depth_mm"][0], "domain": dict(self._domain)}
-        f = self.feasibility
-        info.update(feasible=None if f is None else f.feasible,
-                    feasibility_peak_um=math.nan if f is None else f.peak_deviation_um,
-                    feasibility_depth_mm=math.nan if f is None else f.depth_mm)
+        info = self._reset_info()
         if self.render_mode == "human":
             self.render()
         return self._obs(), info
+
+    def _episode_start_info(self) -> dict[str, Any]:
+        """The episode's draw and feasibility (``domain``, ``feasible``, ``feasibility_*``):
+        fixed at reset, repeated in every step's ``info`` so that all share one key set."""
+        f = self.feasibility
+        return {"domain": dict(self._domain), "feasible": None if f is None else f.feasible,
+                "feasibility_peak_um": math.nan if f is None else float(f.peak_deviation_um),
+                "feasibility_depth_mm": math.nan if f is None else float(f.depth_mm)}
+
+    def _reset_info(self) -> dict[str, Any]:
+        """The ``info`` of ``reset``: every key of a step's :meth:`_info`, with the same types.
+
+        A vector env's autoreset hands the reset ``info`` where a step's was expected, so code
+        reading ``info["cost"]`` must find it.  No interval has run yet: its statistics, costs
+        and reward terms are 0 (False for ``diverged``), like the observation's readings; the
+        state entries (position, time, feeds, depth at the tool) are the start's.
+        """
+        zero = ("deviation_um", "deviation_mean_um", "mrr_mm3_s", "force_y_n", "cost", "cost_deviation",
+                "cost_overload", "cost_chip_load", "cost_spindle_power", "cost_tool_overload", "cost_diverged",
+                "interval_s", "reward_mrr", "reward_time", "reward_violation", "reward_excess",
+                "reward_overload", "reward_diverged")
+        return {**dict.fromkeys(zero, 0.0),
+                "feed_mm_s": float(self._feed), "feed_actual_mm_s": float(self._sim.path_speed_mm_s),
+                "x_mm": 0.0, "depth_mm": float(self._history["depth_mm"][0]), "time_s": 0.0,
+                "spindle_power_w": float(self._last["power"]), "diverged": False,
+                **self._episode_start_info()}
 
     def _init_sensors_from_state(self) -> None:
         """Initial readings at the equilibrium start: a zero-length "interval" (force from
@@ -791,12 +869,15 @@ class MillingFeedEnv(gym.Env):
         self._last["torque"][:] = sim.integrator_torque_nm / sim.rated_torque_nm
 
     def _map_action(self, action: Any) -> float:
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        # any object: a ValueError naming the action, not NumPy's TypeError (a dict, a complex
+        # number, an object) or a silently dropped imaginary part
+        a = as_float_array("action", action, ndim=None, finite=False)
         if a.size != 1:
-            raise ValueError(f"action must have shape (1,), got shape {np.shape(action)}")
+            raise ValueError(f"action must have shape (1,), got shape {a.shape}")
+        a = a.reshape(-1)
         a0 = float(a[0])
         if not math.isfinite(a0):
-            raise ValueError(f"action must be finite, got {action!r}")
+            raise ValueError(f"action must be finite, got {shown(action)}")
         if self.mrr_hold_settle_intervals:
             # the interval's own transient (the mapping holds it) starts the settle count at its
             # end; the mapping itself holds while the count runs (one state lookup for both)
@@ -1014,14 +1095,14 @@ class MillingFeedEnv(gym.Env):
         cost_diverged = 1.0 if iv.diverged else 0.0
         return {
             "deviation_um": iv.peak_abs_deviation_m * 1e6, "deviation_mean_um": iv.mean_abs_deviation_m * 1e6,
-            "feed_mm_s": feed, "feed_actual_mm_s": iv.mean_speed_mm_s,
+            "feed_mm_s": float(feed), "feed_actual_mm_s": float(iv.mean_speed_mm_s),
             "mrr_mm3_s": (self.base_params.process.width_m * 1e3 * dv / dt) if dt > 0 else 0.0,
-            "x_mm": iv.s_end_mm, "depth_mm": self._depth_tool, "time_s": self._sim.time_s,
+            "x_mm": iv.s_end_mm, "depth_mm": self._depth_tool, "time_s": float(self._sim.time_s),
             "force_y_n": iv.mean_force_y_n, "spindle_power_w": float(self._last["power"]),
             "cost": viol + cost_overload + cost_chip + cost_power + cost_tool + cost_diverged,
             "cost_deviation": viol, "cost_overload": cost_overload, "cost_chip_load": cost_chip,
             "cost_spindle_power": cost_power, "cost_tool_overload": cost_tool, "cost_diverged": cost_diverged,
-            "diverged": iv.diverged, "interval_s": dt, **terms,
+            "diverged": iv.diverged, "interval_s": dt, **terms, **self._episode_start_info(),
         }
 
     def _episode_info(self, iv: IntervalStats, term_overload: bool) -> dict[str, Any]:

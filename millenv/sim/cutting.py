@@ -115,14 +115,16 @@ def force_table(params: MillingParams, max_depth_m: float | None = None) -> np.n
     def box_average(row: np.ndarray) -> np.ndarray:
         return _box_average(row, pitch, starts, window)
 
+    # compiled over the whole table (one Python call per angle dominated a process's first reset)
+    areas = K.chip_area_rows(phis, depths, R, int(cu.teeth), tanb, pr.width_m, 4 * pr.axial_slices, up)
     for i, h in enumerate(depths):
         if h <= 0:
             continue
-        area = np.array([K.chip_area(p, h, R, cu.teeth, tanb, pr.width_m, 4 * pr.axial_slices, up) for p in phis])
+        area = areas[i]
         if area.mean() > 0:
             tab[i, :, K.T_SHAPE] = box_average(area / area.mean())
-        fc = np.array([K.mechanistic_force(p, h, 1.0, fp_c) for p in phis])   # per unit f_z (m)
-        fe = np.array([K.mechanistic_force(p, h, 0.0, fp_e) for p in phis])
+        fc = K.mechanistic_force_row(phis, float(h), 1.0, fp_c)    # per unit f_z (m)
+        fe = K.mechanistic_force_row(phis, float(h), 0.0, fp_e)
         for ch, col in ((K.T_CX, 0), (K.T_CY, 1), (K.T_CA, 2), (K.T_CT, 3)):
             tab[i, :, ch] = box_average(fc[:, col])
         for ch, col in ((K.T_EX, 0), (K.T_EY, 1), (K.T_EA, 2), (K.T_ET, 3)):

@@ -254,6 +254,61 @@ def mechanistic_force(phi: float, ae: float, fz: float, fp: np.ndarray) -> tuple
     return fx, fy, fa, ftan
 
 
+@njit(cache=True)
+def chip_area_rows(phis: np.ndarray, depths: np.ndarray, R: float, teeth: int, tanb: float, width: float,
+                   nsl: int, up: float) -> np.ndarray:
+    """:func:`chip_area` at every depth and angle, ``(depths.size, phis.size)``, bit-identical.
+
+    The force table needs it at some 10^5 points; one by one from Python that took about a
+    second of every process's first ``reset`` (dispatch, and the angle reduction and sine of
+    each slice).  The angle of slice k of tooth j does not depend on the depth, so it and its
+    sine are computed once with :func:`chip_area`'s expressions; each depth then sums the
+    engaged slices in :func:`chip_area`'s order, which gives the same floats.
+    """
+    dz = width / nsl
+    pitch = 2.0 * math.pi / teeth
+    n = phis.size
+    ang = np.empty((n, nsl, teeth))
+    sn = np.empty((n, nsl, teeth))
+    for i in range(n):
+        for k in range(nsl):
+            lag = (k + 0.5) * dz * tanb / R
+            for j in range(teeth):
+                p = (phis[i] + j * pitch - lag) % (2.0 * math.pi)
+                ang[i, k, j] = p
+                sn[i, k, j] = math.sin(p)
+    out = np.zeros((depths.size, n))
+    for d in range(depths.size):
+        ae = depths[d]
+        if ae <= 0.0:
+            continue
+        st, ex = engagement(ae, R, up)
+        for i in range(n):
+            a = 0.0
+            for k in range(nsl):
+                for j in range(teeth):
+                    p = ang[i, k, j]
+                    if st <= p <= ex:
+                        a += sn[i, k, j] * dz
+            out[d, i] = a
+    return out
+
+
+@njit(cache=True)
+def mechanistic_force_row(phis: np.ndarray, ae: float, fz: float, fp: np.ndarray) -> np.ndarray:
+    """:func:`mechanistic_force` at each angle of ``phis``: ``(n, 4)`` rows of
+    ``(f_feed, f_normal, f_axial, f_tangential)``: one compiled call per force-table row instead
+    of one Python call per angle (the same scalar function: bit-identical values)."""
+    out = np.empty((phis.size, 4))
+    for i in range(phis.size):
+        fx, fy, fa, ft = mechanistic_force(phis[i], ae, fz, fp)
+        out[i, 0] = fx
+        out[i, 1] = fy
+        out[i, 2] = fa
+        out[i, 3] = ft
+    return out
+
+
 @njit(cache=True, inline="always")
 def _rand_unit(rng: np.ndarray) -> float:
     """Zero-mean, unit-variance draw from a per-simulator xorshift64* stream (deterministic per

@@ -18,13 +18,13 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from ..params import MechanisticCoeffs, MillingParams, preset
-from ..validation import check_number
+from ..validation import as_float_array, check_choice, check_keys, check_number, shown
 from ..params import replace as replace_params
 from ..params import validate as validate_params
 from . import kernel as K
-from .cutting import (chip_load_m, cutter_overload_force_n, cutter_stiffness_n_per_m, empirical_mean_force,
-                      force_array, force_table, runout_table)
-from .drives import check_drive, drive_array
+from .cutting import (MODELS, RIPPLE_ANGLE_POINTS, RIPPLE_DEPTH_STEP_M, chip_load_m, cutter_overload_force_n,
+                      cutter_stiffness_n_per_m, empirical_mean_force, force_array, force_table, runout_table)
+from .drives import DRIVES, drive_array
 from .metrics import pass_metrics
 from .robot import PathTables, Robot, path_tables
 from .workpiece import Workpiece
@@ -35,6 +35,18 @@ LENGTH_RANGE_MM = (0.0, 300.0)
 FEED_TABLE_STEP_M = 1e-4
 #: a schedule or workpiece may stop this short of the pass end (mm): rounding, not a gap
 COVER_TOL_MM = 1e-6
+#: the most work the cutting tables of one parameter set may take, in evaluations of one flute
+#: slice at one angle and depth (a runout evaluation weighs 4, its NumPy loop's cost per
+#: evaluation): a few seconds (a 50 mm cutter of the paper preset, 5.5e8, took 2.7-6.6 s on a
+#: shared core); the presets' tables take 7e7 (paper) and 1.8e8 (realistic)
+MAX_TABLE_EVALS = 6e8
+#: the most memory the runout table's temporaries may take (bytes)
+MAX_TABLE_BYTES = 2**30
+#: the most integration steps a pass may take (its expected length at the mean feed): 3 x the
+#: slowest pass at the reference step (300 mm at 0.1 mm/s, dt = 5e-5 s: 6.3e7 steps)
+MAX_PASS_STEPS = 2e8
+#: the most memory a pass's record may take (bytes)
+MAX_RECORD_BYTES = 2**31
 
 
 class FeedShaper(NamedTuple):
@@ -265,8 +277,99 @@ def _creeping_fixed_point(m: Callable[[np.ndarray], np.ndarray], x: np.ndarray,
     return None
 
 
-@functools.lru_cache(maxsize=16)
+def check_table_cost(p: MillingParams) -> None:
+    """Refuse, before any table is built, cutting tables that would take more than a few seconds
+    or ``MAX_TABLE_BYTES`` (``ValueError`` naming the parameters that set their size).
+
+    The force table has a row per ``RIPPLE_DEPTH_STEP_M`` of the diameter, each over one tooth
+    pitch at 768 angles of every slice of every tooth (4 x ``axial_slices`` for the chip area,
+    2 x for the mechanistic rows); the runout table (``cutter.radial_runout_m`` > 0) a row per
+    depth over a revolution, 384 x teeth angles of every slice of every tooth.
+    """
+    cu, slices = p.cutter, p.process.axial_slices
+    rows = int(cu.diameter_m / RIPPLE_DEPTH_STEP_M) + 2
+    fine = 8 * RIPPLE_ANGLE_POINTS
+    evals = rows * fine * cu.teeth * 6 * slices
+    runout_elems = 4 * RIPPLE_ANGLE_POINTS * cu.teeth * cu.teeth * slices if cu.radial_runout_m > 0 else 0
+    evals += 4 * rows * runout_elems
+    nbytes = 8 * 8 * runout_elems          # ~8 float arrays of (angles, teeth, slices)
+    if evals > MAX_TABLE_EVALS or nbytes > MAX_TABLE_BYTES:
+        runout = f" with cutter.radial_runout_m = {cu.radial_runout_m:g} m" if runout_elems else ""
+        raise ValueError(
+            f"cutter.diameter_m = {cu.diameter_m:g} m, cutter.teeth = {cu.teeth} and process.axial_slices = "
+            f"{slices}{runout} make cutting tables of about {evals:.2g} evaluations and {nbytes / 2**20:.0f} MiB "
+            f"(limits {MAX_TABLE_EVALS:.2g} and {MAX_TABLE_BYTES / 2**20:.0f} MiB, a few seconds; the realistic "
+            f"preset's take 1.8e8): lower process.axial_slices (the cost grows with it), the teeth or the diameter")
+
+
+def _path_span_m(cell, length_m: float, ds: float) -> tuple[float, float]:
+    """The reach (m) of the first and of the last node of :func:`~millenv.sim.robot.path_tables`
+    (the path runs from reach_mid + path_length / 2 toward the column)."""
+    x0 = cell.reach_mid_m + cell.path_length_m / 2.0
+    n = int(np.ceil(length_m / ds + 1e-9)) + 2
+    return x0, x0 - (n - 1) * ds
+
+
+def check_workspace(p: MillingParams, length_m: float) -> None:
+    """Refuse a cell layout whose path leaves the arm's workspace (``ValueError`` naming
+    ``cell.elbow_angle_mid_deg`` with the angles that reach the whole path).
+
+    The path lies at the height where the elbow angle is ``cell.elbow_angle_mid_deg`` at reach
+    ``cell.reach_mid_m``; along it the elbow's cosine is ``cos(q3_mid) + (wx^2 - dx^2) / (2 l1
+    l2)`` (wx, dx: the wrist's and the mid-path's horizontal distances from the shoulder axis),
+    which must stay in [-1, 1] over the path (``robot.Robot.ik``); and the mid-path itself must
+    be within reach (``cell.reach_mid_m``, ``robot.shoulder_offset_m``: ``robot.Robot``'s check).
+    """
+    rp, cell = p.robot, p.cell
+    l1, l2, off = rp.shoulder_length_m, rp.elbow_length_m, rp.shoulder_offset_m
+    dx = cell.reach_mid_m - off
+    c = math.cos(math.radians(cell.elbow_angle_mid_deg))
+    dist = math.sqrt(l1**2 + l2**2 + 2 * l1 * l2 * c)      # shoulder to wrist at mid-path
+    if not 0.05 < dx < dist:       # robot.Robot's own check, with every parameter it involves
+        raise ValueError(f"cell.reach_mid_m = {cell.reach_mid_m!r} is not reachable with robot.shoulder_offset_m = "
+                         f"{off!r} m and a {cell.elbow_angle_mid_deg!r} deg elbow angle (cell.elbow_angle_mid_deg; "
+                         f"robot.shoulder_length_m = {l1!r}, robot.elbow_length_m = {l2!r}): cell.reach_mid_m must "
+                         f"lie in ({off + 0.05:.4g}, {off + dist:.4g}) m")
+    x_hi, x_lo = _path_span_m(cell, length_m, p.sim.node_spacing_m)
+    w = sorted(((x_hi + 1e-6) - off, (x_lo - 1e-6) - off))           # ik's finite differences
+    w2_max, w2_min = max(w[0] ** 2, w[1] ** 2), 0.0 if w[0] <= 0.0 <= w[1] else min(w[0] ** 2, w[1] ** 2)
+    k = 2 * l1 * l2
+    c_hi = min(1.0, 1.0 - (w2_max - dx**2) / k)        # cos(q3_mid) at most: the far end reached
+    c_lo = max(-1.0, -1.0 - (w2_min - dx**2) / k)      # at least: the near end not folded past 180
+    c_lo = max(c_lo, (dx**2 - l1**2 - l2**2) / k)      # and the mid-path within reach (Robot's check)
+    # a margin of 1e-12 on the cosine: the IK's own rounding decides right at the edge
+    if c_lo + 1e-12 <= c <= c_hi - 1e-12:
+        return
+    span = (f"the pass runs from reach {x_hi:.4g} m to {x_lo:.4g} m (cell.reach_mid_m = {cell.reach_mid_m:g} m "
+            f"+ cell.path_length_m / 2 = {cell.path_length_m / 2:g} m, then length_mm toward the column)")
+    if c_lo < c_hi:
+        angles = f"must lie in ({math.degrees(math.acos(c_hi)):.4g}, {math.degrees(math.acos(c_lo)):.4g}) deg here"
+    else:
+        angles = "cannot reach the whole pass at any angle here: shorten the pass or move cell.reach_mid_m"
+    raise ValueError(f"cell.elbow_angle_mid_deg = {cell.elbow_angle_mid_deg!r} puts the tool outside the arm's "
+                     f"workspace (robot.shoulder_length_m + robot.elbow_length_m = {l1 + l2:g} m): {span}; "
+                     f"cell.elbow_angle_mid_deg {angles}")
+
+
 def _robot_and_tables(robot_params, cell_params, length_m: float, ds: float) -> tuple[Robot, PathTables]:
+    """The robot and its path tables (cached); a mass matrix that cannot be inverted, or a path
+    node the IK cannot reach (rounding right at the edge of :func:`check_workspace`), is a
+    ValueError naming the parameters."""
+    try:
+        return _robot_and_tables_cached(robot_params, cell_params, length_m, ds)
+    except np.linalg.LinAlgError as e:
+        raise ValueError(f"robot: the mass matrix along the path is singular ({e}): check the robot's masses, "
+                         f"inertias and lengths ({robot_params})") from None
+    except ValueError as e:
+        if "workspace" not in str(e):
+            raise
+        raise ValueError(f"{e}: the pass leaves the arm's workspace; check cell.elbow_angle_mid_deg, "
+                         f"cell.reach_mid_m, cell.path_length_m and the robot's lengths ({cell_params}, "
+                         f"{robot_params})") from None
+
+
+@functools.lru_cache(maxsize=16)
+def _robot_and_tables_cached(robot_params, cell_params, length_m: float, ds: float) -> tuple[Robot, PathTables]:
     robot = Robot(replace_params(preset("paper"), {"robot": robot_params, "cell": cell_params}))
     return robot, path_tables(robot, length_m, ds)
 
@@ -345,7 +448,12 @@ def feed_table(feed_mm_s, length_mm: float, schedule_x_mm=None) -> np.ndarray:
         given with a scalar or callable feed (where it would be ignored).
     """
     lo, hi = FEED_RANGE_MM_S
-    if schedule_x_mm is not None and (callable(feed_mm_s) or np.ndim(feed_mm_s) == 0):
+    # a sequence is a schedule; anything else (a number, numeric text, None, an object) a scalar
+    sequence = not callable(feed_mm_s) and isinstance(feed_mm_s, (np.ndarray, list, tuple, range))
+    arr = as_float_array("feed_mm_s", feed_mm_s, ndim=None, finite=False) if sequence else None
+    if arr is not None and arr.ndim == 0:
+        feed_mm_s, arr = arr[()], None
+    if schedule_x_mm is not None and arr is None:
         raise ValueError("schedule_x_mm applies to an array feed_mm_s only; it would be ignored for a "
                          f"{'callable' if callable(feed_mm_s) else 'scalar'} feed_mm_s")
     if callable(feed_mm_s):
@@ -355,27 +463,19 @@ def feed_table(feed_mm_s, length_mm: float, schedule_x_mm=None) -> np.ndarray:
         if bad is not None:   # an array per x would be flattened into a table of the wrong length
             raise ValueError(f"feed_mm_s callable must return one number per x_mm, got shape {np.shape(bad)}")
         try:
-            vals = np.array(vals, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"feed_mm_s callable must return numbers, got {vals[0]!r} at x = 0") from None
+            vals = as_float_array("feed_mm_s", vals, finite=False)
+        except ValueError:
+            raise ValueError(f"feed_mm_s callable must return numbers, got {shown(vals[0])} at x = 0") from None
         _check_schedule(vals, lo, hi)
         return np.append(vals, vals[-1]) * 1e-3
-    try:
-        arr = np.asarray(feed_mm_s, dtype=float) if not np.isscalar(feed_mm_s) else None
-    except (TypeError, ValueError):
-        raise ValueError(f"feed_mm_s must be a number, a 1-D array of numbers or a callable, "
-                         f"got {feed_mm_s!r}") from None
-    if arr is None or arr.ndim == 0:
+    if arr is None:
         return np.array([check_number("feed_mm_s", feed_mm_s, lo, hi, lo_open=True) * 1e-3])
     if arr.ndim != 1 or arr.size < 2:
         raise ValueError(f"feed_mm_s schedule must be a 1-D array of >= 2 values over x, got shape {arr.shape}")
     if schedule_x_mm is None:
         xs_in = np.linspace(0.0, length_mm, arr.size)
     else:
-        try:
-            xs_in = np.asarray(schedule_x_mm, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"schedule_x_mm must be a 1-D array of numbers, got {schedule_x_mm!r}") from None
+        xs_in = as_float_array("schedule_x_mm", schedule_x_mm, ndim=None, finite=False)
         if xs_in.shape != arr.shape:
             raise ValueError(f"feed_mm_s schedule has {arr.size} values but schedule_x_mm has "
                              f"{xs_in.size}; they must match")
@@ -483,6 +583,14 @@ class PassSimulator:
         change of the command is applied as 1/(1+K) of it at once and the rest half a damped
         period later, ``K = exp(-zeta pi / sqrt(1 - zeta^2))``: the mode is not excited, and the
         new feed is reached in half the ramp's time.  Not with ``feed_ramp_s``.
+
+    Raises
+    ------
+    ValueError
+        Before any table is built: for any argument outside its range or of the wrong type
+        (naming it), for cutting tables beyond ``MAX_TABLE_EVALS`` / ``MAX_TABLE_BYTES``
+        (:func:`check_table_cost`) and for a pass that leaves the arm's workspace
+        (:func:`check_workspace`).
     """
 
     def __init__(self, drive: str, workpiece: Workpiece, params: MillingParams | None = None, *,
@@ -490,7 +598,7 @@ class PassSimulator:
                  admissible_deviation_um: float = math.inf, external_force: dict | None = None,
                  start: str = "steady", feed_ramp_s: float = 0.0, feed_zv_period_s: float = 0.0,
                  feed_zv_damping: float = 0.0):
-        self.drive = check_drive(drive)
+        self.drive = check_choice("drive", drive, DRIVES)
         # a MillingParams built by hand has not been through replace()/preset(): check its leaves
         self.params = preset("paper") if params is None else validate_params(params)
         if not isinstance(workpiece, Workpiece):
@@ -502,22 +610,27 @@ class PassSimulator:
             raise ValueError(f"workpiece covers x_mm in [0, {x_end:g}] mm but the pass is {self.length_mm:g} mm "
                              f"long (length_mm); give a depth profile over the whole pass (it may extend "
                              f"beyond it)")
-        if start not in ("steady", "rest"):
-            raise ValueError(f"start must be 'steady' or 'rest', got {start!r}")
-        self.start = start
-        adm = float(admissible_deviation_um)
-        if math.isnan(adm) or adm <= 0:
-            raise ValueError(f"admissible_deviation_um must be > 0, got {admissible_deviation_um!r}")
+        self.start = check_choice("start", start, ("steady", "rest"))
+        # inf (the default): no threshold, the violation time is 0
+        adm = check_number("admissible_deviation_um", admissible_deviation_um, 0.0, math.inf, lo_open=True)
+        if force_model is not None:
+            check_choice("force_model", force_model, tuple(MODELS))
         p = self.params
         self.dt = check_number("sim.dt_s", p.sim.dt_s, 0.0, 1e-3, lo_open=True)
         self.rec_n = max(1, int(round(p.sim.record_dt_s / self.dt)))
-        self.robot, self.tables = _robot_and_tables(p.robot, p.cell, self.length_mm * 1e-3 + 2e-3,
-                                                    p.sim.node_spacing_m)
+        # what the tables will cost, before any is built (each check is a ValueError naming the
+        # parameters, where an unchecked setting hung, ran out of memory or failed in Pinocchio)
+        shaper = feed_shaper(feed_ramp_s, feed_zv_period_s, feed_zv_damping)
+        ext = None if external_force is None else self._check_external(external_force)
+        check_table_cost(p)
+        path_m = self.length_mm * 1e-3 + 2e-3
+        check_workspace(p, path_m)
+        self.robot, self.tables = _robot_and_tables(p.robot, p.cell, path_m, p.sim.node_spacing_m)
         t = self.tables
         self._nodes = (t.ds, t.q, t.dq_ds, t.minv, t.jac, t.grav, t.grav_stiff, t.coriolis_unit)
         self.fp = force_array(p, force_model)
-        if external_force is not None:
-            self._set_external(external_force)
+        if ext is not None:
+            self._set_external(ext)
         self.ftab = _force_table(p)
         self.rtab = _runout_table(p)
         self.tab_dh = 5e-5
@@ -550,7 +663,6 @@ class PassSimulator:
         self.eff[K.E_P_MAX] = p.process.spindle_power_w
         self.eff[K.E_F_MAX] = cutter_overload_force_n(p)
         self.eff[K.E_AMAX] = p.cell.max_path_accel_m_s2
-        shaper = feed_shaper(feed_ramp_s, feed_zv_period_s, feed_zv_damping)
         self.eff[K.E_RAMP_T], self.eff[K.E_ZV_HALF], self.eff[K.E_ZV_A1] = shaper
         self.eff[K.E_DIVERGE] = p.sim.divergence_m
         self.eff[K.E_DIVERGE_Q] = p.sim.divergence_rad
@@ -570,18 +682,33 @@ class PassSimulator:
         self._iv_rec = np.zeros((1, K.REC_SIZE))
 
     # ------------------------------------------------------------------ set-up helpers
+    #: the largest test load (N): 100 x the cutter's bending limit in the presets, beyond any cell
+    EXTERNAL_FORCE_MAX_N = 1e5
+
+    @classmethod
+    def _check_external(cls, ext) -> dict:
+        """The checked ``external_force`` (see the class docstring): ``{"force_n": (3,) array,
+        "amplitude_n", "frequency_hz", "waveform"}``, defaults filled in."""
+        ext = check_keys("external_force", ext, ("force_n", "amplitude_n", "frequency_hz", "waveform"))
+        f_max = cls.EXTERNAL_FORCE_MAX_N
+        f = as_float_array("external_force['force_n']", ext.get("force_n", (0.0, 0.0, 0.0)))
+        if f.shape != (3,) or np.max(np.abs(f)) > f_max:
+            raise ValueError(f"external_force['force_n'] must be 3 numbers (Fx, Fy, Fz) in [-{f_max:g}, {f_max:g}] N, "
+                             f"got {shown(ext['force_n'])}")
+        return {"force_n": f,
+                "amplitude_n": check_number("external_force['amplitude_n']", ext.get("amplitude_n", 0.0),
+                                            -f_max, f_max),
+                "frequency_hz": check_number("external_force['frequency_hz']", ext.get("frequency_hz", 0.0),
+                                             0.0, 1e4),
+                "waveform": check_choice("external_force['waveform']", ext.get("waveform", "sine"),
+                                         ("sine", "square"))}
+
     def _set_external(self, ext: dict) -> None:
-        f = np.asarray(ext.get("force_n", (0.0, 0.0, 0.0)), dtype=float)
-        if f.shape != (3,) or not np.all(np.isfinite(f)):
-            raise ValueError("external_force['force_n'] must be 3 finite numbers (Fx, Fy, Fz) in N")
-        wf = ext.get("waveform", "sine")
-        if wf not in ("sine", "square"):
-            raise ValueError(f"external_force['waveform'] must be 'sine' or 'square', got {wf!r}")
-        self.fp[K.F_MODEL] = K.MODEL_EXT_SINE if wf == "sine" else K.MODEL_EXT_SQUARE
-        self.fp[K.F_EXT_X], self.fp[K.F_EXT_Y], self.fp[K.F_EXT_Z] = f
-        self.fp[K.F_EXT_AMP] = float(ext.get("amplitude_n", 0.0))
-        self.fp[K.F_EXT_HZ] = check_number("external_force['frequency_hz']",
-                                            ext.get("frequency_hz", 0.0), 0.0, 1e4, lo_open=False)
+        """Switch the force model to the checked test load ``ext`` (:meth:`_check_external`)."""
+        self.fp[K.F_MODEL] = K.MODEL_EXT_SINE if ext["waveform"] == "sine" else K.MODEL_EXT_SQUARE
+        self.fp[K.F_EXT_X], self.fp[K.F_EXT_Y], self.fp[K.F_EXT_Z] = ext["force_n"]
+        self.fp[K.F_EXT_AMP] = ext["amplitude_n"]
+        self.fp[K.F_EXT_HZ] = ext["frequency_hz"]
 
     def _nominal_force(self, depth_mm: float, feed_mm_s: float) -> np.ndarray:
         """Mean force on the cutter in world axes (N) at a depth and feed."""
@@ -739,6 +866,18 @@ class PassSimulator:
         except _NoEquilibrium as e:
             h0 = float(np.interp(s0 * 1e3, self.workpiece.x_mm, self.workpiece.depth_mm))
             v_crit = self._critical_start_feed(v0, k)
+            if v_crit == 0.0:
+                # not the spring: the parameter set's plant cannot hold the tool even at the slowest feeds
+                try:
+                    self._start_offsets(0.0, k)
+                    why = "even at the slowest feeds (the cut alone runs away: check the force law's coefficients)"
+                except _NoEquilibrium:
+                    why = ("even at rest without a cut, under gravity alone (check the parameters: the gears' "
+                           "stiffness and backlash, the robot's masses and lengths, sim.divergence_m)")
+                raise ValueError(
+                    f"feed_mm_s = {v0 * 1e3:g} mm/s has no stable static equilibrium at the start of the pass "
+                    f"({self.drive} drive, depth {h0:g} mm at x = {s0 * 1e3:g} mm): {e}; there is none {why}"
+                ) from None
             raise ValueError(
                 f"feed_mm_s = {v0 * 1e3:g} mm/s has no stable static equilibrium at the start of the pass "
                 f"({self.drive} drive, depth {h0:g} mm at x = {s0 * 1e3:g} mm): {e}.  The deviation deepens "
@@ -1051,12 +1190,28 @@ class PassSimulator:
     def run_pass(self, feed_mm_s, *, schedule_x_mm=None, record: bool = True,
                  max_time_s: float | None = None,
                  progress: Callable[[float], None] | None = None) -> PassResult:
-        """Simulate the whole pass from the equilibrium start and return a :class:`PassResult`."""
-        ftab = feed_table(feed_mm_s, self.length_mm, schedule_x_mm)
+        """Simulate the whole pass from the equilibrium start and return a :class:`PassResult`.
+
+        Raises
+        ------
+        ValueError
+            For a bad feed or schedule (:func:`feed_table`), ``max_time_s`` outside (0, 1e6] s,
+            and before any step for a pass of more than ``MAX_PASS_STEPS`` steps or a record of
+            more than ``MAX_RECORD_BYTES`` (:func:`check_pass_cost`).
+        """
+        return self._run_table(feed_table(feed_mm_s, self.length_mm, schedule_x_mm), record=record,
+                               max_time_s=max_time_s, progress=progress)
+
+    def _run_table(self, ftab: np.ndarray, *, record: bool = True, max_time_s: float | None = None,
+                   progress: Callable[[float], None] | None = None) -> PassResult:
+        """:meth:`run_pass` on a checked :func:`feed_table`."""
+        record = check_choice("record", record, (True, False))
+        if progress is not None and not callable(progress):
+            raise ValueError(f"progress must be a callable f(fraction) or None, got {shown(progress)}")
+        t_est = check_pass_cost(self.params, self.length_mm, ftab, record)
+        t_max = t_est * 2 + 1.0 if max_time_s is None else check_number("max_time_s", max_time_s, 0.0, 1e6,
+                                                                        lo_open=True)
         self.reset(ftab[0] * 1e3)
-        lo = FEED_RANGE_MM_S[0] * 1e-3
-        t_est = self.length_mm * 1e-3 * np.mean(1.0 / np.maximum(ftab, lo)) * 1.05 + 0.1
-        t_max = t_est * 2 + 1.0 if max_time_s is None else float(max_time_s)
         n_total = int(t_max / self.dt) + 1
         chunk = self.rec_n * 20000
         recs = []
@@ -1095,6 +1250,30 @@ class PassSimulator:
             preload_nm=self.dp[:, K.D_PRE].copy(), steps=int(steps), **m)
 
 
+def check_pass_cost(p: MillingParams, length_mm: float, ftab: np.ndarray, record: bool = True) -> float:
+    """The expected duration (s) of a pass over ``length_mm`` at the commanded feeds ``ftab``
+    (m/s, :func:`feed_table`), after refusing one of more than ``MAX_PASS_STEPS`` steps of
+    ``sim.dt_s`` or, with ``record``, a record of more than ``MAX_RECORD_BYTES`` (rows of
+    ``sim.record_dt_s``): a ValueError naming them, before any table is built or step taken."""
+    lo = FEED_RANGE_MM_S[0] * 1e-3
+    slowness = np.mean(1.0 / np.maximum(ftab, lo))          # s/m: 1 / the harmonic-mean feed
+    t_est = length_mm * 1e-3 * slowness * 1.05 + 0.1
+    dt = p.sim.dt_s
+    steps = t_est / dt
+    what = (f"a {length_mm:g} mm pass at a mean feed of {1e-3 / slowness:.3g} mm/s (length_mm, feed_mm_s) "
+            f"lasts about {t_est:.3g} s")
+    if steps > MAX_PASS_STEPS:
+        raise ValueError(f"{what}: {steps:.3g} steps of sim.dt_s = {dt:g} s, more than {MAX_PASS_STEPS:.3g}; "
+                         f"raise sim.dt_s or the feed, or shorten the pass")
+    rec_n = max(1, int(round(p.sim.record_dt_s / dt)))
+    nbytes = 2 * (steps / rec_n + 1) * K.REC_SIZE * 8       # the chunks and their concatenation
+    if record and nbytes > MAX_RECORD_BYTES:
+        raise ValueError(f"{what}: its record, a row per sim.record_dt_s = {p.sim.record_dt_s:g} s, would take "
+                         f"{nbytes / 2**30:.3g} GiB, more than {MAX_RECORD_BYTES / 2**30:g} GiB; raise "
+                         f"sim.record_dt_s, shorten the pass or pass record=False")
+    return t_est
+
+
 def simulate_pass(drive: str, feed_mm_s, depth_mm=None, *, length_mm: float = 200.0,
                   params: MillingParams | None = None, **options) -> PassResult:
     """Simulate one milling pass of the paper's experiment.
@@ -1127,8 +1306,10 @@ def simulate_pass(drive: str, feed_mm_s, depth_mm=None, *, length_mm: float = 20
     Raises
     ------
     ValueError
-        For an input outside its range (the message names it, its value and the range); and
-        when the steady start has no stable static equilibrium: in the paper preset the
+        For an input outside its range or of the wrong type (the message names it, its value
+        and the range), and before any table is built for a pass too costly to run
+        (:func:`check_pass_cost`: steps of ``sim.dt_s``, the record's memory;
+        :func:`check_table_cost`); and when the steady start has no stable static equilibrium: in the paper preset the
         traditional drive's technological spring runs away above a critical feed that falls
         with the depth (about 40 mm/s at h0 = 0.5 mm, 35 at 1 mm, 32 at 1.5 mm, 23 at 6 mm at
         the start of the paper's path; the message gives it for the case at hand).
@@ -1142,12 +1323,17 @@ def simulate_pass(drive: str, feed_mm_s, depth_mm=None, *, length_mm: float = 20
     if unknown:
         raise ValueError(f"unknown option(s) {sorted(unknown)}; allowed: {sorted(known)}")
     length_mm = check_number("length_mm", length_mm, *LENGTH_RANGE_MM, lo_open=True)
+    check_choice("drive", drive, DRIVES)
+    p = preset("paper") if params is None else validate_params(params)
+    # the feeds, and what the pass will cost, before any table is built
+    ftab = feed_table(feed_mm_s, length_mm, options.get("schedule_x_mm"))
+    record = check_choice("record", options.get("record", True), (True, False))
+    check_pass_cost(p, length_mm, ftab, record)
     wp = make_workpiece(depth_mm, length_mm, options.get("surface_mm"))
-    sim = PassSimulator(drive, wp, params, length_mm=length_mm, force_model=options.get("force_model"),
+    sim = PassSimulator(drive, wp, p, length_mm=length_mm, force_model=options.get("force_model"),
                         admissible_deviation_um=options.get("admissible_deviation_um", math.inf),
                         external_force=options.get("external_force"), start=options.get("start", "steady"))
-    return sim.run_pass(feed_mm_s, schedule_x_mm=options.get("schedule_x_mm"),
-                        record=options.get("record", True), progress=options.get("progress"))
+    return sim._run_table(ftab, record=record, progress=options.get("progress"))
 
 
 def make_workpiece(depth_mm, length_mm: float, surface_mm=None) -> Workpiece:
@@ -1176,15 +1362,15 @@ def make_workpiece(depth_mm, length_mm: float, surface_mm=None) -> Workpiece:
         if bad is not None:
             raise ValueError(f"surface_mm callable must return one number per x_mm, got shape {np.shape(bad)}")
         try:
-            dh = np.array(vals, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"surface_mm callable must return numbers, got {vals[0]!r} at x = 0") from None
+            dh = as_float_array("surface_mm", vals, finite=False)
+        except ValueError:
+            raise ValueError(f"surface_mm callable must return numbers, got {shown(vals[0])} at x = 0") from None
     else:
         try:
-            arr = np.asarray(surface_mm, dtype=float)
-        except (TypeError, ValueError):
+            arr = as_float_array("surface_mm", surface_mm, ndim=None, finite=False)
+        except ValueError:
             raise ValueError(f"surface_mm must be a 1-D array of numbers or a callable, "
-                             f"got {surface_mm!r}") from None
+                             f"got {shown(surface_mm)}") from None
         if arr.ndim != 1 or arr.size < 2:
             raise ValueError(f"surface_mm must be a 1-D array of >= 2 values over x, got shape {arr.shape}")
         dh = np.interp(xs, np.linspace(0.0, length_mm, arr.size), arr)

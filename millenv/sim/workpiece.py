@@ -10,6 +10,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..validation import as_float_array, check_number, check_pair
+
+#: the longest profile (mm): any pass (at most 300 mm) with room to spare
+MAX_PROFILE_MM = 1e5
+
 
 @dataclass(frozen=True)
 class Workpiece:
@@ -21,14 +26,17 @@ class Workpiece:
         Strictly increasing path positions, starting at 0 (mm).
     depth_mm : array
         Radial depth of cut at those positions, h0 + dh0 (mm), each in [0, 6].
+
+    Both are stored as read-only float copies: a caller's later change of its own arrays does
+    not reach a profile (and a simulator built on it) behind its back.
     """
 
     x_mm: np.ndarray
     depth_mm: np.ndarray
 
     def __post_init__(self) -> None:
-        x = np.asarray(self.x_mm, dtype=float)
-        h = np.asarray(self.depth_mm, dtype=float)
+        x = as_float_array("x_mm", self.x_mm, ndim=None, finite=False)        # new arrays: copies
+        h = as_float_array("depth_mm", self.depth_mm, ndim=None, finite=False)
         if x.ndim != 1 or h.shape != x.shape or x.size < 2:
             raise ValueError(f"depth_mm must be a 1-D array matching x_mm (>= 2 points); "
                              f"got shapes {h.shape} and {x.shape}")
@@ -39,12 +47,19 @@ class Workpiece:
         if np.any(h < 0) or np.any(h > 6.0):
             raise ValueError(f"depth_mm must lie in [0, 6] mm (cutter diameter); got "
                              f"[{h.min():.3g}, {h.max():.3g}]")
+        if x[-1] > MAX_PROFILE_MM:
+            raise ValueError(f"x_mm must end by {MAX_PROFILE_MM:g} mm, got {x[-1]:g}")
+        x.setflags(write=False)
+        h.setflags(write=False)
         object.__setattr__(self, "x_mm", x)
         object.__setattr__(self, "depth_mm", h)
 
     @classmethod
     def flat(cls, depth_mm: float, length_mm: float = 200.0) -> "Workpiece":
-        return cls(np.array([0.0, float(length_mm)]), np.array([depth_mm, depth_mm], dtype=float))
+        """A constant depth ``depth_mm`` in [0, 6] mm over (0, ``MAX_PROFILE_MM``] mm."""
+        h = check_number("depth_mm", depth_mm, 0.0, 6.0)
+        return cls(np.array([0.0, check_number("length_mm", length_mm, 0.0, MAX_PROFILE_MM, lo_open=True)]),
+                   np.array([h, h]))
 
     def table(self, ds_m: float, length_m: float) -> np.ndarray:
         """Depth (m) on a uniform grid of spacing ``ds_m`` from 0 to ``length_m`` (held past the end)."""
@@ -81,10 +96,10 @@ def heldout_profile(kind: str, rng: np.random.Generator, length_mm: float = 200.
     depth_range_mm : (float, float)
         Every depth of the profile lies in this range (mm).
     """
-    lo, hi = (float(v) for v in depth_range_mm)
-    if not 0.0 < lo < hi <= 6.0:
+    lo, hi = check_pair("depth_range_mm", depth_range_mm, 0.0, 6.0, lo_open=True, what="in mm")
+    if not lo < hi:
         raise ValueError(f"depth_range_mm must satisfy 0 < low < high <= 6, got {depth_range_mm!r}")
-    L = float(length_mm)
+    L = check_number("length_mm", length_mm, 0.0, MAX_PROFILE_MM, lo_open=True)
     xs = np.linspace(0.0, L, 2001)
     span = hi - lo
     if kind == "sine":
@@ -147,10 +162,9 @@ def random_profile(rng: np.random.Generator, length_mm: float, depth_range_mm: t
         The profile is clipped to this range (mm); a task whose feasibility depends on its depth
         range passes the same range here.
     """
-    lo, hi = (float(v) for v in depth_range_mm)
-    if not 0.0 <= lo <= hi <= 6.0:
-        raise ValueError(f"depth_range_mm must satisfy 0 <= low <= high <= 6, got {depth_range_mm!r}")
-    L = float(length_mm)
+    lo, hi = check_pair("depth_range_mm", depth_range_mm, 0.0, 6.0, what="in mm")
+    clip_mm = check_pair("clip_mm", clip_mm, 0.0, 6.0, what="in mm")
+    L = check_number("length_mm", length_mm, 0.0, MAX_PROFILE_MM, lo_open=True)
     n_knots = int(rng.integers(2, 7))
     xk = np.linspace(0.0, L, n_knots)
     hk = rng.uniform(lo, hi, n_knots)

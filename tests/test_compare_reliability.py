@@ -1,0 +1,142 @@
+"""No silent wrong result from eval.compare or the Oracle's cache: resume keeps only rows made
+with the same settings, two runs never share an output folder, a damaged or tampered plan is
+recomputed, and bad input is refused before any plan is made."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+from agents import oracle as O
+from eval.compare import SETTINGS_FILE, parse_mismatch, read_csv, run_compare
+
+SHORT = {"drive": "traditional", "length_mm": 6.0, "depth_mm": 0.5}
+TINY = dict(drives=["traditional"], scenarios=["flat_h0.5"], seeds=[0], baselines=["FixedFeed"], plots=False,
+            progress=False)
+
+
+# ---- the Oracle's cache ----------------------------------------------------------------------
+
+@pytest.fixture()
+def planned(tmp_path):
+    O._CACHE.clear()
+    plan = O.oracle_schedule(SHORT, "flat", cache_dir=tmp_path, iterations=3, verify_rounds=1, polish_rounds=0)
+    (path,) = tmp_path.glob("oracle_*.json")
+    return plan, path
+
+
+@pytest.mark.parametrize("damage", ["nan_feeds", "feeds_beyond_s_max", "halved_feeds", "null", "list", "empty_dict",
+                                    "missing_key", "bool_as_number"])
+def test_a_tampered_cached_plan_is_recomputed_with_a_warning(planned, damage):
+    plan, path = planned
+    good = json.loads(path.read_text())
+    bad = dict(good)
+    if damage == "nan_feeds":
+        bad["feed_mm_s"] = [float("nan")] * len(good["feed_mm_s"])
+    elif damage == "feeds_beyond_s_max":
+        bad["feed_mm_s"] = [100 * f for f in good["feed_mm_s"]]
+    elif damage == "halved_feeds":          # in range, but a schedule whose pass is not the one recorded
+        bad["feed_mm_s"] = [0.5 * f for f in good["feed_mm_s"]]
+        bad["method"] = "schedule"
+    elif damage == "missing_key":
+        bad.pop("mrr_mm3_s")
+    elif damage == "bool_as_number":
+        bad["peak_deviation_um"] = True
+    text = {"null": "null", "list": "[]", "empty_dict": "{}"}.get(damage, json.dumps(bad))
+    path.write_text(text)
+    O._CACHE.clear()
+    with pytest.warns(UserWarning, match="Oracle cache file .* (not a valid plan|unreadable)"):
+        again = O.oracle_schedule(SHORT, "flat", cache_dir=path.parent, iterations=3, verify_rounds=1,
+                                  polish_rounds=0)
+    assert again["mrr_mm3_s"] == plan["mrr_mm3_s"]
+    np.testing.assert_array_equal(again["feed_mm_s"], plan["feed_mm_s"])
+    assert json.loads(path.read_text())["mrr_mm3_s"] == plan["mrr_mm3_s"]      # rewritten
+
+
+def test_an_intact_cached_plan_is_used_without_a_warning(planned):
+    plan, path = planned
+    O._CACHE.clear()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        again = O.oracle_schedule(SHORT, "flat", cache_dir=path.parent, iterations=3, verify_rounds=1,
+                                  polish_rounds=0)
+    assert again["simulations"] == plan["simulations"] and again["mrr_mm3_s"] == plan["mrr_mm3_s"]
+
+
+# ---- eval.compare --resume and the output folder -----------------------------------------------
+
+def test_resume_recomputes_rows_made_with_other_settings(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    rows = run_compare(out, length_mm=5.0, **TINY)
+    assert json.loads((out / SETTINGS_FILE).read_text())["length_mm"] == 5.0
+    stamp = os.stat(out / "compare.csv").st_mtime_ns
+    time.sleep(0.01)
+    same = run_compare(out, length_mm=5.0, resume=True, **TINY)
+    assert os.stat(out / "compare.csv").st_mtime_ns == stamp                       # nothing ran again
+    assert [r["mrr_mm3_s"] for r in same] == pytest.approx([r["mrr_mm3_s"] for r in rows], rel=1e-5)
+    longer = run_compare(out, length_mm=7.0, resume=True, **TINY)
+    assert "other settings (length_mm)" in capsys.readouterr().err
+    assert longer[0]["cycle_time_s"] > rows[0]["cycle_time_s"]                    # made again at 7 mm
+    assert read_csv(out / "compare.csv")[0]["cycle_time_s"] == pytest.approx(longer[0]["cycle_time_s"], rel=1e-4)
+    start = run_compare(out, length_mm=7.0, resume=True, fixed_start="env", **TINY)
+    assert "fixed_start" in capsys.readouterr().err and start[0]["cycle_time_s"] != longer[0]["cycle_time_s"]
+
+
+def test_resume_recomputes_when_a_models_file_changed(tmp_path, capsys):
+    import shutil
+
+    from agents.sb3 import shipped_policy_path
+    a = shipped_policy_path("millenv/RoboticMilling-Traditional-MRR-v2")
+    mine = tmp_path / "pol.zip"
+    for f in (a, a.with_suffix(".json"), a.with_name(a.stem + "_vecnormalize.pkl")):
+        shutil.copy(f, tmp_path / f.name.replace(a.stem, "pol"))
+    kw = dict(TINY, baselines=[], models=[f"P={mine}@traditional"], length_mm=3.0)
+    run_compare(tmp_path / "c", **kw)
+    mine.write_bytes(mine.read_bytes() + b"\0")           # another model under the same name and path
+    run_compare(tmp_path / "c", resume=True, **kw)
+    assert "other settings (models)" in capsys.readouterr().err
+
+
+def test_two_runs_into_one_folder_are_refused(tmp_path):
+    from eval.compare import _lock_out_dir
+    out = tmp_path / "cmp"
+    out.mkdir()
+    held = _lock_out_dir(out)
+    try:
+        with pytest.raises(ValueError, match="another eval.compare run is writing to this folder"):
+            run_compare(out, length_mm=3.0, **TINY)
+    finally:
+        held.close()
+    run_compare(out, length_mm=3.0, **TINY)              # free again
+    assert not list(out.glob(".compare*"))
+
+
+# ---- bad input, before any work ------------------------------------------------------------
+
+def test_mismatch_out_of_range_and_repeated_keys_are_refused_naming_mismatch():
+    with pytest.raises(ValueError, match=r"--mismatch: .*k_f_scale.*11"):
+        parse_mismatch(["k_f_scale=11"])
+    with pytest.raises(ValueError, match="k_f_scale is given twice"):
+        parse_mismatch(["k_f_scale=1.15", "k_f_scale=0.85"])
+    assert parse_mismatch(["k_f_scale=1.15"]) == {"k_f_scale": 1.15}
+
+
+def test_a_mismatch_is_refused_before_the_first_plan(tmp_path):
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="--mismatch"):
+        run_compare(tmp_path / "c", mismatch=["gear_stiffness_scale=0.01"], **dict(TINY, baselines=["Oracle"]))
+    assert not (tmp_path / "c").exists() and time.perf_counter() - t0 < 30
+
+
+def test_an_unusable_oracle_cache_is_refused_before_the_first_plan(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="--oracle-cache"):
+        run_compare(tmp_path / "c", oracle_cache=blocker / "cache", **dict(TINY, baselines=["Oracle"]))
+    assert time.perf_counter() - t0 < 30 and not list((tmp_path / "c").glob("compare.*"))
