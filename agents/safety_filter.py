@@ -661,9 +661,8 @@ class SafetyFilterWrapper(gym.Wrapper):
         return obs, info
 
     def step(self, action: Any):
-        a = float(np.asarray(action, float).reshape(-1)[0])
-        if not math.isfinite(a):
-            raise ValueError(f"action must be finite, got {action!r}")
+        from millenv.envs.milling_feed import MillingFeedEnv
+        a = MillingFeedEnv.check_action(action)        # the bare env's own check: the same errors
         filt = self.filter.filter_action(a, self._obs)
         obs, reward, terminated, truncated, info = self.env.step(np.array([filt], np.float32))
         info.update({f"filter_{k}": v for k, v in self.filter.last.items()})

@@ -191,9 +191,6 @@ def test_interrupts_pass_through_the_filter(exc):
     env.close()
 
 
-@pytest.mark.xfail(strict=True, reason="open: the bare env's action check is inline in the private "
-                                       "MillingFeedEnv._map_action (which also maps the action), not an "
-                                       "importable function, and it must not be copied into the wrapper")
 @pytest.mark.parametrize("action", [np.array([], np.float32), np.array([0.1, 0.2], np.float32)])
 def test_wrapper_checks_the_action_like_the_bare_env(action):
     bare = gym.make(MRR, length_mm=5.0)

@@ -868,16 +868,22 @@ class MillingFeedEnv(gym.Env):
         sim = self._sim
         self._last["torque"][:] = sim.integrator_torque_nm / sim.rated_torque_nm
 
-    def _map_action(self, action: Any) -> float:
+    @staticmethod
+    def check_action(action: Any) -> float:
+        """The action as a float, or a ValueError naming ``action`` (the one check of ``step``'s
+        action: any object, a wrong shape, a non-finite value)."""
         # any object: a ValueError naming the action, not NumPy's TypeError (a dict, a complex
         # number, an object) or a silently dropped imaginary part
         a = as_float_array("action", action, ndim=None, finite=False)
         if a.size != 1:
             raise ValueError(f"action must have shape (1,), got shape {a.shape}")
-        a = a.reshape(-1)
-        a0 = float(a[0])
+        a0 = float(a.reshape(-1)[0])
         if not math.isfinite(a0):
             raise ValueError(f"action must be finite, got {shown(action)}")
+        return a0
+
+    def _map_action(self, action: Any) -> float:
+        a0 = self.check_action(action)
         if self.mrr_hold_settle_intervals:
             # the interval's own transient (the mapping holds it) starts the settle count at its
             # end; the mapping itself holds while the count runs (one state lookup for both)
