@@ -680,6 +680,24 @@ class _Workers:
         except ImportError:
             ray = None
         self._ray, self._pool, self._started, self._job = ray, None, False, job
+        if ray is not None and address is None and not ray.is_initialized():
+            from train.sweep import init_ray, resolve_address
+            if resolve_address(None) is None:
+                try:
+                    init_ray(None)
+                except Exception as e:  # noqa: BLE001 - Ray's start-up errors are plain Exceptions
+                    # a private local instance that does not come up (a loaded machine: "the node
+                    # timed out during startup") must not end the run: the same passes run in a
+                    # process pool, and the rows do not depend on where they ran
+                    print(f"Ray did not start ({e}); running the passes in a process pool instead",
+                          file=sys.stderr)
+                    try:
+                        ray.shutdown()
+                    except Exception:  # noqa: BLE001 - nothing to shut down
+                        pass
+                    ray = self._ray = None
+                else:
+                    self._started = True
         if ray is None:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
@@ -689,9 +707,9 @@ class _Workers:
             return
         from train.sweep import init_ray, resolve_address
         address = resolve_address(address)
-        self._started = not ray.is_initialized()
-        if self._started:
+        if not ray.is_initialized():
             init_ray(address)
+            self._started = True
         self._task = ray.remote(num_cpus=1, max_retries=0)(_run_task)
         # not waited for: a warm-up that fails (a bad model) fails its task the same way
         self._warm = [ray.remote(num_cpus=1, max_retries=0)(_warm_worker).remote(models) for _ in range(workers)]
