@@ -17,8 +17,6 @@ the held-out workpiece families too on the paper-preset task, and the GreedyTwin
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 import shutil
 import time
 from pathlib import Path
@@ -36,6 +34,7 @@ QUICK_REALISTIC = ("realistic_random", "realistic_staircase", "realistic_sawtoot
 def task_jobs(full: bool = False) -> list[tuple[str, list[str]]]:
     """``(task id, eval.compare arguments without --out)`` for every current learning task."""
     from agents import POLICIES_DIR
+    from agents.sb3 import policy_metadata
     from millenv.tasks import TASKS, learning_ids
 
     from .compare import filter_cli_args
@@ -43,10 +42,9 @@ def task_jobs(full: bool = False) -> list[tuple[str, list[str]]]:
     for tid in learning_ids():
         t = TASKS[tid]
         path = POLICIES_DIR / f"{t.policy}.zip"
-        meta = json.loads(path.with_suffix(".json").read_text())
+        spec = policy_metadata(path)["raw"].get("filter")          # the one metadata lookup
         suites = ["realistic"] if t.physics == "realistic" else (["standard", "heldout"] if full else ["standard"])
         baselines = ["Oracle", "FixedFeed", "AdaptiveFeedPI"] + (["GreedyTwin"] if full else [])
-        spec = meta.get("filter")
         for suite in suites:
             args = ["--drives", t.drive, "--suite", suite, "--seeds", *(["0", "1", "2"] if full else ["0"]),
                     "--baselines", *baselines, "--model", f"PPO={path}@{t.drive}", "--no-plots"]
@@ -63,22 +61,23 @@ def task_jobs(full: bool = False) -> list[tuple[str, list[str]]]:
 def summary(folders: list[tuple[str, Path]]) -> str:
     """The Markdown summary of the task folders' ``compare.csv``: per task and policy, the mean
     MRR ratio to the Oracle, the violation share of the cycle and the largest peak / delta_ADM."""
+    import math
+
     from millenv.tasks import TASKS
+
+    from .compare import _agg, read_csv
     lines = ["| task | policy | passes | MRR ÷ Oracle | violation % of the cycle | max peak ÷ δ_ADM |",
              "|---|---|---|---|---|---|"]
     for tid, folder in folders:
-        with open(folder / "compare.csv", newline="") as f:
-            rows = [r for r in csv.DictReader(f) if not r.get("error")]
+        rows = [r for r in read_csv(folder / "compare.csv") if not r.get("error")]
         adm = TASKS[tid].admissible_deviation_um
         shipped = "PPO+filter" if any(r["policy"] == "PPO+filter" for r in rows) else "PPO"
         for pol in dict.fromkeys(r["policy"] for r in rows):
-            rs = [r for r in rows if r["policy"] == pol]
-            ratios = [float(r["mrr_ratio_oracle"]) for r in rs if r["mrr_ratio_oracle"] not in ("", "nan")]
-            viol = sum(float(r["violation_time_s"]) for r in rs) / max(sum(float(r["cycle_time_s"]) for r in rs), 1e-12)
-            peak = max(float(r["peak_deviation_um"]) for r in rs) / adm
-            ratio = f"{sum(ratios) / len(ratios):.3f}" if ratios else ""
+            a = _agg([r for r in rows if r["policy"] == pol])       # compare.md's own aggregate
+            ratio = "" if math.isnan(a["ratio"]) else f"{a['ratio']:.3f}"
             label = f"**{pol} (shipped)**" if pol == shipped else (f"{pol} alone" if pol == "PPO" else pol)
-            lines.append(f"| `{tid.split('/')[-1]}` | {label} | {len(rs)} | {ratio} | {100 * viol:.3f} | {peak:.3f} |")
+            lines.append(f"| `{tid.split('/')[-1]}` | {label} | {a['n']} | {ratio} | {a['viol_pct']:.3f} "
+                         f"| {a['peak'] / adm:.3f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -106,7 +106,8 @@ def test_summary_marks_the_shipped_row(tmp_path):
     folder = tmp_path / "t"
     folder.mkdir()
     rows = [dict.fromkeys(CSV_COLUMNS, "") | {"policy": p, "mrr_ratio_oracle": ratio, "violation_time_s": v,
-                                              "cycle_time_s": 100.0, "peak_deviation_um": peak}
+                                              "cycle_time_s": 100.0, "peak_deviation_um": peak,
+                                              "mrr_mm3_s": 10.0 * ratio, "is_success": v == 0.0}
             for p, ratio, v, peak in (("Oracle", 1.0, 0.0, 499.0), ("PPO", 0.97, 1.0, 560.0),
                                       ("PPO+filter", 0.93, 0.02, 507.0))]
     with open(folder / "compare.csv", "w", newline="") as f:
