@@ -10,7 +10,8 @@ Every policy has SB3's ``predict(obs, state=None, episode_start=None, determinis
   and model, refined by simulation (the upper bound);
 * :func:`load_policy`: a trained PPO/SAC model with its observation normalisation;
 * :class:`DeviationShield`: a reactive safety filter around any policy (reported separately);
-* :class:`PredictiveSafetyFilter`: a digital-twin safety filter around any policy, and
+* :class:`PredictiveSafetyFilter`: a digital-twin safety filter around any policy (its settings:
+  :class:`FilterConfig`; where its predictions start: :class:`StateEstimator`), and
   :class:`GreedyTwin`, model-predictive feed control with the same twin.
 
 :func:`run_episode` runs any of them through an env and returns the pass metrics.
@@ -22,14 +23,15 @@ from .base import EpisodeResult, FeedEnvSpec, FeedPolicy, run_episode
 from .fixed import FixedFeed, FixedFeedSearch, best_fixed_feed
 from .oracle import Oracle, ScheduleFeed, oracle_schedule
 from .sb3 import SB3Policy, load_policy
-from .safety_filter import ConstantAction, GreedyTwin, PredictiveSafetyFilter, SafetyFilterWrapper
+from .estimation import StateEstimator
+from .safety_filter import ConstantAction, FilterConfig, GreedyTwin, PredictiveSafetyFilter, SafetyFilterWrapper
 from .shield import DeviationShield
 
 __all__ = ["AdaptiveFeedPI", "force_reference", "EpisodeResult", "FeedEnvSpec", "FeedPolicy",
            "run_episode", "FixedFeed", "FixedFeedSearch", "best_fixed_feed", "Oracle", "ScheduleFeed",
            "oracle_schedule", "SB3Policy", "load_policy", "DeviationShield", "PredictiveSafetyFilter",
-           "SafetyFilterWrapper", "GreedyTwin", "ConstantAction", "POLICIES_DIR", "model_env",
-           "workpiece_dict"]
+           "SafetyFilterWrapper", "GreedyTwin", "ConstantAction", "FilterConfig", "StateEstimator",
+           "POLICIES_DIR", "model_env", "workpiece_dict"]
 
 from pathlib import Path as _Path
 

@@ -37,18 +37,22 @@ def workpiece_key(workpiece: Any) -> str:
 
 
 def kwargs_key(env_kwargs: Mapping) -> str:
-    """Stable key of env kwargs (without the workpiece and the reward-only ones)."""
-    kw = {k: v for k, v in env_kwargs.items() if k not in ("workpiece", *_REWARD_ONLY)}
+    """Stable key of env kwargs (without the workpiece and the reward-only settings): the JSON
+    of their flat view (:func:`millenv.envs.config.flatten`), so a key does not depend on how
+    the settings were grouped."""
+    from millenv.envs.config import flatten
+    kw = {k: v for k, v in flatten(env_kwargs).items() if k not in ("workpiece", *_REWARD_ONLY)}
     return json.dumps(kw, sort_keys=True, default=repr)
 
 
 def model_env(env_kwargs: Mapping | None, workpiece: Any = None):
     """A bare :class:`~millenv.envs.milling_feed.MillingFeedEnv` (no wrappers, no time limit)
     with ``env_kwargs`` and, if given, ``workpiece``: the model the baselines plan with."""
+    from millenv.envs.config import override
     from millenv.envs.milling_feed import MillingFeedEnv
     kw = {k: v for k, v in dict(env_kwargs or {}).items() if k != "render_mode"}
     if "domain_randomization" in kw and kw["domain_randomization"]:
         raise ValueError("the baselines plan with the nominal model: domain_randomization must be off")
     if workpiece is not None:
-        kw["workpiece"] = workpiece_dict(workpiece)
+        kw = override(kw, workpiece=workpiece_dict(workpiece))
     return MillingFeedEnv(**kw)

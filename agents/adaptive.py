@@ -39,6 +39,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from millenv.envs.config import merge, override
 from millenv.envs.milling_feed import FORCE_SCALE_N
 from millenv.validation import check_choice
 
@@ -96,9 +97,9 @@ def force_reference(env_kwargs: Mapping | None = None, *, depth_mm: float = 0.5,
     if not calib_mm > 0:
         raise ValueError(f"calib_mm must be > 0, got {calib_mm!r}")
     info_key = SIGNALS[check_choice("signal", signal, tuple(SIGNALS))][1]
-    kw = dict(env_kwargs or {})
-    kw["depth_mm"] = float(depth_mm)
-    kw.pop("initial_feed_mm_s", None)
+    kw = override(env_kwargs or {}, depth_mm=float(depth_mm))
+    if "initial_feed_mm_s" in (kw.get("action") or {}):      # the cuts set their own
+        kw["action"] = {k: v for k, v in dict(kw["action"]).items() if k != "initial_feed_mm_s"}
     key = (kwargs_key(kw), float(margin), float(calib_mm), float(tol_mm_s), signal)
     if key not in _FREF_CACHE:
         cuts: dict[float, tuple[float, float]] = {}
@@ -106,7 +107,7 @@ def force_reference(env_kwargs: Mapping | None = None, *, depth_mm: float = 0.5,
         def cut(s: float) -> tuple[float, float]:
             """(mean |F_Y|, peak |delta_T|) of a calibration cut at feed s."""
             if s not in cuts:
-                env = model_env({**kw, "initial_feed_mm_s": s}, "flat")
+                env = model_env(override(kw, initial_feed_mm_s=s), "flat")
                 forces: list[float] = []
 
                 def stop(info: dict) -> bool:
@@ -202,9 +203,9 @@ class AdaptiveFeedPI(FeedPolicy):
         try:
             self._i_force = sp.index(SIGNALS[signal][0])
         except ValueError:
-            raise ValueError("AdaptiveFeedPI needs a force measurement: use observation_mode='privileged' or "
+            raise ValueError("AdaptiveFeedPI needs a force measurement: use observation={'mode': 'privileged'} or "
                              "'sensors' with force_sensor=True" if signal == "force" else
-                             "AdaptiveFeedPI(signal='spindle_power') needs observation_mode='sensors'") from None
+                             "AdaptiveFeedPI(signal='spindle_power') needs observation={'mode': 'sensors'}") from None
         self._load_scale = _signal_scale(signal, sp)
         self._i_feed = sp.index("feed_cmd")
         lo, hi = sp.feed_min_mm_s, sp.feed_max_mm_s
@@ -232,12 +233,9 @@ class AdaptiveFeedPI(FeedPolicy):
         self.teach_in_mm = float(teach_in_mm)
         self.teach_in_factor = float(teach_in_factor)
         if force_ref_n is None and not teach_in:
-            kw = dict(env_kwargs or {})
-            kw.setdefault("drive", sp.drive)
-            kw.setdefault("admissible_deviation_um", sp.admissible_um)
-            kw.setdefault("feed_min_mm_s", lo)
-            kw.setdefault("feed_max_mm_s", hi)
-            kw.setdefault("control_interval_s", sp.control_interval_s)
+            # the spec's values where env_kwargs leaves them out
+            kw = merge(override({"drive": sp.drive}, admissible_deviation_um=sp.admissible_um, feed_min_mm_s=lo,
+                                feed_max_mm_s=hi, control_interval_s=sp.control_interval_s), env_kwargs or {})
             force_ref_n = force_reference(kw, margin=ref_margin, depth_mm=ref_depth_mm, signal=signal)
         self.force_ref_configured = None if force_ref_n is None else float(force_ref_n)
         if self.force_ref_configured is not None and not self.force_ref_configured > 0:

@@ -7,6 +7,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from millenv.envs.config import flatten, override
+
 from ._sim import kwargs_key, model_env, workpiece_key
 from .base import FeedEnvSpec, FeedPolicy, run_episode
 
@@ -100,7 +102,7 @@ def best_fixed_feed(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
     if not float(tol_mm_s) > 0:
         raise ValueError(f"tol_mm_s must be > 0, got {tol_mm_s!r}")
     kw = dict(env_kwargs or {})
-    wp = workpiece if workpiece is not None else kw.get("workpiece", "flat")
+    wp = workpiece if workpiece is not None else flatten(kw).get("workpiece", "flat")
     # the seed is part of the pass: it draws a random workpiece and the sensor-noise stream
     key = (kwargs_key(kw), workpiece_key(wp), float(margin), float(tol_mm_s), bool(steady_start), int(seed))
     if key not in _CACHE:
@@ -114,7 +116,7 @@ def best_fixed_feed(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
             n += 1
             e = env
             if steady_start:
-                e = model_env({**kw, "initial_feed_mm_s": s}, wp)
+                e = model_env(override(kw, initial_feed_mm_s=s), wp)
             r = run_episode(e, FixedFeed(spec, s), seed=seed, on_diverge="stop")
             if e is not env:
                 e.close()

@@ -55,6 +55,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from millenv.envs.config import flatten, override
 from millenv.io import atomic_write_json
 
 from ._sim import kwargs_key, model_env, workpiece_dict, workpiece_key
@@ -146,7 +147,7 @@ def oracle_schedule(env_kwargs: Mapping | None = None, workpiece: Any = None, *,
         raise ValueError("iterations must be >= 1, verify_rounds and polish_rounds >= 0, got "
                          f"{iterations!r}, {verify_rounds!r}, {polish_rounds!r}")
     kw = dict(env_kwargs or {})
-    wp = workpiece if workpiece is not None else kw.get("workpiece", "flat")
+    wp = workpiece if workpiece is not None else flatten(kw).get("workpiece", "flat")
     env = model_env(kw, wp)
     import hashlib
     params_key = hashlib.sha1(repr(env.base_params).encode()).hexdigest()[:16]
@@ -368,7 +369,7 @@ def _widen(bad: np.ndarray, knots: int = 1) -> np.ndarray:
 def _greedy_rollout(env_kwargs: Mapping, workpiece: Any, margin: float, seed: int, interface: Mapping):
     """GreedyTwin on the nominal model in ``interface``, to ``delta_ADM (1 - margin)``."""
     from .safety_filter import GreedyTwin
-    env = model_env({**env_kwargs, **interface}, workpiece)
+    env = model_env(override(env_kwargs, **interface), workpiece)
     g = GreedyTwin(env, margin=1.0 - margin, horizon_s=GREEDY_HORIZON_S, twin_noise="plant")
     r = run_episode(env, g, seed=seed, on_diverge="stop")
     env.close()

@@ -1,63 +1,48 @@
 """Predictive safety filter: a digital twin of the pass checks every action before it is applied.
 
 At each control interval :class:`PredictiveSafetyFilter` takes the wrapped policy's action and
-asks a twin simulator, started from a snapshot of the plant's current state, what happens over
-``horizon_s`` if that action is applied for the next interval and the *fallback* follows:
-braking by ``fallback_decel`` of the feed per interval, or less where the action space cannot
-brake that hard (a feed or removal-rate cut of ``max_feed_change`` per interval in the relative
-and "mrr" modes).
-The action is accepted if the predicted peak |delta_T| stays within ``margin * delta_ADM``;
-otherwise the largest admissible action between the fallback's next action and the request is
-found by a bracketed search.  Because the fallback of the last accepted action is itself
-admissible, the filter always has an admissible plan (recursive feasibility, in the twin's model
-and over its horizon, which must cover the braking and the transient that follows); if even the
-fallback is predicted to violate (a cut that is infeasible at S_min), it brakes (the plan, or
-action -1 if that is predicted better) and reports it.
+asks a twin simulator, started from the states its :class:`~agents.estimation.StateEstimator`
+gives (:mod:`agents.estimation`: the plant's state, the twin's own model state, or that state
+with the CNC's measurements written in; the online force scale and deviation bias), what
+happens over ``horizon_s`` if that action is applied for the next interval and the *fallback*
+follows: braking by ``fallback_decel`` of the feed per interval, or less where the action space
+cannot brake that hard (a cut of ``max_feed_change`` per interval in the relative and "mrr"
+modes).  The action is accepted if the predicted peak |delta_T| stays within
+``margin * delta_ADM``; otherwise the largest admissible action between the fallback's next
+action and the request is found by a bracketed search.  Because the fallback of the last
+accepted action is itself admissible, the filter always has an admissible plan (recursive
+feasibility, in the twin's model and over its horizon, which must cover the braking and the
+transient that follows); if even the fallback is predicted to violate (a cut that is infeasible
+at S_min), it brakes (the plan, or action -1 if that is predicted better) and reports it.  Until
+the first interval has been measured the filter does not let the feed rise.
 
-The twin knows what a controller knows: the nominal parameters (``env.base_params``), never
-the episode's randomised truth.  It adapts online from the policy's observation:
+The settings are one :class:`FilterConfig`.  :meth:`PredictiveSafetyFilter.predict` estimates,
+then certifies (:meth:`PredictiveSafetyFilter.certify_action`).  Around a constant request of
+the largest feed the filter is a model-predictive feed controller: :class:`GreedyTwin`.
 
-* the material: the measured interval-mean cutting force against the twin's prediction for
-  the same interval updates a force scale (``k_f``), ``scale <- scale (F_meas / F_pred)^rate``
-  (the first samples are averaged, ``rate = max(adapt_rate, 1/n)``); without a force sensor the
-  interval-mean spindle power does the same (it is linear in the force coefficients);
-* the deviation: the measured interval peak |delta_T| against the predicted one gives a bias
-  (an exponentially weighted mean of the positive part, ``rate``) that is added to every
-  prediction (unmodelled stiffness or backlash).
-
-Either is used only if the observation holds it (``force_y``, else ``spindle_power``; ``dev_peak``
-in the privileged mode).
-
-Where a prediction starts (``state_source``): by default from a snapshot of the plant's full
-state, which only a simulation has.  ``state_source="model"`` starts it from the twin's own
-state instead, propagated from the pass's equilibrium start through every interval with the feed
-the CNC commanded: with the spindle power for the material it needs nothing a cell lacks.  On a
-noiseless nominal plant the two coincide (to rounding); with noisy sensors the model's state is
-its own draw of the plant's, and how far its predicted peaks stray from the plant's is the
-price of not measuring the state.  ``state_source="measured"`` writes into that model state,
-before every prediction, what the CNC knows of the plant's drives
-(``PassSimulator.write_measured``): its controller's own states and the resolver observers'
-estimates of the motor angles and speeds; with ``link_gain`` it also moves the links toward the
-angles the CNC's load-torque observers imply (a traditional drive's only motor-side evidence of
-its links).  Until the first interval has been measured the filter does not let the feed rise.  Around a constant request of the largest feed the filter is a model-predictive feed
-controller: :class:`GreedyTwin`.
-
-Cost per check: one twin rollout of ``horizon_s`` (about 0.3 ms for 0.5 s at the fast fidelity);
-an intervention adds ``bisection_steps`` more.  ``python -m eval.bench_env`` measures it.
+Cost per check: one twin rollout of ``horizon_s`` per member (about 0.3 ms for 0.5 s at the fast
+fidelity); an intervention adds ``bisection_steps`` more.  ``python -m eval.bench_env`` measures it.
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
+import json
 import math
-from typing import Any
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
 
 from millenv.sim import kernel as K
-from millenv.validation import check_choice, check_int, check_number
+from millenv.validation import check_int, check_number, is_choice, shown
 
-__all__ = ["PredictiveSafetyFilter", "GreedyTwin", "ConstantAction", "SafetyFilterWrapper"]
+from .estimation import MAX_ENSEMBLE, STATE_SOURCES, StateEstimator, check_state_settings, millenv_env
+
+__all__ = ["PredictiveSafetyFilter", "FilterConfig", "GreedyTwin", "ConstantAction", "SafetyFilterWrapper"]
 
 
 class ConstantAction:
@@ -75,20 +60,158 @@ class ConstantAction:
         return act.copy(), state
 
 
-def _has_load_observer(env: Any) -> bool:
-    """Whether ``env``'s plant runs the CNC's load-torque observers, from its nominal parameters
-    before any reset: ``PassSimulator.load_observer_on`` (domain randomisation leaves the
-    effects alone, so every episode's plant agrees)."""
-    eff = env.base_params.effects
-    return bool(eff.load_observer_hz > 0.0 and env.drive != "dual" and eff.resolver_counts > 0)
+#: the prediction horizon (s) when none is given
+DEFAULT_HORIZON_S = 0.5
+#: the class a filter block names (a shipped policy's JSON ``filter``)
+FILTER_CLASS = "agents.PredictiveSafetyFilter"
 
 
-def _millenv_env(env: Any):
-    from millenv.envs.milling_feed import MillingFeedEnv
-    u = getattr(env, "unwrapped", env)
-    if not isinstance(u, MillingFeedEnv):
-        raise ValueError(f"env must be a millenv MillingFeedEnv or a wrapper of one, got {type(env).__name__}")
-    return u
+def _cli(flag: str, help: str, type: Any = float, metavar: str | None = None, dest: str | None = None,
+         choices: tuple | None = None) -> dict:
+    """A field's command-line option (:meth:`FilterConfig.add_arguments`)."""
+    return {"flag": flag, "help": help, "type": type, "metavar": metavar,
+            "dest": dest or flag[2:].replace("-", "_"), "choices": choices}
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """The predictive safety filter's settings, the one place they live: a shipped policy's JSON
+    ``filter`` block (:meth:`from_dict`), the ``--filter*`` options (:meth:`add_arguments`),
+    :class:`PredictiveSafetyFilter`'s ``config``.
+
+    Parameters
+    ----------
+    margin : float
+        Admissible prediction as a fraction of delta_ADM, in (0, 1].
+    horizon_s : float
+        Prediction horizon (s), in (0, 10]: the candidate for one control interval, then the
+        fallback, whose braking it must cover (None: :data:`DEFAULT_HORIZON_S`).
+    state_source : {"plant", "model", "measured"}
+        Where each prediction starts (:class:`~agents.estimation.StateEstimator`).
+    max_feed_rise : float, optional
+        Let the feed rise by at most this fraction per interval, in (0, 10] (default: no
+        limit): a step of the feed rings the links behind elastic gears, which a twin that
+        measures no link state cannot follow (``docs/safe-control.md``).
+    ensemble : int
+        Members of the twin's state, in [1, 16]; each prediction is the largest over them.
+    link_gain : float
+        In [0, 1], with ``state_source="measured"`` only: how far the members' links move toward
+        the CNC's load-observer estimate every interval (traditional drive, realistic preset).
+
+    Raises
+    ------
+    ValueError
+        If a setting is out of range, or ``link_gain > 0`` without ``state_source="measured"``.
+    """
+
+    margin: float = field(default=0.98, metadata=_cli(
+        "--filter", "also evaluate every model behind agents.PredictiveSafetyFilter (e.g. 0.98)",
+        metavar="MARGIN", dest="safety_filter"))
+    horizon_s: float = field(default=DEFAULT_HORIZON_S, metadata=_cli(
+        "--filter-horizon", "the filter's prediction horizon (s; default the filter's, 0.5); it must cover the "
+        "fallback's braking", metavar="S", dest="filter_horizon_s"))
+    state_source: str = field(default="plant", metadata=_cli(
+        "--filter-state", "where the filter's predictions start: the plant's full state (a simulation's luxury), "
+        "its twin's own model-propagated state, or that state with the CNC's measurements and controller states "
+        "written in (the last two: what a cell can run)", type=None, choices=STATE_SOURCES))
+    max_feed_rise: float | None = field(default=None, metadata=_cli(
+        "--filter-max-rise", "the filter lets the feed rise by at most this fraction per interval (e.g. 0.05)",
+        metavar="FRACTION"))
+    ensemble: int = field(default=1, metadata=_cli(
+        "--filter-ensemble", "members of the filter's twin state; each prediction is the largest over them "
+        "(default 1)", type=int, metavar="K"))
+    link_gain: float = field(default=0.0, metadata=_cli(
+        "--filter-link-gain", "with --filter-state measured: move the twin's links this fraction toward the CNC's "
+        "load-observer estimate every interval (traditional drive, realistic preset; default 0)", metavar="GAIN"))
+
+    def __post_init__(self) -> None:
+        horizon, rise = DEFAULT_HORIZON_S if self.horizon_s is None else self.horizon_s, self.max_feed_rise
+        if rise is not None:
+            rise = check_number("max_feed_rise", rise, 0.0, 10.0, lo_open=True)
+        checked = {"margin": check_number("margin", self.margin, 0.0, 1.0, lo_open=True),
+                   "horizon_s": check_number("horizon_s", horizon, 0.0, 10.0, lo_open=True), "max_feed_rise": rise}
+        checked.update(zip(("state_source", "ensemble", "link_gain"),
+                           check_state_settings(self.state_source, self.ensemble, self.link_gain)))
+        for k, v in checked.items():
+            object.__setattr__(self, k, v)          # a frozen dataclass stores its checked values
+
+    @classmethod
+    def keys(cls) -> list[str]:
+        """The settings' names (a filter block's keys, besides ``"class"``)."""
+        return [f.name for f in dataclasses.fields(cls)]
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> FilterConfig:
+        """The config of a filter block (a shipped policy's JSON ``filter``): the keys :meth:`keys`,
+        missing ones at their defaults, and optionally ``"class": "agents.PredictiveSafetyFilter"``;
+        a ValueError naming FilterConfig, the key and the allowed keys for a block that is no
+        dict, an unknown key, another class, or a value of the wrong type or out of range."""
+        keys = cls.keys()
+        if not isinstance(d, Mapping):
+            raise ValueError(f"FilterConfig: a filter block is a dict of the keys {keys} and 'class', got {shown(d)}")
+        d = dict(d)
+        cls_name = d.pop("class", FILTER_CLASS)
+        if not is_choice(cls_name, (FILTER_CLASS,)):
+            raise ValueError(f"FilterConfig: 'class' must be {FILTER_CLASS!r}, got {shown(cls_name)}")
+        unknown = [k for k in d if k not in keys]
+        if unknown:
+            raise ValueError(f"FilterConfig: unknown key {shown(unknown[0])}; the keys are {keys} and 'class'")
+        try:
+            return cls(**d)
+        except ValueError as e:
+            raise ValueError(f"FilterConfig: {e} (the keys are {keys} and 'class')") from None
+
+    def to_dict(self) -> dict:
+        """The filter block: ``"class"`` and every setting (:meth:`from_dict` reads it back)."""
+        return {"class": FILTER_CLASS, **dataclasses.asdict(self)}
+
+    @classmethod
+    def read(cls, path: str | Path) -> FilterConfig:
+        """The config in a JSON (``.json``) or YAML file: a filter block, or a policy's metadata
+        JSON holding one (its ``"filter"``); a ValueError naming the file otherwise."""
+        import yaml
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+            data = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
+            if isinstance(data, Mapping) and isinstance(data.get("filter"), Mapping):
+                data = data["filter"]                   # a shipped policy's metadata
+            return cls.from_dict(data)
+        except (OSError, UnicodeDecodeError, ValueError, yaml.YAMLError) as e:
+            raise ValueError(f"--filter-config {p}: {e}") from None
+
+    @classmethod
+    def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
+        """Add an option per setting (``--filter MARGIN``, whose presence turns the filter on,
+        ``--filter-horizon``, ``--filter-state``, ``--filter-max-rise``, ``--filter-ensemble``,
+        ``--filter-link-gain``) and ``--filter-config PATH`` (:meth:`read`: it turns the filter
+        on too, and the options given override it).  Each defaults to None, "not given":
+        :meth:`from_args` fills in the config's defaults."""
+        for f in dataclasses.fields(cls):
+            m = f.metadata
+            kw = {"choices": m["choices"]} if m["choices"] else {"type": m["type"], "metavar": m["metavar"]}
+            parser.add_argument(m["flag"], default=None, dest=m["dest"], help=m["help"], **kw)
+        parser.add_argument("--filter-config", default=None, metavar="PATH", dest="filter_config",
+                            help="the filter's settings from a JSON or YAML file (a filter block: "
+                                 f"{', '.join(cls.keys())}; or a shipped policy's JSON); it turns the filter on, "
+                                 "and the --filter* options given override it")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> FilterConfig | None:
+        """The config the options of :meth:`add_arguments` ask for, or None if neither
+        ``--filter`` nor ``--filter-config`` was given (the other options are checked anyway);
+        a ValueError for a setting out of range or a bad file."""
+        path = getattr(args, "filter_config", None)
+        given = {f.name: getattr(args, f.metadata["dest"]) for f in dataclasses.fields(cls)
+                 if getattr(args, f.metadata["dest"], None) is not None}
+        config = cls.from_dict({**(cls.read(path).to_dict() if path is not None else {}), **given})
+        return config if path is not None or "margin" in given else None
+
+    def cli_args(self) -> list[str]:
+        """The options (:meth:`add_arguments`) that rebuild this config: ``--filter MARGIN`` and
+        every setting that differs from its default."""
+        return [a for f in dataclasses.fields(self) if f.name == "margin" or getattr(self, f.name) != f.default
+                for a in (f.metadata["flag"], str(getattr(self, f.name)))]
 
 
 class PredictiveSafetyFilter:
@@ -100,62 +223,33 @@ class PredictiveSafetyFilter:
     env : gymnasium.Env
         The millenv env the policy acts in (possibly wrapped); the filter reads its plant's
         state (``env.unwrapped.simulator``) at every ``predict``, so it serves one env.
-    horizon_s : float, optional
-        Prediction horizon (s), > 0: the candidate for one control interval, then the fallback
-        (None: :attr:`DEFAULT_HORIZON_S`).
-    margin : float
-        Admissible prediction as a fraction of delta_ADM, in (0, 1].
+    config : FilterConfig or dict, optional
+        The settings (a dict: :meth:`FilterConfig.from_dict`); default ``FilterConfig()`` (with
+        ``estimator``: its state settings).
+    estimator : agents.estimation.StateEstimator, optional
+        Where predictions start; default the one ``config`` names, for ``env``.
     bisection_steps : int
         Largest number of search rollouts when the request is rejected, [1, 20] (false position
         on the action, until the bracket's feeds differ by ``FEED_RTOL``, 0.5 %).
-    adapt : bool
-        Adapt the twin's force scale and deviation bias online (see the module docstring).
-    adapt_rate : float
-        Adaptation rate per interval, (0, 1].
     fallback_decel : float
         The fallback's largest relative feed cut per interval, (0, 1] (default 20 %): braking
         to S_min at once excites a deceleration transient of delta_T that can itself violate,
         so the fallback brakes no harder than this, and no harder than the action space allows.
-    twin_noise : {"own", "plant"}
-        The twin's sensor noise (presets with noisy sensors only): ``"own"`` (default) draws
-        its own, as a real twin must, since it cannot know the noise to come; ``"plant"`` replays
-        the plant's stream from the snapshot, a hindsight prediction that only the Oracle uses.
-    state_source : {"plant", "model", "measured"}
-        Where each prediction starts: ``"plant"`` (default) from a snapshot of the plant's full
-        state, which a simulation has and a cell does not (the link-side state of an elastic
-        gear is not measured); ``"model"`` from the twin's own state, propagated from the
-        pass's static-equilibrium start through every interval with the feed the CNC commanded
-        (an open-loop observer of the nominal model, corrected only through the force scale):
-        what a cell can run, from its CNC and the signals the observation holds;
-        ``"measured"``: that model state with the CNC's controller states and the resolver
-        observers' estimates of the motor angles and speeds written in before every
-        prediction, which a cell's CNC holds too.
-    max_feed_rise : float, optional
-        Let the feed rise by at most this fraction per interval, in (0, 10] (default: no
-        limit).  A step of the feed steps the cutting force, which rings the links behind their
-        elastic gears; a twin that measures no link state cannot follow that ringing, and its
-        predictions err most right after a step (traditional drive, realistic task:
-        ``docs/safe-control.md``).
-    link_gain : float
-        With ``state_source="measured"``, move each member's link angles this fraction, in
-        [0, 1] (default 0: not at all), toward the link angles the CNC's load-torque observers
-        imply (``PassSimulator.link_estimate``; traditional drive, realistic preset): the gear
-        torque they estimate from the rotor's response to its known torque, through the gear's
-        stiffness and backlash, is the only motor-side evidence of the link.
-    ensemble : int
-        Members of the twin's state, in [1, 16] (default 1): each prediction is the largest
-        over the members, each propagated with its own draw of the sensor noise (with a model
-        state, its own estimate of the unmeasured states).  The cost grows with the members.
+    adapt, adapt_rate, twin_noise : optional
+        The default estimator's settings (default True, 0.3, ``"own"``); not with ``estimator``.
     name : str, optional
+    **settings
+        :class:`FilterConfig` fields over ``config``'s (``margin=0.9, state_source="model"``).
 
     Raises
     ------
     ValueError
-        If a parameter is out of range, or ``link_gain > 0`` on an env whose CNC runs no
-        load-torque observers (``effects.load_observer_hz == 0``, a dual drive, no resolver).
+        If a parameter is out of range, or ``estimator`` serves another env or disagrees with ``config``.
 
     Attributes
     ----------
+    config : FilterConfig
+    estimator : agents.estimation.StateEstimator
     interventions, steps, infeasible_steps, twin_failures, bad_requests : int
         Counters since construction (or :meth:`reset_counters`); ``bad_requests``: steps
         without a request to filter (a non-finite action, a policy that raised or returned
@@ -180,66 +274,57 @@ class PredictiveSafetyFilter:
     """
 
     #: the prediction horizon (s) when none is given
-    DEFAULT_HORIZON_S = 0.5
-    #: where a prediction starts (see ``state_source``)
-    STATE_SOURCES = ("plant", "model", "measured")
+    DEFAULT_HORIZON_S = DEFAULT_HORIZON_S
+    #: where a prediction starts (``FilterConfig.state_source``)
+    STATE_SOURCES = STATE_SOURCES
     #: the largest ``ensemble``
-    MAX_ENSEMBLE = 16
+    MAX_ENSEMBLE = MAX_ENSEMBLE
 
-    def __init__(self, policy: Any, env: Any, horizon_s: float | None = DEFAULT_HORIZON_S, margin: float = 0.98,
-                 bisection_steps: int = 8, adapt: bool = True, adapt_rate: float = 0.3,
-                 fallback_decel: float = 0.2, twin_noise: str = "own", state_source: str = "plant",
-                 max_feed_rise: float | None = None, ensemble: int = 1, link_gain: float = 0.0,
-                 name: str | None = None):
+    def __init__(self, policy: Any, env: Any, config: FilterConfig | Mapping | None = None, *,
+                 estimator: StateEstimator | None = None, bisection_steps: int = 8, fallback_decel: float = 0.2,
+                 adapt: bool | None = None, adapt_rate: float | None = None, twin_noise: str | None = None,
+                 name: str | None = None, **settings: Any):
         if not hasattr(policy, "predict"):
             raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
-        self.env = _millenv_env(env)
-        horizon_s = check_number("horizon_s", self.DEFAULT_HORIZON_S if horizon_s is None else horizon_s,
-                                 0.0, 10.0, lo_open=True)
-        margin = check_number("margin", margin, 0.0, 1.0, lo_open=True)
-        bisection_steps = check_int("bisection_steps", bisection_steps, 1, 20)
-        adapt_rate = check_number("adapt_rate", adapt_rate, 0.0, 1.0, lo_open=True)
-        fallback_decel = check_number("fallback_decel", fallback_decel, 0.0, 1.0, lo_open=True)
-        self.fallback_decel = fallback_decel
-        self.max_feed_rise = None if max_feed_rise is None else check_number("max_feed_rise", max_feed_rise,
-                                                                             0.0, 10.0, lo_open=True)
-        self.twin_noise = check_choice("twin_noise", twin_noise, ("own", "plant"))
-        ensemble = check_int("ensemble", ensemble, 1, self.MAX_ENSEMBLE)
-        if ensemble > 1 and self.twin_noise == "plant":
-            raise ValueError("ensemble > 1 needs twin_noise='own': with the plant's noise every member is the same")
-        self.ensemble = ensemble
-        self.state_source = check_choice("state_source", state_source, self.STATE_SOURCES)
-        self.link_gain = check_number("link_gain", link_gain, 0.0, 1.0)
-        if self.link_gain > 0.0 and self.state_source != "measured":
-            raise ValueError(f"link_gain = {self.link_gain:g} corrects the measured state's links; "
-                             f"state_source is {self.state_source!r} (use 'measured')")
-        if self.link_gain > 0.0 and not _has_load_observer(self.env):
-            # refused here, not at the first predict: there it would fail every step
-            eff = self.env.base_params.effects
-            raise ValueError(f"link_gain = {self.link_gain:g} with state_source='measured' needs the CNC's "
-                             f"load-torque observers (effects.load_observer_hz > 0 on a traditional drive with "
-                             f"a resolver, effects.resolver_counts > 0: the realistic preset, e.g. "
-                             f"millenv/RoboticMilling-Traditional-Realistic-v2); this env has "
-                             f"load_observer_hz = {eff.load_observer_hz:g}, drive = {self.env.drive!r}, "
-                             f"resolver_counts = {eff.resolver_counts} (use link_gain=0 here)")
-        if self.state_source != "plant" and self.twin_noise == "plant":
-            raise ValueError('twin_noise="plant" replays the plant\'s noise from its snapshot; '
-                             f'state_source={self.state_source!r} takes no plant snapshot (use twin_noise="own")')
+        self.env = millenv_env(env)
+        if isinstance(config, Mapping):
+            config = FilterConfig.from_dict(config)
+        elif config is not None and not isinstance(config, FilterConfig):
+            raise ValueError(f"config must be a FilterConfig, a dict of its keys or None, got {shown(config)}")
+        state = ("state_source", "ensemble", "link_gain")
+        if estimator is not None:
+            if not isinstance(estimator, StateEstimator) or estimator.env is not self.env:
+                raise ValueError(f"estimator must be a StateEstimator of this env, got {shown(estimator)}")
+            if config is None:
+                config = FilterConfig(**{k: getattr(estimator, k) for k in state})
+        self.config = config = dataclasses.replace(config or FilterConfig(), **settings)
+        self.bisection_steps = check_int("bisection_steps", bisection_steps, 1, 20)
+        self.fallback_decel = check_number("fallback_decel", fallback_decel, 0.0, 1.0, lo_open=True)
+        own = {k: v for k, v in (("adapt", adapt), ("adapt_rate", adapt_rate), ("twin_noise", twin_noise))
+               if v is not None}
+        if estimator is None:
+            estimator = StateEstimator.from_config(self.env, config, **own)
+        elif own or any(getattr(estimator, k) != getattr(config, k) for k in state):
+            raise ValueError(f"estimator={estimator!r} disagrees with config={config!r} or {sorted(own)} "
+                             f"(give adapt, adapt_rate and twin_noise to the StateEstimator)")
+        self.estimator = estimator
         self.policy = policy
-        self.horizon_s, self.margin = horizon_s, margin
-        self.bisection_steps = bisection_steps
-        self.adapt, self.adapt_rate = bool(adapt), adapt_rate
         self.name = name or f"{getattr(policy, 'name', type(policy).__name__)}+filter"
-        names = list(self.env.obs_names)
-        self._i_force = names.index("force_y") if "force_y" in names else None
-        self._i_dev = names.index("dev_peak") if "dev_peak" in names else None
-        # no force sensor: the spindle power measures the material instead
-        self._i_power = names.index("spindle_power") if self._i_force is None and "spindle_power" in names else None
         self._rec = np.zeros((1, K.REC_SIZE))
-        self._tab = np.zeros(1)
-        self._twin = None
-        self._twin_for = None
+        self._last_action: float | None = None
+        self._episode = None                 # the estimator's episode that _last_action belongs to
         self.reset_counters()
+
+    # the settings, as attributes (read-only: they are the config's and the estimator's)
+    horizon_s = property(lambda self: self.config.horizon_s)
+    margin = property(lambda self: self.config.margin)
+    state_source = property(lambda self: self.config.state_source)
+    max_feed_rise = property(lambda self: self.config.max_feed_rise)
+    ensemble = property(lambda self: self.config.ensemble)
+    link_gain = property(lambda self: self.config.link_gain)
+    adapt = property(lambda self: self.estimator.adapt)
+    adapt_rate = property(lambda self: self.estimator.adapt_rate)
+    twin_noise = property(lambda self: self.estimator.twin_noise)
 
     # ------------------------------------------------------------------ bookkeeping
     def reset_counters(self) -> None:
@@ -249,104 +334,28 @@ class PredictiveSafetyFilter:
 
     def new_episode(self) -> None:
         """Forget the episode's twin and estimates (called on ``episode_start``)."""
-        self._twin_for = None
+        self.estimator.reset()
+
+    def _sync(self) -> None:
+        """Build the episode's twin if needed; a new episode forgets the last chosen action."""
+        self.estimator.twin()
+        if self._episode != self.estimator.episode:
+            self._episode, self._last_action = self.estimator.episode, None
 
     def _episode_twin(self):
-        """The twin for the env's current episode (rebuilt when the workpiece or plant changes)."""
-        from millenv.sim.simulate import PassSimulator
-        env = self.env
-        plant = env.simulator
-        if plant is None:
-            raise RuntimeError("PredictiveSafetyFilter: reset the env before predict()")
-        if self._twin is None or self._twin_for is not plant:
-            if self.link_gain > 0.0 and not plant.load_observer_on:
-                raise ValueError(f"link_gain = {self.link_gain:g} needs the plant's CNC to run load-torque "
-                                 "observers (effects.load_observer_hz > 0, a traditional drive with a resolver: "
-                                 "the realistic preset)")
-            twin = PassSimulator(env.drive, env.workpiece, env.base_params, length_mm=env.length_mm,
-                                 admissible_deviation_um=env.admissible_um, **env.shaper_kwargs)
-            model_states = None
-            if self.state_source != "plant":
-                # the pass starts in static equilibrium at the commanded feed, where the CNC is
-                twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
-                model_states = [twin.snapshot() for _ in range(self.ensemble)]
-            # committed only once all of it is built: a failure above leaves no half-built episode
-            # (the next call builds it again)
-            self._twin, self._twin_for = twin, plant
-            if model_states is not None:
-                self._model_states = model_states
-            self._scale, self._bias, self._n_meas = 1.0, 0.0, 0
-            self._rollouts = 0
-            self._last_action = None
-            self._pending = None                 # (predicted mean |F|, peak, mean power) of the interval applied
-        return self._twin
-
-    @property
-    def _model_state(self):
-        """The first ensemble member's model state."""
-        return self._model_states[0]
-
-    def _own_noise(self, twin) -> None:
-        """Give the twin a fresh draw of the sensor noise to come (one stream per rollout)."""
-        self._rollouts += 1
-        twin.rng[0] = np.uint64((0x2545F4914F6CDD1D + self._rollouts * 0x9E3779B97F4A7C15) % 2**64 or 1)
-
-    def _start_state(self, twin) -> tuple:
-        """The states a prediction starts from, one per ensemble member: the plant's, or the
-        model's own (``state_source``), advanced through the interval the env applied since the
-        last call, each member with its own draw of the noise."""
-        env = self.env
-        if self.state_source == "plant":
-            return (env.simulator.snapshot(),) * self.ensemble
-        from millenv.sim.simulate import SimulationDivergedError
-        # the CNC's clock: the steps the plant ran since the model state's time
-        steps = int(round((env.simulator.time_s - self._model_states[0].state[K.S_T]) / twin.dt))
-        if steps > 0:                    # the interval just applied, at the feed the CNC commanded
-            self._tab[0] = env.feed_mm_s * 1e-3
-            states = list(self._model_states)    # replaced whole: a failure leaves the members in step
-            for i, member in enumerate(states):
-                twin.restore(member)
-                self._own_noise(twin)
-                try:
-                    twin.advance(steps, self._tab, stats=twin.new_stats())
-                except SimulationDivergedError:
-                    twin.reset(env.feed_mm_s, s0_mm=env.simulator.s_mm, seed=0)   # start over, in equilibrium
-                states[i] = twin.snapshot()
-                if self.state_source == "measured":
-                    env.simulator.write_measured(states[i].state, link_gain=self.link_gain, model=twin)
-            self._model_states = states
-        return tuple(self._model_states)
-
-    def _learn(self, obs: np.ndarray) -> None:
-        """Compare the interval just measured with the twin's prediction for it."""
-        if not self.adapt or self._pending is None:
-            return
-        f_pred, peak_pred, p_pred = self._pending
-        self._pending = None
-        self._n_meas += 1
-        r = max(self.adapt_rate, 1.0 / self._n_meas)    # a running mean of the first samples, then EMA
-        meas, pred = math.nan, math.nan
-        if self._i_force is not None:
-            meas, pred = abs(float(obs[self._i_force])) * self.env.force_scale_n, f_pred
-        elif self._i_power is not None:
-            meas, pred = float(obs[self._i_power]) * self.env.spindle_power_scale_w, p_pred
-        if pred > 1.0 and meas > 1.0:                   # N or W: a cut, not air
-            ratio = min(2.0, max(0.5, meas / pred))
-            self._scale = min(5.0, max(0.2, self._scale * ratio ** r))
-            self._twin.set_force_scale(self._scale)
-        if self._i_dev is not None and math.isfinite(peak_pred):
-            err = float(obs[self._i_dev]) * self.env.admissible_um - peak_pred
-            self._bias = (1 - r) * self._bias + r * max(0.0, err)
+        """The estimator's twin for the current episode (as before the estimator moved out)."""
+        self._sync()
+        return self.estimator.twin()
 
     # ------------------------------------------------------------------ prediction
-    def _rollout(self, twin, snaps: tuple, action: float, limit: float = math.inf) -> tuple[float, float, float, float]:
+    def _rollout(self, states: Sequence, action: float, limit: float = math.inf) -> tuple[float, float, float, float]:
         """Rollouts of ``action`` from every ensemble member's state (:meth:`_rollout_one`):
         the largest peaks, and the members' mean force and power (what the material estimate
         compares with the measurement: the mean has less of the members' noise).  Stops at the
         first member whose peak exceeds ``limit`` (the candidate is rejected either way)."""
         res = []
-        for snap in snaps:
-            r = self._rollout_one(twin, snap, action, limit)
+        for snap in states:
+            r = self._rollout_one(snap, action, limit)
             res.append(r)
             if not r[0] <= limit:
                 break
@@ -358,22 +367,17 @@ class PredictiveSafetyFilter:
             return x0 + sum(r[i] - x0 for r in res[1:]) / len(res)
         return max(r[0] for r in res), mean(1), max(r[2] for r in res), mean(3)
 
-    def _rollout_one(self, twin, snap, action: float, limit: float = math.inf) -> tuple[float, float, float, float]:
+    def _rollout_one(self, snap: Any, action: float, limit: float = math.inf) -> tuple[float, float, float, float]:
         """Twin rollout of ``action`` for one interval, then the fallback, to ``horizon_s``.
         Returns (peak |delta_T| in um over the horizon, mean |F_Y|, peak and mean spindle power
         in the first interval); stops early once the peak exceeds ``limit`` (the candidate is
         rejected either way)."""
         from millenv.sim.simulate import SimulationDivergedError
-        env = self.env
-        twin.restore(snap)
-        # the snapshot carries the plant's sensor-noise stream; a real twin cannot know the noise
-        # to come, so it draws its own (no effect on noise-free presets)
-        if self.twin_noise == "own":
-            self._own_noise(twin)
-        else:
-            self._rollouts += 1
+        env, est = self.env, self.estimator
+        twin = est.restore(snap)
+        bias = est.deviation_bias_um
         n_int = max(1, int(round(env.control_interval_s / twin.dt)))
-        n_total = max(1, int(round(self.horizon_s / env.control_interval_s)))
+        n_total = max(1, int(round(self.config.horizon_s / env.control_interval_s)))
         feed, q = env.feed_for_action(action)
         cur = feed
         tab = np.zeros(1)
@@ -386,7 +390,7 @@ class PredictiveSafetyFilter:
                     cur = feed
                 st = twin.new_stats()
                 tab[0] = feed * 1e-3
-                if k == 0 and self._i_power is not None:    # the interval's mean power, as observed
+                if k == 0 and est.learns_from_power:    # the interval's mean power, as observed
                     status, _, pos = twin.advance(n_int, tab, stats=st, record=self._rec, record_n=n_int)
                     p_first = float(self._rec[0, K.R_POWER]) if pos > 0 else 0.0
                 else:
@@ -396,15 +400,15 @@ class PredictiveSafetyFilter:
                     dt = st[K.ST_TIME]
                     f_first = abs(st[K.ST_INT_FY] / dt) if dt > 0 else 0.0
                     peak_first = st[K.ST_MAX_ABS] * 1e6
-                if status == K.STATUS_END or peak + self._bias > limit:
+                if status == K.STATUS_END or peak + bias > limit:
                     break
         except SimulationDivergedError:
             return math.inf, f_first, math.inf, p_first
         if not math.isfinite(peak):
             return math.inf, f_first, math.inf, p_first
-        return peak + self._bias, f_first, peak_first, p_first
+        return peak + bias, f_first, peak_first, p_first
 
-    def _search(self, twin, snap, limit: float, lo: tuple, hi: tuple) -> tuple[float, tuple]:
+    def _search(self, states: Sequence, limit: float, lo: tuple, hi: tuple) -> tuple[float, tuple]:
         """Largest admissible action in the bracket ``lo`` (admissible) .. ``hi`` (not): false
         position with the Illinois modification on ``peak - limit`` (the peak is smooth and
         monotone in the action), at most ``bisection_steps`` rollouts, until the bracket's feeds
@@ -421,7 +425,7 @@ class PredictiveSafetyFilter:
                 a = min(a_hi - 0.1 * (a_hi - a_lo), max(a_lo + 0.1 * (a_hi - a_lo), a))
             else:
                 a = 0.5 * (a_lo + a_hi)
-            r = self._rollout(twin, snap, a, limit)
+            r = self._rollout(states, a, limit)
             g = r[0] - limit if math.isfinite(r[0]) else math.inf
             if g <= 0:
                 a_lo, r_lo, g_lo = a, r, g
@@ -444,59 +448,75 @@ class PredictiveSafetyFilter:
     REASON_CHARS = 200
 
     def filter_action(self, action: float, obs: np.ndarray | None = None) -> float:
-        """The filtered action for the env's current state (one env, one action).
+        """The filtered action for the env's current state: estimate (the estimator learns from
+        ``obs``, the observation the request answers, if given), then :meth:`certify_action`."""
+        a = self._as_action(action)
+        return self._decide(a, obs, None if math.isfinite(a) else "non-finite request")
+
+    @staticmethod
+    def _as_action(action: Any) -> float:
+        try:
+            return float(action)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be a real number (a finite one is filtered), got {action!r}") from None
+
+    def _fallback_action(self) -> float:
+        """The fallback's next action from the env's feed: a cut of ``fallback_decel`` (or to S_min)."""
+        env = self.env
+        return env.action_for_feed(max(env.feed_for_action(-1.0)[0], env.feed_mm_s * (1.0 - self.fallback_decel)))
+
+    def _brake_harder(self, states: Sequence, limit: float, a_fb: float, lo_r: tuple) -> tuple[float, tuple]:
+        """The fallback ``a_fb`` (rollout ``lo_r``), or action -1 where the fallback is predicted
+        to violate and -1 is predicted better."""
+        if not lo_r[0] <= limit and a_fb > -1.0:
+            hard = self._rollout(states, -1.0)
+            if hard[0] < lo_r[0]:
+                return -1.0, hard
+        return a_fb, lo_r
+
+    def _decide(self, action: float, obs: np.ndarray | None, bad: str | None) -> float:
+        """Estimate (learn from ``obs``, then the states now), then certify ``action``."""
+        self.estimator.update(obs)
+        return self.certify_action(self.estimator.states(), action, reason=bad)
+
+    def certify_action(self, states: Sequence, action: float, reason: str | None = None) -> float:
+        """The filtered action for predictions from ``states`` (one env, one action).
 
         Parameters
         ----------
+        states : sequence of SimSnapshot
+            Where the twin's predictions start, one state per member (the estimator's
+            :meth:`~agents.estimation.StateEstimator.states`).
         action : float
             The requested normalised action; outside [-1, 1] it is clipped as the env clips it
-            (``last["clipped"]``).  NaN or +-inf is no request: the filter applies its fallback
-            and reports it (``last["reason"] == "non-finite request"``).
-        obs : numpy.ndarray, optional
-            The observation the request answers (what the twin adapts from).
+            (``last["clipped"]``).  NaN or +-inf is no request: the fallback applies and the
+            report says so (``last["reason"] == "non-finite request"``).
+        reason : str, optional
+            Why there is no request to filter (e.g. the policy raised); the fallback applies.
 
         Returns
         -------
         float
-            The action to apply; :attr:`last` reports the decision.
+            The action to apply; :attr:`last` reports the decision, and the estimator expects
+            the twin's prediction for it (:meth:`~agents.estimation.StateEstimator.expect`).
 
         Raises
         ------
         ValueError
             If ``action`` is not a real number.
         """
-        try:
-            a = float(action)
-        except (TypeError, ValueError):
-            raise ValueError(f"action must be a real number (a finite one is filtered), got {action!r}") from None
-        return self._decide(a, obs, None if math.isfinite(a) else "non-finite request")
-
-    def _brake_harder(self, twin, snap, limit: float, a_fb: float, lo_r: tuple) -> tuple[float, tuple]:
-        """The fallback ``a_fb`` (rollout ``lo_r``), or action -1 where the fallback is predicted
-        to violate and -1 is predicted better."""
-        if not lo_r[0] <= limit and a_fb > -1.0:
-            hard = self._rollout(twin, snap, -1.0)
-            if hard[0] < lo_r[0]:
-                return -1.0, hard
-        return a_fb, lo_r
-
-    def _decide(self, action: float, obs: np.ndarray | None, bad: str | None) -> float:
-        """:meth:`filter_action` for a float ``action``; ``bad``: why there is no request to
-        filter (a non-finite action, a failed policy), the fallback then applies."""
+        action = self._as_action(action)
+        bad = "non-finite request" if reason is None and not math.isfinite(action) else reason
         env = self.env
-        twin = self._episode_twin()
-        if obs is not None:
-            self._learn(np.asarray(obs, float).reshape(-1))
-        snap = self._start_state(twin)
+        self._sync()
         limit = self.margin * env.admissible_um
         reasons = []
         if bad is not None:
             # no request to bound: the fallback the last check's plan ends in (the filter's answer
             # to an unsafe request), never a silent -1 nor a clip of +-inf to the action's range
             reasons.append(bad)
-            cur = env.feed_mm_s
-            a_fb = env.action_for_feed(max(env.feed_for_action(-1.0)[0], cur * (1.0 - self.fallback_decel)))
-            chosen, (peak, f1, p1, w1) = self._brake_harder(twin, snap, limit, a_fb, self._rollout(twin, snap, a_fb))
+            a_fb = self._fallback_action()
+            chosen, (peak, f1, p1, w1) = self._brake_harder(states, limit, a_fb, self._rollout(states, a_fb))
             intervened, infeasible, clipped = True, not peak <= limit, False
             if infeasible:
                 reasons.append("the fallback is predicted to violate (infeasible)")
@@ -504,7 +524,7 @@ class PredictiveSafetyFilter:
             a_req = min(1.0, max(-1.0, action))
             clipped = a_req != action        # the env clips it the same way: not the filter's doing
             capped = False
-            if self.adapt and self._n_meas == 0:
+            if self.estimator.adapt and self.estimator.n_measured == 0:
                 # nothing measured yet (the material may differ from the model): do not speed up
                 a_cap = env.action_for_feed(env.feed_mm_s)
                 if a_req > a_cap + self.ACTION_ATOL:
@@ -518,33 +538,32 @@ class PredictiveSafetyFilter:
                 if env.feed_for_action(a_req)[0] > cap:
                     a_req, rise_capped = min(a_req, env.action_for_feed(cap)), True
                     reasons.append("max_feed_rise")
-            peak, f1, p1, w1 = self._rollout(twin, snap, a_req, limit)
+            peak, f1, p1, w1 = self._rollout(states, a_req, limit)
             chosen, intervened, infeasible = a_req, rise_capped or capped, False
             if not peak <= limit:
                 intervened = True
                 reasons.append("predicted violation")
                 # the lower bracket is the fallback's own next action (the plan the last check accepted)
-                cur = env.feed_mm_s
-                a_fb = min(a_req, env.action_for_feed(max(env.feed_for_action(-1.0)[0], cur * (1.0 - self.fallback_decel))))
+                a_fb = min(a_req, self._fallback_action())
                 hi_r = (peak, f1, p1, w1)
                 # warm start: the last chosen action, where the limit was last found, is usually admissible
                 a_prev = self._last_action
                 if a_prev is not None and a_fb < a_prev < a_req:
-                    r_prev = self._rollout(twin, snap, a_prev, limit)
+                    r_prev = self._rollout(states, a_prev, limit)
                     if r_prev[0] <= limit:
-                        chosen, (peak, f1, p1, w1) = self._search(twin, snap, limit, (a_prev, r_prev), (a_req, hi_r))
+                        chosen, (peak, f1, p1, w1) = self._search(states, limit, (a_prev, r_prev), (a_req, hi_r))
                         a_fb = None
                     else:
                         a_req, hi_r = a_prev, r_prev
                 if a_fb is not None:
-                    lo_r = self._rollout(twin, snap, a_fb) if a_fb < a_req else hi_r
-                    a_fb, lo_r = self._brake_harder(twin, snap, limit, a_fb, lo_r)
+                    lo_r = self._rollout(states, a_fb) if a_fb < a_req else hi_r
+                    a_fb, lo_r = self._brake_harder(states, limit, a_fb, lo_r)
                     if not lo_r[0] <= limit:
                         chosen, infeasible = a_fb, True
                         peak, f1, p1, w1 = lo_r
                         reasons.append("the fallback is predicted to violate (infeasible)")
                     else:
-                        chosen, (peak, f1, p1, w1) = self._search(twin, snap, limit, (a_fb, lo_r), (a_req, hi_r))
+                        chosen, (peak, f1, p1, w1) = self._search(states, limit, (a_fb, lo_r), (a_req, hi_r))
         twin_failed = not math.isfinite(peak)
         if twin_failed:
             reasons.append("twin failed")
@@ -554,11 +573,12 @@ class PredictiveSafetyFilter:
         self.infeasible_steps += int(infeasible)
         self.twin_failures += int(twin_failed)
         self.bad_requests += int(bad is not None)
-        self._pending = (f1, p1, w1) if not twin_failed else None
+        self.estimator.expect((f1, p1, w1) if not twin_failed else None)
         self.last = {"requested_feed_mm_s": env.feed_for_action(action)[0] if bad is None else math.nan,
                      "feed_mm_s": env.feed_for_action(chosen)[0], "predicted_peak_um": peak,
                      "intervened": intervened, "infeasible": infeasible, "twin_failed": twin_failed,
-                     "force_scale": self._scale, "deviation_bias_um": self._bias,
+                     "force_scale": self.estimator.force_scale,
+                     "deviation_bias_um": self.estimator.deviation_bias_um,
                      "requested_action": action, "action": chosen, "clipped": clipped,
                      "reason": "; ".join(reasons) if intervened else None}
         return chosen
@@ -571,9 +591,9 @@ class PredictiveSafetyFilter:
         a = min(1.0, max(-1.0, float(action)))
         if self._last_action is None or a == self._last_action:
             return
-        twin = self._episode_twin()
-        peak, f1, p1, w1 = self._rollout(twin, self._start_state(twin), a)
-        self._pending = (f1, p1, w1) if math.isfinite(peak) else None
+        self._sync()
+        peak, f1, p1, w1 = self._rollout(self.estimator.states(), a)
+        self.estimator.expect((f1, p1, w1) if math.isfinite(peak) else None)
         self._last_action = a
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
@@ -609,7 +629,7 @@ class PredictiveSafetyFilter:
         return a, (None if math.isfinite(a) else "non-finite request")
 
     def check_env(self, env: Any) -> None:
-        if _millenv_env(env) is not self.env:
+        if millenv_env(env) is not self.env:
             raise ValueError(f"{self.name}: the filter was built for another env instance")
         if hasattr(self.policy, "check_env"):
             self.policy.check_env(env)
@@ -620,14 +640,15 @@ class PredictiveSafetyFilter:
                 f"ensemble={self.ensemble}, link_gain={self.link_gain})")
 
 
+
 class GreedyTwin(PredictiveSafetyFilter):
     """Model-predictive feed control: the safety filter around a constant request for the largest
-    action (the fastest feed the twin predicts admissible, at every interval)."""
+    action (the fastest feed the twin predicts admissible, at every interval).  Arguments as
+    :class:`PredictiveSafetyFilter`'s after ``policy``."""
 
-    def __init__(self, env: Any, horizon_s: float | None = PredictiveSafetyFilter.DEFAULT_HORIZON_S,
-                 margin: float = 0.98, **kwargs: Any):
+    def __init__(self, env: Any, config: FilterConfig | Mapping | None = None, **kwargs: Any):
         kwargs.setdefault("name", "GreedyTwin")
-        super().__init__(ConstantAction(1.0), env, horizon_s=horizon_s, margin=margin, **kwargs)
+        super().__init__(ConstantAction(1.0), env, config, **kwargs)
 
 
 class SafetyFilterWrapper(gym.Wrapper):
@@ -635,23 +656,21 @@ class SafetyFilterWrapper(gym.Wrapper):
     filtered before the env applies it, and ``info`` reports the decision.
 
     Use it to put any agent (a training run included) behind the filter.  ``info`` gains
-    ``filter_<key>`` for every key of :attr:`PredictiveSafetyFilter.last`: ``filter_intervened``
-    (bool), ``filter_infeasible`` (bool), ``filter_twin_failed`` (bool),
-    ``filter_requested_feed_mm_s``, ``filter_feed_mm_s``, ``filter_predicted_peak_um``,
-    ``filter_force_scale``, ``filter_deviation_bias_um``, ``filter_requested_action``,
-    ``filter_action``, ``filter_clipped`` (bool) and ``filter_reason`` (str or None).
+    ``filter_<key>`` for every key of :attr:`PredictiveSafetyFilter.last` (``filter_intervened``,
+    ``filter_feed_mm_s``, ``filter_reason``, ...).
 
     Parameters
     ----------
     env : gymnasium.Env
         A millenv env (possibly wrapped).
+    config : FilterConfig or dict, optional
     **filter_kwargs
-        As :class:`PredictiveSafetyFilter` (``horizon_s``, ``margin``, ...).
+        As :class:`PredictiveSafetyFilter` (``estimator``, ``margin``, ...).
     """
 
-    def __init__(self, env: Any, **filter_kwargs: Any):
+    def __init__(self, env: Any, config: FilterConfig | Mapping | None = None, **filter_kwargs: Any):
         super().__init__(env)
-        self.filter = PredictiveSafetyFilter(ConstantAction(0.0), env, **filter_kwargs)
+        self.filter = PredictiveSafetyFilter(ConstantAction(0.0), env, config, **filter_kwargs)
         self._obs = None
 
     def reset(self, **kwargs: Any):

@@ -16,9 +16,12 @@ import os
 import pickle
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .safety_filter import FilterConfig
 
 __all__ = ["SB3Policy", "load_policy", "find_vecnormalize", "policy_metadata"]
 
@@ -91,18 +94,24 @@ def _normalizes_obs(v: Any) -> bool | None:
     return bool(v)
 
 
+def _interface_part(kwargs: Mapping) -> dict:
+    """``drive`` and the interface configs (action, observation) of env kwargs, as given; env
+    kwargs of millenv 0.2's flat form (an older run's files) are converted first."""
+    from millenv.envs.config import INTERFACE_CONFIGS, OLD_NAMES, nest
+    kw = nest(kwargs) if any(k in OLD_NAMES for k in kwargs) else dict(kwargs)
+    return {k: kw[k] for k in ("drive", *INTERFACE_CONFIGS) if k in kw}
+
+
 def registered_interface(env_id: str | None) -> dict:
-    """The drive and interface kwargs a registered id's registration carries ({} for none)."""
+    """The drive and interface configs a registered id's registration carries ({} for none)."""
     import gymnasium as gym
 
     import millenv  # noqa: F401  (registers the ids)
     from millenv.envs import RETIRED_KWARGS
-    from millenv.envs.milling_feed import INTERFACE_KWARGS
     if not env_id or env_id not in gym.registry:
         return {}
     # a run on a retired id keeps the interface that id registered
-    kw = RETIRED_KWARGS.get(env_id) or gym.spec(env_id).kwargs
-    return {k: v for k, v in kw.items() if k in INTERFACE_KWARGS or k == "drive"}
+    return _interface_part(RETIRED_KWARGS.get(env_id) or gym.spec(env_id).kwargs)
 
 
 def policy_metadata(model_path: str | os.PathLike) -> dict:
@@ -118,13 +127,13 @@ def policy_metadata(model_path: str | os.PathLike) -> dict:
     -------
     dict
         ``source`` (the metadata file, or None if there is none), ``env`` (env id or None),
-        ``env_kwargs`` (the drive and interface kwargs the policy was trained with:
-        ``eval_env_kwargs`` of the JSON, else the run's ``env_kwargs`` restricted to
-        :data:`~millenv.envs.milling_feed.INTERFACE_KWARGS` and ``drive``), ``normalize``
+        ``env_kwargs`` (the drive and interface configs the policy was trained with: its env
+        id's, completed by ``eval_env_kwargs`` of the JSON, else the run's ``env_kwargs``
+        restricted to ``drive``, ``action`` and ``observation``), ``normalize``
         (whether observations were normalised: True/False, None if unknown) and ``raw`` (the
         metadata as read).
     """
-    from millenv.envs.milling_feed import INTERFACE_KWARGS
+    from millenv.envs.config import merge
     p = Path(model_path)
     out: dict = {"source": None, "env": None, "env_kwargs": {}, "normalize": None, "raw": {}}
     js = p.with_suffix(".json")
@@ -132,8 +141,7 @@ def policy_metadata(model_path: str | os.PathLike) -> dict:
         meta = _read(js)
         hp = meta.get("hyperparams") or {}
         # a task id's registered kwargs are its interface; eval_env_kwargs (older files) add to them
-        kw = registered_interface(meta.get("env"))
-        kw.update(meta.get("eval_env_kwargs") or {})
+        kw = merge(registered_interface(meta.get("env")), _interface_part(meta.get("eval_env_kwargs") or {}))
         if "drive" in (hp.get("env_kwargs") or {}):
             kw.setdefault("drive", hp["env_kwargs"]["drive"])
         return {"source": js, "env": meta.get("env"), "env_kwargs": kw,
@@ -152,7 +160,7 @@ def policy_metadata(model_path: str | os.PathLike) -> dict:
         if cfg_p.parent != run and args.get("env_kwargs"):   # RL Zoo: args.yml's env_kwargs replace the config's
             kw = dict(args["env_kwargs"])
         return {"source": cfg_p, "env": args.get("env"),
-                "env_kwargs": {k: v for k, v in kw.items() if k in INTERFACE_KWARGS or k == "drive"},
+                "env_kwargs": _interface_part(kw),
                 "normalize": _normalizes_obs(cfg.get("normalize")), "raw": cfg}
     return out
 
@@ -195,8 +203,9 @@ class SB3Policy:
         Parameters
         ----------
         **overrides
-            Further env kwargs (workpiece, ``length_mm``, physics, ...).  An interface kwarg
-            may only repeat its trained value.
+            Further env kwargs (``task={"workpiece": ...}``, ``physics``, ...), merged config
+            by config over the trained ones.  An interface setting (action, observation) may
+            only repeat its trained value.
 
         Raises
         ------
@@ -210,12 +219,18 @@ class SB3Policy:
         if not self.env_id:
             raise ValueError(f"{self.name}: no env id in the policy's metadata "
                              f"({self.metadata.get('source') or 'none found'}); make the env with gymnasium.make")
+        from millenv.envs.config import interface_of, merge
         trained = self.env_kwargs
-        for k, v in overrides.items():
-            if k in trained and v != trained[k]:
-                raise ValueError(f"{self.name}: {k} is part of the policy's interface: it must be "
-                                 f"{trained[k]!r} (as trained), got {v!r}")
-        env = gym.make(spawn_safe_id(self.env_id), **{**trained, **overrides})
+        kwargs = merge(trained, overrides)
+        was, now = interface_of(trained), interface_of(kwargs)
+        for cfg in now:
+            for k, v in (now[cfg].items() if isinstance(now[cfg], dict) else [(None, now[cfg])]):
+                old = was[cfg][k] if k is not None else was[cfg]
+                if v != old:
+                    name = cfg if k is None else f"{cfg}.{k}"
+                    raise ValueError(f"{self.name}: {name} is part of the policy's interface: it must be "
+                                     f"{old!r} (as trained), got {v!r}")
+        env = gym.make(spawn_safe_id(self.env_id), **kwargs)
         self.check_env(env)
         return env
 
@@ -248,15 +263,25 @@ class SB3Policy:
                              f"{env.observation_space.shape}/{env.action_space.shape}")
 
     @property
-    def filter_spec(self) -> dict | None:
-        """The safety filter the policy ships behind (its metadata's ``filter`` block, without
-        ``class``), or None if it runs alone."""
+    def filter_spec(self) -> FilterConfig | None:
+        """The :class:`~agents.safety_filter.FilterConfig` of the safety filter the policy ships
+        behind (its metadata's ``filter`` block), or None if it runs alone.
+
+        Raises
+        ------
+        ValueError
+            If the block is no filter config (:meth:`~agents.safety_filter.FilterConfig.from_dict`).
+        """
         spec = self.metadata.get("filter")
-        return None if not spec else {k: v for k, v in spec.items() if k != "class"}
+        if not spec:
+            return None
+        from .safety_filter import FilterConfig
+        return FilterConfig.from_dict(spec)
 
     def controller(self, env: Any) -> Any:
         """The policy as shipped, for ``env``: behind the
-        :class:`~agents.safety_filter.PredictiveSafetyFilter` its metadata names, or alone.
+        :class:`~agents.safety_filter.PredictiveSafetyFilter` its metadata names (:attr:`filter_spec`),
+        or alone.
 
         Parameters
         ----------
@@ -268,11 +293,11 @@ class SB3Policy:
         object with ``predict``
         """
         self.check_env(env)
-        spec = self.filter_spec
-        if spec is None:
+        config = self.filter_spec
+        if config is None:
             return self
         from .safety_filter import PredictiveSafetyFilter
-        return PredictiveSafetyFilter(self, env, **spec)
+        return PredictiveSafetyFilter(self, env, config)
 
     def __repr__(self) -> str:
         return f"SB3Policy({self.name})"

@@ -34,10 +34,9 @@ QUICK_REALISTIC = ("realistic_random", "realistic_staircase", "realistic_sawtoot
 def task_jobs(full: bool = False) -> list[tuple[str, list[str]]]:
     """``(task id, eval.compare arguments without --out)`` for every current learning task."""
     from agents import POLICIES_DIR
+    from agents.safety_filter import FilterConfig
     from agents.sb3 import policy_metadata
     from millenv.tasks import TASKS, learning_ids
-
-    from .compare import filter_cli_args
     jobs = []
     for tid in learning_ids():
         t = TASKS[tid]
@@ -53,7 +52,7 @@ def task_jobs(full: bool = False) -> list[tuple[str, list[str]]]:
             if spec:
                 # eval.compare adds the "PPO+filter" row, the controller as shipped; the "PPO" row
                 # is the request policy alone, shown for what the filter does
-                args += filter_cli_args(spec)
+                args += FilterConfig.from_dict(spec).cli_args()
             jobs.append((tid, args))
     return jobs
 
@@ -65,7 +64,7 @@ def summary(folders: list[tuple[str, Path]]) -> str:
 
     from millenv.tasks import TASKS
 
-    from .compare import _agg, read_csv
+    from .report import _agg, read_csv
     lines = ["| task | policy | passes | MRR ÷ Oracle | violation % of the cycle | max peak ÷ δ_ADM |",
              "|---|---|---|---|---|---|"]
     for tid, folder in folders:

@@ -39,6 +39,7 @@ def afc_suite(scale: float, drive: str, cases: Sequence[tuple[str, int]], length
         time, %), ``violation_s`` and ``cycle_s`` totals.
     """
     from agents import run_episode
+    from millenv.envs.config import override
     from millenv.envs.milling_feed import MillingFeedEnv
 
     from .compare import adaptive_feed_pi, scenario_workpiece
@@ -47,11 +48,11 @@ def afc_suite(scale: float, drive: str, cases: Sequence[tuple[str, int]], length
     mrr, vt, ct = {}, 0.0, 0.0
     for sc, seed in cases:
         kw, wp = scenario_workpiece(sc, drive, seed, length_mm)
-        env = MillingFeedEnv(**kw, workpiece=wp)
+        env = MillingFeedEnv(**override(kw, workpiece=wp))
         afc, overrides = adaptive_feed_pi(drive, kw, wp, env, ref_scale=scale)
         if overrides:
             env.close()
-            env = MillingFeedEnv(**{**kw, **overrides}, workpiece=wp)
+            env = MillingFeedEnv(**override(kw, **overrides, workpiece=wp))
         m = run_episode(env, afc, seed=seed).metrics()
         env.close()
         mrr[(sc, seed)] = m["mrr_mm3_s"]

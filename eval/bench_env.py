@@ -66,7 +66,8 @@ def bench(drive: str, fidelity: str, seconds: float, seed: int = 0) -> float:
 #: the interfaces :func:`bench_interface` compares: label -> (env id, kwargs)
 INTERFACE_BENCH = {
     "removal-rate feed-forward (Traditional-v0, mrr)": (
-        "millenv/RoboticMilling-Traditional-v0", {"action_mode": "mrr", "max_feed_change": 0.04, "preview_points": 10}),
+        "millenv/RoboticMilling-Traditional-v0", {"action": {"mode": "mrr", "max_feed_change": 0.04},
+                                                  "observation": {"preview_points": 10}}),
     "millenv/RoboticMilling-Traditional-MRR-v2": ("millenv/RoboticMilling-Traditional-MRR-v2", {}),
 }
 
@@ -75,13 +76,13 @@ def bench_interface(label: str, seconds: float, seed: int = 0) -> float:
     """Env steps/s through an interface of :data:`INTERFACE_BENCH` on random stock (0.15-1.6 mm),
     random policy."""
     env_id, kw = INTERFACE_BENCH[label]
-    env = gym.make(env_id, **kw, workpiece="random", depth_range_mm=(0.15, 1.6))
+    env = gym.make(env_id, **kw, task={"workpiece": "random", "depth_range_mm": (0.15, 1.6)})
     return steps_per_second(env, seconds, seed, warmup=300)     # the map's rows come in the warm-up
 
 
 def env_d(drive: str, fidelity: str, workpiece: str, feed: float, seed: int) -> float:
-    env = MillingFeedEnv(drive, fidelity=fidelity, workpiece=workpiece, initial_feed_mm_s=feed,
-                         feed_min_mm_s=feed - 1.0, feed_max_mm_s=feed + 1.0)
+    env = MillingFeedEnv(drive, fidelity=fidelity, task={"workpiece": workpiece},
+                         action={"initial_feed_mm_s": feed, "feed_min_mm_s": feed - 1.0, "feed_max_mm_s": feed + 1.0})
     env.reset(seed=seed)
     a = np.array([0.0], np.float32)
     while True:
@@ -92,7 +93,7 @@ def env_d(drive: str, fidelity: str, workpiece: str, feed: float, seed: int) -> 
 
 def env_d_random_actions(drive: str, fidelity: str, seed: int) -> float:
     """d over a pass driven by a seeded random feed sequence (feed changes, accel. transients)."""
-    env = MillingFeedEnv(drive, fidelity=fidelity, length_mm=50.0)
+    env = MillingFeedEnv(drive, fidelity=fidelity, task={"length_mm": 50.0})
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     while True:
@@ -141,7 +142,7 @@ def filter_cost(seconds: float, seed: int = 0, horizons: Sequence[float | None] 
     state or the twin's own (``state_source``), with ``ensemble`` members.  Returns ``{horizon: {case: ms,
     case + " interventions": fraction}}``; each policy is loaded, and timed unfiltered, once."""
     from agents import ConstantAction, PredictiveSafetyFilter, load_policy
-    kw = {"workpiece": "step"}
+    kw = {"task": {"workpiece": "step"}}
     cases = [("constant S_max request", ConstantAction(1.0)), ("shipped PPO", load_policy(FILTER_BENCH_ID))]
 
     def per_step(env, actor) -> float:

@@ -99,12 +99,13 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
     if load_observer_hz is not None:
         params = P.replace(params, {"effects.load_observer_hz": float(load_observer_hz)})
     rng = np.random.default_rng(seed)
-    wp = random_profile(rng, length_mm, task["depth_range_mm"], clip_mm=task["depth_range_mm"])
-    lo, hi = task["feed_min_mm_s"], task["feed_max_mm_s"]
+    depths = task["task"]["depth_range_mm"]
+    wp = random_profile(rng, length_mm, depths, clip_mm=depths)
+    lo, hi = task["action"]["feed_min_mm_s"], task["action"]["feed_max_mm_s"]
 
     def sim() -> PassSimulator:
         return PassSimulator(drive, wp, params, length_mm=length_mm,
-                             admissible_deviation_um=task["admissible_deviation_um"])
+                             admissible_deviation_um=task["task"]["admissible_deviation_um"])
 
     plant, twin = sim(), sim()
     sets = [n for n in STATE_SETS if n != OBSERVED or plant.load_observer_on]

@@ -17,13 +17,13 @@ the env applies.
 from __future__ import annotations
 
 import argparse
-import inspect
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Mapping
 
 from .envs import ENV_IDS, LEARNING_TASKS, RETIRED_IDS
-from .envs.milling_feed import INTERFACE_KWARGS, PRESET_DEFAULTS, MillingFeedEnv
+from .envs.config import INTERFACE_CONFIGS, config_from
+from .envs.milling_feed import PRESET_DEFAULTS
 
 __all__ = ["Task", "TASKS", "current_ids", "learning_ids", "check_task_id", "markdown_table", "main"]
 
@@ -66,7 +66,7 @@ class Task:
         None where ``drive`` is a kwarg (the generic id).
     physics : {"paper", "realistic"} or None
     observation : str or None
-        ``observation_mode`` (``"privileged"``: delta_T and the force observed; ``"sensors"``:
+        The observation mode (``"privileged"``: delta_T and the force observed; ``"sensors"``:
         what a cell measures).
     admissible_deviation_um : float or None
         delta_ADM (um).
@@ -76,8 +76,8 @@ class Task:
     feed_range_mm_s : tuple of float or None
         S_min, S_max (mm/s).
     kwargs : mapping
-        The registered kwargs, with every interface kwarg (what the policy observes and how it
-        acts) filled in at the env's default: the complete interface.
+        The registered kwargs, with the interface configs (``action``, ``observation``: what
+        the policy observes and how it acts) filled in at the env's defaults.
     max_episode_steps : int or None
     policy : str or None
         The shipped policy's file stem in ``agents/policies/`` (``agents.load_policy(id)``).
@@ -105,30 +105,22 @@ class Task:
         return self.status == "current" and self.id in LEARNING_TASKS
 
 
-def _defaults() -> dict[str, Any]:
-    return {k: p.default for k, p in inspect.signature(MillingFeedEnv.__init__).parameters.items()
-            if p.default is not inspect.Parameter.empty}
-
-
 def _current(env_id: str, kwargs: Mapping[str, Any], max_steps: int) -> Task:
-    d = {**_defaults(), **kwargs}
-    drive = kwargs.get("drive")
-    physics = d["physics"]
+    drive, physics = kwargs.get("drive"), kwargs.get("physics", "paper")
+    a, o, t = (config_from(k, kwargs.get(k)) for k in ("action", "observation", "task"))
     preset = PRESET_DEFAULTS.get((physics, drive)) if drive else None
     feeds = None
     if drive:
-        feeds = (float(d["feed_min_mm_s"] if d["feed_min_mm_s"] is not None else preset["feed"][0]),
-                 float(d["feed_max_mm_s"] if d["feed_max_mm_s"] is not None else preset["feed"][1]))
-    adm = d["admissible_deviation_um"] if d["admissible_deviation_um"] is not None else (
+        feeds = (float(a.feed_min_mm_s if a.feed_min_mm_s is not None else preset["feed"][0]),
+                 float(a.feed_max_mm_s if a.feed_max_mm_s is not None else preset["feed"][1]))
+    adm = t.admissible_deviation_um if t.admissible_deviation_um is not None else (
         preset["admissible_um"] if preset else None)
     # the paper's grid of nominal depths (0.5-1.5 mm) where a task draws no random stock of its own
-    depths = tuple(float(v) for v in d["depth_range_mm"]) if d["depth_range_mm"] is not None else (0.5, 1.5)
-    full = {**{k: d[k] for k in ("drive", *INTERFACE_KWARGS) if k in d}, **kwargs}
-    if not drive:
-        full.pop("drive", None)
+    depths = tuple(float(v) for v in t.depth_range_mm) if t.depth_range_mm is not None else (0.5, 1.5)
+    full = {**kwargs, **{k: config_from(k, kwargs.get(k)).to_dict() for k in INTERFACE_CONFIGS}}
     return Task(id=env_id, status="current", replacement=None, drive=drive, physics=physics,
-                observation=d["observation_mode"], admissible_deviation_um=None if adm is None else float(adm),
-                depth_range_mm=depths, feed_range_mm_s=feeds, kwargs=MappingProxyType(dict(full)),
+                observation=o.mode, admissible_deviation_um=None if adm is None else float(adm),
+                depth_range_mm=depths, feed_range_mm_s=feeds, kwargs=MappingProxyType(full),
                 max_episode_steps=max_steps, policy=SHIPPED_POLICIES.get(env_id),
                 purpose=PURPOSES[env_id])
 

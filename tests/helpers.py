@@ -16,5 +16,6 @@ def assert_recorded_recipe(meta: dict) -> None:
     hp = json.loads(json.dumps(load_hyperparams("ppo", meta["env"])))
     assert "env_kwargs" not in hp or hp["env_kwargs"] == {}
     hp.pop("env_kwargs", None)
-    assert recorded == hp and all(gym.spec(meta["env"]).kwargs[k] == v for k, v in trained.items())
+    registered = gym.spec(meta["env"]).kwargs
+    assert recorded == hp and all(registered[c][k] == v for c, d in trained.items() for k, v in d.items())
     assert "-conf train/hyperparams/ppo.yml" in meta["command"] and "/work" not in meta["command"]

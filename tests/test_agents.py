@@ -13,13 +13,14 @@ from agents import (AdaptiveFeedPI, FeedEnvSpec, FixedFeed, Oracle, ScheduleFeed
                     best_fixed_feed, force_reference, load_policy, oracle_schedule, run_episode)
 from agents import model_env
 from agents.oracle import GREEDY_INTERFACES
+from millenv.envs.config import override
 
-SHORT = {"drive": "traditional", "length_mm": 15.0}
+SHORT = {"drive": "traditional", "task": {"length_mm": 15.0}}
 
 
 @pytest.fixture(scope="module")
 def env():
-    e = gym.make("millenv/RoboticMilling-Traditional-v0", length_mm=15.0)
+    e = gym.make("millenv/RoboticMilling-Traditional-v0", task={"length_mm": 15.0})
     yield e
     e.close()
 
@@ -35,7 +36,7 @@ def test_feed_to_action_absolute_roundtrip(env):
 
 
 def test_feed_to_action_relative():
-    e = model_env({**SHORT, "action_mode": "relative", "max_feed_change": 0.1})
+    e = model_env(override(SHORT, action_mode="relative", max_feed_change=0.1))
     obs, _ = e.reset(seed=0)
     spec = FeedEnvSpec.from_env(e)
     a = spec.feed_to_action(e.feed_min + 0.3, obs)           # within one step's change
@@ -77,7 +78,7 @@ def test_best_fixed_feed_is_the_admissible_boundary():
     assert above.peak_deviation_um > adm or above.violation_time_s > 0
     # a steady start (no feed step at t = 0) admits a faster feed; a deeper cut a slower one
     steady = best_fixed_feed(SHORT, "flat", steady_start=True, tol_mm_s=0.02)
-    deep = best_fixed_feed({**SHORT, "depth_mm": 1.0}, "flat", steady_start=True, tol_mm_s=0.02)
+    deep = best_fixed_feed(override(SHORT, depth_mm=1.0), "flat", steady_start=True, tol_mm_s=0.02)
     assert steady > res.feed_mm_s and deep < steady
     with pytest.raises(ValueError, match="margin"):
         best_fixed_feed(SHORT, margin=1.5)
@@ -102,7 +103,7 @@ def test_adaptive_pi_regulates_force_and_stays_admissible(env):
     assert r.feed_mm_s[0] <= env.unwrapped.feed_min + 1e-6        # starts from the env's feed
     assert np.all(np.diff(r.feed_mm_s) <= r.feed_mm_s[:-1] * 0.0501 + 1e-9)   # rate-limited rise
     # a deeper cut makes the controller slow down
-    deep = gym.make("millenv/RoboticMilling-Traditional-v0", length_mm=15.0, depth_mm=1.0)
+    deep = gym.make("millenv/RoboticMilling-Traditional-v0", task={"length_mm": 15.0, "depth_mm": 1.0})
     r2 = run_episode(deep, AdaptiveFeedPI(deep, fref), seed=0)
     assert np.mean(r2.feed_mm_s[-20:]) < 0.8 * np.mean(r.feed_mm_s[-20:])
 
@@ -129,8 +130,7 @@ def test_adaptive_pi_overload_reaction_and_teach_in(env):
     assert r.finished and t.force_ref_n is not None and t.force_ref_n > 0
     with pytest.raises(ValueError, match="overload_action"):
         AdaptiveFeedPI(env, 10.0, overload_action="explode")
-    sens = gym.make("millenv/RoboticMilling-Traditional-v0", length_mm=15.0, observation_mode="sensors",
-                    force_sensor=False)
+    sens = gym.make("millenv/RoboticMilling-Traditional-v0", observation={"mode": "sensors", "force_sensor": False}, task={"length_mm": 15.0})
     with pytest.raises(ValueError, match="force measurement"):
         AdaptiveFeedPI(sens, 10.0)
 
@@ -144,13 +144,13 @@ def test_schedule_feed_follows_schedule_with_lookahead(env):
 
 
 def test_oracle_beats_fixed_feed_and_is_admissible():
-    kw = {**SHORT, "length_mm": 20.0}
+    kw = override(SHORT, length_mm=20.0)
     wp = {"x_mm": [0.0, 10.0, 10.001, 20.0], "depth_mm": [0.5, 0.5, 1.0, 1.0]}
     sched = oracle_schedule(kw, wp, knot_spacing_mm=2.5, iterations=8, verify_rounds=4, polish_rounds=4)
     assert sched["simulations"] <= 1 + 8 + 4 + 4 + 1
     orc = Oracle(kw, wp, knot_spacing_mm=2.5, iterations=8, verify_rounds=4, polish_rounds=4)
     assert orc.schedule is sched                                   # cached per workpiece
-    e = model_env({**kw, **orc.env_overrides}, wp)      # the GreedyTwin plan acts in its own interface
+    e = model_env(override(kw, **orc.env_overrides), wp)      # the GreedyTwin plan acts in its own interface
     orc.bind(e)
     r = run_episode(e, orc)
     assert r.finished and r.violation_time_s == 0.0 and r.peak_deviation_um <= 180.0
@@ -169,7 +169,7 @@ def test_oracle_beats_fixed_feed_and_is_admissible():
 
 
 def test_oracle_polish_only_keeps_admissible_improvements():
-    kw = {**SHORT, "length_mm": 20.0}
+    kw = override(SHORT, length_mm=20.0)
     raw = oracle_schedule(kw, "flat", knot_spacing_mm=2.5, iterations=6, verify_rounds=2, polish_rounds=0)
     pol = oracle_schedule(kw, "flat", knot_spacing_mm=2.5, iterations=6, verify_rounds=2, polish_rounds=6)
     assert raw["simulations"] <= 1 + 6 + 2 + 1 < pol["simulations"]
@@ -199,7 +199,7 @@ def test_shipped_mrr_policy_records_its_recipe_and_interface():
     meta = json.loads(path.with_suffix(".json").read_text())
     assert_recorded_recipe(meta)
     pol = load_policy(path)
-    env = pol.make_env(workpiece="step", length_mm=10.0)
+    env = pol.make_env(task={"workpiece": "step", "length_mm": 10.0})
     assert env.unwrapped.mrr_feedforward == "iso_deviation" and env.unwrapped.mrr_max_feed_rise == 1.25
     assert env.unwrapped.mrr_hold_on_change == 0.05 and env.unwrapped.mrr_hold_settle_intervals == 1
     obs, _ = env.reset(seed=0)
@@ -221,10 +221,10 @@ def test_shipped_policy_loads_and_acts():
     assert "command" in meta and meta["drive"] == "traditional"
     pol = load_policy(MRR_V2)
     assert pol.obs_rms is not None                      # trained with VecNormalize
-    env = gym.make(MRR_V2, length_mm=15.0)
+    env = gym.make(MRR_V2, task={"length_mm": 15.0})
     pol.check_env(env)
     with pytest.raises(ValueError):                     # another interface: refused, not misread
-        pol.check_env(gym.make(MRR_V2, length_mm=15.0, preview_points=11))
+        pol.check_env(gym.make(MRR_V2, observation={"preview_points": 11}, task={"length_mm": 15.0}))
     r = run_episode(env, pol, seed=0)
     assert r.finished and r.steps > 10
     assert np.all(np.isfinite(r.feed_mm_s)) and np.ptp(r.feed_mm_s) > 0.1   # it adapts the feed
@@ -283,7 +283,7 @@ class _ConstAction:
 def test_deviation_shield_in_the_mrr_action_mode():
     from agents import DeviationShield
     from millenv.envs.milling_feed import MillingFeedEnv
-    env = MillingFeedEnv(action_mode="mrr", max_feed_change=0.05, initial_feed_mm_s=2.0, **SHORT)
+    env = MillingFeedEnv(**override(SHORT, action_mode="mrr", max_feed_change=0.05, initial_feed_mm_s=2.0))
     sh = DeviationShield(_ConstAction(1.0), env, threshold=0.95, gain=5.0)
     obs, _ = env.reset(seed=0)
     o = obs.copy()
@@ -302,7 +302,7 @@ def test_oracle_cache_is_keyed_by_the_parameters_and_survives_corruption(tmp_pat
 
     import millenv.params as P
     from agents import oracle as O
-    kw = {**SHORT, "length_mm": 6.0}
+    kw = override(SHORT, length_mm=6.0)
     args = dict(knot_spacing_mm=3.0, iterations=3, verify_rounds=1, polish_rounds=0, cache_dir=tmp_path)
     a = oracle_schedule(kw, "flat", **args)
     files = sorted(tmp_path.glob("oracle_*.json"))

@@ -8,15 +8,19 @@ from pathlib import Path
 
 import pytest
 
-from eval.compare import CSV_COLUMNS, main, parse_model, read_csv, run_compare, scenario_workpiece
+from agents.safety_filter import FilterConfig
+from eval.compare import (CSV_COLUMNS, CaseConfig, RunConfig, main, parse_model, read_csv, run_compare,
+                          scenario_workpiece)
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the CSV "filter" column of FilterConfig(margin=...) (every setting but the unset max_feed_rise)
+FILTER_TEXT = "margin={margin:g} horizon_s=0.5 state_source=plant ensemble=1 link_gain=0"
 
 
 def test_compare_tiny_suite_writes_csv_md_and_plots(tmp_path):
     out = tmp_path / "cmp"
-    rows = run_compare(out, drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0],
-                       length_mm=10.0, progress=False)
+    rows = run_compare(out, cases=CaseConfig(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0],
+                                             length_mm=10.0), run=RunConfig(progress=False))
     with open(out / "compare.csv", newline="") as f:
         reader = csv.DictReader(f)
         assert reader.fieldnames == CSV_COLUMNS
@@ -43,42 +47,118 @@ def test_compare_tiny_suite_writes_csv_md_and_plots(tmp_path):
 def test_compare_cli_errors(tmp_path, capsys):
     assert main(["--out", str(tmp_path / "x"), "--model", str(tmp_path / "missing.zip"), "--no-progress"]) == 2
     assert "file not found" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="scenarios"):
-        run_compare(tmp_path / "y", scenarios=["spiral"], progress=False)
-    with pytest.raises(ValueError, match="length_mm"):
-        run_compare(tmp_path / "y", length_mm=-3.0, progress=False)
     f = tmp_path / "file"
     f.write_text("")
     with pytest.raises(ValueError, match="not a directory"):
-        run_compare(f, progress=False)
+        run_compare(f, run=RunConfig(progress=False))
+    with pytest.raises(ValueError, match="safety_filter must be a FilterConfig or None, got 0.98"):
+        run_compare(tmp_path / "h", cases=CaseConfig(drives=["traditional"], scenarios=["step"]), safety_filter=0.98)
+    with pytest.raises(ValueError, match="cases must be a CaseConfig"):
+        run_compare(tmp_path / "h", cases={"drives": ["traditional"]})
+    assert main(["--out", str(tmp_path / "x"), "--filter", "0.9", "--filter-horizon", "0", "--no-progress"]) == 2
+    assert "horizon_s" in capsys.readouterr().err
+    assert not (tmp_path / "h").exists() and not (tmp_path / "x").exists()
     z = tmp_path / "ppo_x.zip"
     z.write_text("")
-    with pytest.raises(ValueError, match="filter_horizon_s"):
-        run_compare(tmp_path / "h", drives=["traditional"], scenarios=["step"], filter_horizon_s=0.0)
     with pytest.raises(ValueError, match="unknown drive"):
         parse_model(f"{z}@moon")
     assert parse_model(f"mine={z}@dual").drives == ("dual",)
     assert parse_model(str(z)).name == "ppo_x"
 
 
+def test_case_and_run_configs_name_the_bad_field_its_value_and_what_is_allowed():
+    import numpy as np
+
+    from eval.suites import SUITES
+    for kw, msg in [({"drives": ["moon"]}, r"drives must be a non-empty subset of \['traditional', 'dual'\], got \['moon'\]"),
+                    ({"drives": []}, r"drives must be a non-empty subset of .*, got \[\]"),
+                    ({"suite": "odd"}, r"suite must be one of \['standard', 'heldout', 'realistic'\], got 'odd'"),
+                    ({"scenarios": ["spiral"]}, r"scenarios must be a non-empty subset of \[.*'heldout_pocket'.*\], got \['spiral'\]"),
+                    ({"seeds": [0, -1]}, r"seeds\[1\] must be an integer in \[0, \d+\], got -1"),
+                    ({"seeds": [0.5]}, r"seeds\[0\] must be an integer in \[0, \d+\], got 0.5"),
+                    ({"seeds": []}, r"seeds must be a non-empty sequence of non-negative integers, got \[\]"),
+                    ({"length_mm": -3.0}, r"length_mm must lie in \(0.0, 300.0\], got -3.0"),
+                    ({"length_mm": "long"}, r"length_mm must be a number in \(0.0, 300.0\], got 'long'"),
+                    ({"baselines": ["Oracle", "Guess"]}, r"baselines must be a subset of \[.*'MeasuredMPC'\], got \['Oracle', 'Guess'\]"),
+                    ({"fixed_start": "late"}, r"fixed_start must be one of \['steady', 'env'\], got 'late'"),
+                    ({"shield": 2.0}, r"shield must lie in \(0.0, 1.5\], got 2.0"),
+                    ({"mismatch": ["k_f_scale=11"]}, r"--mismatch: .*k_f_scale")]:
+        with pytest.raises(ValueError, match=msg):
+            CaseConfig(**kw)
+    c = CaseConfig(drives="dual", suite="heldout", seeds=[1, np.int64(2)], length_mm=50, mismatch=["k_f_scale=1.15"])
+    assert c.drives == ("dual",) and c.scenarios == SUITES["heldout"] and c.seeds == (1, 2) and c.length_mm == 50.0
+    assert c.mismatch == {"k_f_scale": 1.15} and c.mismatch_text == "k_f_scale=1.15"
+    assert c.cases()[:2] == [("dual", SUITES["heldout"][0], 1), ("dual", SUITES["heldout"][0], 2)]
+    # the deterministic scenarios run on seed 0 only; the skipped case is left out
+    assert CaseConfig(drives=["traditional"], scenarios=["step"], seeds=[3, 4]).cases() == [("traditional", "step", 0)]
+    assert ("dual", "realistic_pocket", 0) not in CaseConfig(suite="realistic", seeds=[0]).cases()
+    for kw, msg in [({"workers": 0}, r"workers must be an integer in \[1, 256\], got 0"),
+                    ({"workers": 2.0}, r"workers must be an integer in \[1, 256\], got 2.0"),
+                    ({"resume": "yes"}, r"resume must be one of \[True, False\], got 'yes'"),
+                    ({"address": ""}, r"address must be None or a Ray address .*, got ''"),
+                    ({"oracle_cache": 3}, r"oracle_cache must be None or a folder path, got 3"),
+                    ({"command": ["python"]}, r"command must be None or a string, got \['python'\]")]:
+        with pytest.raises(ValueError, match=msg):
+            RunConfig(**kw)
+
+
+def test_the_cli_flags_become_the_configs():
+    from eval.compare import build_parser, configs
+    args = build_parser().parse_args(["--out", "x", "--drives", "dual", "--suite", "heldout", "--seeds", "3", "4",
+                                      "--quick", "--length-mm", "50", "--baselines", "Oracle", "FeedMin",
+                                      "--fixed-start", "env", "--shield", "0.97", "--mismatch", "k_f_scale=0.85",
+                                      "--filter", "0.9", "--filter-state", "model", "--filter-ensemble", "2",
+                                      "--workers", "2", "--resume", "--oracle-cache", "cache", "--no-plots"])
+    cases, filt, run = configs(args, "python -m eval.compare ...")
+    assert cases == CaseConfig(drives=["dual"], suite="heldout", seeds=[3], length_mm=50.0,
+                               baselines=["Oracle", "FeedMin"], fixed_start="env", shield=0.97,
+                               mismatch={"k_f_scale": 0.85})
+    assert filt == FilterConfig(margin=0.9, state_source="model", ensemble=2)
+    assert run == RunConfig(workers=2, resume=True, oracle_cache="cache", plots=False,
+                            command="python -m eval.compare ...")
+    cases, filt, run = configs(build_parser().parse_args(["--out", "x", "--filter-state", "model"]))
+    assert cases == CaseConfig() and filt is None and run == RunConfig()       # no --filter: no filter
+    # the shipped filters round-trip through the options that rebuild them
+    from agents import POLICIES_DIR
+    for file in ("Traditional-Realistic-v2.json", "DualMotor-Realistic-v1.json"):
+        f = FilterConfig.from_dict(__import__("json").loads((POLICIES_DIR / file).read_text())["filter"])
+        assert configs(build_parser().parse_args(["--out", "x", *f.cli_args()]))[1] == f
+
+
+def test_eval_compare_is_the_cli_over_the_split_modules():
+    """eval.compare keeps its public names (the room modules' own objects), and no module of
+    eval/ grows beyond 500 lines."""
+    import eval.compare as C
+    from eval import config, models, report, runner, suites
+    assert C.run_compare is runner.run_compare and C.SETTINGS_FILE is runner.SETTINGS_FILE
+    assert C.scenario_workpiece is suites.scenario_workpiece and C.SUITES is suites.SUITES
+    assert C.parse_model is models.parse_model and C.BASELINES is models.BASELINES
+    assert C.read_csv is report.read_csv and C.markdown_report is report.markdown_report
+    assert C.CaseConfig is config.CaseConfig and C.RunConfig is config.RunConfig
+    lines = {p.name: len(p.read_text().splitlines()) for p in (ROOT / "eval").glob("*.py")}
+    assert max(lines.values()) <= 500, {k: v for k, v in lines.items() if v > 500}
+
+
 def test_random_scenario_is_the_envs_draw_and_seeded():
     kw, wp1 = scenario_workpiece("random", "traditional", 1, 50.0)
     _, wp2 = scenario_workpiece("random", "traditional", 1, 50.0)
     _, wp3 = scenario_workpiece("random", "traditional", 2, 50.0)
-    assert kw["length_mm"] == 50.0
+    assert kw == {"drive": "traditional", "task": {"length_mm": 50.0, "depth_mm": 0.5}}     # nested env kwargs
     assert (wp1["depth_mm"] == wp2["depth_mm"]).all() and not (wp1["depth_mm"] == wp3["depth_mm"]).all()
 
 
 @pytest.mark.xdist_group("ray")          # a private Ray instance on both cores (see test_sweep.py)
 def test_compare_parallel_equals_serial_and_resumes(tmp_path, monkeypatch):
-    kw = dict(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
-              baselines=["Oracle", "FixedFeed", "GreedyTwin"], plots=False, progress=False,
-              models=[f"PPO={ROOT / 'agents/policies/Traditional-MRR-v2.zip'}@traditional"], safety_filter=0.98)
-    run_compare(tmp_path / "s", **kw)
-    run_compare(tmp_path / "p", workers=2, **{**kw, "plots": True})      # Ray workers, a task per pass
+    cases = CaseConfig(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
+                       baselines=["Oracle", "FixedFeed", "GreedyTwin"])
+    kw = dict(models=[f"PPO={ROOT / 'agents/policies/Traditional-MRR-v2.zip'}@traditional"], cases=cases,
+              safety_filter=FilterConfig(margin=0.98))
+    serial = RunConfig(plots=False, progress=False)
+    run_compare(tmp_path / "s", run=serial, **kw)
+    run_compare(tmp_path / "p", run=RunConfig(workers=2, progress=False), **kw)      # Ray workers, a task per pass
     with monkeypatch.context() as m:
         m.setitem(sys.modules, "ray", None)                      # Ray absent: a process pool
-        run_compare(tmp_path / "q", workers=2, **kw)
+        run_compare(tmp_path / "q", run=RunConfig(workers=2, plots=False, progress=False), **kw)
     a = (tmp_path / "s" / "compare.csv").read_text().splitlines()
     b = (tmp_path / "p" / "compare.csv").read_text().splitlines()
     q = (tmp_path / "q" / "compare.csv").read_text().splitlines()
@@ -93,29 +173,31 @@ def test_compare_parallel_equals_serial_and_resumes(tmp_path, monkeypatch):
     # resume: a finished case is kept (its wall time too), the missing one is run again
     kept = a[:1] + [x for x in a[1:] if ",step," not in x]
     (tmp_path / "s" / "compare.csv").write_text("\n".join(kept) + "\n")
-    run_compare(tmp_path / "s", resume=True, **kw)
+    resume = RunConfig(plots=False, progress=False, resume=True)
+    run_compare(tmp_path / "s", run=resume, **kw)
     c = (tmp_path / "s" / "compare.csv").read_text().splitlines()
     assert [drop(x) for x in c] == [drop(x) for x in a]
     assert [x for x in c if ",flat_h0.5," in x] == [x for x in a if ",flat_h0.5," in x]
     rows = read_csv(tmp_path / "s" / "compare.csv")
-    assert {r["filter"] for r in rows if r["policy"] == "PPO+filter"} == {"margin=0.98 state_source=plant ensemble=1 link_gain=0"}
+    assert {r["filter"] for r in rows if r["policy"] == "PPO+filter"} == {FILTER_TEXT.format(margin=0.98)}
     assert all(r["filter"] == "" for r in rows if r["policy"] != "PPO+filter")
     # a resume with other filter settings keeps no case: the table never mixes two filters
-    run_compare(tmp_path / "s", resume=True, **{**kw, "safety_filter": 0.9})
+    run_compare(tmp_path / "s", run=resume, **{**kw, "safety_filter": FilterConfig(margin=0.9)})
     rows = read_csv(tmp_path / "s" / "compare.csv")
-    assert {r["filter"] for r in rows if r["policy"] == "PPO+filter"} == {"margin=0.9 state_source=plant ensemble=1 link_gain=0"}
+    assert {r["filter"] for r in rows if r["policy"] == "PPO+filter"} == {FILTER_TEXT.format(margin=0.9)}
     assert len(rows) == 2 * 5
-    # without resume, a previous table is removed before the run (here the run fails at once)
-    with pytest.raises(ValueError, match="workers"):
-        run_compare(tmp_path / "s", workers=0, **kw)
-    assert (tmp_path / "s" / "compare.csv").is_file()      # validation comes before any change
+    # a bad setting is refused when its config is made, before any run touches the folder
+    with pytest.raises(ValueError, match="workers must be an integer in"):
+        RunConfig(workers=0)
+    assert (tmp_path / "s" / "compare.csv").is_file()
 
 
 def test_compare_unreachable_ray_address_fails_fast(tmp_path):
-    kw = dict(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
-              baselines=["FixedFeed"], plots=False, progress=False)
+    cases = CaseConfig(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
+                       baselines=["FixedFeed"])
     with pytest.raises(ConnectionError, match="127.0.0.1:1"):      # nothing listens on port 1
-        run_compare(tmp_path / "a", workers=2, address="127.0.0.1:1", **kw)
+        run_compare(tmp_path / "a", cases=cases, run=RunConfig(workers=2, address="127.0.0.1:1", plots=False,
+                                                               progress=False))
 
 
 @pytest.mark.xdist_group("ray")
@@ -125,10 +207,11 @@ def test_compare_parallel_bad_model_fails_before_writing(tmp_path):
     ray = pytest.importorskip("ray")
     bad = tmp_path / "ppo_broken.zip"
     bad.write_bytes(b"not a zip")
-    kw = dict(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
-              baselines=["FixedFeed"], plots=False, progress=False)
+    cases = CaseConfig(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
+                       baselines=["FixedFeed"])
     with pytest.raises(Exception, match="zip|ppo_broken"):
-        run_compare(tmp_path / "out", models=[f"{bad}@traditional"], workers=2, **kw)
+        run_compare(tmp_path / "out", models=[f"{bad}@traditional"], cases=cases,
+                    run=RunConfig(workers=2, plots=False, progress=False))
     assert not (tmp_path / "out").exists()
     assert not ray.is_initialized()
 
@@ -176,7 +259,8 @@ def test_curves_mean_and_band_over_runs(tmp_path):
     import numpy as np
     from torch.utils.tensorboard import SummaryWriter
 
-    from eval.curves import binned_curves, load_scalars, main as curves_main
+    from eval.curves import binned_curves, load_scalars
+    from eval.curves import main as curves_main
     runs = []
     for k, offset in enumerate((0.0, 1.0, 2.0)):
         run = tmp_path / "logs" / "ppo" / f"env_{k + 1}"
@@ -199,7 +283,7 @@ def test_curves_mean_and_band_over_runs(tmp_path):
 
 
 def test_merge_results_recomputes_ratios(tmp_path):
-    from eval.compare import read_csv, write_csv, merge_results
+    from eval.compare import merge_results, read_csv, write_csv
     base = {"drive": "traditional", "scenario": "step", "seed": 0, "error": "", "mismatch": "",
             "cycle_time_s": 10.0, "violation_time_s": 0.0, "peak_deviation_um": 170.0, "is_success": True,
             "violation_fraction": 0.0}
@@ -221,17 +305,18 @@ def test_twin_mpc_is_the_oracles_greedy_twin_without_noise_foresight(tmp_path):
     draws its own noise)."""
     from agents.oracle import GREEDY_INTERFACES, _greedy_rollout
     from eval.compare import TWIN_MPC_MARGIN
-    rows = run_compare(tmp_path / "p", drives=["traditional"], scenarios=["step"], seeds=[0], length_mm=6.0,
-                       baselines=["TwinMPC"], plots=False, progress=False)
+    quiet = RunConfig(plots=False, progress=False)
+    rows = run_compare(tmp_path / "p", cases=CaseConfig(drives=["traditional"], scenarios=["step"], seeds=[0],
+                                                        length_mm=6.0, baselines=["TwinMPC"]), run=quiet)
     kw, wp = scenario_workpiece("step", "traditional", 0, 6.0)
     ref = _greedy_rollout(kw, wp, 1.0 - TWIN_MPC_MARGIN, 0, GREEDY_INTERFACES[0])
     assert rows[0]["policy"] == "TwinMPC" and rows[0]["error"] == ""
     assert rows[0]["mrr_mm3_s"] == pytest.approx(ref.metrics()["mrr_mm3_s"], rel=1e-12)
-    rows = run_compare(tmp_path / "r", drives=["traditional"], scenarios=["realistic_random"], seeds=[0],
-                       length_mm=20.0, baselines=["TwinMPC"], plots=False, progress=False)
+    rows = run_compare(tmp_path / "r", cases=CaseConfig(drives=["traditional"], scenarios=["realistic_random"],
+                                                        seeds=[0], length_mm=20.0, baselines=["TwinMPC"]), run=quiet)
     kw, wp = scenario_workpiece("realistic_random", "traditional", 0, 20.0)
     ref = _greedy_rollout(kw, wp, 1.0 - TWIN_MPC_MARGIN, 0, GREEDY_INTERFACES[0])     # replays the noise
     assert rows[0]["error"] == "" and rows[0]["mrr_mm3_s"] != pytest.approx(ref.metrics()["mrr_mm3_s"], rel=1e-6)
     with pytest.raises(ValueError, match="differ from the baselines"):
         run_compare(tmp_path / "q", models=["TwinMPC=agents/policies/Traditional-MRR-v2.zip@traditional"],
-                    drives=["traditional"], scenarios=["step"], baselines=["TwinMPC"], progress=False)
+                    cases=CaseConfig(drives=["traditional"], scenarios=["step"], baselines=["TwinMPC"]), run=quiet)

@@ -13,11 +13,13 @@ import numpy as np
 import pytest
 
 from agents import oracle as O
-from eval.compare import SETTINGS_FILE, parse_mismatch, read_csv, run_compare
+from eval.compare import SETTINGS_FILE, CaseConfig, RunConfig, parse_mismatch, read_csv, run_compare
 
-SHORT = {"drive": "traditional", "length_mm": 6.0, "depth_mm": 0.5}
-TINY = dict(drives=["traditional"], scenarios=["flat_h0.5"], seeds=[0], baselines=["FixedFeed"], plots=False,
-            progress=False)
+SHORT = {"drive": "traditional", "task": {"length_mm": 6.0, "depth_mm": 0.5}}
+#: one FixedFeed pass on a short flat pass, quietly
+TINY = dict(drives=["traditional"], scenarios=["flat_h0.5"], seeds=[0], baselines=["FixedFeed"])
+QUIET = RunConfig(plots=False, progress=False)
+RESUME = RunConfig(plots=False, progress=False, resume=True)
 
 
 # ---- the Oracle's cache ----------------------------------------------------------------------
@@ -72,18 +74,18 @@ def test_an_intact_cached_plan_is_used_without_a_warning(planned):
 
 def test_resume_recomputes_rows_made_with_other_settings(tmp_path, capsys):
     out = tmp_path / "cmp"
-    rows = run_compare(out, length_mm=5.0, **TINY)
+    rows = run_compare(out, cases=CaseConfig(length_mm=5.0, **TINY), run=QUIET)
     assert json.loads((out / SETTINGS_FILE).read_text())["length_mm"] == 5.0
     stamp = os.stat(out / "compare.csv").st_mtime_ns
     time.sleep(0.01)
-    same = run_compare(out, length_mm=5.0, resume=True, **TINY)
+    same = run_compare(out, cases=CaseConfig(length_mm=5.0, **TINY), run=RESUME)
     assert os.stat(out / "compare.csv").st_mtime_ns == stamp                       # nothing ran again
     assert [r["mrr_mm3_s"] for r in same] == pytest.approx([r["mrr_mm3_s"] for r in rows], rel=1e-5)
-    longer = run_compare(out, length_mm=7.0, resume=True, **TINY)
+    longer = run_compare(out, cases=CaseConfig(length_mm=7.0, **TINY), run=RESUME)
     assert "other settings (length_mm)" in capsys.readouterr().err
     assert longer[0]["cycle_time_s"] > rows[0]["cycle_time_s"]                    # made again at 7 mm
     assert read_csv(out / "compare.csv")[0]["cycle_time_s"] == pytest.approx(longer[0]["cycle_time_s"], rel=1e-4)
-    start = run_compare(out, length_mm=7.0, resume=True, fixed_start="env", **TINY)
+    start = run_compare(out, cases=CaseConfig(length_mm=7.0, fixed_start="env", **TINY), run=RESUME)
     assert "fixed_start" in capsys.readouterr().err and start[0]["cycle_time_s"] != longer[0]["cycle_time_s"]
 
 
@@ -95,10 +97,10 @@ def test_resume_recomputes_when_a_models_file_changed(tmp_path, capsys):
     mine = tmp_path / "pol.zip"
     for f in (a, a.with_suffix(".json"), a.with_name(a.stem + "_vecnormalize.pkl")):
         shutil.copy(f, tmp_path / f.name.replace(a.stem, "pol"))
-    kw = dict(TINY, baselines=[], models=[f"P={mine}@traditional"], length_mm=3.0)
-    run_compare(tmp_path / "c", **kw)
+    cases = CaseConfig(**dict(TINY, baselines=[], length_mm=3.0))
+    run_compare(tmp_path / "c", [f"P={mine}@traditional"], cases=cases, run=QUIET)
     mine.write_bytes(mine.read_bytes() + b"\0")           # another model under the same name and path
-    run_compare(tmp_path / "c", resume=True, **kw)
+    run_compare(tmp_path / "c", [f"P={mine}@traditional"], cases=cases, run=RESUME)
     assert "other settings (models)" in capsys.readouterr().err
 
 
@@ -109,10 +111,10 @@ def test_two_runs_into_one_folder_are_refused(tmp_path):
     held = _lock_out_dir(out)
     try:
         with pytest.raises(ValueError, match="another eval.compare run is writing to this folder"):
-            run_compare(out, length_mm=3.0, **TINY)
+            run_compare(out, cases=CaseConfig(length_mm=3.0, **TINY), run=QUIET)
     finally:
         held.close()
-    run_compare(out, length_mm=3.0, **TINY)              # free again
+    run_compare(out, cases=CaseConfig(length_mm=3.0, **TINY), run=QUIET)              # free again
     assert not list(out.glob(".compare*"))
 
 
@@ -129,7 +131,8 @@ def test_mismatch_out_of_range_and_repeated_keys_are_refused_naming_mismatch():
 def test_a_mismatch_is_refused_before_the_first_plan(tmp_path):
     t0 = time.perf_counter()
     with pytest.raises(ValueError, match="--mismatch"):
-        run_compare(tmp_path / "c", mismatch=["gear_stiffness_scale=0.01"], **dict(TINY, baselines=["Oracle"]))
+        run_compare(tmp_path / "c", cases=CaseConfig(mismatch=["gear_stiffness_scale=0.01"],
+                                                     **dict(TINY, baselines=["Oracle"])), run=QUIET)
     assert not (tmp_path / "c").exists() and time.perf_counter() - t0 < 30
 
 
@@ -138,5 +141,6 @@ def test_an_unusable_oracle_cache_is_refused_before_the_first_plan(tmp_path):
     blocker.write_text("not a folder")
     t0 = time.perf_counter()
     with pytest.raises(ValueError, match="--oracle-cache"):
-        run_compare(tmp_path / "c", oracle_cache=blocker / "cache", **dict(TINY, baselines=["Oracle"]))
+        run_compare(tmp_path / "c", cases=CaseConfig(**dict(TINY, baselines=["Oracle"])),
+                    run=RunConfig(oracle_cache=blocker / "cache", plots=False, progress=False))
     assert time.perf_counter() - t0 < 30 and not list((tmp_path / "c").glob("compare.*"))

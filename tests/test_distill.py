@@ -22,7 +22,7 @@ KF = {"k_f_scale": (1.15, 1.15), "backlash_scale": (1.0, 1.0), "gear_stiffness_s
 def _label_while_other_acts(tell: bool) -> float:
     """The filter labels every state while a slow constant action is applied (DAgger's setting);
     returns its force-scale estimate at the end."""
-    env = gym.make("millenv/RoboticMilling-Traditional-v0", length_mm=30.0, workpiece=STEP, domain_randomization=KF)
+    env = gym.make("millenv/RoboticMilling-Traditional-v0", task={"length_mm": 30.0, "workpiece": STEP}, domain_randomization=KF)
     f = PredictiveSafetyFilter(ConstantAction(1.0), env)
     obs, _ = env.reset(seed=0)
     done = False
@@ -102,7 +102,7 @@ def test_distill_runs_resumes_and_loads_as_a_policy(tmp_path):
     teacher = load_policy(TEACHER)
     assert pol.env_id == ID and pol.env_kwargs == teacher.env_kwargs
     np.testing.assert_array_equal(pol.obs_rms.mean, teacher.obs_rms.mean)
-    env = pol.make_env(length_mm=10.0)
+    env = pol.make_env(task={"length_mm": 10.0})
     obs, _ = env.reset(seed=0)
     a, _ = pol.predict(obs)
     assert a.shape == (1,) and np.all(np.isfinite(a))

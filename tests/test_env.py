@@ -13,8 +13,9 @@ import millenv
 from millenv.envs import ENV_IDS, register_envs
 from millenv.envs.milling_feed import MillingFeedEnv
 from millenv.envs.wrappers import SafetyGymnasiumWrapper
+from millenv.envs.config import override
 
-SHORT = dict(length_mm=10.0)
+SHORT = dict(task={"length_mm": 10.0})
 
 
 def rollout(env, seed: int, n: int, actions=None):
@@ -50,7 +51,7 @@ def test_registration_idempotent_and_ids():
 @pytest.mark.parametrize("obs_mode", ["privileged", "sensors"])
 def test_gymnasium_check_env(env_id, obs_mode):
     from gymnasium.utils.env_checker import check_env
-    env = gym.make(env_id, observation_mode=obs_mode, **SHORT)
+    env = gym.make(env_id, **override(SHORT, observation_mode=obs_mode))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(env.unwrapped, skip_render_check=True)
@@ -75,8 +76,8 @@ def test_gymnasium_check_env_with_render():
 
 def test_check_env_relative_random_dr():
     from gymnasium.utils.env_checker import check_env
-    env = MillingFeedEnv("traditional", action_mode="relative", workpiece="random",
-                         domain_randomization=True, observation_mode="sensors", **SHORT)
+    env = MillingFeedEnv("traditional",
+                         domain_randomization=True, **override(SHORT, action_mode="relative", workpiece="random", observation_mode="sensors"))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         # a randomised plant (k_f x 1.2, backlash x 1.5) makes some random stock infeasible even at
@@ -86,8 +87,7 @@ def test_check_env_relative_random_dr():
 
 
 # ---------------------------------------------------------------------------------- determinism
-@pytest.mark.parametrize("kw", [dict(), dict(workpiece="random", domain_randomization=True,
-                                             observation_mode="sensors", drive="dual")])
+@pytest.mark.parametrize("kw", [dict(), dict(observation={"mode": "sensors"}, task={"workpiece": "random"}, domain_randomization=True, drive="dual")])
 def test_seeded_rollouts_identical(kw):
     a = rollout(MillingFeedEnv(**{**SHORT, **kw}), 7, 40)
     b = rollout(MillingFeedEnv(**{**SHORT, **kw}), 7, 40)
@@ -96,7 +96,7 @@ def test_seeded_rollouts_identical(kw):
 
 
 def test_different_seeds_differ_for_random_workpiece():
-    env = MillingFeedEnv(workpiece="random", **SHORT)
+    env = MillingFeedEnv(**override(SHORT, workpiece="random"))
     env.reset(seed=1)
     h1 = env._wp.depth_mm.copy()
     env.reset(seed=2)
@@ -105,7 +105,7 @@ def test_different_seeds_differ_for_random_workpiece():
 
 @pytest.mark.parametrize("mode", ["absolute", "mrr"])
 def test_pickle_round_trip_continues_identically(mode):
-    env = MillingFeedEnv(workpiece="random", domain_randomization=True, action_mode=mode, **SHORT)
+    env = MillingFeedEnv(domain_randomization=True, **override(SHORT, workpiece="random", action_mode=mode))
     env.reset(seed=3)
     for _ in range(5):
         env.step(np.array([0.2], np.float32))
@@ -125,7 +125,7 @@ def test_subproc_vec_env_smoke():
     from stable_baselines3.common.vec_env import SubprocVecEnv
     # "module:id" makes the worker (forkserver start) import millenv, which registers the ids
     venv = make_vec_env("millenv:millenv/RoboticMilling-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv,
-                        env_kwargs=dict(length_mm=2.0))
+                        env_kwargs=dict(task={"length_mm": 2.0}))
     try:
         obs = venv.reset()
         for _ in range(5):
@@ -148,7 +148,7 @@ def test_make_vec_sync():
 
 def test_make_vec_async():
     venv = gym.make_vec("millenv:millenv/RoboticMilling-DualMotor-v0", num_envs=2,
-                        vectorization_mode="async", length_mm=2.0)
+                        vectorization_mode="async", task={"length_mm": 2.0})
     try:
         obs, _ = venv.reset(seed=0)
         for _ in range(3):
@@ -163,7 +163,7 @@ def test_dummy_vec_env():
     step for step what a single env with the same seed returns for the same actions, and a
     finished copy hands its last observation over as ``terminal_observation`` and restarts."""
     from stable_baselines3.common.env_util import make_vec_env
-    env_id, kw = "millenv/RoboticMilling-DualMotor-v0", dict(length_mm=3.0)
+    env_id, kw = "millenv/RoboticMilling-DualMotor-v0", dict(task={"length_mm": 3.0})
     # different feeds per copy (dual S = 1..30 mm/s): 3.9 mm/s finishes in ~16 steps, 19.9 in ~4
     actions = np.array([[-0.8], [0.3]], np.float32)
     # the reference: one plain env per copy, seeded as make_vec_env seeds them (seed + rank)
@@ -218,8 +218,7 @@ def test_dummy_vec_env():
 @pytest.mark.parametrize("fidelity", ["fast", "reference"])
 def test_fixed_feed_reproduces_simulate_pass(drive, feed, fidelity):
     L, h0 = 20.0, 1.0
-    env = MillingFeedEnv(drive, length_mm=L, depth_mm=h0, initial_feed_mm_s=feed,
-                         feed_min_mm_s=feed - 1.0, feed_max_mm_s=feed + 1.0, fidelity=fidelity)
+    env = MillingFeedEnv(drive, action={"initial_feed_mm_s": feed, "feed_min_mm_s": feed - 1.0, "feed_max_mm_s": feed + 1.0}, task={"length_mm": L, "depth_mm": h0}, fidelity=fidelity)
     env.reset(seed=0)
     a = np.array([0.0], np.float32)       # the middle of [feed-1, feed+1]
     infos, terminated, n = [], False, 0
@@ -245,8 +244,7 @@ def test_faster_admissible_pass_has_higher_return():
     rets = []
     # (start at the commanded feed: a feed step excites an acceleration transient)
     for a, feed in ((-0.5, 6.0), (0.5, 10.0)):
-        env = MillingFeedEnv("dual", length_mm=5.0, feed_min_mm_s=4.0, feed_max_mm_s=12.0,
-                             initial_feed_mm_s=feed)
+        env = MillingFeedEnv("dual", action={"feed_min_mm_s": 4.0, "feed_max_mm_s": 12.0, "initial_feed_mm_s": feed}, task={"length_mm": 5.0})
         env.reset(seed=0)
         ret, term, info = 0.0, False, {}
         while not term:
@@ -258,7 +256,7 @@ def test_faster_admissible_pass_has_higher_return():
 
 
 def test_reward_terms_and_cost_in_info():
-    env = MillingFeedEnv("traditional", length_mm=3.0, admissible_deviation_um=1.0)
+    env = MillingFeedEnv("traditional", task={"length_mm": 3.0, "admissible_deviation_um": 1.0})
     env.reset(seed=0)
     _, r, _, _, info = env.step(np.array([1.0], np.float32))
     terms = {k: v for k, v in info.items() if k.startswith("reward_")}
@@ -280,7 +278,7 @@ def test_safety_wrapper_six_tuple():
 
 
 def test_relative_mode_rate_limit():
-    env = MillingFeedEnv(action_mode="relative", max_feed_change=0.1, **SHORT)
+    env = MillingFeedEnv(**override(SHORT, action_mode="relative", max_feed_change=0.1))
     env.reset(seed=0)
     f0 = env._feed
     _, _, _, _, info = env.step(np.array([1.0], np.float32))
@@ -293,18 +291,17 @@ def test_relative_mode_rate_limit():
 def test_check_env_mrr_mode():
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
-    env = MillingFeedEnv("traditional", action_mode="mrr", workpiece="random", **SHORT)
+    env = MillingFeedEnv("traditional", **override(SHORT, action_mode="mrr", workpiece="random"))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(env, skip_render_check=True)
-    sb3_check_env(MillingFeedEnv("dual", action_mode="mrr", workpiece="step", **SHORT))
+    sb3_check_env(MillingFeedEnv("dual", **override(SHORT, action_mode="mrr", workpiece="step")))
 
 
 def test_mrr_mode_feed_follows_the_depth_ahead():
     """At a = 0 the removal rate is held: the feed halves where the depth doubles, and it does
     so before the tool reaches the step (lookahead: one interval at S_max + 0.5 mm)."""
-    env = MillingFeedEnv(action_mode="mrr", workpiece="step", depth_mm=0.5, length_mm=20.0,
-                         initial_feed_mm_s=3.0, max_feed_change=0.05)
+    env = MillingFeedEnv(action={"mode": "mrr", "initial_feed_mm_s": 3.0, "max_feed_change": 0.05}, task={"workpiece": "step", "depth_mm": 0.5, "length_mm": 20.0})
     env.reset(seed=0)
     rows, done = [], False
     while not done:
@@ -324,8 +321,7 @@ def test_mrr_mode_feed_follows_the_depth_ahead():
 
 @pytest.mark.parametrize("gamma,ratio", [(0.0, 1.0), (2.0, 0.25)])
 def test_mrr_depth_exponent_sets_the_feed_change_at_a_depth_step(gamma, ratio):
-    env = MillingFeedEnv(action_mode="mrr", mrr_depth_exponent=gamma, workpiece="step", depth_mm=0.5,
-                         length_mm=20.0, initial_feed_mm_s=3.0)
+    env = MillingFeedEnv(action={"mode": "mrr", "mrr_depth_exponent": gamma, "initial_feed_mm_s": 3.0}, task={"workpiece": "step", "depth_mm": 0.5, "length_mm": 20.0})
     env.reset(seed=0)
     feeds, done = [], False
     while not done:
@@ -334,11 +330,11 @@ def test_mrr_depth_exponent_sets_the_feed_change_at_a_depth_step(gamma, ratio):
         done = term or trunc
     assert feeds[0] == pytest.approx(3.0) and feeds[-1] == pytest.approx(3.0 * ratio)
     with pytest.raises(ValueError, match="mrr_depth_exponent"):
-        MillingFeedEnv(action_mode="mrr", mrr_depth_exponent=3.5)
+        MillingFeedEnv(action={"mode": "mrr", "mrr_depth_exponent": 3.5})
 
 
 def test_mrr_mode_does_not_wind_up_at_the_feed_limits():
-    env = MillingFeedEnv(action_mode="mrr", max_feed_change=0.5, **SHORT)
+    env = MillingFeedEnv(**override(SHORT, action_mode="mrr", max_feed_change=0.5))
     env.reset(seed=0)
     for _ in range(20):
         _, _, _, _, info = env.step(np.array([1.0], np.float32))
@@ -354,7 +350,7 @@ def test_workpieces_and_reset_option(wp):
     ``info["depth_mm"]`` and in the observation (tool depth and preview), equal to the profile
     the docstring defines for the kind (or the user's knots) at ``info["x_mm"]``; it persists to
     later resets (a random one is drawn anew)."""
-    L = SHORT["length_mm"]
+    L = SHORT["task"]["length_mm"]
     env = MillingFeedEnv(**SHORT)                 # default workpiece "flat": the option overrides it
     h0, P, dx = env.depth_mm, env.preview_points, env.preview_spacing_mm
     knots = {"flat": ([0.0, L], [h0, h0]),
@@ -420,7 +416,7 @@ def test_domain_randomization_changes_params():
 
 
 def test_terminated_at_pass_end_and_overload():
-    env = MillingFeedEnv(length_mm=1.0)
+    env = MillingFeedEnv(task={"length_mm": 1.0})
     env.reset(seed=0)
     term, n = False, 0
     while not term:
@@ -430,8 +426,7 @@ def test_terminated_at_pass_end_and_overload():
     assert info["terminated_by"] == "pass_end" and info["x_mm"] >= 1.0
     with pytest.raises(RuntimeError):
         env.step(np.array([0.0], np.float32))
-    env = MillingFeedEnv(terminate_on_overload=True, admissible_deviation_um=10.0, overload_factor=2.0,
-                         **SHORT)
+    env = MillingFeedEnv(                         **override(SHORT, terminate_on_overload=True, admissible_deviation_um=10.0, overload_factor=2.0))
     env.reset(seed=0)
     _, r, term, _, info = env.step(np.array([1.0], np.float32))
     assert term and info["terminated_by"] == "overload" and not info["is_success"]
@@ -523,24 +518,24 @@ def test_out_of_range_action_is_clipped():
 
 @pytest.mark.parametrize("kw,name", [
     (dict(drive="hydraulic"), "drive"),
-    (dict(feed_min_mm_s=0.0), "feed_min_mm_s"),
-    (dict(feed_min_mm_s=5.0, feed_max_mm_s=4.0), "feed_max_mm_s"),
-    (dict(feed_max_mm_s=1e3), "feed_max_mm_s"),
-    (dict(action_mode="delta"), "action_mode"),
-    (dict(max_feed_change=0.0), "max_feed_change"),
-    (dict(initial_feed_mm_s=100.0), "initial_feed_mm_s"),
-    (dict(observation_mode="oracle"), "observation_mode"),
-    (dict(preview_points=-1), "preview_points"),
-    (dict(preview_spacing_mm=0.0), "preview_spacing_mm"),
-    (dict(control_interval_s=0.0), "control_interval_s"),
-    (dict(length_mm=1e4), "length_mm"),
-    (dict(depth_mm=7.0), "depth_mm"),
-    (dict(workpiece="wavy"), "workpiece"),
-    (dict(workpiece={"x_mm": [0, 1], "depth_mm": [1, 9]}), "workpiece"),
-    (dict(admissible_deviation_um=-1.0), "admissible_deviation_um"),
-    (dict(w_time=-1.0), "w_time"),
-    (dict(w_violation=float("nan")), "w_violation"),
-    (dict(overload_factor=0.5), "overload_factor"),
+    (dict(action={"feed_min_mm_s": 0.0}), "feed_min_mm_s"),
+    (dict(action={"feed_min_mm_s": 5.0, "feed_max_mm_s": 4.0}), "feed_max_mm_s"),
+    (dict(action={"feed_max_mm_s": 1e3}), "feed_max_mm_s"),
+    (dict(action={"mode": "delta"}), r"ActionConfig \(action=...\): mode"),
+    (dict(action={"max_feed_change": 0.0}), "max_feed_change"),
+    (dict(action={"initial_feed_mm_s": 100.0}), "initial_feed_mm_s"),
+    (dict(observation={"mode": "oracle"}), r"ObservationConfig \(observation=...\): mode"),
+    (dict(observation={"preview_points": -1}), "preview_points"),
+    (dict(observation={"preview_spacing_mm": 0.0}), "preview_spacing_mm"),
+    (dict(action={"control_interval_s": 0.0}), "control_interval_s"),
+    (dict(task={"length_mm": 1e4}), "length_mm"),
+    (dict(task={"depth_mm": 7.0}), "depth_mm"),
+    (dict(task={"workpiece": "wavy"}), "workpiece"),
+    (dict(task={"workpiece": {"x_mm": [0, 1], "depth_mm": [1, 9]}}), "workpiece"),
+    (dict(task={"admissible_deviation_um": -1.0}), "admissible_deviation_um"),
+    (dict(reward={"w_time": -1.0}), "w_time"),
+    (dict(reward={"w_violation": float("nan")}), "w_violation"),
+    (dict(task={"overload_factor": 0.5}), "overload_factor"),
     (dict(domain_randomization={"k_f_scale": (1.2, 0.8)}), "k_f_scale"),
     (dict(domain_randomization={"mass": (1, 2)}), "domain_randomization"),
     (dict(fidelity="ultra"), "fidelity"),

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, example, given, settings, strategies as st
 
+from millenv.envs.config import nest
 from millenv.envs.milling_feed import (ACTION_MODES, DR_DEFAULT_RANGES, MIN_ADMISSIBLE_UM, MIN_LENGTH_MM,
                                        OBSERVATION_MODES, WORKPIECE_KINDS, MillingFeedEnv)
 
@@ -19,8 +20,7 @@ _ENVS: dict = {}
 def _env(drive: str, obs_mode: str, action_mode: str, wp: str) -> MillingFeedEnv:
     key = (drive, obs_mode, action_mode, wp)
     if key not in _ENVS:
-        _ENVS[key] = MillingFeedEnv(drive, observation_mode=obs_mode, action_mode=action_mode,
-                                    workpiece=wp, length_mm=2.0)
+        _ENVS[key] = MillingFeedEnv(drive, action={"mode": action_mode}, observation={"mode": obs_mode}, task={"workpiece": wp, "length_mm": 2.0})
     return _ENVS[key]
 
 
@@ -101,7 +101,7 @@ def env_kwargs(draw) -> dict:
 
 
 def _check_env_kwargs(kw: dict, seed: int, actions: list[float]) -> None:
-    env = MillingFeedEnv(**kw)             # every kwarg is in range: construction must succeed
+    env = MillingFeedEnv(**nest(kw))       # every setting is in range: construction must succeed
     try:
         obs, info = env.reset(seed=seed)
     except ValueError as e:                # documented: a start without a stable equilibrium
@@ -135,10 +135,9 @@ _HEALTH = [HealthCheck.too_slow, HealthCheck.data_too_large]
 
 @settings(max_examples=40, derandomize=True, deadline=None, suppress_health_check=_HEALTH)
 @given(**_KWARGS)
-@example(kw={"drive": "traditional", "feed_max_mm_s": 100.0, "initial_feed_mm_s": 50.0, "length_mm": 2.0},
+@example(kw={"drive": "traditional", "action": {"feed_max_mm_s": 100.0, "initial_feed_mm_s": 50.0}, "task": {"length_mm": 2.0}},
          seed=0, actions=[0.0])                                         # a start without an equilibrium
-@example(kw={"drive": "traditional", "depth_mm": 1.5, "terminate_on_overload": True, "overload_factor": 1.0,
-             "length_mm": 2.0}, seed=0, actions=[1.0, 1.0, 1.0, 1.0])  # an overload ends the pass
+@example(kw={"drive": "traditional", "task": {"depth_mm": 1.5, "terminate_on_overload": True, "overload_factor": 1.0, "length_mm": 2.0}}, seed=0, actions=[1.0, 1.0, 1.0, 1.0])  # an overload ends the pass
 def test_fuzzed_kwargs_never_crash_reset_or_step_fixed_examples(kw, seed, actions):
     """The default suite's case: the same 40 drawn examples every run (derandomized: a few
     seconds, and no new draw turns it red) and the two branches a short draw may miss; the random

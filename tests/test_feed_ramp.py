@@ -11,11 +11,13 @@ import pytest
 
 import millenv  # noqa: F401  (registers the ids)
 from millenv.envs import MRR_TASK
-from millenv.envs.milling_feed import INTERFACE_KWARGS, MillingFeedEnv
+from millenv.envs.config import INTERFACE_CONFIGS, SETTINGS
+from millenv.envs.milling_feed import MillingFeedEnv
 from millenv.params import preset
 from millenv.sim.linear import LinearModel
 from millenv.sim.simulate import PassSimulator
 from millenv.sim.workpiece import Workpiece
+from millenv.envs.config import override
 
 
 
@@ -91,25 +93,25 @@ def test_bad_ramp_is_refused_by_name(bad):
     with pytest.raises(ValueError, match="feed_ramp_s"):
         PassSimulator("traditional", Workpiece.flat(0.5), preset("paper"), length_mm=20.0, feed_ramp_s=bad)
     with pytest.raises(ValueError, match="feed_ramp_s"):
-        MillingFeedEnv(feed_ramp_s=bad)
+        MillingFeedEnv(action={"feed_ramp_s": bad})
 
 
 def _v1(**kw) -> dict:
-    base = {k: MRR_TASK[k] for k in ("action_mode", "max_feed_change", "mrr_feedforward", "mrr_max_feed_rise",
-                                     "mrr_lookahead_mm")}     # the iso-deviation feed-forward alone
-    return {**base, "mrr_hold_on_change": 0.05, **kw}
+    """The MRR task's iso-deviation feed-forward alone, with the hold and ``kw`` (settings by name)."""
+    base = {k: MRR_TASK["action"][k] for k in ("mode", "max_feed_change", "mrr_feedforward", "mrr_max_feed_rise",
+                                               "mrr_lookahead_mm")}
+    return override({"action": base}, mrr_hold_on_change=0.05, **kw)
 
 
 def _env(wp: dict, **interface) -> MillingFeedEnv:
     """A reset v1 env with the hold (and ``interface``) on the profile ``wp``, from 2 mm/s."""
-    env = MillingFeedEnv("traditional", **_v1(**interface), length_mm=wp["x_mm"][-1], workpiece=wp,
-                         initial_feed_mm_s=2.0, check_feasibility=False)
+    env = MillingFeedEnv("traditional", **override(_v1(**interface), length_mm=wp["x_mm"][-1], workpiece=wp, initial_feed_mm_s=2.0, check_feasibility=False))
     env.reset(seed=0)
     return env
 
 
 def test_env_ramp_reaches_the_simulator_and_the_depth_window():
-    assert "feed_ramp_s" in INTERFACE_KWARGS and "mrr_hold_settle_intervals" in INTERFACE_KWARGS
+    assert SETTINGS["feed_ramp_s"] in INTERFACE_CONFIGS and SETTINGS["mrr_hold_settle_intervals"] in INTERFACE_CONFIGS
     wp = {"x_mm": [0.0, 8.0, 8.2, 16.0], "depth_mm": [0.5, 0.5, 1.0, 1.0]}
     env, plain = _env(wp, feed_ramp_s=0.075), _env(wp)
     assert env.simulator.feed_ramp_s == 0.075 and plain.simulator.feed_ramp_s == 0.0
@@ -147,7 +149,7 @@ def test_settle_holds_the_first_interval_and_the_one_after_a_transient():
         with pytest.raises(ValueError, match="mrr_hold_settle_intervals"):
             MillingFeedEnv("traditional", **_v1(mrr_hold_settle_intervals=bad))
     with pytest.raises(ValueError, match="mrr_hold_settle_intervals"):
-        MillingFeedEnv("traditional", action_mode="mrr", mrr_hold_settle_intervals=1)
+        MillingFeedEnv("traditional", action={"mode": "mrr", "mrr_hold_settle_intervals": 1})
 
 
 def test_filter_twin_predicts_the_ramped_plant():
@@ -157,8 +159,7 @@ def test_filter_twin_predicts_the_ramped_plant():
         def predict(self, obs, state=None, episode_start=None, deterministic=True):
             return np.zeros(1, np.float32), state
 
-    env = MillingFeedEnv("traditional", **_v1(feed_ramp_s=0.075), length_mm=10.0, depth_mm=0.5,
-                         initial_feed_mm_s=2.0, check_feasibility=False)
+    env = MillingFeedEnv("traditional", **override(_v1(feed_ramp_s=0.075), length_mm=10.0, depth_mm=0.5, initial_feed_mm_s=2.0, check_feasibility=False))
     obs, _ = env.reset(seed=0)
     filt = PredictiveSafetyFilter(Zero(), env, horizon_s=0.1, margin=1.0)
     filt.predict(obs)
@@ -201,10 +202,10 @@ def test_zv_shaper_cancels_the_mode_and_lands_in_half_the_ramps_time():
     with pytest.raises(ValueError, match="feed_ramp_s .* feed_zv_period_s"):
         PassSimulator("traditional", Workpiece.flat(0.5), p, length_mm=20.0, feed_ramp_s=0.05, feed_zv_period_s=0.07)
     with pytest.raises(ValueError, match="feed_ramp_s .* feed_zv_period_s"):
-        MillingFeedEnv(feed_ramp_s=0.05, feed_zv_period_s=0.07)
+        MillingFeedEnv(action={"feed_ramp_s": 0.05, "feed_zv_period_s": 0.07})
     for bad in (1.0, -0.1, math.nan):
         with pytest.raises(ValueError, match="feed_zv_damping"):
-            MillingFeedEnv(feed_zv_period_s=0.07, feed_zv_damping=bad)
+            MillingFeedEnv(action={"feed_zv_period_s": 0.07, "feed_zv_damping": bad})
     with pytest.raises(ValueError, match="feed_zv_period_s"):
         PassSimulator("traditional", Workpiece.flat(0.5), p, length_mm=20.0, feed_zv_period_s=-1.0)
 

@@ -20,11 +20,12 @@ from millenv.sim.feasibility import probe_peak_um
 from millenv.sim.simulate import PassSimulator
 from millenv.sim.steady import DEPTH_STEP_MM, SteadyDeviationMap
 from millenv.sim.workpiece import Workpiece
+from millenv.envs.config import override
 
 V2 = "millenv/RoboticMilling-Traditional-MRR-v2"
 #: the iso-deviation feed-forward's settings (the retired MRR-v1 interface; MRR-v2 adds the hold and the shaper)
-ISO_FF = {k: MRR_TASK[k] for k in ("action_mode", "max_feed_change", "mrr_feedforward", "mrr_max_feed_rise",
-                                   "mrr_lookahead_mm")}
+ISO_FF = {"action": {k: MRR_TASK["action"][k] for k in ("mode", "max_feed_change", "mrr_feedforward",
+                                                       "mrr_max_feed_rise", "mrr_lookahead_mm")}}
 LO, HI, MFC = 0.5, 8.0, 0.04
 
 
@@ -151,8 +152,8 @@ def _step_pass(h0: float, h1: float, feed: float, **kw) -> tuple[float, float, f
     feed-forward alone): the steady deviation before (x 5-6.5 mm), and as fractions of it the
     lowest deviation just before the change (x 6.5-8 mm), the peak after it and the last one."""
     wp = {"x_mm": [0.0, 8.0, 8.2, 16.0], "depth_mm": [h0, h0, h1, h1]}
-    env = MillingFeedEnv("traditional", action_mode="mrr", max_feed_change=MFC, length_mm=16.0, workpiece=wp,
-                         initial_feed_mm_s=feed, check_feasibility=False, **kw)
+    env = MillingFeedEnv("traditional", **override({}, action_mode="mrr", max_feed_change=MFC, length_mm=16.0,
+                                                   workpiece=wp, initial_feed_mm_s=feed, check_feasibility=False, **kw))
     env.reset(seed=0)
     rows, done = [], False
     while not done:
@@ -166,7 +167,7 @@ def _step_pass(h0: float, h1: float, feed: float, **kw) -> tuple[float, float, f
 
 
 def test_v1_feed_forward_holds_the_deviation_where_v0_dips_and_overshoots():
-    kw = {k: v for k, v in ISO_FF.items() if k.startswith("mrr_")}
+    kw = {k: v for k, v in ISO_FF["action"].items() if k.startswith("mrr_")}
     # a rise 0.5 -> 1.0 mm at 2 mm/s.  v0 slows down 0.9 mm early: the deviation dips 10 %
     # before the rise (where a policy speeds up, and meets the rise too fast); v1 slows down
     # over the interval's own travel (measured: dip 0.903 vs 0.960)
@@ -183,11 +184,11 @@ def test_v1_feed_forward_holds_the_deviation_where_v0_dips_and_overshoots():
 
 
 def test_env_kwargs_validation_and_interface():
-    for kw, name in (({"mrr_feedforward": "force"}, "mrr_feedforward"), ({"mrr_max_feed_rise": 1.0}, "mrr_max_feed_rise"),
-                     ({"mrr_max_feed_rise": math.nan}, "mrr_max_feed_rise"), ({"mrr_lookahead_mm": -0.1}, "mrr_lookahead_mm"),
-                     ({"mrr_feedforward": "iso_deviation", "mrr_depth_exponent": 1.5}, "mrr_depth_exponent")):
+    for kw, name in (({"action": {"mrr_feedforward": "force"}}, "mrr_feedforward"), ({"action": {"mrr_max_feed_rise": 1.0}}, "mrr_max_feed_rise"),
+                     ({"action": {"mrr_max_feed_rise": math.nan}}, "mrr_max_feed_rise"), ({"action": {"mrr_lookahead_mm": -0.1}}, "mrr_lookahead_mm"),
+                     ({"action": {"mrr_feedforward": "iso_deviation", "mrr_depth_exponent": 1.5}}, "mrr_depth_exponent")):
         with pytest.raises(ValueError, match=name):
-            MillingFeedEnv(action_mode="mrr", **kw)
+            MillingFeedEnv(**override(kw, action_mode="mrr"))
     env = gym.make(V2)
     u = env.unwrapped
     assert (u.mrr_feedforward, u.mrr_max_feed_rise, u.mrr_lookahead_mm) == ("iso_deviation", 1.25, 0.1)
@@ -198,7 +199,7 @@ def test_env_kwargs_validation_and_interface():
     o1, *_ = env.step(np.array([0.5], np.float32))
     o2, *_ = e2.step(np.array([0.5], np.float32))
     np.testing.assert_array_equal(o1, o2)
-    assert MillingFeedEnv(action_mode="mrr").deviation_map is None
+    assert MillingFeedEnv(action={"mode": "mrr"}).deviation_map is None
 
 
 def _recipe(name: str) -> dict:
@@ -228,8 +229,8 @@ def test_recipe_yaml_names_the_v2_interface_and_holds_only_rl_zoo_keys(recipe):
     # the hold recipe is ppo_iso.yml with the hold and half the steps, nothing else
     if recipe == "ppo_iso_hold.yml":
         base = _recipe("ppo_iso.yml")
-        assert table[V2]["env_kwargs"].pop("mrr_hold_on_change") == 0.05 and table[V2].pop("n_timesteps") == 2e6
-        assert base[V2]["env_kwargs"].pop("mrr_hold_on_change") is None      # ppo_iso.yml undoes MRR-v2's hold
+        assert table[V2]["env_kwargs"]["action"].pop("mrr_hold_on_change") == 0.05 and table[V2].pop("n_timesteps") == 2e6
+        assert base[V2]["env_kwargs"]["action"].pop("mrr_hold_on_change") is None   # ppo_iso.yml undoes MRR-v2's hold
         base[V2].pop("n_timesteps")
         assert table == base
     # the ZV recipe is the hold recipe with the shaper and the settle hold, nothing else; its
@@ -237,7 +238,7 @@ def test_recipe_yaml_names_the_v2_interface_and_holds_only_rl_zoo_keys(recipe):
     if recipe == "ppo_iso_zv.yml":
         from millenv.sim.linear import LinearModel
         base = _recipe("ppo_iso_hold.yml")
-        kw, kb = table[V2]["env_kwargs"], base[V2]["env_kwargs"]
+        kw, kb = table[V2]["env_kwargs"]["action"], base[V2]["env_kwargs"]["action"]
         period, zeta = LinearModel("traditional").dominant_mode()
         assert kw.pop("feed_zv_period_s") == pytest.approx(period, abs=1e-4)
         assert kw.pop("feed_zv_damping") == pytest.approx(zeta, abs=1e-3)
@@ -250,7 +251,7 @@ def test_recipe_yaml_names_the_v2_interface_and_holds_only_rl_zoo_keys(recipe):
         base = _recipe("ppo_iso_zv.yml")
         _gap_shaping(table).pop("target")
         _gap_shaping(base).pop("target")
-        assert all(MRR_TASK[k] == v for k, v in base[V2].pop("env_kwargs").items())
+        assert all(MRR_TASK[c][k] == v for c, d in base[V2].pop("env_kwargs").items() for k, v in d.items())
         assert table == base
 
 
@@ -280,7 +281,7 @@ def test_depth_ahead_equals_its_numpy_form():
     # the env's per-step lookup on Python lists against the numpy expression it replaced
     steps = Workpiece(np.array([0.0, 40.0, 40.1, 90.0, 90.2, 200.0]), np.array([0.4, 0.4, 1.1, 1.1, 0.6, 0.6]))
     for options in ({"workpiece": steps}, None):           # steps; then the id's random stock
-        env = gym.make("millenv/RoboticMilling-Traditional-v0", **ISO_FF, preview_points=10).unwrapped
+        env = gym.make("millenv/RoboticMilling-Traditional-v0", **override(ISO_FF, preview_points=10)).unwrapped
         env.reset(seed=4, options=options)
         assert (env._wp_x.size == 6) == (options is not None)
         _check_depth_ahead(env)
@@ -330,9 +331,8 @@ def test_hold_on_change_holds_the_action_while_the_tool_is_short_of_the_deeper_s
 def test_env_hold_on_change_reads_the_depth_at_the_tool():
     kw = dict(ISO_FF)
     wp = {"x_mm": [0.0, 8.0, 8.2, 16.0], "depth_mm": [0.5, 0.5, 1.0, 1.0]}
-    env = MillingFeedEnv("traditional", **kw, mrr_hold_on_change=0.05, length_mm=16.0, workpiece=wp,
-                         initial_feed_mm_s=2.0, check_feasibility=False)
-    assert "mrr_hold_on_change" in millenv.envs.milling_feed.INTERFACE_KWARGS
+    env = MillingFeedEnv("traditional", **override(kw, mrr_hold_on_change=0.05, length_mm=16.0, workpiece=wp, initial_feed_mm_s=2.0, check_feasibility=False))
+    assert millenv.envs.config.SETTINGS["mrr_hold_on_change"] in millenv.envs.config.INTERFACE_CONFIGS
     env.reset(seed=0)
     held = free = 0
     while env.simulator.s_mm < 9.0:
@@ -353,4 +353,4 @@ def test_env_hold_on_change_reads_the_depth_at_the_tool():
     assert held >= 1 and free >= 10
     for bad in (0.0, -0.1, math.nan, 11.0):
         with pytest.raises(ValueError, match="mrr_hold_on_change"):
-            MillingFeedEnv(action_mode="mrr", mrr_hold_on_change=bad)
+            MillingFeedEnv(action={"mode": "mrr", "mrr_hold_on_change": bad})

@@ -54,7 +54,7 @@ def _run_up(env, f, n: int):
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_non_finite_request_is_an_intervention_with_the_fallback(bad):
-    env = gym.make(PAPER, length_mm=5.0)
+    env = gym.make(PAPER, task={"length_mm": 5.0})
     f = PredictiveSafetyFilter(Scripted(*[np.array([1.0], np.float32)] * 6, np.array([bad], np.float32)), env)
     obs = _run_up(env, f, 6)
     assert env.unwrapped.feed_mm_s > 0.6            # off S_min: the fallback is not action -1
@@ -77,7 +77,7 @@ def test_non_finite_request_is_an_intervention_with_the_fallback(bad):
 
 
 def test_nan_policy_is_never_a_silent_minus_one():
-    env = gym.make(MRR, length_mm=5.0)
+    env = gym.make(MRR, task={"length_mm": 5.0})
     f = PredictiveSafetyFilter(ConstantAction(math.nan), env)
     obs, _ = env.reset(seed=0)
     for _ in range(5):
@@ -92,7 +92,7 @@ def test_nan_policy_is_never_a_silent_minus_one():
 def test_first_interval_cut_is_reported():
     """Action 0.5 on the absolute paper task is 6.125 mm/s; with nothing measured yet the filter
     holds the start feed (0.5 mm/s): its own cut (the absolute mode has no rate limit)."""
-    env = gym.make(PAPER, length_mm=5.0)
+    env = gym.make(PAPER, task={"length_mm": 5.0})
     u = env.unwrapped
     f = PredictiveSafetyFilter(ConstantAction(0.5), env)
     obs, _ = env.reset(seed=0)
@@ -105,7 +105,7 @@ def test_first_interval_cut_is_reported():
 
 @pytest.mark.parametrize("env_id, request_", [(MRR, 1.5), (REAL_TRAD, 1.0), (REAL_DUAL, -3.0)])
 def test_every_changed_action_is_an_intervention_or_the_envs_clip(env_id, request_):
-    env = gym.make(env_id, length_mm=5.0)
+    env = gym.make(env_id, task={"length_mm": 5.0})
     f = PredictiveSafetyFilter(ConstantAction(request_), env)
     obs, _ = env.reset(seed=0)
     done, n = False, 0
@@ -123,7 +123,7 @@ def test_every_changed_action_is_an_intervention_or_the_envs_clip(env_id, reques
 
 
 def test_link_gain_without_load_observers_is_refused_up_front():
-    paper = gym.make(PAPER, length_mm=5.0)
+    paper = gym.make(PAPER, task={"length_mm": 5.0})
     assert paper.unwrapped.base_params.effects.load_observer_hz == 0
     for make in (lambda: SafetyFilterWrapper(paper, state_source="measured", link_gain=0.4),
                  lambda: PredictiveSafetyFilter(ConstantAction(1.0), paper, state_source="measured", link_gain=0.4)):
@@ -131,18 +131,18 @@ def test_link_gain_without_load_observers_is_refused_up_front():
                                              r".*realistic.*load_observer_hz = 0"):
             make()
     with pytest.raises(ValueError, match=r"link_gain.*drive = 'dual'"):        # a dual drive has none either
-        PredictiveSafetyFilter(ConstantAction(1.0), gym.make(REAL_DUAL, length_mm=5.0),
+        PredictiveSafetyFilter(ConstantAction(1.0), gym.make(REAL_DUAL, task={"length_mm": 5.0}),
                                state_source="measured", link_gain=0.4)
     w = SafetyFilterWrapper(paper)                       # link_gain=0 stays accepted
     w.reset(seed=0)
     w.step(np.array([0.0], np.float32))
-    PredictiveSafetyFilter(ConstantAction(1.0), gym.make(REAL_TRAD, length_mm=5.0),
+    PredictiveSafetyFilter(ConstantAction(1.0), gym.make(REAL_TRAD, task={"length_mm": 5.0}),
                            state_source="measured", link_gain=0.4)
     paper.close()
 
 
 def test_a_failed_twin_build_leaves_no_broken_filter(monkeypatch):
-    env = gym.make(MRR, length_mm=5.0)
+    env = gym.make(MRR, task={"length_mm": 5.0})
     f = PredictiveSafetyFilter(ConstantAction(1.0), env, state_source="model")
     obs, _ = env.reset(seed=0)
     real_reset = PassSimulator.reset
@@ -168,7 +168,7 @@ def test_a_failed_twin_build_leaves_no_broken_filter(monkeypatch):
     (np.array([np.nan], np.float32), "non-finite request"),
 ])
 def test_failing_policy_gets_the_fallback_and_a_report(out, reason):
-    env = gym.make(PAPER, length_mm=5.0)
+    env = gym.make(PAPER, task={"length_mm": 5.0})
     f = PredictiveSafetyFilter(Scripted(*[np.array([1.0], np.float32)] * 6, out), env)
     obs = _run_up(env, f, 6)
     expected = _fallback(env, f)
@@ -183,7 +183,7 @@ def test_failing_policy_gets_the_fallback_and_a_report(out, reason):
 
 @pytest.mark.parametrize("exc", [KeyboardInterrupt, SystemExit])
 def test_interrupts_pass_through_the_filter(exc):
-    env = gym.make(MRR, length_mm=5.0)
+    env = gym.make(MRR, task={"length_mm": 5.0})
     f = PredictiveSafetyFilter(Scripted(exc()), env)
     obs, _ = env.reset(seed=0)
     with pytest.raises(exc):
@@ -193,11 +193,11 @@ def test_interrupts_pass_through_the_filter(exc):
 
 @pytest.mark.parametrize("action", [np.array([], np.float32), np.array([0.1, 0.2], np.float32)])
 def test_wrapper_checks_the_action_like_the_bare_env(action):
-    bare = gym.make(MRR, length_mm=5.0)
+    bare = gym.make(MRR, task={"length_mm": 5.0})
     bare.reset(seed=0)
     with pytest.raises(ValueError) as want:
         bare.step(action)
-    w = SafetyFilterWrapper(gym.make(MRR, length_mm=5.0))
+    w = SafetyFilterWrapper(gym.make(MRR, task={"length_mm": 5.0}))
     w.reset(seed=0)
     with pytest.raises(ValueError) as got:
         w.step(action)

@@ -28,6 +28,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from millenv import SimulationDivergedError, params as P, simulate_pass
 from millenv.envs.milling_feed import (ACTION_MODES, DR_DEFAULT_RANGES, DR_LIMITS, OBSERVATION_MODES,
                                        WORKPIECE_KINDS, MillingFeedEnv)
+from millenv.envs.config import CONFIGS, OLD_NAMES, nest
 from millenv.sim.workpiece import Workpiece
 from millenv.validation import shown
 
@@ -42,7 +43,10 @@ FAILURES: list = []
 #: the slowest example of the last run: [seconds, family, case]
 SLOWEST: list = [0.0, None, None]
 
-ENV_KWARGS = tuple(k for k in inspect.signature(MillingFeedEnv.__init__).parameters if k != "self")
+#: the env's settings by name (each placed in its config by millenv.envs.config.nest) and its
+#: other kwargs
+ENV_KWARGS = tuple(OLD_NAMES) + tuple(k for k in inspect.signature(MillingFeedEnv.__init__).parameters
+                                      if k not in ("self", "flat", *CONFIGS))
 LEAVES = tuple((row[0], row[1]) for row in P.describe(P.preset("paper")))
 DOCUMENTED = ("no stable static equilibrium", "infeasible")
 
@@ -197,7 +201,7 @@ _ACTION_ENVS: dict = {}
 def _names(family: str, case, extra) -> tuple[str, ...]:
     """What a clear error of the case may name (any of these)."""
     if family == "env":
-        return ENV_KWARGS + ("action",)
+        return ENV_KWARGS + tuple(CONFIGS)
     if family == "action":
         return ("action",)
     if family == "workpiece":
@@ -217,14 +221,14 @@ def _run_steps(env: MillingFeedEnv, actions) -> None:
 def _execute(family: str, case, extra) -> None:
     """Run one case; raises what the code under test raises."""
     if family == "env":
-        env = MillingFeedEnv(**case)
+        env = MillingFeedEnv(**nest(case))
         _run_steps(env, extra)
         env.close()
     elif family == "action":
         env = _ACTION_ENVS.get(case)
         if env is None:
-            env = _ACTION_ENVS[case] = MillingFeedEnv(case[0], action_mode=case[1], length_mm=0.5,
-                                                      check_feasibility=False)
+            env = _ACTION_ENVS[case] = MillingFeedEnv(case[0], action={"mode": case[1]},
+                                                      task={"length_mm": 0.5, "check_feasibility": False})
         env.reset(seed=0)
         for a in extra:
             _, _, term, _, _ = env.step(a)
@@ -234,13 +238,13 @@ def _execute(family: str, case, extra) -> None:
         spec, x, h, L = case
         if spec == "Workpiece":
             wp = Workpiece(x, h)
-            env = MillingFeedEnv(workpiece=wp, length_mm=L, check_feasibility=False)
+            env = MillingFeedEnv(task={"workpiece": wp, "length_mm": L, "check_feasibility": False})
         elif spec == "reset option":
-            env = MillingFeedEnv(length_mm=L, check_feasibility=False)
+            env = MillingFeedEnv(task={"length_mm": L, "check_feasibility": False})
             env.reset(seed=0, options={"workpiece": {"x_mm": x, "depth_mm": h}})
         else:
             wp = {"x_mm": x, "depth_mm": h, **({"z_mm": 1} if spec == "extra key" else {})}
-            env = MillingFeedEnv(workpiece=wp, length_mm=L, check_feasibility=False)
+            env = MillingFeedEnv(task={"workpiece": wp, "length_mm": L, "check_feasibility": False})
         _run_steps(env, [0.0])
     else:
         preset, changes = case

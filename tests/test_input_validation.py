@@ -24,8 +24,9 @@ from millenv.sim.simulate import (MAX_PASS_STEPS, PassSimulator, check_pass_cost
                                   feed_table)
 from millenv.sim.workpiece import Workpiece, random_profile
 from millenv.validation import as_float_array, check_choice, check_int, check_number, check_pair, shown
+from millenv.envs.config import override
 
-SHORT = dict(length_mm=2.0, check_feasibility=False)
+SHORT = dict(task={"length_mm": 2.0, "check_feasibility": False})
 #: "before any work starts": a refusal takes far less than building any table
 FAST_S = 2.0
 
@@ -45,7 +46,7 @@ def _refused(fn, *patterns: str) -> str:
 # ------------------------------------------------------------------ 1. the workpiece is copied
 def test_env_copies_the_callers_workpiece_arrays():
     x, h = np.array([0.0, 5.0]), np.array([0.5, 0.5])
-    env = MillingFeedEnv(workpiece={"x_mm": x, "depth_mm": h}, **SHORT)
+    env = MillingFeedEnv(**override(SHORT, workpiece={"x_mm": x, "depth_mm": h}))
     env.reset(seed=0)
     obs0, _, _, _, info0 = env.step(np.array([0.0], np.float32))
     h[:] = 1.2                              # the caller reuses its array
@@ -121,19 +122,19 @@ def test_shown_keeps_messages_short():
 
 
 @pytest.mark.parametrize("kw,name", [
-    (dict(length_mm=10**400), "length_mm"),
-    (dict(feed_min_mm_s=1 + 1j), "feed_min_mm_s"),
-    (dict(depth_mm=None), "depth_mm"),
-    (dict(force_sensor=np.array([True, False])), "force_sensor"),
-    (dict(check_feasibility=np.array([True])), "check_feasibility"),
-    (dict(depth_range_mm=(10**400, 1.0)), "depth_range_mm"),
-    (dict(depth_range_mm="ab"), "depth_range_mm"),
+    (dict(task={"length_mm": 10**400}), "length_mm"),
+    (dict(action={"feed_min_mm_s": 1 + 1j}), "feed_min_mm_s"),
+    (dict(task={"depth_mm": None}), "depth_mm"),
+    (dict(observation={"force_sensor": np.array([True, False])}), "force_sensor"),
+    (dict(task={"check_feasibility": np.array([True])}), "check_feasibility"),
+    (dict(task={"depth_range_mm": (10**400, 1.0)}), "depth_range_mm"),
+    (dict(task={"depth_range_mm": "ab"}), "depth_range_mm"),
     (dict(domain_randomization={"k_f_scale": (10**400, 1)}), "k_f_scale"),
     (dict(domain_randomization=np.array([1])), "domain_randomization"),
-    (dict(preview_points=10**5000), "preview_points"),
+    (dict(observation={"preview_points": 10**5000}), "preview_points"),
     (dict(drive=["traditional"]), "drive"),
-    (dict(workpiece={"x_mm": [0, 10**400], "depth_mm": [0.5, 0.5]}), "workpiece"),
-    (dict(workpiece={"x_mm": [0.0, 2.0], "depth_mm": [0.5 + 1j, 0.5]}), "workpiece"),
+    (dict(task={"workpiece": {"x_mm": [0, 10**400], "depth_mm": [0.5, 0.5]}}), "workpiece"),
+    (dict(task={"workpiece": {"x_mm": [0.0, 2.0], "depth_mm": [0.5 + 1j, 0.5]}}), "workpiece"),
 ])
 def test_env_kwargs_of_any_type_raise_naming_the_kwarg(kw, name):
     _refused(lambda: MillingFeedEnv(**kw), name)

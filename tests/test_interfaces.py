@@ -121,8 +121,7 @@ def test_action_types_equal_the_old_mappings(mode, gamma):
 
 @pytest.mark.parametrize("mode", ACTION_MODES)
 def test_env_mapping_equals_the_old_mapping_on_its_state(mode):
-    env = MillingFeedEnv("traditional", action_mode=mode, max_feed_change=MFC, mrr_depth_exponent=1.3,
-                         length_mm=20.0, workpiece="ramp", check_feasibility=False)
+    env = MillingFeedEnv("traditional", action={"mode": mode, "max_feed_change": MFC, "mrr_depth_exponent": 1.3}, task={"length_mm": 20.0, "workpiece": "ramp", "check_feasibility": False})
     env.reset(seed=0)
     for _ in range(3):
         env.step([0.4])
@@ -142,8 +141,7 @@ def test_env_mapping_equals_the_old_mapping_on_its_state(mode):
 @pytest.mark.parametrize("mode", ACTION_MODES)
 @pytest.mark.parametrize("threshold,gain", [(0.95, 5.0), (0.97, 0.0), (1.2, 30.0)])
 def test_spec_and_shield_equal_the_old_mappings(mode, threshold, gain):
-    env = MillingFeedEnv("traditional", action_mode=mode, max_feed_change=MFC, length_mm=5.0,
-                         check_feasibility=False)
+    env = MillingFeedEnv("traditional", action={"mode": mode, "max_feed_change": MFC}, task={"length_mm": 5.0, "check_feasibility": False})
     spec = FeedEnvSpec.from_env(env)
 
     class Const:
@@ -213,11 +211,11 @@ def test_action_type_factory_and_env_wiring():
     assert ACTION_MODES == tuple(ACTION_TYPES) == ("absolute", "relative", "mrr")
     with pytest.raises(ValueError, match="action_mode must be one of"):
         action_type("velocity", LO, HI)
-    env = MillingFeedEnv("dual", action_mode="relative", length_mm=5.0, check_feasibility=False)
+    env = MillingFeedEnv("dual", action={"mode": "relative"}, task={"length_mm": 5.0, "check_feasibility": False})
     assert isinstance(env.action_type, RelativeAction) and env.action_type.feed_max == env.feed_max
     assert FeedEnvSpec.from_env(env).action_type.mode == "relative"
     # absolute maps before the first reset (no state), the others need one
-    assert MillingFeedEnv(length_mm=5.0).feed_for_action(1.0)[0] == pytest.approx(8.0)
+    assert MillingFeedEnv(task={"length_mm": 5.0}).feed_for_action(1.0)[0] == pytest.approx(8.0)
     with pytest.raises(RuntimeError, match="reset"):
         env.feed_for_action(0.0)
 
@@ -342,14 +340,14 @@ def test_env_uses_no_kernel_internals():
 
 
 def test_env_observation_scales_are_public():
-    env = MillingFeedEnv("traditional", length_mm=3.0, check_feasibility=False)
+    env = MillingFeedEnv("traditional", task={"length_mm": 3.0, "check_feasibility": False})
     obs, _ = env.reset(seed=0)
     rec_n = env.simulator.rec_n
     obs, *_, info = env.step([0.0])
     assert env.simulator.rec_n == rec_n            # the env no longer sets the record window
     assert env.force_scale_n == FORCE_SCALE_N and env.slog_x0_rad == SLOG_X0_RAD
     assert obs[env.obs_names.index("force_y")] == np.float32(info["force_y_n"] / FORCE_SCALE_N)
-    sens = MillingFeedEnv("dual", length_mm=3.0, observation_mode="sensors", check_feasibility=False)
+    sens = MillingFeedEnv("dual", observation={"mode": "sensors"}, task={"length_mm": 3.0, "check_feasibility": False})
     sens.reset(seed=0)
     obs, *_, info = sens.step([0.0])
     assert obs[sens.obs_names.index("spindle_power")] == \

@@ -104,7 +104,7 @@ def test_write_measured_moves_the_links_by_the_gain_toward_the_estimate():
 
 
 def test_the_filter_link_gain_needs_the_measured_state_and_the_observer():
-    env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v2", length_mm=20.0, workpiece="flat")
+    env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v2", task={"length_mm": 20.0, "workpiece": "flat"})
     with pytest.raises(ValueError, match="link_gain"):
         PredictiveSafetyFilter(ConstantAction(1.0), env, state_source="model", link_gain=0.4)
     with pytest.raises(ValueError, match="link_gain"):
@@ -115,7 +115,7 @@ def test_the_filter_link_gain_needs_the_measured_state_and_the_observer():
         obs, *_ = env.step(f.predict(obs)[0])
     assert f.steps == 3 and "link_gain=0.4" in repr(f)
     env.close()
-    paper = gym.make("millenv/RoboticMilling-Traditional-v0", length_mm=20.0, workpiece="flat")
+    paper = gym.make("millenv/RoboticMilling-Traditional-v0", task={"length_mm": 20.0, "workpiece": "flat"})
     with pytest.raises(ValueError, match="load_observer_hz"):     # refused up front, not at the first step
         PredictiveSafetyFilter(ConstantAction(1.0), paper, state_source="measured", link_gain=0.4)
     paper.close()

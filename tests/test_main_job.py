@@ -20,6 +20,8 @@ def _arg(args: list[str], flag: str) -> str:
 
 def test_the_main_job_runs_every_learning_task_with_its_shipped_policy_as_shipped():
     from agents import POLICIES_DIR
+    from agents.safety_filter import FilterConfig
+    from eval.compare import build_parser, configs
     jobs = task_jobs()
     assert [tid for tid, _ in jobs] == learning_ids()
     for tid, args in jobs:
@@ -27,12 +29,12 @@ def test_the_main_job_runs_every_learning_task_with_its_shipped_policy_as_shippe
         name, rest = _arg(args, "--model").split("=", 1)
         assert rest == f"{POLICIES_DIR / t.policy}.zip@{t.drive}"
         spec = json.loads((POLICIES_DIR / f"{t.policy}.json").read_text()).get("filter")
-        assert ("--filter" in args) == bool(spec)                 # behind its own filter, or alone
-        if spec:
-            assert float(_arg(args, "--filter")) == spec["margin"]
-            assert _arg(args, "--filter-state") == spec["state_source"]
-        assert _arg(args, "--suite") == ("realistic" if t.physics == "realistic" else "standard")
-        assert {"Oracle", "FixedFeed", "AdaptiveFeedPI"} <= set(args)
+        # behind its own filter (the options rebuild the shipped FilterConfig), or alone
+        cases, filt, _ = configs(build_parser().parse_args(["--out", "x", *args]))
+        assert filt == (FilterConfig.from_dict(spec) if spec else None)
+        assert cases.drives == (t.drive,) and cases.seeds == (0,)
+        assert cases.suite == ("realistic" if t.physics == "realistic" else "standard")
+        assert {"Oracle", "FixedFeed", "AdaptiveFeedPI"} <= set(cases.baselines)
     full = task_jobs(full=True)
     assert {_arg(a, "--suite") for _, a in full} == {"standard", "heldout", "realistic"}
     assert all(_arg(a, "--seeds") == "0" and a[a.index("--seeds") + 1:a.index("--seeds") + 4] == ["0", "1", "2"]
@@ -64,7 +66,7 @@ def test_the_shipped_oracle_cache_is_what_the_code_computes_now(tmp_path, fast):
     (the parameters' hash, the workpiece, the planner's version, the plan's content: a stale one
     would be computed again and show up as a new file); the rows, computed again from the shipped
     plans, are the shipped rows, admissible."""
-    from eval.compare import run_compare
+    from eval.compare import CaseConfig, RunConfig, run_compare
     shipped_rows, shipped_plans = _rows_and_plans(ORACLE_CACHE)
     assert shipped_plans and shipped_rows
     full, plans_only = tmp_path / "full", tmp_path / "plans"
@@ -74,8 +76,9 @@ def test_the_shipped_oracle_cache_is_what_the_code_computes_now(tmp_path, fast):
         shutil.copy(ORACLE_CACHE / name, plans_only / name)
     for tid, drive, scenarios in _cases(fast):
         for cache in (full, plans_only):
-            rows = run_compare(tmp_path / f"{cache.name}_{tid.split('/')[-1]}", drives=[drive], scenarios=scenarios,
-                               seeds=[0], baselines=["Oracle"], oracle_cache=cache, plots=False, progress=False)
+            rows = run_compare(tmp_path / f"{cache.name}_{tid.split('/')[-1]}",
+                               cases=CaseConfig(drives=[drive], scenarios=scenarios, seeds=[0], baselines=["Oracle"]),
+                               run=RunConfig(oracle_cache=cache, plots=False, progress=False))
             for r in rows:
                 assert r["violation_time_s"] == 0.0 and r["peak_deviation_um"] <= TASKS[tid].admissible_deviation_um
     assert _rows_and_plans(full) == (shipped_rows, shipped_plans), "a plan or a row was computed again"
@@ -102,6 +105,7 @@ def test_one_shipped_plan_recomputed_from_scratch_equals_the_cache():
 
 def test_summary_marks_the_shipped_row(tmp_path):
     import csv
+
     from eval.compare import CSV_COLUMNS
     folder = tmp_path / "t"
     folder.mkdir()

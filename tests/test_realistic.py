@@ -92,7 +92,7 @@ def test_process_costs_in_passresult_and_env_info():
     r = simulate_pass("traditional", 5.0, 1.5, length_mm=3.0, params=R, record=False)
     assert 0 < r.spindle_power_max_w < R.process.spindle_power_w
     assert 0 < r.force_max_n < cutter_overload_force_n(R)
-    env = MillingFeedEnv("dual", physics="realistic", length_mm=5.0, feed_max_mm_s=45.0)
+    env = MillingFeedEnv("dual", physics="realistic", action={"feed_max_mm_s": 45.0}, task={"length_mm": 5.0})
     assert env.admissible_um == 20.0
     env.reset(seed=0)
     info = {}
@@ -115,7 +115,7 @@ def test_tool_overload_is_flagged():
 @pytest.mark.parametrize("drive", ["traditional", "dual"])
 def test_realistic_env_passes_the_gymnasium_checker(drive):
     from gymnasium.utils.env_checker import check_env
-    env = MillingFeedEnv(drive, physics="realistic", length_mm=2.0)
+    env = MillingFeedEnv(drive, physics="realistic", task={"length_mm": 2.0})
     assert env.fidelity == "reference" and env.base_params.name == "realistic"
     check_env(env, skip_render_check=True)
     lo, hi = env.feed_min, env.feed_max

@@ -17,6 +17,7 @@ from millenv.sim.cutting import chip_load_m, feed_range_mm_s, min_chip_thickness
 from millenv.sim.feasibility import probe_feasibility
 from millenv.sim.simulate import simulate_pass
 from millenv.sim.workpiece import Workpiece, random_profile
+from millenv.envs.config import flatten, override
 
 
 # ------------------------------------------------------------------ feasibility
@@ -25,7 +26,7 @@ def test_feasible_flag_matches_a_full_pass_at_s_min(depth_mm, feasible):
     """A case built feasible (0.5 mm) and one built infeasible (6 mm, paper traditional drive):
     the probe's verdict, the env's info and a full 60 mm pass at S_min agree."""
     L = 60.0
-    env = MillingFeedEnv("traditional", depth_mm=depth_mm, length_mm=L)
+    env = MillingFeedEnv("traditional", task={"depth_mm": depth_mm, "length_mm": L})
     _, info = env.reset(seed=0)
     assert info["feasible"] is feasible
     full = simulate_pass("traditional", env.feed_min, depth_mm, length_mm=L,
@@ -37,35 +38,34 @@ def test_feasible_flag_matches_a_full_pass_at_s_min(depth_mm, feasible):
 
 
 def test_require_feasible_names_depth_and_deviation():
-    env = MillingFeedEnv("traditional", depth_mm=6.0, length_mm=30.0, require_feasible=True)
+    env = MillingFeedEnv("traditional", task={"depth_mm": 6.0, "length_mm": 30.0, "require_feasible": True})
     with pytest.raises(ValueError, match=r"depth 6 mm.*peak deviation there is \d+(\.\d+)? um against "
                                          r"delta_ADM = 180 um"):
         env.reset(seed=0)
     with pytest.raises(ValueError, match="require_feasible=True needs check_feasibility=True"):
-        MillingFeedEnv("traditional", require_feasible=True, check_feasibility=False)
+        MillingFeedEnv("traditional", task={"require_feasible": True, "check_feasibility": False})
 
 
 def test_random_generator_draws_only_feasible_work():
     # every draw of 0.3-1.5 mm stock is feasible at 0.5 mm/s; the env reports it
-    env = MillingFeedEnv("traditional", workpiece="random", depth_range_mm=(0.3, 1.5), length_mm=40.0)
+    env = MillingFeedEnv("traditional", task={"workpiece": "random", "depth_range_mm": (0.3, 1.5), "length_mm": 40.0})
     for s in range(3):
         _, info = env.reset(seed=s)
         assert info["feasible"] is True and info["feasibility_peak_um"] <= env.admissible_um
         assert env.workpiece.depth_mm.min() >= 0.3 and env.workpiece.depth_mm.max() <= 1.5
     # a range where nothing is feasible: a clear error (require_feasible) or warning, never a hang
     # or a silent pass
-    env = MillingFeedEnv("traditional", workpiece="random", depth_range_mm=(5.5, 6.0), length_mm=40.0,
-                         require_feasible=True)
+    env = MillingFeedEnv("traditional", task={"workpiece": "random", "depth_range_mm": (5.5, 6.0), "length_mm": 40.0, "require_feasible": True})
     with pytest.raises(ValueError, match="20 random workpieces in a row were infeasible"):
         env.reset(seed=0)
-    env = MillingFeedEnv("traditional", workpiece="random", depth_range_mm=(5.5, 6.0), length_mm=40.0)
+    env = MillingFeedEnv("traditional", task={"workpiece": "random", "depth_range_mm": (5.5, 6.0), "length_mm": 40.0})
     with pytest.warns(UserWarning, match="20 random workpieces in a row were infeasible"):
         _, info = env.reset(seed=0)
     assert info["feasible"] is False and info["feasibility_peak_um"] > env.admissible_um
 
 
 def test_unchecked_env_reports_none():
-    _, info = MillingFeedEnv("traditional", length_mm=5.0, check_feasibility=False).reset(seed=0)
+    _, info = MillingFeedEnv("traditional", task={"length_mm": 5.0, "check_feasibility": False}).reset(seed=0)
     assert info["feasible"] is None and np.isnan(info["feasibility_peak_um"])
 
 
@@ -85,7 +85,7 @@ def test_probe_finds_the_deep_spot():
 @pytest.mark.parametrize("bad", [(-1.0, 2.0), (2.0, 1.0), (1.0, 7.0), "x"])
 def test_depth_range_validated(bad):
     with pytest.raises(ValueError, match="depth_range_mm"):
-        MillingFeedEnv("traditional", workpiece="random", depth_range_mm=bad)
+        MillingFeedEnv("traditional", task={"workpiece": "random", "depth_range_mm": bad})
 
 
 def test_random_profile_is_the_one_recipe():
@@ -112,7 +112,7 @@ def test_feed_range_from_min_chip_thickness_and_chip_load():
 # ------------------------------------------------------------------ the realistic ids
 @pytest.mark.parametrize("env_id", list(REALISTIC_TASKS))
 def test_realistic_ids_see_only_sensors(env_id):
-    env = gym.make(env_id, length_mm=20.0)
+    env = gym.make(env_id, task={"length_mm": 20.0})
     u = env.unwrapped
     names = u.obs_names
     assert u.physics == "realistic" and u.observation_mode == "sensors" and not u.force_sensor
@@ -120,7 +120,7 @@ def test_realistic_ids_see_only_sensors(env_id):
     assert "spindle_power" in names and "motor_torque_0" in names
     _, info = env.reset(seed=0)
     assert info["feasible"] is True
-    lo, hi = REALISTIC_TASKS[env_id]["depth_range_mm"]
+    lo, hi = REALISTIC_TASKS[env_id]["task"]["depth_range_mm"]
     assert lo <= u.workpiece.depth_mm.min() and u.workpiece.depth_mm.max() <= hi
     obs, *_ , info = env.step(np.array([0.5], np.float32))
     i = names.index("spindle_power")
@@ -130,10 +130,9 @@ def test_realistic_ids_see_only_sensors(env_id):
 
 def test_spindle_power_afc_needs_the_sensor_and_regulates_power():
     from agents import AdaptiveFeedPI
-    kw = {k: v for k, v in RETIRED_KWARGS["millenv/RoboticMilling-Traditional-Realistic-v0"].items()
-          if k not in ("workpiece",)}
-    kw.update(length_mm=30.0, workpiece="flat", depth_mm=2.5, action_mode="absolute")
-    priv = MillingFeedEnv(**{**kw, "observation_mode": "privileged"})
+    kw = override(RETIRED_KWARGS["millenv/RoboticMilling-Traditional-Realistic-v0"], length_mm=30.0,
+                  workpiece="flat", depth_mm=2.5, action_mode="absolute")
+    priv = MillingFeedEnv(**override(kw, observation_mode="privileged"))
     with pytest.raises(ValueError, match="signal='spindle_power'"):
         AdaptiveFeedPI(priv, signal="spindle_power", force_ref_n=1000.0)
     env = MillingFeedEnv(**kw)
@@ -151,11 +150,11 @@ def test_spindle_power_afc_needs_the_sensor_and_regulates_power():
 
 def test_oracle_reports_an_infeasible_case():
     from agents import Oracle
-    o = Oracle({"drive": "traditional", "length_mm": 10.0, "depth_mm": 6.0})
+    o = Oracle({"drive": "traditional", "task": {"length_mm": 10.0, "depth_mm": 6.0}})
     assert o.feasible is False and o.method == "infeasible" and not o.schedule["admissible"]
     assert "depth 6 mm" in o.schedule["infeasible_reason"]
     assert o.schedule["simulations"] == 1          # no planning on a case nothing can cut
-    ok = Oracle({"drive": "traditional", "length_mm": 10.0, "depth_mm": 0.5})
+    ok = Oracle({"drive": "traditional", "task": {"length_mm": 10.0, "depth_mm": 0.5}})
     assert ok.feasible is True and ok.schedule["feasible"] is True and ok.schedule["admissible"]
 
 
@@ -167,7 +166,7 @@ def test_compare_reads_a_task_ids_interface_for_its_models(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     (run / "args.yml").write_text(yaml.safe_dump({"env": "millenv/RoboticMilling-DualMotor-Realistic-v1"}))
-    (run / "config.yml").write_text(yaml.safe_dump({"env_kwargs": {"w_mrr": 40.0}}))
+    (run / "config.yml").write_text(yaml.safe_dump({"env_kwargs": {"reward": {"w_mrr": 40.0}}}))
     (run / "best_model.zip").write_bytes(b"")            # parse_model reads only the metadata
     spec = parse_model(str(run / "best_model.zip"))
     assert spec.drives == ("dual",)
@@ -185,12 +184,12 @@ def test_probe_sees_a_depth_step_transient():
     L = 40.0
     step = Workpiece(np.array([0.0, 20.0, 20.2, L]), np.array([3.0, 3.0, 4.0, 4.0]))
     p = P.preset("realistic")
-    kw = dict(feed_mm_s=task["feed_min_mm_s"], admissible_um=task["admissible_deviation_um"], length_mm=L)
+    kw = dict(feed_mm_s=task["action"]["feed_min_mm_s"], admissible_um=task["task"]["admissible_deviation_um"], length_mm=L)
     for h in (3.0, 4.0):
         assert probe_feasibility("dual", Workpiece.flat(h, L), p, **kw).feasible
     rep = probe_feasibility("dual", step, p, **kw)
-    full = simulate_pass("dual", task["feed_min_mm_s"], step, length_mm=L, params=p, record=False,
-                         admissible_deviation_um=task["admissible_deviation_um"])
+    full = simulate_pass("dual", task["action"]["feed_min_mm_s"], step, length_mm=L, params=p, record=False,
+                         admissible_deviation_um=task["task"]["admissible_deviation_um"])
     assert (full.violation_time_s == 0.0) is rep.feasible
     assert not rep.feasible and 19.0 <= rep.x_mm <= 20.2
 
@@ -199,8 +198,8 @@ def test_twin_noise_choice():
     """The filter's twin draws its own sensor noise unless told to replay the plant's (the
     Oracle's hindsight); the two differ on the realistic preset's noisy sensors."""
     from agents import GreedyTwin, run_episode
-    kw = dict(RETIRED_KWARGS["millenv/RoboticMilling-Traditional-Realistic-v0"], length_mm=8.0,
-              workpiece="flat", depth_mm=2.5)
+    kw = override(RETIRED_KWARGS["millenv/RoboticMilling-Traditional-Realistic-v0"], length_mm=8.0,
+                  workpiece="flat", depth_mm=2.5)
     with pytest.raises(ValueError, match="twin_noise"):
         GreedyTwin(MillingFeedEnv(**kw), twin_noise="future")
     peaks = {}
@@ -218,10 +217,9 @@ def test_shipped_sensor_policies_act_on_their_task(env_id):
     removal rate along a pass with a depth step (a constant output fails)."""
     from agents import load_policy
     pol = load_policy(env_id)
-    assert pol.env_id == env_id and pol.env_kwargs["observation_mode"] == "sensors"
-    lo, hi = REALISTIC_TASKS[env_id]["depth_range_mm"]
-    env = gym.make(env_id, length_mm=30.0,
-                   workpiece={"x_mm": [0.0, 15.0, 15.2, 30.0], "depth_mm": [lo, lo, hi, hi]})
+    assert pol.env_id == env_id and pol.env_kwargs["observation"]["mode"] == "sensors"
+    lo, hi = REALISTIC_TASKS[env_id]["task"]["depth_range_mm"]
+    env = gym.make(env_id, task={"length_mm": 30.0, "workpiece": {"x_mm": [0.0, 15.0, 15.2, 30.0], "depth_mm": [lo, lo, hi, hi]}})
     obs, _ = env.reset(seed=0)
     actions, done = [], False
     while not done:
@@ -269,7 +267,7 @@ def test_runout_modulates_once_per_revolution_and_keeps_the_mean():
 
 def test_unknown_afc_signal_is_refused():
     from agents import AdaptiveFeedPI, force_reference
-    env = MillingFeedEnv("traditional", length_mm=5.0)
+    env = MillingFeedEnv("traditional", task={"length_mm": 5.0})
     for call in (lambda: AdaptiveFeedPI(env, signal="torque", force_ref_n=50.0),
                  lambda: force_reference({"drive": "traditional"}, signal="torque")):
         with pytest.raises(ValueError, match=r"signal must be one of \['force', 'spindle_power'\], got 'torque'"):
@@ -289,7 +287,7 @@ def test_k_f_scale_scales_the_mechanistic_material():
     for s in (0.85, 1.15):
         dr = {"k_f_scale": (s, s), "backlash_scale": (1, 1), "gear_stiffness_scale": (1, 1),
               "reach_offset_m": (0, 0)}
-        env = gym.make("millenv/RoboticMilling-v0", **{**RETIRED_KWARGS[TRAD_V0], "workpiece": "flat"},
+        env = gym.make("millenv/RoboticMilling-v0", **override(RETIRED_KWARGS[TRAD_V0], workpiece="flat"),
                        domain_randomization=dr)
         env.reset(seed=0)
         peak, power = 0.0, []
@@ -340,8 +338,8 @@ def test_filter_learns_the_material_from_spindle_power_without_a_force_sensor():
     from agents.safety_filter import ConstantAction
     dr = {"k_f_scale": (1.15, 1.15), "backlash_scale": (1, 1), "gear_stiffness_scale": (1, 1),
           "reach_offset_m": (0, 0)}
-    env = gym.make("millenv/RoboticMilling-v0", **{**RETIRED_KWARGS[TRAD_V0], "workpiece": "flat", "depth_mm": 2.8},
-                   domain_randomization=dr, length_mm=60.0)
+    env = gym.make("millenv/RoboticMilling-v0", **override(override(RETIRED_KWARGS[TRAD_V0], workpiece="flat", depth_mm=2.8), length_mm=60.0),
+                   domain_randomization=dr)
     assert "force_y" not in env.unwrapped.obs_names
     obs, _ = env.reset(seed=0)
     filt = PredictiveSafetyFilter(ConstantAction(1.0), env)
@@ -366,8 +364,8 @@ def test_request_recipe_differs_from_the_realistic_recipe_only_in_its_reward():
     assert set(base) - {"train"} == set(REALISTIC_TASKS) <= set(req)
     for task in REALISTIC_TASKS:
         a, b = dict(base[task]), dict(req[task])
-        assert "env_kwargs" not in b and {k: gym.spec(task).kwargs[k] for k in SHIPPED_REWARD} == SHIPPED_REWARD
-        assert a.pop("env_kwargs") == {"w_mrr": 40.0, "w_violation": 10.0, "w_excess": 20.0}
+        assert "env_kwargs" not in b and gym.spec(task).kwargs["reward"] == SHIPPED_REWARD
+        assert a.pop("env_kwargs") == {"reward": {"w_mrr": 40.0, "w_violation": 10.0, "w_excess": 20.0}}
         wa, wb = a.pop("env_wrapper"), b.pop("env_wrapper")
         assert a == b and wa[0] == wb[0]                           # the same PPO and workpiece mixture
         assert wb[1] == {"train.wrappers.DeviationGapShaping": {"w_gap": 1.0, "target": 1.0, "w_above": 1.0}}
@@ -408,12 +406,12 @@ def test_traditional_v1_keeps_the_column_loaded_and_v0_reverses_it():
     every feed, and the deepest cut at S_min stays within delta_ADM (471 of 500 um)."""
     from eval.authority import grid
     v0, v1 = RETIRED_KWARGS[TRAD_V0], REALISTIC_TASKS[TRAD_V2]
-    lo, hi = v1["feed_min_mm_s"], v1["feed_max_mm_s"]
-    rows = grid("traditional", list(v1["depth_range_mm"]), [lo, hi], length_mm=60.0)
+    lo, hi = v1["action"]["feed_min_mm_s"], v1["action"]["feed_max_mm_s"]
+    rows = grid("traditional", list(v1["task"]["depth_range_mm"]), [lo, hi], length_mm=60.0)
     assert min(r["force_y_n"] for r in rows) > 30.0
-    deep_slow = next(r for r in rows if r["depth_mm"] == v1["depth_range_mm"][1] and r["feed_mm_s"] == lo)
-    assert deep_slow["peak_um"] < v1["admissible_deviation_um"]
-    f0 = [r["force_y_n"] for r in grid("traditional", [v0["depth_mm"]], [lo, 8.0], length_mm=60.0)]
+    deep_slow = next(r for r in rows if r["depth_mm"] == v1["task"]["depth_range_mm"][1] and r["feed_mm_s"] == lo)
+    assert deep_slow["peak_um"] < v1["task"]["admissible_deviation_um"]
+    f0 = [r["force_y_n"] for r in grid("traditional", [v0["task"]["depth_mm"]], [lo, 8.0], length_mm=60.0)]
     assert f0[0] < -20.0 and f0[1] > 20.0
 
 
@@ -423,9 +421,10 @@ def test_force_reference_is_reproducible_under_noisy_sensors():
     AdaptiveFeedPI's comparison rows with it)."""
     from agents import adaptive
     task = RETIRED_KWARGS["millenv/RoboticMilling-Traditional-Realistic-v0"]
-    kw = {k: task[k] for k in ("physics", "drive", "admissible_deviation_um", "feed_min_mm_s", "feed_max_mm_s",
-                               "observation_mode", "force_sensor")}
-    kw["length_mm"] = 20.0
+    flat = flatten(task)
+    kw = override({k: task[k] for k in ("physics", "drive")}, length_mm=20.0,
+                  **{k: flat[k] for k in ("admissible_deviation_um", "feed_min_mm_s", "feed_max_mm_s",
+                                          "observation_mode", "force_sensor")})
     refs = []
     for _ in range(2):
         adaptive._FREF_CACHE.clear()
@@ -439,7 +438,7 @@ def test_realistic_task_names_each_drives_current_task_once():
     from millenv.envs import REALISTIC_TASK_IDS, REALISTIC_TASKS, realistic_task
     for drive, tid in REALISTIC_TASK_IDS.items():
         assert realistic_task(drive) is REALISTIC_TASKS[tid] and realistic_task(drive)["drive"] == drive
-    assert realistic_task("traditional", TRAD_V2)["depth_range_mm"] == (3.0, 3.4)
+    assert realistic_task("traditional", TRAD_V2)["task"]["depth_range_mm"] == (3.0, 3.4)
     with pytest.raises(ValueError, match="retired: use 'millenv/RoboticMilling-Traditional-Realistic-v2'"):
         realistic_task("traditional", TRAD_V0)
     with pytest.raises(ValueError, match="drive"):

@@ -60,8 +60,8 @@ def test_workpiece_must_cover_the_pass_longer_is_fine():
     with pytest.raises(ValueError, match=r"workpiece covers x_mm in \[0, 1\] mm but the pass is 2 mm"):
         PassSimulator("traditional", short, length_mm=2.0)
     with pytest.raises(ValueError, match=r"workpiece covers x_mm in \[0, 5\] mm but the pass is 10 mm"):
-        MillingFeedEnv(length_mm=10.0, workpiece={"x_mm": [0.0, 5.0], "depth_mm": [0.5, 0.5]})
-    env = MillingFeedEnv(length_mm=10.0)
+        MillingFeedEnv(task={"length_mm": 10.0, "workpiece": {"x_mm": [0.0, 5.0], "depth_mm": [0.5, 0.5]}})
+    env = MillingFeedEnv(task={"length_mm": 10.0})
     with pytest.raises(ValueError, match=r"options\['workpiece'\] covers x_mm in \[0, 5\] mm"):
         env.reset(options={"workpiece": Workpiece.flat(0.5, 5.0)})
     # covering more than the pass is fine (Workpiece.flat's default and the 300 mm maximum)
@@ -135,7 +135,7 @@ def test_empirical_force_overflow_gives_inf_not_overflow_error():
 
 # ---------------------------------------------------------------------------- 3. env
 def test_env_reset_at_an_impossible_start_is_a_value_error():
-    env = gym.make(TRAD, feed_max_mm_s=100, initial_feed_mm_s=50)
+    env = gym.make(TRAD, action={"feed_max_mm_s": 100, "initial_feed_mm_s": 50})
     with pytest.raises(ValueError, match=r"initial_feed_mm_s = 50 mm/s.*no stable static equilibrium"):
         env.reset(seed=0)
     with pytest.raises(RuntimeError, match="reset"):
@@ -155,7 +155,7 @@ def _diverge(env) -> tuple[list, dict, float]:
 
 def test_env_step_ends_the_episode_on_divergence():
     # used to raise SimulationDivergedError out of step() after a few steps at 100 mm/s
-    env = gym.make(TRAD, feed_max_mm_s=100, length_mm=10)
+    env = gym.make(TRAD, action={"feed_max_mm_s": 100}, task={"length_mm": 10})
     rewards, info, r = _diverge(env)
     w = env.unwrapped.w["w_overload"]
     assert info["diverged"] and info["terminated_by"] == "diverged" and not info["is_success"]
@@ -173,7 +173,7 @@ def test_env_step_ends_the_episode_on_divergence():
 
 
 def test_run_episode_marks_an_env_divergence():
-    env = gym.make(TRAD, feed_max_mm_s=100, length_mm=10)
+    env = gym.make(TRAD, action={"feed_max_mm_s": 100}, task={"length_mm": 10})
     res = run_episode(env, FixedFeed(env, 100.0))             # on_diverge="raise": nothing raised
     assert res.diverged and not res.finished and not res.is_success
     assert res.steps >= 1 and res.episode_return <= -env.unwrapped.w["w_overload"]
@@ -182,10 +182,10 @@ def test_run_episode_marks_an_env_divergence():
 def test_env_lower_bounds_that_overflowed():
     # a denormal pass length gave an OverflowError in step; a denormal delta_ADM a NaN reward
     with pytest.raises(ValueError, match=r"length_mm must lie in \[0.001, 300.0\]"):
-        MillingFeedEnv(length_mm=5e-324)
+        MillingFeedEnv(task={"length_mm": 5e-324})
     with pytest.raises(ValueError, match=r"admissible_deviation_um must lie in \[0.001, 10000.0\]"):
-        MillingFeedEnv(admissible_deviation_um=2.2e-309)
-    env = MillingFeedEnv(length_mm=1e-3, admissible_deviation_um=1e-3, w_excess=1e6)
+        MillingFeedEnv(task={"admissible_deviation_um": 2.2e-309})
+    env = MillingFeedEnv(reward={"w_excess": 1e6}, task={"length_mm": 1e-3, "admissible_deviation_um": 1e-3})
     env.reset(seed=0)
     _, r, term, _, info = env.step(np.array([1.0], np.float32))
     assert term and math.isfinite(r) and math.isfinite(info["cost"])
@@ -195,7 +195,7 @@ def test_out_dir_inside_a_file_fails_before_any_work(tmp_path, capsys, monkeypat
     import pytest
 
     from eval import reproduce
-    from eval.compare import run_compare
+    from eval.compare import RunConfig, run_compare
     f = tmp_path / "a_file"
     f.write_text("x")
 
@@ -206,4 +206,4 @@ def test_out_dir_inside_a_file_fails_before_any_work(tmp_path, capsys, monkeypat
         reproduce.main(["--out", str(f / "sub"), "--no-progress"])
     assert "a_file exists and is not a directory" in capsys.readouterr().err
     with pytest.raises(ValueError, match="not a directory"):
-        run_compare(f / "sub", progress=False)
+        run_compare(f / "sub", run=RunConfig(progress=False))

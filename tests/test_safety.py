@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import millenv  # noqa: F401
-from agents import ConstantAction, GreedyTwin, PredictiveSafetyFilter, run_episode
+from agents import ConstantAction, FilterConfig, GreedyTwin, PredictiveSafetyFilter, run_episode
 from millenv.sim.simulate import PassSimulator, SimulationDivergedError
 from millenv.sim.workpiece import HELDOUT_KINDS, HELDOUT_DEPTH_RANGE_MM, Workpiece, heldout_profile
 from tests.helpers import assert_recorded_recipe
@@ -56,7 +56,7 @@ def test_force_scale_scales_the_cutting_force():
 
 @pytest.fixture()
 def step_env():
-    e = gym.make(ID, length_mm=30.0, workpiece=STEP)
+    e = gym.make(ID, task={"length_mm": 30.0, "workpiece": STEP})
     yield e
     e.close()
 
@@ -93,7 +93,7 @@ def test_filter_removes_the_violation_of_an_aggressive_policy(step_env):
 
 
 def test_filter_adapts_to_a_mismatched_material():
-    env = gym.make(ID, length_mm=30.0, workpiece=STEP, domain_randomization=KF)
+    env = gym.make(ID, task={"length_mm": 30.0, "workpiece": STEP}, domain_randomization=KF)
     raw = run_episode(env, ConstantAction(1.0), seed=0)
     assert raw.violation_time_s > 0
     f = PredictiveSafetyFilter(ConstantAction(1.0), env)
@@ -109,7 +109,7 @@ def test_filter_adapts_to_a_mismatched_material():
 def test_filter_twin_divergence_takes_the_fallback(step_env, monkeypatch):
     f = PredictiveSafetyFilter(ConstantAction(1.0), step_env)
     obs, _ = step_env.reset(seed=0)
-    twin = f._episode_twin()
+    twin = f.estimator.twin()
 
     def boom(*a, **k):
         raise SimulationDivergedError("test")
@@ -129,7 +129,7 @@ def test_model_state_filter_equals_the_plant_state_filter_on_a_noiseless_nominal
     plant = step_env.unwrapped.simulator
     for _ in range(20):
         a, _ = f_model.predict(obs)
-        m = f_model._model_state.state
+        m = f_model.estimator.model_states[0].state
         assert m[K.S_T] == plant.time_s and np.allclose(m, plant.state, rtol=1e-5, atol=1e-9)   # measured <= 3e-7
         obs, *_ = step_env.step(a)
     f_model.reset_counters()
@@ -145,14 +145,14 @@ def test_model_state_follows_the_cnc_clock_and_path():
     """With noisy sensors the model's state is its own (it cannot know the plant's noise), but it
     stays on the plant's clock and path position, interval by interval."""
     from millenv.sim import kernel as K
-    env = gym.make("millenv/RoboticMilling-DualMotor-Realistic-v1", length_mm=20.0, workpiece="flat")
+    env = gym.make("millenv/RoboticMilling-DualMotor-Realistic-v1", task={"length_mm": 20.0, "workpiece": "flat"})
     f = GreedyTwin(env, state_source="model")
     obs, _ = env.reset(seed=0)
     plant = env.unwrapped.simulator
     differs = False
     for _ in range(12):
         a, _ = f.predict(obs)
-        m = f._model_state.state
+        m = f.estimator.model_states[0].state
         assert m[K.S_T] == pytest.approx(plant.time_s, abs=1e-9)
         assert m[K.S_S] * 1e3 == pytest.approx(plant.s_mm, abs=1e-6)
         differs |= not np.array_equal(m, plant.state)
@@ -168,14 +168,14 @@ def test_measured_state_is_what_the_cnc_holds(drive):
     from millenv.sim import kernel as K
     from millenv.sim.simulate import CONTROLLER_FIELDS
     from millenv.envs import REALISTIC_TASK_IDS
-    env = gym.make(REALISTIC_TASK_IDS[drive], length_mm=20.0, workpiece="flat")
+    env = gym.make(REALISTIC_TASK_IDS[drive], task={"length_mm": 20.0, "workpiece": "flat"})
     f = GreedyTwin(env, state_source="measured")
     obs, _ = env.reset(seed=0)
     plant = env.unwrapped.simulator
     obs, *_ = env.step(f.predict(obs)[0])            # from the second interval on (the first: the start)
     for _ in range(8):
         a, _ = f.predict(obs)
-        m, p = f._model_state.state, plant.state
+        m, p = f.estimator.model_states[0].state, plant.state
         for j in range(K.N_JOINTS):
             b = K.S_JOINT0 + j * K.S_JSTRIDE
             assert all(m[b + c] == p[b + c] for c in CONTROLLER_FIELDS)
@@ -228,13 +228,13 @@ def test_ensemble_members_are_the_model_state_drawn_again(step_env):
     r1, r3 = run_episode(step_env, one, seed=0), run_episode(step_env, three, seed=0)
     assert r3.mrr_mm3_s == pytest.approx(r1.mrr_mm3_s, rel=1e-9) and three.interventions == one.interventions
     assert "ensemble=3" in repr(three)
-    env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v2", length_mm=20.0, workpiece="flat")
+    env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v2", task={"length_mm": 20.0, "workpiece": "flat"})
     f = GreedyTwin(env, state_source="measured", ensemble=3)
     obs, _ = env.reset(seed=0)
     for _ in range(6):
         obs, *_ = env.step(f.predict(obs)[0])
     f.predict(obs)
-    a, b, c = (m.state for m in f._model_states)
+    a, b, c = (m.state for m in f.estimator.model_states)
     assert a[K.S_T] == b[K.S_T] == c[K.S_T] == pytest.approx(env.unwrapped.simulator.time_s)
     assert not np.array_equal(a, b) and not np.array_equal(b, c)
     env.close()
@@ -250,7 +250,8 @@ def test_greedy_twin_is_admissible_and_faster_than_s_min(step_env):
 
 @pytest.mark.parametrize("mode", ["absolute", "relative", "mrr"])
 def test_action_mapping_roundtrip(mode):
-    e = gym.make(ID, length_mm=20.0, action_mode=mode, max_feed_change=0.2, workpiece="ramp").unwrapped
+    e = gym.make(ID, task={"length_mm": 20.0, "workpiece": "ramp"},
+                 action={"mode": mode, "max_feed_change": 0.2}).unwrapped
     e.reset(seed=0)
     for _ in range(3):
         e.step([0.3])
@@ -267,7 +268,7 @@ def test_heldout_profiles_are_never_drawn_in_training():
     from train.wrappers import PROFILE_KINDS, WorkpieceMixture
     assert not set(HELDOUT_KINDS) & set(PROFILE_KINDS)
     with pytest.raises(ValueError, match="kinds"):
-        WorkpieceMixture(gym.make(ID, length_mm=10.0), kinds=["sine"])
+        WorkpieceMixture(gym.make(ID, task={"length_mm": 10.0}), kinds=["sine"])
     lo, hi = HELDOUT_DEPTH_RANGE_MM
     for k in HELDOUT_KINDS:
         w = heldout_profile(k, np.random.default_rng(3), 200.0)
@@ -278,49 +279,44 @@ def test_heldout_profiles_are_never_drawn_in_training():
 
 
 def test_compare_mismatch_and_filter_rows(tmp_path):
-    from eval.compare import parse_mismatch, plant_kwargs, run_compare
+    from eval.compare import CaseConfig, RunConfig, parse_mismatch, plant_kwargs, run_compare
     assert parse_mismatch(["k_f_scale=1.15"]) == {"k_f_scale": 1.15}
     for bad in (["k_f=1.1"], ["k_f_scale"], ["k_f_scale=abc"], ["k_f_scale=nan"]):
         with pytest.raises(ValueError, match="mismatch"):
             parse_mismatch(bad)
     dr = plant_kwargs({"k_f_scale": 0.85})["domain_randomization"]
     assert dr["k_f_scale"] == (0.85, 0.85) and dr["backlash_scale"] == (1.0, 1.0)
-    rows = run_compare(tmp_path / "c", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
-                       length_mm=12.0, baselines=["AdaptiveFeedPI", "GreedyTwin"], mismatch=["k_f_scale=1.15"],
-                       plots=False, progress=False)
+    cases = CaseConfig(drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0], length_mm=12.0,
+                       baselines=["AdaptiveFeedPI", "GreedyTwin"], mismatch=["k_f_scale=1.15"])
+    rows = run_compare(tmp_path / "c", cases=cases, run=RunConfig(plots=False, progress=False))
     assert {r["mismatch"] for r in rows} == {"k_f_scale=1.15"}
     gt = next(r for r in rows if r["policy"] == "GreedyTwin")
     assert gt["violation_time_s"] == 0.0 and gt["error"] == ""
 
 
 def test_compare_model_mpc_row_and_filter_state(tmp_path):
-    from eval.compare import EXTRA_BASELINES, build_parser, run_compare
+    from eval.compare import EXTRA_BASELINES, CaseConfig, RunConfig, build_parser, configs, run_compare
     assert build_parser().parse_args(["--out", "x", "--filter-state", "model"]).filter_state == "model"
     assert tuple(build_parser()._option_string_actions["--filter-state"].choices) == \
         PredictiveSafetyFilter.STATE_SOURCES
     from eval.bench_env import FILTER_STATES
     assert FILTER_STATES == PredictiveSafetyFilter.STATE_SOURCES
     assert {"ModelMPC", "MeasuredMPC"} <= set(EXTRA_BASELINES)
-    rows = run_compare(tmp_path / "c", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
-                       length_mm=12.0, baselines=["ModelMPC", "MeasuredMPC"], plots=False, progress=False)
+    cases = CaseConfig(drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0], length_mm=12.0,
+                       baselines=["ModelMPC", "MeasuredMPC"])
+    rows = run_compare(tmp_path / "c", cases=cases, run=RunConfig(plots=False, progress=False))
     for name in ("ModelMPC", "MeasuredMPC"):
         mpc = next(r for r in rows if r["policy"] == name)
         assert mpc["error"] == "" and mpc["finished"] and mpc["violation_time_s"] == 0.0
-    with pytest.raises(ValueError, match="filter_ensemble"):
-        run_compare(tmp_path / "f", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
-                    length_mm=12.0, baselines=["ModelMPC"], filter_ensemble=0, plots=False, progress=False)
-    for gain, state in ((1.5, "measured"), (0.4, "model")):
-        with pytest.raises(ValueError, match="filter_link_gain"):
-            run_compare(tmp_path / "g", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
-                        length_mm=12.0, baselines=["ModelMPC"], filter_state=state, filter_link_gain=gain,
-                        plots=False, progress=False)
+    # the CLI's filter options are FilterConfig's: checked even without --filter
+    for argv, name in ((["--filter-ensemble", "0"], "ensemble"), (["--filter-max-rise", "0"], "max_feed_rise"),
+                       (["--filter-state", "measured", "--filter-link-gain", "1.5"], "link_gain"),
+                       (["--filter", "0.9", "--filter-state", "model", "--filter-link-gain", "0.4"], "link_gain")):
+        with pytest.raises(ValueError, match=name):
+            configs(build_parser().parse_args(["--out", "x"] + argv))
     assert build_parser().parse_args(["--out", "x", "--filter-link-gain", "0.4"]).filter_link_gain == 0.4
-    with pytest.raises(ValueError, match="filter_max_rise"):
-        run_compare(tmp_path / "e", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
-                    length_mm=12.0, baselines=["ModelMPC"], filter_max_rise=0.0, plots=False, progress=False)
-    with pytest.raises(ValueError, match="filter_state"):
-        run_compare(tmp_path / "d", drives=["traditional"], scenarios=["heldout_pocket"], seeds=[0],
-                    length_mm=12.0, baselines=["ModelMPC"], filter_state="snapshot", plots=False, progress=False)
+    with pytest.raises(SystemExit):                  # argparse: not one of plant, model, measured
+        build_parser().parse_args(["--out", "x", "--filter-state", "snapshot"])
 
 
 def test_pid_lagrangian_update():
@@ -340,7 +336,7 @@ def test_lagrangian_penalty_rewrites_rewards():
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from train.lagrangian import LagrangianCostPenalty
-    venv = LagrangianCostPenalty(DummyVecEnv([lambda: gym.make(ID, length_mm=3.0, workpiece=STEP)]))
+    venv = LagrangianCostPenalty(DummyVecEnv([lambda: gym.make(ID, task={"length_mm": 3.0, "workpiece": STEP})]))
     inner = venv.venv
     venv.reset()
     venv.multiplier = 3.0
@@ -364,7 +360,7 @@ def test_ppo_lag_trains_logs_and_resumes(tmp_path):
     from train.cli import main
     from tests.test_train import _tb_scalars
     logs, tb = tmp_path / "logs", tmp_path / "tb"
-    args = ["--algo", "ppo_lag", "--env", ID, "-n", "512", "--env-kwargs", "length_mm:2.0", "-params", "n_steps:64",
+    args = ["--algo", "ppo_lag", "--env", ID, "-n", "512", "--env-kwargs", "task.length_mm:2.0", "-params", "n_steps:64",
             "n_envs:2", "batch_size:64", "--eval-freq", "0", "--save-freq", "256", "-f", str(logs), "-tb", str(tb),
             "--no-progress"]
     assert main(args) == 0
@@ -435,11 +431,12 @@ def test_shipped_realistic_request_policy_behind_the_model_state_filter():
     assert_recorded_recipe(meta)
     assert meta["filter"]["state_source"] == "model"
     pol = load_policy(path)
-    env = pol.make_env(workpiece="random", length_mm=40.0)
+    env = pol.make_env(task={"workpiece": "random", "length_mm": 40.0})
     assert env.unwrapped.observation_mode == "sensors" and not env.unwrapped.force_sensor
     alone = run_episode(env, pol, seed=0)
-    f = PredictiveSafetyFilter(pol, env, margin=meta["filter"]["margin"], horizon_s=meta["filter"]["horizon_s"],
-                               state_source="model")
+    assert pol.filter_spec == FilterConfig(margin=meta["filter"]["margin"], horizon_s=meta["filter"]["horizon_s"],
+                                           state_source="model")
+    f = pol.controller(env)
     filt = run_episode(env, f, seed=0)
     slow = run_episode(env, ConstantAction(-1.0), seed=0)
     assert alone.violation_time_s > 0.1
@@ -462,10 +459,11 @@ def test_shipped_traditional_request_policy_behind_the_measured_state_filter():
     assert kw == {"horizon_s": 1.0, "margin": 0.98, "state_source": "measured", "max_feed_rise": 0.1, "ensemble": 2,
                   "link_gain": 0.4}
     pol = load_policy(path)
-    env = pol.make_env(workpiece="random", length_mm=40.0)
+    env = pol.make_env(task={"workpiece": "random", "length_mm": 40.0})
     assert env.unwrapped.observation_mode == "sensors" and not env.unwrapped.force_sensor
     alone = run_episode(env, pol, seed=0)
-    f = PredictiveSafetyFilter(pol, env, **kw)
+    f = PredictiveSafetyFilter(pol, env, FilterConfig(**kw))
+    assert pol.filter_spec == f.config and f.estimator.ensemble == 2 and f.estimator.link_gain == 0.4
     filt = run_episode(env, f, seed=0)
     slow = run_episode(env, ConstantAction(-1.0), seed=0)
     assert alone.violation_time_s > 1.0
@@ -475,19 +473,15 @@ def test_shipped_traditional_request_policy_behind_the_measured_state_filter():
 
 def test_filter_cli_args_carry_a_shipped_filter_into_eval_compare():
     """The main job runs each shipped request policy behind the filter its JSON names: the CLI
-    options round-trip to the same settings, and every option is a filter keyword."""
-    import inspect
+    options (FilterConfig's, in eval.compare's parser) round-trip to the same config."""
     import json
     from agents import POLICIES_DIR
-    from eval.compare import FILTER_OPTIONS, build_parser, filter_cli_args
-    assert set(FILTER_OPTIONS) <= set(inspect.signature(PredictiveSafetyFilter).parameters)
-    dest = {"margin": "safety_filter", "horizon_s": "filter_horizon_s", "state_source": "filter_state",
-            "max_feed_rise": "filter_max_rise", "ensemble": "filter_ensemble", "link_gain": "filter_link_gain"}
+    from eval.compare import build_parser
     for file in ("Traditional-Realistic-v2.json", "DualMotor-Realistic-v1.json"):
-        spec = json.loads((POLICIES_DIR / file).read_text())["filter"]
-        args = build_parser().parse_args(["--out", "x"] + filter_cli_args(spec))
-        assert {k: getattr(args, dest[k]) for k in spec if k != "class"} == {k: v for k, v in spec.items() if k != "class"}
-    with pytest.raises(ValueError, match="no eval.compare option"):
-        filter_cli_args({"class": "agents.PredictiveSafetyFilter", "margin": 0.98, "adapt_rate": 0.3})
-    with pytest.raises(ValueError, match="margin"):
-        filter_cli_args({"class": "agents.PredictiveSafetyFilter", "horizon_s": 1.0})
+        config = FilterConfig.from_dict(json.loads((POLICIES_DIR / file).read_text())["filter"])
+        args = build_parser().parse_args(["--out", "x"] + config.cli_args())
+        assert FilterConfig.from_args(args) == config
+        args = build_parser().parse_args(["--out", "x", "--filter-config", str(POLICIES_DIR / file)])
+        assert FilterConfig.from_args(args) == config
+    with pytest.raises(ValueError, match="FilterConfig: unknown key 'adapt_rate'"):
+        FilterConfig.from_dict({"class": "agents.PredictiveSafetyFilter", "margin": 0.98, "adapt_rate": 0.3})

@@ -26,12 +26,13 @@ import yaml
 
 import millenv  # noqa: F401  (registers the ids)
 from millenv.envs import ENV_IDS, INTERFACE_IDS
+from millenv.envs.config import override
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = "millenv/RoboticMilling-Traditional-v0"
 SLUG = "millenv-RoboticMilling-Traditional-v0"
 #: the shipped traditional interface, as RL Zoo's ``--env-kwargs`` or a YAML entry's env_kwargs give it
-MRR_KW = {"action_mode": "mrr", "max_feed_change": 0.04, "preview_points": 10}
+MRR_KW = {"action": {"mode": "mrr", "max_feed_change": 0.04}, "observation": {"preview_points": 10}}
 SUBPROCESS_ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
@@ -48,7 +49,7 @@ def _tiny_model(path: Path, env_id: str, env_kwargs: dict) -> tuple:
     """Save an untrained PPO with the spaces of ``gym.make(env_id, **env_kwargs)`` to ``path``;
     returns its (observation, action) shapes."""
     from stable_baselines3 import PPO
-    env = gym.make(env_id, length_mm=2.0, **env_kwargs)
+    env = gym.make(env_id, **override(env_kwargs, length_mm=2.0))
     model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, policy_kwargs={"net_arch": [8]}, device="cpu")
     model.save(str(path))
     env.close()
@@ -85,13 +86,13 @@ def test_compare_evaluates_a_run_in_its_trained_interface(tmp_path, layout):
     logs = tmp_path / "logs"
     if layout.startswith("zoo"):
         env_id = _interface_id() if layout == "zoo_interface_id" else ENV
-        cfg_kw = {"w_mrr": 40.0, **(MRR_KW if layout == "zoo_config_env_kwargs" else {})}
+        cfg_kw = override(MRR_KW if layout == "zoo_config_env_kwargs" else {}, w_mrr=40.0)
         zip_ = _zoo_run(logs, env_id, cfg_kw, MRR_KW if layout == "zoo_cli_env_kwargs" else None)
         spaces = _tiny_model(zip_, env_id, {} if layout == "zoo_interface_id" else MRR_KW)
     else:                                           # python -m train: {run}/config.yml, args.yml
         run = logs / "ppo" / f"{SLUG}_1"
         (run / "checkpoints").mkdir(parents=True)
-        (run / "config.yml").write_text(yaml.safe_dump({"env_kwargs": {**MRR_KW, "w_mrr": 40.0}}))
+        (run / "config.yml").write_text(yaml.safe_dump({"env_kwargs": override(MRR_KW, w_mrr=40.0)}))
         (run / "args.yml").write_text(yaml.safe_dump({"env": ENV, "env_kwargs": None}))
         zip_ = run / (f"{SLUG}.zip" if layout == "train_run" else "checkpoints/rl_model_64_steps.zip")
         spaces = _tiny_model(zip_, ENV, MRR_KW)
@@ -99,7 +100,7 @@ def test_compare_evaluates_a_run_in_its_trained_interface(tmp_path, layout):
     spec = parse_model(str(zip_))
     assert spec.drives == ("traditional",)
     assert "w_mrr" not in spec.env_overrides                       # the reward is no interface
-    env = gym.make(COMPARE_IDS["traditional"], length_mm=2.0, **spec.env_overrides)
+    env = gym.make(COMPARE_IDS["traditional"], **override({}, length_mm=2.0, **spec.env_overrides))
     _policy(spec).check_env(env)                                    # raised "model spaces ... do not match"
     env.close()
 
@@ -109,7 +110,7 @@ def test_compare_gives_a_row_for_an_rl_zoo_model(tmp_path):
     import csv
 
     from eval.compare import main
-    zip_ = _zoo_run(tmp_path / "logs", ENV, {"w_mrr": 40.0}, MRR_KW)
+    zip_ = _zoo_run(tmp_path / "logs", ENV, {"reward": {"w_mrr": 40.0}}, MRR_KW)
     _tiny_model(zip_, ENV, MRR_KW)
     out = tmp_path / "cmp"
     assert main(["--out", str(out), "--model", str(zip_), "--quick", "--drives", "traditional", "--scenarios",
@@ -191,7 +192,7 @@ def test_rl_zoo_enjoy_loads_a_train_runs_checkpoints(tmp_path, monkeypatch, caps
 
     from train.cli import main
     logs = tmp_path / "logs"
-    assert main(["--algo", "ppo", "--env", ENV, "--env-kwargs", "length_mm:2.0", "-params", "n_steps:64",
+    assert main(["--algo", "ppo", "--env", ENV, "--env-kwargs", "task.length_mm:2.0", "-params", "n_steps:64",
                  "n_envs:2", "batch_size:64", "n_epochs:1", "-n", "256", "--save-freq", "128", "--eval-freq", "0",
                  "--no-progress", "-f", str(logs)]) == 0
     run = logs / "ppo" / f"{SLUG}_1"
@@ -232,7 +233,7 @@ def test_train_10k_run_replays_its_last_checkpoint_in_rl_zoo_enjoy(tmp_path):
 def test_reset_info_has_every_key_of_a_step(env_id, mode):
     """Reset and every non-final step share one key set, with the same types; no interval has
     run at reset (costs and rewards 0); the final step adds only the episode keys."""
-    env = gym.make(env_id, length_mm=5.0, observation_mode=mode)
+    env = gym.make(env_id, observation={"mode": mode}, task={"length_mm": 5.0})
     _, reset_info = env.reset(seed=0)
     steps, done = [], False
     while not done:
@@ -255,7 +256,7 @@ def test_reset_info_has_every_key_of_a_step(env_id, mode):
 
 def test_vector_env_autoreset_info_has_the_cost():
     """Naive vector code reads ``info["cost"]`` on every step, across an autoreset."""
-    envs = gym.vector.SyncVectorEnv([lambda: gym.make(ENV, length_mm=1.0)])
+    envs = gym.vector.SyncVectorEnv([lambda: gym.make(ENV, task={"length_mm": 1.0})])
     envs.reset(seed=0)
     costs, ends = [], 0
     for _ in range(60):

@@ -46,17 +46,17 @@ def _run_dir(root: Path, trial: str) -> Path:
 def test_grid_parsing_and_trial_plan():
     grid = parse_grid(["learning_rate:1e-4,3e-4", "n_envs:1",
                        "policy_kwargs:dict(net_arch=[64, 64]),dict(net_arch=[32])",
-                       "env_kwargs:{length_mm: 2.0, depth_mm: 0.5},{length_mm: 4.0}"])
+                       "env_kwargs:{task: {length_mm: 2.0, depth_mm: 0.5}},{task: {length_mm: 4.0}}"])
     assert grid["learning_rate"] == ["1e-4", "3e-4"] and grid["n_envs"] == ["1"]
     assert grid["policy_kwargs"] == ["dict(net_arch=[64, 64])", "dict(net_arch=[32])"]
-    assert grid["env_kwargs"] == ["{length_mm: 2.0, depth_mm: 0.5}", "{length_mm: 4.0}"]
+    assert grid["env_kwargs"] == ["{task: {length_mm: 2.0, depth_mm: 0.5}}", "{task: {length_mm: 4.0}}"]
     plan = plan_trials([0, 1], {"learning_rate": ["1e-4", "3e-4"], "n_envs": ["1"]})
     assert [t["name"] for t in plan] == ["t000_seed0_learning_rate=1e-4", "t001_seed1_learning_rate=1e-4",
                                          "t002_seed0_learning_rate=3e-4", "t003_seed1_learning_rate=3e-4"]
     assert plan[3]["params"] == {"learning_rate": "3e-4", "n_envs": "1"} and plan[3]["seed"] == 1
     # a trial passes its values on as typed; a resumed trial takes them from its config.yml
     cfg = {**plan[0], "algo": "ppo", "env": ENV, "log_root": "/x", "n_timesteps": 64, "cpus_per_trial": 2,
-           "env_kwargs": ["length_mm:2.0"], "eval_freq": 0}
+           "env_kwargs": ["task:{length_mm: 2.0}"], "eval_freq": 0}
     argv = trial_argv(cfg, resume=False)
     assert argv[argv.index("-params") + 1:] == ["learning_rate:1e-4", "n_envs:1"]
     assert argv[argv.index("-f") + 1] == "/x/t000_seed0_learning_rate=1e-4"
@@ -127,7 +127,7 @@ def test_unreachable_address_fails_fast(tmp_path, monkeypatch, capsys):
 
 def test_local_sweep_two_trials_then_resume_keeps_them_done(tmp_path, capsys):
     root = tmp_path / "sweep"
-    argv = [*SHORT, "--seeds", "0", "1", "--env-kwargs", "length_mm:2.0", "-params", *SMALL, "-f", str(root)]
+    argv = [*SHORT, "--seeds", "0", "1", "--env-kwargs", "task:{length_mm: 2.0}", "-params", *SMALL, "-f", str(root)]
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "t000_seed0" in out and "t001_seed1" in out and "finished" in out
@@ -142,7 +142,7 @@ def test_local_sweep_two_trials_then_resume_keeps_them_done(tmp_path, capsys):
         assert r["run_dir"] == str(run)
         # an ordinary python -m train run folder
         cfg = yaml.safe_load((run / "config.yml").read_text())
-        assert cfg["n_steps"] == 64 and cfg["env_kwargs"]["length_mm"] == 2.0 and cfg["n_timesteps"] == 1024
+        assert cfg["n_steps"] == 64 and cfg["env_kwargs"]["task"]["length_mm"] == 2.0 and cfg["n_timesteps"] == 1024
         assert yaml.safe_load((run / "args.yml").read_text())["seed"] == seed
         assert (run / "checkpoints" / "rl_model_1024_steps.zip").is_file()
         assert (run / f"{env_slug(ENV)}.zip").is_file()
@@ -161,14 +161,16 @@ def test_local_sweep_two_trials_then_resume_keeps_them_done(tmp_path, capsys):
 
 def test_crashing_trial_is_marked_failed_and_the_other_finishes(tmp_path):
     root = tmp_path / "sweep"
-    grid = "env_kwargs:{length_mm: 2.0},{length_mm: -1.0}"      # the second env cannot be built
+    # the second env cannot be built: its randomisation range leaves the physical limits, which
+    # only the env itself checks
+    grid = "env_kwargs:{task: {length_mm: 2.0}},{task: {length_mm: 2.0}, domain_randomization: {k_f_scale: [3, 4]}}"
     assert main([*SHORT, "--seeds", "0", "-params", grid, *SMALL, "-f", str(root)]) == 1
     rows = json.loads((root / "sweep.json").read_text())["trials"]
     ok, bad = rows
-    assert ok["status"] == "finished" and ok["timesteps"] == 1024 and ok["params"]["env_kwargs"] == {"length_mm": 2.0}
+    assert ok["status"] == "finished" and ok["timesteps"] == 1024 and ok["params"]["env_kwargs"] == {"task": {"length_mm": 2.0}}
     assert (Path(ok["run_dir"]) / f"{env_slug(ENV)}.zip").is_file()
     assert bad["status"] == "failed" and bad["timesteps"] == 0
-    assert "ValueError" in bad["error"] and "length_mm" in bad["error"]
+    assert "ValueError" in bad["error"] and "k_f_scale" in bad["error"]
 
 
 def test_sweep_on_a_running_ray_head(tmp_path):
@@ -196,7 +198,7 @@ def test_sweep_on_a_running_ray_head(tmp_path):
         # Ray instance cannot join a head without auth afterwards (Ray 2.60 keeps the mode)
         root = tmp_path / "sweep"
         done = subprocess.run([sys.executable, "-m", "train.sweep", *SHORT, "--seeds", "0", "1", "--env-kwargs",
-                               "length_mm:2.0", "-params", *SMALL, "-f", str(root), "--address", f"127.0.0.1:{port}"],
+                               "task:{length_mm: 2.0}", "-params", *SMALL, "-f", str(root), "--address", f"127.0.0.1:{port}"],
                               env=env, capture_output=True, text=True, timeout=240)
         assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
         summary = json.loads((root / "sweep.json").read_text())
@@ -218,7 +220,7 @@ def test_interrupted_sweep_resumes_from_the_checkpoints(tmp_path):
     """Ctrl-C in the middle, then --resume: the started trials continue from their newest checkpoint."""
     root = tmp_path / "sweep"
     argv = [sys.executable, "-m", "train.sweep", "--algo", "ppo", "--env", ENV, "--seeds", "0", "1",
-            "--env-kwargs", "length_mm:2.0", "-params", *SMALL, "-n", "16384", "--eval-freq", "0",
+            "--env-kwargs", "task:{length_mm: 2.0}", "-params", *SMALL, "-n", "16384", "--eval-freq", "0",
             "--save-freq", "1024", "-f", str(root)]
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

@@ -96,7 +96,7 @@ def test_every_shipped_policy_names_its_task_and_nothing_else_is_shipped():
 def test_load_policy_by_task_runs_a_short_pass_as_shipped(task_id):
     from agents import PredictiveSafetyFilter, load_policy, run_episode
     pol = load_policy(task_id)
-    env = pol.make_env(length_mm=4.0, workpiece="flat")
+    env = pol.make_env(task={"length_mm": 4.0, "workpiece": "flat"})
     assert env.observation_space == gym.make(task_id).observation_space      # the bare id is the interface
     ctrl = pol.controller(env)
     assert isinstance(ctrl, PredictiveSafetyFilter) == (TASKS[task_id].physics == "realistic")
@@ -130,7 +130,7 @@ def test_feasibility_probe_flags_a_process_limit_the_deviation_misses():
     its deviation is admissible: the probe must call it infeasible and say why."""
     task = REALISTIC_TASKS["millenv/RoboticMilling-Traditional-Realistic-v2"]
     wp = Workpiece.flat(3.4, 20.0)
-    kw = dict(feed_mm_s=task["feed_min_mm_s"], admissible_um=task["admissible_deviation_um"], length_mm=20.0,
+    kw = dict(feed_mm_s=task["action"]["feed_min_mm_s"], admissible_um=task["task"]["admissible_deviation_um"], length_mm=20.0,
               n_segments=1)
     ok = probe_feasibility("traditional", wp, P.preset("realistic"), **kw)
     weak = probe_feasibility("traditional", wp, P.replace(P.preset("realistic"), {"cutter.allowed_stress_pa": 1.0e9}),
@@ -143,9 +143,9 @@ def test_feasibility_probe_flags_a_process_limit_the_deviation_misses():
 @pytest.mark.parametrize("task_id", list(REALISTIC_TASKS))
 @pytest.mark.parametrize("where", ["lowest", "middle", "highest"])
 def test_s_min_holds_every_cost_at_zero_on_flat_stock_across_the_depth_range(task_id, where):
-    lo, hi = REALISTIC_TASKS[task_id]["depth_range_mm"]
+    lo, hi = REALISTIC_TASKS[task_id]["task"]["depth_range_mm"]
     h = {"lowest": lo, "middle": 0.5 * (lo + hi), "highest": hi}[where]
-    env = gym.make(task_id, workpiece="flat", depth_mm=h, length_mm=30.0)
+    env = gym.make(task_id, task={"workpiece": "flat", "depth_mm": h, "length_mm": 30.0})
     _, info = env.reset(seed=0)
     assert info["feasible"] is True
     costs = []

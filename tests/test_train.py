@@ -16,7 +16,7 @@ from train.cli import parse_kv, env_slug, last_checkpoint, load_hyperparams, mai
 from train.wrappers import WorkpieceMixture, make_profile
 
 ENV = "millenv/RoboticMilling-Traditional-v0"
-COMMON = ["--env", ENV, "--env-kwargs", "length_mm:4", "-params", "n_envs:2", "n_steps:64",
+COMMON = ["--env", ENV, "--env-kwargs", "task.length_mm:4", "-params", "n_envs:2", "n_steps:64",
           "batch_size:64", "n_epochs:1", "--eval-freq", "256", "--eval-episodes", "1",
           "--save-freq", "256", "--no-progress"]
 
@@ -44,7 +44,7 @@ def test_hyperparams_files_have_the_zoo_keys():
 
 
 def test_cli_parsing():
-    assert parse_kv("depth_mm:1.0") == ("depth_mm", 1.0)
+    assert parse_kv("task.depth_mm:1.0") == ("task.depth_mm", 1.0)
     assert parse_kv("drive:dual") == ("drive", "dual")
     assert parse_kv("kinds:[flat, step]") == ("kinds", ["flat", "step"])
     assert env_slug(ENV) == "millenv-RoboticMilling-Traditional-v0"
@@ -56,7 +56,7 @@ def test_cli_parsing():
 
 def test_workpiece_mixture_draws_profiles():
     import gymnasium as gym
-    env = WorkpieceMixture(gym.make(ENV, length_mm=20.0), kinds=["step", "ramp"], cycle=True,
+    env = WorkpieceMixture(gym.make(ENV, task={"length_mm": 20.0}), kinds=["step", "ramp"], cycle=True,
                            depth_range_mm=(0.3, 1.2))
     _, info = env.reset(seed=3)
     depths = [info["depth_mm"]]
@@ -70,7 +70,7 @@ def test_workpiece_mixture_draws_profiles():
         p = make_profile(kind, rng, 50.0)
         assert p["x_mm"][0] == 0 and p["x_mm"][-1] == pytest.approx(50.0)
     with pytest.raises(ValueError, match="kinds"):
-        WorkpieceMixture(gym.make(ENV, length_mm=20.0), kinds=["spiral"])
+        WorkpieceMixture(gym.make(ENV, task={"length_mm": 20.0}), kinds=["spiral"])
 
 
 def test_short_training_then_resume(tmp_path):
@@ -81,7 +81,7 @@ def test_short_training_then_resume(tmp_path):
     model = run / f"{env_slug(ENV)}.zip"
     assert model.is_file() and (run / "vecnormalize.pkl").is_file() and (run / "best_model.zip").is_file()
     cfg = yaml.safe_load((run / "config.yml").read_text())
-    assert cfg["env_kwargs"]["length_mm"] == 4 and cfg["n_envs"] == 2 and cfg["n_timesteps"] == 512
+    assert cfg["env_kwargs"]["task"]["length_mm"] == 4 and cfg["n_envs"] == 2 and cfg["n_timesteps"] == 512
     assert yaml.safe_load((run / "args.yml").read_text())["seed"] == 3
     ck = last_checkpoint(run)
     assert ck is not None and ck[1] == 512
@@ -121,7 +121,7 @@ def test_short_training_then_resume(tmp_path):
 
 def test_sac_short_run(tmp_path):
     logs = tmp_path / "logs"
-    args = ["--algo", "sac", "--env", ENV, "--env-kwargs", "length_mm:3", "-params", "learning_starts:64",
+    args = ["--algo", "sac", "--env", ENV, "--env-kwargs", "task.length_mm:3", "-params", "learning_starts:64",
             "batch_size:32", "buffer_size:2000", "-n", "256", "--eval-freq", "0", "--save-freq", "128",
             "--no-progress", "-f", str(logs)]
     assert main(args) == 0
@@ -134,7 +134,7 @@ def test_deviation_gap_shaping_adds_the_unused_budget_term():
     import gymnasium as gym
     from train.wrappers import DeviationGapShaping
 
-    kw = dict(length_mm=4.0, action_mode="absolute")
+    kw = dict(action={"mode": "absolute"}, task={"length_mm": 4.0})
     plain = gym.make(ENV, **kw)
     shaped = DeviationGapShaping(gym.make(ENV, **kw), w_gap=2.0)
     adm = shaped.unwrapped.admissible_um
@@ -167,7 +167,7 @@ def test_deviation_gap_shaping_with_a_margin_tracks_the_target():
     import gymnasium as gym
     from train.wrappers import DeviationGapShaping
 
-    kw = dict(length_mm=4.0, action_mode="absolute")
+    kw = dict(action={"mode": "absolute"}, task={"length_mm": 4.0})
     env = DeviationGapShaping(gym.make(ENV, **kw), w_gap=1.0, target=0.9, w_above=3.0)
     adm = env.unwrapped.admissible_um
     seen = []

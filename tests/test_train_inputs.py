@@ -27,7 +27,7 @@ ENV = "millenv/RoboticMilling-Traditional-v0"
 SLUG = "millenv-RoboticMilling-Traditional-v0"
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = ["n_steps:64", "n_envs:2", "batch_size:64", "n_epochs:1"]
-SHORT = ["--env", ENV, "--env-kwargs", "length_mm:2.0", "--eval-freq", "0", "--no-progress"]
+SHORT = ["--env", ENV, "--env-kwargs", "task.length_mm:2.0", "--eval-freq", "0", "--no-progress"]
 
 
 def _run(logs: Path, n: int = 1) -> Path:
@@ -228,14 +228,13 @@ def test_negative_exp_id_is_refused_and_zero_is_the_default(tmp_path, capsys):
 def test_unknown_env_kwargs_are_refused_with_the_allowed_ones(tmp_path, capsys):
     logs = tmp_path / "logs"
     assert main(["--algo", "ppo", *SHORT, "-params", *PARAMS, "-n", "256", "-f", str(logs),
-                 "--env-kwargs", "length_mm:2.0", "foo:1"]) == 2
+                 "--env-kwargs", "task.length_mm:2.0", "foo:1"]) == 2
     err = capsys.readouterr().err
-    assert "env_kwargs: unknown keyword argument(s) ['foo']" in err and "'length_mm'" in err and not logs.exists()
+    assert "env_kwargs: MillingFeedEnv: 'foo' is no setting" in err and "task" in err and not logs.exists()
     assert main(["--algo", "ppo", *SHORT, "-params", *PARAMS, "-n", "256", "-f", str(logs),
                  "--eval-env-kwargs", "bar:2"]) == 2
-    assert "eval_env_kwargs: unknown keyword argument(s) ['bar']" in capsys.readouterr().err and not logs.exists()
-    names = env_kwarg_names(ENV)
-    assert {"length_mm", "depth_mm", "drive", "max_episode_steps"} <= names and "foo" not in names
+    assert "eval_env_kwargs: MillingFeedEnv: 'bar' is no setting" in capsys.readouterr().err and not logs.exists()
+    assert env_kwarg_names(ENV) is None      # millenv's ids: checked through their configs (check_kwargs)
     assert env_kwarg_names("NoSuchEnv-v0") is None           # left to gymnasium's own error
 
 
@@ -309,7 +308,7 @@ def test_hyperparameters_changed_on_resume_are_checked(logs, capsys):
     (["batch_size:3.5"], r"batch_size must be an integer in \[2, \d+\], got 3.5"),
     (["n_epochs:1,0"], r"n_epochs must be an integer in \[1, \d+\], got 0"),
     (["n_steps:64,32", "batch_size:64", "n_envs:1"], r"batch_size .*got 64 .*grid point n_steps:32 batch_size:64"),
-    (["env_kwargs:{foo: 1}"], r"env_kwargs: unknown keyword argument\(s\) \['foo'\]"),
+    (["env_kwargs:{foo: 1}"], r"env_kwargs: MillingFeedEnv: 'foo' is no setting"),
 ])
 def test_sweep_grid_values_are_checked_before_ray_starts(tmp_path, monkeypatch, grid, match):
     ray = pytest.importorskip("ray", reason="python -m train.sweep needs the [scale] extra (ray[tune])")

@@ -18,7 +18,7 @@ from train.cli import main
 
 ENV = "millenv/RoboticMilling-Traditional-v0"
 ROOT = Path(__file__).resolve().parents[1]
-SHORT = ["--env", ENV, "--env-kwargs", "length_mm:2.0", "-params", "n_steps:64", "n_envs:2", "batch_size:64",
+SHORT = ["--env", ENV, "--env-kwargs", "task.length_mm:2.0", "-params", "n_steps:64", "n_envs:2", "batch_size:64",
          "--eval-freq", "0", "--no-progress"]
 
 
@@ -51,7 +51,7 @@ def test_resume_falls_back_to_the_newest_intact_checkpoint(tmp_path, capsys):
 
 def test_failed_start_leaves_no_run_folder(tmp_path, capsys):
     logs = tmp_path / "logs"
-    assert main(["--algo", "ppo", *SHORT, "-n", "256", "-f", str(logs), "--env-kwargs", "depth_mm:-1"]) == 2
+    assert main(["--algo", "ppo", *SHORT, "-n", "256", "-f", str(logs), "--env-kwargs", "task.depth_mm:-1"]) == 2
     assert "depth_mm" in capsys.readouterr().err
     assert not _run(logs).exists()
     with pytest.raises(SystemExit, match="no run"):
@@ -103,7 +103,7 @@ def test_params_on_resume_are_applied_or_refused(tmp_path, capsys):
 
 def test_best_model_carries_its_own_statistics(tmp_path):
     logs = tmp_path / "logs"
-    args = ["--algo", "ppo", "--env", ENV, "--env-kwargs", "length_mm:1.0", "-params", "n_steps:64", "n_envs:2",
+    args = ["--algo", "ppo", "--env", ENV, "--env-kwargs", "task.length_mm:1.0", "-params", "n_steps:64", "n_envs:2",
             "batch_size:64", "--eval-freq", "128", "--eval-episodes", "1", "-n", "256", "-f", str(logs),
             "--no-progress"]
     assert main(args) == 0

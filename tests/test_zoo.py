@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 import millenv  # noqa: F401  (registers the ids in this process)
-from millenv.envs.milling_feed import INTERFACE_KWARGS
+from millenv.envs.config import INTERFACE_CONFIGS
 from train.cli import env_slug, load_hyperparams, main
 
 pytest.importorskip("rl_zoo3")
@@ -56,7 +56,7 @@ def test_hyperparameter_entries_hold_only_rl_zoo_keys(algo):
     # the plain ids' interface lives in the project section, as interface kwargs only
     section = table[PROJECT_SECTION]
     for env_id in (ENV, "millenv/RoboticMilling-DualMotor-v0"):
-        assert set(section[env_id]["env_kwargs"]) <= set(INTERFACE_KWARGS), env_id
+        assert set(section[env_id]["env_kwargs"]) <= set(INTERFACE_CONFIGS), env_id
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
@@ -90,7 +90,7 @@ def test_shipped_recipe_is_the_interface_id_entry_plus_the_project_section():
     recorded = json.loads(json.dumps(meta["hyperparams"]))
     trained_kwargs = recorded.pop("env_kwargs")
     assert {k: v for k, v in json.loads(json.dumps(hp)).items() if k != "env_kwargs"} == recorded
-    assert all(gym.spec(MRR).kwargs[k] == v for k, v in trained_kwargs.items())
+    assert all(gym.spec(MRR).kwargs[c][k] == v for c, d in trained_kwargs.items() for k, v in d.items())
     zoo_view = yaml.safe_load(conf.read_text())[MRR]
     for k in ("eval_env_wrapper", "eval_episodes"):
         assert k not in zoo_view and k in hp
@@ -100,7 +100,7 @@ def test_shipped_recipe_is_the_interface_id_entry_plus_the_project_section():
 def test_rl_zoo_trains_and_enjoy_replays_the_interface_id(tmp_path):
     logs = tmp_path / "logs"
     _run([sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", MRR, "--gym-packages", "millenv",
-          "-conf", "train/hyperparams/ppo.yml", "--env-kwargs", "length_mm:2.0", "-n", "2000",
+          "-conf", "train/hyperparams/ppo.yml", "--env-kwargs", "task:dict(length_mm=2.0)", "-n", "2000",
           "--eval-freq", "1000", "--eval-episodes", "1", "-params", "n_envs:2", "n_steps:64", "batch_size:64",
           "n_epochs:1", "-f", str(logs), "--seed", "0", "--num-threads", "1", "--device", "cpu"])
     run = logs / "ppo" / f"{env_slug(MRR)}_1"
@@ -112,7 +112,7 @@ def test_rl_zoo_trains_and_enjoy_replays_the_interface_id(tmp_path):
     from agents import load_policy
     pol = load_policy(run / f"{env_slug(MRR)}.zip")
     assert pol.env_id == MRR and pol.obs_rms is not None
-    assert pol.make_env(length_mm=2.0).observation_space == pol.observation_space
+    assert pol.make_env(task={"length_mm": 2.0}).observation_space == pol.observation_space
 
 
 # ------------------------------------------------- 2.-4., 7., 8. a python -m train run, end to end
@@ -120,7 +120,7 @@ def test_train_run_replays_in_rl_zoo_enjoy_and_exports_portably(tmp_path, monkey
     from tests.test_train import _tb_scalars
     logs, tb = tmp_path / "logs", tmp_path / "tb"
     args = ["--algo", "ppo", "--env", ENV, "-conf", str(REPO / "train" / "hyperparams" / "ppo.yml"),
-            "--gym-packages", "millenv", "--env-kwargs", "length_mm:2.0", "--eval-env-kwargs", "length_mm:1.0",
+            "--gym-packages", "millenv", "--env-kwargs", "task.length_mm:2.0", "--eval-env-kwargs", "task.length_mm:1.0",
             "--vec-env", "subproc", "-params", "n_envs:2", "n_steps:64", "batch_size:64", "n_epochs:1",
             "-n", "256", "--eval-freq", "128", "--eval-episodes", "1", "--save-freq", "256",
             "-f", str(logs), "-tb", str(tb), "--no-progress"]
@@ -132,11 +132,11 @@ def test_train_run_replays_in_rl_zoo_enjoy_and_exports_portably(tmp_path, monkey
         assert (run / f).is_file() and (zoo / f).is_file(), f
     cfg = yaml.safe_load((zoo / "config.yml").read_text())
     assert cfg == yaml.safe_load((run / "config.yml").read_text())
-    assert cfg["vec_env"] == "subproc" and cfg["eval_env_kwargs"]["length_mm"] == 1.0
-    assert cfg["eval_env_kwargs"]["preview_points"] == 10           # the interface, for evaluation too
+    assert cfg["vec_env"] == "subproc" and cfg["eval_env_kwargs"]["task"]["length_mm"] == 1.0
+    assert cfg["eval_env_kwargs"]["observation"]["preview_points"] == 10           # the interface, for evaluation too
     zoo_args = yaml.safe_load((zoo / "args.yml").read_text())
     assert zoo_args["env"] == ENV and zoo_args["env_kwargs"] == cfg["env_kwargs"]
-    assert yaml.safe_load((run / "args.yml").read_text())["env_kwargs"] == {"length_mm": 2.0}
+    assert yaml.safe_load((run / "args.yml").read_text())["env_kwargs"] == {"task": {"length_mm": 2.0}}
     with open(zoo / "vecnormalize.pkl", "rb") as f:
         assert pickle.load(f).obs_rms.mean.shape == (20,)
     tags = _tb_scalars(tb)
@@ -163,7 +163,7 @@ def test_train_run_replays_in_rl_zoo_enjoy_and_exports_portably(tmp_path, monkey
     assert meta["interface_env_id"] is None      # the plain id's recipe: the retired MRR-v0 interface
     from agents import load_policy
     pol = load_policy(out.with_suffix(".zip"))
-    assert pol.make_env(length_mm=2.0).observation_space.shape == (20,)
+    assert pol.make_env(task={"length_mm": 2.0}).observation_space.shape == (20,)
 
 
 def test_shipped_metadata_has_no_absolute_paths():
@@ -184,11 +184,11 @@ def test_shipped_metadata_has_no_absolute_paths():
 
 
 def test_cli_flags_of_rl_zoo_parse(tmp_path):
-    from train.cli import parse_args
+    from train.cli import dotted_kwargs, parse_args
     a = parse_args(["--algo", "ppo", "-conf", "x.yml", "--gym-packages", "millenv", "json",
-                    "--eval-env-kwargs", "length_mm:1.0", "drive:dual", "--vec-env", "subproc"])
+                    "--eval-env-kwargs", "task.length_mm:1.0", "drive:dual", "--vec-env", "subproc"])
     assert a.yaml_file == "x.yml" and a.gym_packages == ["millenv", "json"]
-    assert dict(a.eval_env_kwargs) == {"length_mm": 1.0, "drive": "dual"} and a.vec_env == "subproc"
+    assert dotted_kwargs(a.eval_env_kwargs) == {"drive": "dual", "task": {"length_mm": 1.0}} and a.vec_env == "subproc"
     with pytest.raises(ModuleNotFoundError):
         main(["--algo", "ppo", "--gym-packages", "no_such_module_xyz", "-n", "64", "-f", str(tmp_path)])
     assert not any(tmp_path.iterdir())
@@ -201,10 +201,10 @@ def test_shipped_policy_makes_its_env_and_refuses_missing_statistics(tmp_path):
 
     from agents import load_policy
     pol = load_policy(SHIPPED)
-    env = pol.make_env(length_mm=3.0)
+    env = pol.make_env(task={"length_mm": 3.0})
     assert env.unwrapped.action_mode == "mrr" and env.observation_space == pol.observation_space
     with pytest.raises(ValueError, match="preview_points.*10"):
-        pol.make_env(preview_points=5)
+        pol.make_env(observation={"preview_points": 5})
     # plain SB3: the registered interface id, no hand-copied kwargs
     meta = json.loads(SHIPPED.with_suffix(".json").read_text())
     assert gym.make(meta["interface_env_id"]).observation_space == PPO.load(SHIPPED, device="cpu").observation_space
@@ -224,7 +224,7 @@ def test_envs_resolve_in_spawn_workers_without_importing_millenv():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     from millenv.envs.wrappers import SafetyGymnasiumVectorWrapper
-    venv = SubprocVecEnv([functools.partial(gym.make, f"millenv:{MRR}", length_mm=2.0, params="realistic")],
+    venv = SubprocVecEnv([functools.partial(gym.make, f"millenv:{MRR}", task={"length_mm": 2.0}, params="realistic")],
                          start_method="spawn")
     try:
         assert venv.reset().shape == (1, 20)
@@ -233,7 +233,7 @@ def test_envs_resolve_in_spawn_workers_without_importing_millenv():
         venv.close()
     spec = gym.spec(ENV)       # an EnvSpec pickles by value; its entry point imports millenv
     avenv = SafetyGymnasiumVectorWrapper(gym.vector.AsyncVectorEnv(
-        [functools.partial(gym.make, spec, length_mm=2.0)], context="spawn", shared_memory=False))
+        [functools.partial(gym.make, spec, task={"length_mm": 2.0})], context="spawn", shared_memory=False))
     try:
         avenv.reset(seed=0)
         _, _, costs, _, _, infos = avenv.step(np.ones((1, 1), np.float32))
@@ -251,7 +251,7 @@ def test_params_survive_the_env_spec_json_round_trip(params):
     from millenv import params as P
     if params == "object":
         params = P.replace(P.preset("realistic"), {"cutter.teeth": 4})
-    env = gym.make(ENV, params=params, length_mm=2.0)
+    env = gym.make(ENV, params=params, task={"length_mm": 2.0})
     spec = EnvSpec.from_json(env.spec.to_json())
     again = gym.make(spec)
     assert again.unwrapped.base_params == env.unwrapped.base_params
@@ -272,7 +272,7 @@ def test_safety_wrappers_on_vector_envs_and_the_episode_cost_callback():
     from train.callbacks import MillingMetricsCallback
 
     def make():
-        return gym.make(ENV, length_mm=1.0, admissible_deviation_um=1.0)   # every interval violates
+        return gym.make(ENV, task={"length_mm": 1.0, "admissible_deviation_um": 1.0})   # every interval violates
     for mode in (gym.vector.AutoresetMode.NEXT_STEP, gym.vector.AutoresetMode.SAME_STEP):
         venv = SafetyGymnasiumVectorWrapper(gym.vector.SyncVectorEnv([make, make], autoreset_mode=mode))
         venv.reset(seed=0)

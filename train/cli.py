@@ -59,7 +59,10 @@ import yaml
 from millenv.io import atomic_write_text
 from millenv.validation import check_choice, check_int, check_number
 
-__all__ = ["main", "parse_args", "load_hyperparams", "env_slug", "ALGOS", "check_cli_args", "check_hyperparams",
+from .common import dump_yaml, env_slug, plain
+from .zoo import PROJECT_SECTION, merge_project_section, write_zoo_params, zoo_params_dir
+
+__all__ = ["main", "parse_args", "dotted_kwargs", "load_hyperparams", "env_slug", "ALGOS", "check_cli_args", "check_hyperparams",
            "check_env_kwargs", "env_kwarg_names", "resolve_hyperparams", "check_config"]
 
 ALGOS = ("ppo", "sac", "ppo_lag")
@@ -76,6 +79,21 @@ _MAX_COUNT = 2**31 - 1
 
 
 # ---------------------------------------------------------------------------------- parsing
+def dotted_kwargs(pairs: Any) -> dict[str, Any]:
+    """``--env-kwargs`` pairs as env kwargs: ``task.length_mm:2`` sets one key of a config
+    (``{"task": {"length_mm": 2}}``); ``task:{length_mm: 2}`` and plain kwargs pass as they are."""
+    out: dict[str, Any] = {}
+    for k, v in (pairs.items() if isinstance(pairs, dict) else pairs):
+        if isinstance(k, str) and "." in k:
+            cfg, field = k.split(".", 1)
+            if not isinstance(out.get(cfg, {}), dict):
+                raise ValueError(f"--env-kwargs: {k} sets a key of {cfg}, which is also given whole")
+            out.setdefault(cfg, {})[field] = v
+        else:
+            out[k] = v
+    return out
+
+
 def parse_kv(s: str) -> tuple[str, Any]:
     if ":" not in s:
         raise argparse.ArgumentTypeError(f"expected key:value, got {s!r}")
@@ -101,7 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--algo", required=True, choices=ALGOS, help="RL algorithm")
     p.add_argument("--env", default="millenv/RoboticMilling-Traditional-v0", help="Gymnasium env id")
     p.add_argument("--env-kwargs", type=parse_kv, nargs="+", default=[], metavar="K:V",
-                   help="env kwargs overriding the YAML's (values parsed as YAML: depth_mm:1.0 drive:dual)")
+                   help="env kwargs overriding the YAML's, a config's keys merged into it (values parsed as "
+                        "YAML: task.depth_mm:1.0 'action:{mode: mrr}' drive:dual)")
     p.add_argument("-params", "--hyperparams", type=parse_kv, nargs="+", default=[], metavar="K:V",
                    help="hyperparameters overriding the YAML's (e.g. learning_rate:1e-4 n_envs:2); with "
                         "--resume they override the run's saved config for the continued part")
@@ -143,11 +162,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def env_slug(env_id: str) -> str:
-    """File-system name of an env id (``millenv/RoboticMilling-v0`` -> ``millenv-RoboticMilling-v0``)."""
-    return re.sub(r"[^A-Za-z0-9_.-]", "-", env_id)
-
-
 # ---------------------------------------------------------------------------------- hyperparams
 def _eval_expr(v: Any) -> Any:
     """RL Zoo writes ``policy_kwargs: "dict(net_arch=[64, 64])"``; accept those strings."""
@@ -165,7 +179,6 @@ def load_hyperparams(algo: str, env_id: str, yaml_file: str | os.PathLike | None
     Raises ``ValueError`` if neither the entry nor ``default`` exists.  Files without a
     ``train:`` section (project keys inside the entries) are read as they are.
     """
-    from .zoo import PROJECT_SECTION, merge_project_section
     path = Path(yaml_file) if yaml_file else HYPERPARAMS_DIR / f"{algo}.yml"
     if not path.is_file():
         raise ValueError(f"hyperparameter file not found: {path}")
@@ -435,6 +448,18 @@ def check_env_kwargs(env_id: str, kwargs: dict[str, Any], name: str = "env_kwarg
         Naming the unknown kwargs and listing the allowed ones.
     """
     allowed = env_kwarg_names(env_id)
+    if allowed is None and env_id.removeprefix("millenv:").startswith("millenv/"):
+        # millenv's env takes **kwargs only to name an old flat kwarg's new place: check its configs
+        import gymnasium as gym
+
+        from millenv.envs.config import check_kwargs
+        make = inspect.signature(gym.make).parameters.values()
+        try:
+            check_kwargs(kwargs, extra=tuple(p.name for p in make if p.kind is p.KEYWORD_ONLY or
+                                             p.default is not p.empty))
+        except ValueError as e:
+            raise ValueError(f"{name}: {e}") from None
+        return
     unknown = sorted(k for k in kwargs if allowed is not None and k not in allowed)
     if unknown:
         raise ValueError(f"{name}: unknown keyword argument(s) {unknown} for {env_id}; allowed: {sorted(allowed)}")
@@ -449,11 +474,11 @@ def resolve_hyperparams(algo: str, env_id: str, yaml_file: str | os.PathLike | N
     hp = load_hyperparams(algo, env_id, yaml_file)
     for k, v in overrides:
         hp[k] = _eval_expr(v)
-    kw = dict(hp.get("env_kwargs") or {})
-    kw.update(dict(env_kwargs))
+    from millenv.envs.config import merge         # a config given on the command line changes only its keys
+    kw = merge(dict(hp.get("env_kwargs") or {}), dotted_kwargs(env_kwargs))
     hp["env_kwargs"] = kw
     if eval_env_kwargs:
-        hp["eval_env_kwargs"] = {**dict(hp.get("eval_env_kwargs") or kw), **dict(eval_env_kwargs)}
+        hp["eval_env_kwargs"] = merge(dict(hp.get("eval_env_kwargs") or kw), dotted_kwargs(eval_env_kwargs))
     if vec_env:
         hp["vec_env"] = vec_env
     return hp
@@ -579,24 +604,9 @@ def last_checkpoint(run_dir: str | os.PathLike) -> tuple[Path, int] | None:
     return best
 
 
-def _dump_yaml(path: Path, obj: Any) -> None:
-    atomic_write_text(path, yaml.safe_dump(_plain(obj), sort_keys=True))
-
-
-def _plain(obj: Any) -> Any:
-    """YAML/JSON-safe copy (numpy scalars, tuples, callables -> plain values / repr)."""
-    import numpy as np
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if obj is None or isinstance(obj, (bool, int, float, str)):
-        return obj
-    return repr(obj)
+#: the former private names of :func:`train.common.dump_yaml` and :func:`train.common.plain`
+_dump_yaml = dump_yaml
+_plain = plain
 
 
 # ---------------------------------------------------------------------------------- main
@@ -739,7 +749,6 @@ class _Run:
         args, hp = self.args, self.hp
         callbacks: list = [MillingMetricsCallback()]
         save_freq = args.save_freq if args.save_freq > 0 else self.total
-        from .zoo import zoo_params_dir
         # mirrored into the run folder, where rl_zoo3.enjoy --load-(last-)checkpoint looks
         self.ck_cb = AtomicCheckpointCallback(max(save_freq // self.n_envs, 1), self.run_dir / "checkpoints",
                                               save_vecnormalize=self.norm is not None,
@@ -781,7 +790,7 @@ class _Run:
                     torch_threads=args.n_threads, python=platform.python_version(), run_dir=str(run_dir))
         seg = {"command": _command(args),
                "start_timesteps": start_steps, "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
-               "applied_overrides": _plain(self.applied)}
+               "applied_overrides": plain(self.applied)}
         status, error = "finished", None
         try:
             with _sigterm_as_interrupt():        # left before the saves below, as before
@@ -804,7 +813,6 @@ class _Run:
                 if self.norm is not None:
                     save_vecnormalize(model.get_vec_normalize_env(), run_dir / "vecnormalize.pkl")
                     # and where RL Zoo's enjoy looks for it
-                    from .zoo import zoo_params_dir
                     save_vecnormalize(model.get_vec_normalize_env(),
                                       zoo_params_dir(run_dir, args.env) / "vecnormalize.pkl")
                 save_model(model, run_dir / f"{slug}.zip")
@@ -816,7 +824,7 @@ class _Run:
             meta["status"] = status
             meta["wall_time_s_total"] = round(sum(s["wall_time_s"] for s in meta["segments"]), 1)
             meta["num_timesteps"] = n
-            atomic_write_text(meta_path, json.dumps(_plain(meta), indent=2, sort_keys=True) + "\n")
+            atomic_write_text(meta_path, json.dumps(plain(meta), indent=2, sort_keys=True) + "\n")
             self.venv.close()
         print(f"{status}: {run_dir} at {model.num_timesteps} timesteps ({time.time() - t0:.0f} s)")
 
@@ -825,8 +833,9 @@ def _args_record(args: argparse.Namespace) -> dict:
     """The command-line arguments as args.yml records them (``K:V`` lists as mappings, and
     ``conf_file``, RL Zoo's name for the hyperparameter file)."""
     rec = {k: v for k, v in vars(args).items() if not k.startswith("_")}
-    for k in ("env_kwargs", "eval_env_kwargs", "hyperparams"):
-        rec[k] = dict(rec.get(k) or []) or None
+    for k in ("env_kwargs", "eval_env_kwargs"):       # task.length_mm:2 as {"task": {"length_mm": 2}}
+        rec[k] = dotted_kwargs(rec.get(k) or []) or None
+    rec["hyperparams"] = dict(rec.get("hyperparams") or []) or None
     rec["conf_file"] = rec.get("yaml_file")
     return rec
 
@@ -890,10 +899,9 @@ def _train(args: argparse.Namespace) -> Path:
     run = _Run(args)
     run.setup()
     try:
-        _dump_yaml(run.run_dir / "config.yml", run.hp)
+        dump_yaml(run.run_dir / "config.yml", run.hp)
         cli_args = _args_record(args)
-        _dump_yaml(run.run_dir / ("args_resume.yml" if args.resume else "args.yml"), cli_args)
-        from .zoo import write_zoo_params
+        dump_yaml(run.run_dir / ("args_resume.yml" if args.resume else "args.yml"), cli_args)
         env_kwargs = dict(run.hp.get("env_kwargs") or {})
         write_zoo_params(run.run_dir, args.env, run.hp,
                          {**cli_args, "env_kwargs": env_kwargs,

@@ -67,7 +67,8 @@ import numpy as np
 from millenv.io import atomic_write, atomic_write_json, atomic_write_text
 from millenv.validation import check_number
 
-from .cli import _dump_yaml, env_slug, new_run_dir, resumable_run
+from .cli import new_run_dir, resumable_run
+from .common import dump_yaml, env_slug
 
 __all__ = ["distill", "build_parser", "main", "fit_student", "DEFAULTS"]
 
@@ -125,7 +126,8 @@ def _make_env(env_id: str, interface: dict, length_mm: float, k_f_range: tuple[f
     import gymnasium as gym
 
     from train.wrappers import WorkpieceMixture
-    kw: dict[str, Any] = {**interface, "length_mm": length_mm}
+    from millenv.envs.config import override
+    kw: dict[str, Any] = override(interface, length_mm=length_mm)
     if k_f_range is not None and tuple(k_f_range) != (1.0, 1.0):     # (x, x): pinned at x
         kw["domain_randomization"] = {"k_f_scale": tuple(k_f_range)}
     env = gym.make(env_id, **kw)
@@ -269,7 +271,7 @@ def distill(a: argparse.Namespace, argv: list[str] | None = None) -> Path:
                 "wall_time_s_total": 0.0, "torch_threads": 1, "n_envs": 1, "config": cfg}
     meta["segments"].append({"command": command, "start": time.strftime("%Y-%m-%dT%H:%M:%S")})
     atomic_write_json(meta_p, meta)              # a run interrupted in its first iteration resumes
-    _dump_yaml(run / "config.yml", {**cfg, "normalize": teacher.obs_rms is not None})
+    dump_yaml(run / "config.yml", {**cfg, "normalize": teacher.obs_rms is not None})
     vn = find_vecnormalize(a.teacher)
     if vn is not None and not (run / "vecnormalize.pkl").is_file():
         atomic_write(run / "vecnormalize.pkl", lambda tmp: shutil.copyfile(vn, tmp))

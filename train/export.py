@@ -26,7 +26,7 @@ import yaml
 
 from millenv.io import atomic_write_text
 
-from .cli import _plain, env_slug, last_checkpoint
+from .common import env_slug, plain
 
 #: the repository (the directory holding the ``train`` package)
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -97,11 +97,11 @@ def export(run_dir: str | Path, out_prefix: str | Path, model: str = "final", no
     import gymnasium as gym
 
     from millenv.envs import interface_env_id
-    from millenv.envs.milling_feed import INTERFACE_KWARGS
-    env_kwargs = {**(gym.spec(meta["env"]).kwargs if meta["env"] in gym.registry else {}),
-                  **(cfg.get("env_kwargs") or {})}
+    from millenv.envs.config import INTERFACE_CONFIGS, merge
+    env_kwargs = merge(gym.spec(meta["env"]).kwargs if meta["env"] in gym.registry else {},
+                       cfg.get("env_kwargs") or {})
     drive = env_kwargs.get("drive") or ("dual" if "DualMotor" in meta["env"] else "traditional")
-    interface = {k: v for k, v in env_kwargs.items() if k in INTERFACE_KWARGS}
+    interface = {k: v for k, v in env_kwargs.items() if k in INTERFACE_CONFIGS}
     log_root = run.resolve().parents[1]            # {log_folder}/{algo}/{env_slug}_{exp_id}
     commands = [portable(s["command"], log_root, command=True) for s in meta.get("segments", [])]
     info = {"algo": meta["algo"], "env": meta["env"], "drive": drive, "eval_env_kwargs": interface,
@@ -111,7 +111,7 @@ def export(run_dir: str | Path, out_prefix: str | Path, model: str = "final", no
             "wall_time_s": meta.get("wall_time_s_total"), "torch_threads": meta.get("torch_threads"),
             "n_envs": meta.get("n_envs"), "source": _portable_path(str(src.absolute()), log_root),
             "hyperparams": cfg, "note": portable(note, log_root)}
-    atomic_write_text(out.with_suffix(".json"), json.dumps(_plain(info), indent=2, sort_keys=True) + "\n")
+    atomic_write_text(out.with_suffix(".json"), json.dumps(plain(info), indent=2, sort_keys=True) + "\n")
     return out.with_suffix(".zip")
 
 

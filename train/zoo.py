@@ -57,6 +57,8 @@ import yaml
 
 from millenv.io import atomic_write_text
 
+from .common import env_slug, plain
+
 __all__ = ["PROJECT_SECTION", "PROJECT_KEYS", "ZOO_KEYS", "zoo_unknown_keys", "zoo_params_dir",
            "write_zoo_params", "merge_project_section"]
 
@@ -78,11 +80,13 @@ def zoo_unknown_keys(entry: Mapping[str, Any], algo_cls: type) -> list[str]:
 
 def merge_project_section(entry: Mapping[str, Any], extra: Mapping[str, Any] | None) -> dict:
     """``entry`` with the project section's settings for the same env id: ``env_kwargs`` are
-    merged (the section's win), every other key of the section replaces the entry's."""
+    merged config by config (:func:`millenv.envs.config.merge`: the section's keys win), every
+    other key of the section replaces the entry's."""
     hp = dict(entry)
     for k, v in (extra or {}).items():
         if k == "env_kwargs":
-            hp["env_kwargs"] = {**dict(hp.get("env_kwargs") or {}), **dict(v or {})}
+            from millenv.envs.config import merge      # config by config: the section's keys win
+            hp["env_kwargs"] = merge(dict(hp.get("env_kwargs") or {}), dict(v or {}))
         else:
             hp[k] = v
     return hp
@@ -90,7 +94,6 @@ def merge_project_section(entry: Mapping[str, Any], extra: Mapping[str, Any] | N
 
 def zoo_params_dir(run_dir: str | os.PathLike, env_id: str) -> Path:
     """``{run}/{env_slug}``: where RL Zoo keeps a run's config.yml, args.yml and vecnormalize.pkl."""
-    from .cli import env_slug
     return Path(run_dir) / env_slug(env_id)
 
 
@@ -99,10 +102,9 @@ def write_zoo_params(run_dir: str | os.PathLike, env_id: str, config: Mapping[st
     """Write ``{run}/{env_slug}/config.yml`` (the resolved hyperparameters), ``args.yml`` (the
     arguments, with ``env_kwargs`` / ``eval_env_kwargs`` the kwargs in effect, as
     ``rl_zoo3.enjoy`` uses them) and ``command.txt``; returns the directory."""
-    from .cli import _plain
     d = zoo_params_dir(run_dir, env_id)
     d.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(d / "config.yml", yaml.safe_dump(_plain(dict(config)), sort_keys=True))
-    atomic_write_text(d / "args.yml", yaml.safe_dump(_plain(dict(args)), sort_keys=True))
+    atomic_write_text(d / "config.yml", yaml.safe_dump(plain(dict(config)), sort_keys=True))
+    atomic_write_text(d / "args.yml", yaml.safe_dump(plain(dict(args)), sort_keys=True))
     atomic_write_text(d / "command.txt", command + "\n")
     return d

@@ -41,13 +41,13 @@ overrides as well as a :class:`~millenv.params.MillingParams`, so that ``env.spe
 from __future__ import annotations
 
 import dataclasses
-import inspect
 from typing import Any, Mapping
 
-from .milling_feed import INTERFACE_KWARGS, MillingFeedEnv
+from .config import interface_of, merge, nest
+from .milling_feed import MillingFeedEnv
 
 __all__ = ["ENV_IDS", "INTERFACE_IDS", "LEARNING_TASKS", "RETIRED_IDS", "RETIRED_KWARGS", "MRR_TASK", "SHIPPED_REWARD", "REALISTIC_TASKS", "REALISTIC_TASK_IDS",
-           "realistic_task", "ENTRY_POINT", "RETIRED_ENTRY_POINT", "register_envs", "make_milling_env",
+           "realistic_task", "ENTRY_POINT", "RETIRED_ENTRY_POINT", "IdEntryPoint", "register_envs", "make_milling_env",
            "make_retired_env", "resolve_params", "interface_env_id", "spawn_safe_id"]
 
 ENTRY_POINT = "millenv.envs:make_milling_env"
@@ -74,10 +74,12 @@ _S_MIN, _S_MAX = _realistic_feed_range()
 #: (``observation_mode="sensors"``, no wrist force sensor: set ``force_sensor=True`` for that
 #: option), the removal-rate interface over the CAM stock model's depth preview, random stock in
 #: the task's depth range, feasible by construction of the range and checked at every reset
-REALISTIC_COMMON = {"physics": "realistic", "observation_mode": "sensors", "force_sensor": False,
-                    "feed_min_mm_s": _S_MIN, "feed_max_mm_s": _S_MAX, "action_mode": "mrr",
-                    "max_feed_change": 0.1, "preview_points": 10, "workpiece": "random",
-                    "check_feasibility": True, **SHIPPED_REWARD}
+REALISTIC_COMMON = {"physics": "realistic",
+                    "action": {"mode": "mrr", "feed_min_mm_s": _S_MIN, "feed_max_mm_s": _S_MAX,
+                               "max_feed_change": 0.1},
+                    "observation": {"mode": "sensors", "force_sensor": False, "preview_points": 10},
+                    "reward": dict(SHIPPED_REWARD),
+                    "task": {"workpiece": "random", "check_feasibility": True}}
 #: realistic task ids -> kwargs.  Radial depths where the feed governs delta_T: in up-milling the
 #: tangential chip force's normal component grows with f_z and, past about a third of the
 #: cutter's diameter, outweighs the radial edge force (traditional drive, 60 mm passes,
@@ -87,12 +89,12 @@ REALISTIC_COMMON = {"physics": "realistic", "observation_mode": "sensors", "forc
 #: stays on one flank of its backlash (docs/tasks.md).  At 3.4 mm the deviation at S_min is
 #: 471 um, and at 3.0 mm 500 um is reached near 9.5 mm/s.
 REALISTIC_TASKS = {
-    "millenv/RoboticMilling-Traditional-Realistic-v2": {
-        **REALISTIC_COMMON, "drive": "traditional", "depth_mm": 3.2, "depth_range_mm": (3.0, 3.4),
-        "admissible_deviation_um": 500.0},
-    "millenv/RoboticMilling-DualMotor-Realistic-v1": {
-        **REALISTIC_COMMON, "drive": "dual", "depth_mm": 3.5, "depth_range_mm": (3.0, 4.0),
-        "admissible_deviation_um": 50.0},
+    "millenv/RoboticMilling-Traditional-Realistic-v2": merge(REALISTIC_COMMON, {
+        "drive": "traditional",
+        "task": {"depth_mm": 3.2, "depth_range_mm": (3.0, 3.4), "admissible_deviation_um": 500.0}}),
+    "millenv/RoboticMilling-DualMotor-Realistic-v1": merge(REALISTIC_COMMON, {
+        "drive": "dual",
+        "task": {"depth_mm": 3.5, "depth_range_mm": (3.0, 4.0), "admissible_deviation_um": 50.0}}),
 }
 #: drive -> its current realistic task id (the suites of eval.compare and eval.predictability)
 REALISTIC_TASK_IDS = {"traditional": "millenv/RoboticMilling-Traditional-Realistic-v2",
@@ -105,11 +107,13 @@ REALISTIC_TASK_IDS = {"traditional": "millenv/RoboticMilling-Traditional-Realist
 #: traces of earlier policies), the action held for one interval after a feed-forward change of
 #: over 5 %, and a zero-vibration shaper on the structure's first mode (74.3 ms, damping 0.057:
 #: the feed no longer rings it), on the depths of the training families
-MRR_TASK = {"drive": "traditional", "action_mode": "mrr", "max_feed_change": 0.04, "preview_points": 10,
-            "mrr_feedforward": "iso_deviation", "mrr_max_feed_rise": 1.25, "mrr_lookahead_mm": 0.1,
-            "mrr_hold_on_change": 0.05, "mrr_hold_settle_intervals": 1,
-            "feed_zv_period_s": 0.0743, "feed_zv_damping": 0.057, "depth_range_mm": (0.15, 1.6),
-            **SHIPPED_REWARD}
+MRR_TASK = {"drive": "traditional",
+            "action": {"mode": "mrr", "max_feed_change": 0.04, "mrr_feedforward": "iso_deviation",
+                       "mrr_max_feed_rise": 1.25, "mrr_lookahead_mm": 0.1, "mrr_hold_on_change": 0.05,
+                       "mrr_hold_settle_intervals": 1, "feed_zv_period_s": 0.0743, "feed_zv_damping": 0.057},
+            "observation": {"preview_points": 10},
+            "reward": dict(SHIPPED_REWARD),
+            "task": {"depth_range_mm": (0.15, 1.6)}}
 
 #: learning task ids -> kwargs (each the complete interface of the task's shipped policy)
 LEARNING_TASKS = {"millenv/RoboticMilling-Traditional-MRR-v2": MRR_TASK, **REALISTIC_TASKS}
@@ -145,11 +149,14 @@ RETIRED_IDS = {
 }
 
 
-_REALISTIC_V0 = {k: v for k, v in REALISTIC_COMMON.items() if k not in SHIPPED_REWARD}
-#: retired id -> the kwargs it registered: ``gymnasium.make("millenv/RoboticMilling-v0", **kwargs)``
+_REALISTIC_V0 = {"physics": "realistic", "observation_mode": "sensors", "force_sensor": False,
+                 "feed_min_mm_s": _S_MIN, "feed_max_mm_s": _S_MAX, "action_mode": "mrr", "max_feed_change": 0.1,
+                 "preview_points": 10, "workpiece": "random", "check_feasibility": True}
+#: retired id -> the kwargs it registered (millenv 0.2's flat form, converted by
+#: :func:`~millenv.envs.config.nest`): ``gymnasium.make("millenv/RoboticMilling-v0", **kwargs)``
 #: rebuilds its env on today's physics (the realistic ones with today's cutter limit), to
 #: reproduce an old result or to study why a task moved (docs/tasks.md)
-RETIRED_KWARGS = {
+RETIRED_KWARGS = {k: nest(v) for k, v in {
     "millenv/RoboticMilling-Traditional-MRR-v0": {"drive": "traditional", "action_mode": "mrr",
                                                   "max_feed_change": 0.04, "preview_points": 10},
     "millenv/RoboticMilling-Traditional-MRR-v1": {"drive": "traditional", "action_mode": "mrr",
@@ -167,7 +174,7 @@ RETIRED_KWARGS = {
     "millenv/RoboticMilling-DualMotor-Realistic-v0": {
         **_REALISTIC_V0, "drive": "dual", "depth_mm": 3.5, "depth_range_mm": (3.0, 4.0),
         "admissible_deviation_um": 50.0},
-}
+}.items()}
 assert set(RETIRED_KWARGS) == set(RETIRED_IDS)
 
 
@@ -320,24 +327,47 @@ make_milling_env.metadata = MillingFeedEnv.metadata  # type: ignore[attr-defined
 make_retired_env.metadata = MillingFeedEnv.metadata  # type: ignore[attr-defined]
 
 
-def _filled(kwargs: Mapping) -> dict:
-    """``kwargs``' drive and interface kwargs with the env's defaults filled in."""
-    sig = inspect.signature(MillingFeedEnv.__init__).parameters
-    keys = ("drive", *INTERFACE_KWARGS)
-    return {k: kwargs.get(k, sig[k].default) for k in keys}
+class IdEntryPoint:
+    """The entry point of one current id: ``gymnasium.make``'s kwargs merged config by config
+    over the id's registered ones (:func:`~millenv.envs.config.merge`), then
+    :func:`make_milling_env`.  ``gymnasium.make`` replaces a registered kwarg whole, so without
+    this ``task={"workpiece": "flat"}`` given to a realistic task would silently drop its depth
+    range and delta_ADM."""
+
+    metadata = MillingFeedEnv.metadata
+
+    def __init__(self, env_id: str):
+        self.env_id = env_id
+
+    def __call__(self, **kwargs: Any) -> MillingFeedEnv:
+        return make_milling_env(**merge(ENV_IDS[self.env_id][0], kwargs))
+
+    def __repr__(self) -> str:
+        return f"IdEntryPoint({self.env_id!r})"
+
+
+def _entry_name(env_id: str) -> str:
+    """The module attribute that holds ``env_id``'s entry point (a string entry point keeps
+    ``EnvSpec.to_json`` working)."""
+    return "make_" + env_id.split("/", 1)[1].replace("-", "_")
+
+
+for _id in ENV_IDS:
+    globals()[_entry_name(_id)] = IdEntryPoint(_id)
 
 
 def interface_env_id(kwargs: Mapping) -> str | None:
-    """The registered interface id whose defaults equal ``kwargs``' drive and interface kwargs
-    (unspecified ones at the env's defaults), or None.
+    """The registered interface id whose kwargs give the same interface as ``kwargs``
+    (:func:`~millenv.envs.config.interface_of`: drive, action and observation, defaults filled
+    in), or None.
 
     >>> from millenv.envs import MRR_TASK
-    >>> interface_env_id({**MRR_TASK, "w_mrr": 1.0})
+    >>> interface_env_id({**MRR_TASK, "reward": {"w_mrr": 1.0}})
     'millenv/RoboticMilling-Traditional-MRR-v2'
     """
-    want = _filled(kwargs)
+    want = interface_of(kwargs)
     for env_id, kw in INTERFACE_IDS.items():
-        if _filled(kw) == want:
+        if interface_of(kw) == want:
             return env_id
     return None
 
@@ -354,7 +384,7 @@ def register_envs() -> None:
 
     for env_id, (kwargs, max_steps) in ENV_IDS.items():
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=ENTRY_POINT, kwargs=dict(kwargs),
+            gymnasium.register(id=env_id, entry_point=f"millenv.envs:{_entry_name(env_id)}", kwargs=dict(kwargs),
                                max_episode_steps=max_steps)
     for env_id in RETIRED_IDS:
         if env_id not in gymnasium.registry:

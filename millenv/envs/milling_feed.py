@@ -19,17 +19,21 @@ from gymnasium import spaces
 
 from .. import params as P
 from ..params import MillingParams
-from ..sim.simulate import (COVER_TOL_MM, FEED_RANGE_MM_S, IntervalStats, PassSimulator, check_table_cost,
+from ..sim.simulate import (FEED_RANGE_MM_S, IntervalStats, PassSimulator, check_table_cost,
                             check_workspace, feed_shaper)
 from ..sim.feasibility import FeasibilityReport, probe_feasibility
 from ..sim.interp import interp1
 from ..sim.steady import SteadyDeviationMap
 from ..sim.workpiece import Workpiece, random_profile
-from ..validation import as_float_array, check_choice, check_int, check_keys, check_number, check_pair, shown
-from .actions import ACTION_TYPES, ActionState, ActionType, MrrAction, action_type, held_quantity
+from ..validation import as_float_array, check_choice, check_keys, check_number, check_pair, shown
+from .actions import ActionState, ActionType, MrrAction, action_type, held_quantity
+from .config import (ACTION_MODES, MIN_ADMISSIBLE_UM, MIN_LENGTH_MM, MRR_LOOKAHEAD_MM, OBSERVATION_MODES,
+                     WORKPIECE_KINDS, ActionConfig, ObservationConfig, RewardConfig, TaskConfig,
+                     check_workpiece, config_from, flat_kwarg_error)
 
 __all__ = ["MillingFeedEnv", "FORCE_SCALE_N", "SLOG_X0_RAD", "slog", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS",
-           "FIDELITIES", "DR_DEFAULT_RANGES", "DR_LIMITS", "INTERFACE_KWARGS", "ACTION_MODES"]
+           "FIDELITIES", "DR_DEFAULT_RANGES", "DR_LIMITS", "ACTION_MODES", "WORKPIECE_KINDS",
+           "MRR_LOOKAHEAD_MM", "OBSERVATION_MODES", "MIN_LENGTH_MM", "MIN_ADMISSIBLE_UM"]
 
 #: default action range [S_min, S_max] (mm/s) per drive: wide enough for the 180 um constraint to bind
 DEFAULT_FEED_RANGE_MM_S = {"traditional": (0.5, 8.0), "dual": (1.0, 30.0)}
@@ -77,29 +81,8 @@ DR_LIMITS = {
 #: reach offsets are rounded to this grid so the (Pinocchio) path tables are cached and reused
 DR_REACH_GRID_M = 0.005
 
-WORKPIECE_KINDS = ("flat", "step", "ramp", "random")
-#: the action modes (``millenv.envs.actions``: one class per mode)
-ACTION_MODES = tuple(ACTION_TYPES)
-#: "mrr" mode: the feed is set for the deepest nominal cut over the interval's travel at S_max
-#: plus this much (mm), so a depth rise is met by the lower feed before the tool reaches it
-#: (assumed: the same 0.5 mm as the Oracle's ``lookahead_mm``)
-MRR_LOOKAHEAD_MM = 0.5
-OBSERVATION_MODES = ("privileged", "sensors")
-#: kwargs that define a policy's interface (what it sees and how it acts), not the physics: a
-#: trained policy must be evaluated with the values it was trained with
-INTERFACE_KWARGS = ("action_mode", "max_feed_change", "mrr_depth_exponent", "mrr_feedforward", "mrr_max_feed_rise",
-                    "mrr_lookahead_mm", "mrr_hold_on_change", "mrr_hold_settle_intervals", "feed_ramp_s",
-                    "feed_zv_period_s", "feed_zv_damping", "observation_mode", "force_sensor",
-                    "preview_points", "preview_spacing_mm", "control_interval_s", "feed_min_mm_s", "feed_max_mm_s")
-
 #: ``workpiece="random"`` redraws an infeasible profile up to this many times, then raises
 MAX_FEASIBLE_DRAWS = 20
-#: shortest pass (mm): 1 um (the tables of the nominal stock are sampled at L / 2000)
-MIN_LENGTH_MM = 1e-3
-#: smallest delta_ADM (um): 1 nm, below the paper's smallest deviation (0.01 um); the deviation
-#: and excess terms divide by it, and a denormal one made them inf / NaN
-MIN_ADMISSIBLE_UM = 1e-3
-
 _DEV_BOUND = 20.0      # deviation / delta_ADM
 #: the force observations are F / FORCE_SCALE_N
 FORCE_SCALE_N = 100.0
@@ -122,394 +105,154 @@ class MillingFeedEnv(gym.Env):
     r"""Adaptive feed control of a robotic up-milling pass (paper: "An Increase in Accuracy of
     Robotic Milling").
 
-    The robot mills a straight pass of length ``length_mm`` (paper: 200 mm) along the lateral
-    face of a plate.  Every control interval (default 50 ms) the agent sets the path velocity
-    S (feed) for the next interval; the simulator integrates the robot, drive and milling
-    dynamics through it.  The goal: finish the pass as fast as possible while the tool
-    deviation normal to the path stays admissible, :math:`|\delta_T| \le \delta_{ADM}`
-    (paper eq. 3; default 180 um).
+    The robot mills a straight pass (``task.length_mm``, paper: 200 mm) along the lateral face
+    of a plate.  Every control interval (``action.control_interval_s``, 50 ms) the agent sets
+    the path velocity S for the next interval, and the simulator
+    (:class:`~millenv.sim.simulate.PassSimulator`) integrates the robot, drive and milling
+    dynamics through it.  The goal: finish the pass fast while the tool deviation normal to
+    the path stays admissible, :math:`|\delta_T| \le \delta_{ADM}` (paper eq. 3).  The
+    settings come as four configs (:mod:`millenv.envs.config`); ``docs/environment.md`` is the
+    long-form manual.
 
     ## Action Space
 
-    ``Box(-1, 1, (1,), float32)``.  One class per mode in :mod:`millenv.envs.actions`
-    (``env.action_type``), shared with the feed policies and the shield:
+    ``Box(-1, 1, (1,), float32)``, mapped to S by :attr:`action_type` (one class per
+    ``action.mode`` in :mod:`millenv.envs.actions`):
 
-    * ``action_mode="absolute"`` (default): ``S = S_min + (a + 1)/2 (S_max - S_min)``.
-    * ``action_mode="relative"``: a feed-override change, as on a CNC override knob with a
-      rate limit: ``S <- clip(S + a * max_feed_change * (S_max - S_min), S_min, S_max)``.
-    * ``action_mode="mrr"``: a removal-rate override, as CAM feed optimisers schedule feeds
-      from the stock model (constant volume per tooth): the policy changes the commanded
-      removal rate ``Q <- Q (1 + a * max_feed_change)`` and the feed follows the nominal
-      depth ahead, ``S = clip(Q / (B h_ahead), S_min, S_max)`` with ``h_ahead`` the largest
-      nominal depth over the interval's travel at S_max plus ``MRR_LOOKAHEAD_MM`` (0.5 mm);
-      Q is then reset to ``B h_ahead S`` (no wind-up at the feed limits).  A depth step thus
-      changes S at once, and the policy corrects the rest.  Q starts at
-      ``B h_ahead initial_feed``.  With ``mrr_depth_exponent`` γ ≠ 1 the held quantity is
-      ``B h^γ S`` (h in mm) instead: γ = n2/n3 of eq. (2) (1.19/0.78 = 1.52 in the paper
-      preset) holds the cutting force, as force-based feed optimisers do.  What holds the
-      traditional drive's peak deviation is γ = 0.8-1.3 (h = 0.2-1.5 mm, measured at the start
-      of the path): its deviation is a backlash offset plus compliance x force.
+    * ``"absolute"`` (default): ``S = S_min + (a + 1)/2 (S_max - S_min)``;
+    * ``"relative"``: ``S <- clip(S + a * max_feed_change * (S_max - S_min), S_min, S_max)``;
+    * ``"mrr"``: a removal-rate override, ``Q <- Q (1 + a * max_feed_change)``, and the feed
+      follows the nominal depth ahead, ``S = clip(Q / (B h_ahead), S_min, S_max)``; the
+      ``mrr_*`` settings shape its depth feed-forward.
 
-      Three options of the "mrr" mode's depth feed-forward (the interface of
-      ``millenv/RoboticMilling-Traditional-MRR-v1``; the defaults are v0's):
-      ``mrr_feedforward="iso_deviation"`` holds the nominal steady deviation
-      (:class:`~millenv.sim.steady.SteadyDeviationMap` of ``base_params``, ``env.deviation_map``)
-      instead of ``B h^γ S`` across a depth change; ``mrr_max_feed_rise`` limits the
-      feed-forward's rise per interval (the target is kept, so the feed gets there over a few
-      intervals) and then the depth ahead is taken over the travel at the fastest feed the next
-      interval can reach instead of at S_max; ``mrr_lookahead_mm`` replaces the 0.5 mm added
-      to that travel.  At action 0, over a 0.5 -> 1.0 mm rise at 2 mm/s, v0's deviation dips to
-      0.90 of its steady value before the rise (the feed drops 0.9 mm early) and v1's to 0.96;
-      over a 0.6 -> 0.3 mm drop at 4 mm/s v0 overshoots by 22 % and v1 by 9 %
-      (``tests/test_feedforward.py``).  A fourth, ``mrr_hold_on_change``, counts a positive
-      action as 0 during the feed-forward's transients (the depth ahead differs from the depth
-      at the tool, or the rise limit caps the feed): the deviation just read says nothing about
-      the stock the feed is set for, and policies that acted on it overshot where the transient
-      ended.  ``mrr_hold_settle_intervals`` extends it to the interval(s) right after a
-      transient and to the episode's first one(s).
-
-    The commanded S is further limited inside the simulator by the CNC path-acceleration limit
-    (``cell.max_path_accel_m_s2``, 0.5 m/s^2).  A feed change excites an acceleration
-    transient of the tool deviation (on the dual drive tens of um for a 2 -> 7 mm/s step, over
-    ~0.2 s), which the rate-limited relative mode tempers.  On the traditional drive a step of
-    1.0 -> 1.45 mm/s at h = 0.9 mm rings the 13.4 Hz mode: the interval peak jumps to 190.9 um
-    against 177.7 um steady, and decays over about 1 s; with ``feed_ramp_s`` = 0.0745 s (one
-    period of the mode) it reaches 179.5 um, and with the ZV shaper ``feed_zv_period_s`` =
-    0.0743 s, ``feed_zv_damping`` = 0.057 179.9 um, at the new feed after 37 ms
-    (``tests/test_feed_ramp.py``).  Non-finite actions raise ``ValueError``;
-    finite actions outside [-1, 1] are clipped to [-1, 1].
+    The CNC limits the path acceleration (``cell.max_path_accel_m_s2``) and may shape each new
+    feed (``feed_ramp_s``, or a ZV shaper ``feed_zv_period_s``/``feed_zv_damping``).
+    Non-finite actions raise ``ValueError``; finite ones outside [-1, 1] are clipped.
 
     ## Observation Space
 
-    ``Box(low, high, (n,), float32)`` with finite bounds; every value is clipped to them.
-    ``P = preview_points``.  Index ranges for ``observation_mode="privileged"``:
+    ``Box(low, high, (n,), float32)``, finite bounds, every value clipped to them
+    (``env.obs_names`` names each index).  ``P = observation.preview_points``:
 
     ==========  ====================================================  ================
-    index       observation                                           range
+    index       observation (``observation.mode="privileged"``)       range
     ==========  ====================================================  ================
     0           commanded S / S_max                                   [0, 1]
-    1           actual path speed / S_max (after the accel. limit)    [0, 1.5]
+    1           actual path speed / S_max                             [0, 1.5]
     2           progress s / L                                        [0, 1]
-    3           nominal depth at the tool, h0 + dh0 (mm)              [0, 6]
-    4 .. 3+P    nominal depth ahead at s + k*preview_spacing_mm (mm)  [0, 6]
-    4+P         last interval: peak abs(delta_T) / delta_ADM          [0, 20]
-    5+P         last interval: mean abs(delta_T) / delta_ADM          [0, 20]
-    6+P         last interval: mean signed delta_T / delta_ADM        [-20, 20]
+    3           nominal depth at the tool (mm)                        [0, 6]
+    4 .. 3+P    nominal depth ahead, every ``preview_spacing_mm``     [0, 6]
+    4+P .. 6+P  last interval: peak, mean, signed mean delta_T / ADM  [0, 20], [-20, 20]
     7+P         last interval: fraction of time abs(delta_T) > ADM    [0, 1]
     8+P         last interval: mean cutting force F_Y / 100 N         [-20, 20]
-    9+P         reach: column axis to tool, horizontal (m)            [0, 2]
+    last        reach: column axis to tool, horizontal (m)            [0, 2]
     ==========  ====================================================  ================
 
-    ``observation_mode="sensors"`` replaces indices 4+P .. 8+P (true delta_T and force) by what a
-    real cell measures (interval means):
-
-    ==============  ===================================================================  ===========
-    index           observation                                                          range
-    ==============  ===================================================================  ===========
-    4+P .. 7+P      motor resolver error theta/N - q_ref per joint, slog (rad)           [-12, 12]
-    8+P .. 11+P     link encoder error q - q_ref per joint, slog (rad); 0 on the          [-12, 12]
-                    traditional drive (it has no link encoders)
-    12+P .. 15+P    motor torque / rated torque per joint (motor-current proxy)          [-10, 10]
-    16+P            spindle power / rating (``process.spindle_power_w``), the spindle    [0, 5]
-                    drive's load reading (0 before the first interval)
-    17+P            wrist force sensor F_Y / 100 N (only if ``force_sensor=True``)        [-20, 20]
-    last            reach (m)                                                            [0, 2]
-    ==============  ===================================================================  ===========
-
-    ``slog(x) = sign(x) log10(1 + abs(x)/1e-9 rad)`` compresses errors spanning 1e-9..1e-2 rad.
+    ``"sensors"`` replaces 4+P .. 8+P by what a cell measures (interval means): the motor
+    resolver and link encoder errors per joint (``slog``: sign(x) log10(1 + abs(x)/1e-9 rad);
+    the traditional drive has no link encoders: 0), motor torque / rated torque per joint,
+    spindle power / rating, and, with ``force_sensor=True``, a wrist sensor's F_Y / 100 N.
 
     ## Rewards
 
-    Per step, with the interval's path travel :math:`\Delta s` (counted up to L), its duration
-    :math:`\Delta t`, the nominal stock removed in it :math:`\Delta V = B\int h\,ds`, the pass's
-    stock :math:`V = B\int_0^L h\,ds`:
+    With the interval's travel Δs, duration Δt, nominal stock removed ΔV of the pass's V:
 
     .. math::
 
         r = w_{mrr}\frac{\Delta V}{V} - w_{time}\frac{\Delta t\,S_{max}}{L}
             - w_{violation}\,c_{dev} - w_{excess}\max(0, \frac{\max|\delta_T|}{\delta_{ADM}} - 1)
-            - w_{overload}\,[\text{terminated by overload}] - w_{overload}\,[\text{diverged}]
+            - w_{overload}\,([\text{overload end}] + [\text{diverged}])
 
-    where :math:`c_{dev}` is the fraction of the interval with :math:`|\delta_T| > \delta_{ADM}`.
-    Over a finished admissible pass of duration T the return is
-    :math:`w_{mrr} - w_{time} T S_{max}/L`: strictly higher for a faster pass, whatever the
-    discount (no term is a constant in disguise: :math:`\sum Q\Delta t = V` alone would teach
-    nothing, it is the time term that rewards speed).  A pass at S_max with no violation earns
-    :math:`w_{mrr} - w_{time}`.  The terms are in ``info`` as ``reward_mrr``, ``reward_time``,
-    ``reward_violation``, ``reward_excess``, ``reward_overload``, ``reward_diverged``.  In an
-    interval where the simulation diverged (see Episode End) the other terms cover its steps
-    before the blow-up, and ``reward_diverged = -w_overload`` is added (the same penalty as a
-    gross overload; the two never both apply).
+    with :math:`c_{dev}` the fraction of the interval above δ_ADM.  A finished admissible pass
+    of duration T returns :math:`w_{mrr} - w_{time} T S_{max}/L`: higher for a faster pass.
+    The terms are in ``info`` as ``reward_mrr``, ``reward_time``, ``reward_violation``,
+    ``reward_excess``, ``reward_overload`` and ``reward_diverged``.
 
-    ## Cost (constraint)
+    ## Cost
 
-    ``info["cost"]`` is the sum of its components, each for the last interval:
-
-    * ``cost_deviation``: fraction of the interval with abs(delta_T) > delta_ADM (in [0, 1];
-      full-rate, from the simulator's statistics);
-    * ``cost_overload``: 1 when a motor's torque demand exceeded its peak torque, else 0;
-    * ``cost_chip_load``: fraction of the interval with the feed per tooth above the cutter's
-      limit (``cutter.max_chip_load_m``, 0.04 mm: S > 33.3 mm/s);
-    * ``cost_spindle_power``: fraction above the spindle rating (``process.spindle_power_w``);
-    * ``cost_tool_overload``: fraction with the cutting force above the cutter's bending limit
-      (``millenv.sim.cutting.cutter_overload_force_n``, 700 N: a fatigue limit);
-    * ``cost_diverged``: 1 in the interval where the simulation diverged, else 0.
-
-    All but ``cost_deviation`` and ``cost_overload`` are 0 throughout the paper preset's default
-    operating range.  Σ cost_deviation · Δt is the episode's violation time.
-    :class:`millenv.envs.wrappers.SafetyGymnasiumWrapper` returns Safety-Gymnasium's 6-tuple
-    ``(obs, reward, cost, terminated, truncated, info)``.
+    ``info["cost"]`` sums the interval's ``cost_deviation`` (fraction above δ_ADM),
+    ``cost_overload`` (a motor's torque demand above its peak), ``cost_chip_load``,
+    ``cost_spindle_power``, ``cost_tool_overload`` (fractions above the cutter's and spindle's
+    limits) and ``cost_diverged``.  :class:`~millenv.envs.wrappers.SafetyGymnasiumWrapper`
+    returns Safety-Gymnasium's 6-tuple.
 
     ## Starting State
 
-    The tool is in the cut at path position 0 in static equilibrium, moving at
-    ``initial_feed_mm_s`` (default S_min), as in the paper's experiment.  With
-    ``domain_randomization`` the material coefficient, backlash, gear stiffness and reach are
-    drawn per episode from ``self.np_random``; with ``workpiece="random"`` so is the stock.
-
-    ``reset`` raises ``ValueError`` when that start has no stable static equilibrium: the
-    deviation deepens the cut and eq. (2)'s force grows faster than the depth, so on the
-    traditional drive of the paper preset the technological spring runs away above a critical
-    feed (about 40 mm/s at h0 = 0.5 mm, 32 mm/s at 1.5 mm; the message gives it).  Only an
-    ``initial_feed_mm_s`` that high meets it (lower with a deeper start or a k_f raised by
-    domain randomisation); the env is then not ready until a successful ``reset``.
-
-    **Feasibility.**  With ``check_feasibility=True`` (default) ``reset`` probes, on the episode's
-    plant, whether the workpiece can be cut with ``|delta_T| <= delta_ADM`` at S_min, the last
-    resort of any feed controller (:func:`millenv.sim.feasibility.probe_feasibility`: short
-    steady cuts at S_min at each eighth of the pass's deepest point and at its shallowest
-    point, cached per depth and position; tens of ms for a new workpiece, nothing for a repeated
-    one).  ``info["feasible"]`` (bool; None unchecked), ``info["feasibility_peak_um"]`` and
-    ``info["feasibility_depth_mm"]`` report it, and ``env.feasibility`` holds the report.  An
-    infeasible ``"random"`` draw is redrawn (up to ``MAX_FEASIBLE_DRAWS`` = 20 times, then a
-    warning, or with ``require_feasible=True`` a ``ValueError``); an infeasible user workpiece
-    with ``require_feasible=True`` gets a ``ValueError`` naming the depth and the deviation at
-    S_min.  The probe is a steady-cut bound: it does not see the transient of a depth step, nor a
-    long pass's rarest noise peaks (on the realistic dual drive, whose deviation is dithered by
-    the link encoder's count, a full pass at S_min peaks up to 1.7x the probe's value; the
-    realistic task sets delta_ADM above that, see ``millenv.envs.REALISTIC_TASKS``).
+    The tool is in the cut at s = 0 in static equilibrium at ``initial_feed_mm_s`` (default
+    S_min).  Domain randomisation and ``workpiece="random"`` draw from ``self.np_random``.
+    ``reset`` raises ``ValueError`` when that start has no stable equilibrium (the message
+    gives the critical feed).  With ``task.check_feasibility`` it probes whether S_min keeps
+    every cost at 0 on the episode's stock and plant (``info["feasible"]``,
+    ``env.feasibility``); an infeasible random draw is redrawn.
 
     ## Episode End
 
-    * ``terminated``: the tool reached the end of the pass (s >= L); or, with
-      ``terminate_on_overload=True``, a gross violation (peak abs(delta_T) >
-      ``overload_factor`` * delta_ADM, a motor torque demand above its peak torque, or a tool
-      overload force); or the simulation diverged in the interval (abs(delta_T) beyond
-      ``sim.divergence_m``, a joint error beyond ``sim.divergence_rad``, or a non-finite
-      value; e.g. the traditional drive's technological spring running away at a feed above
-      its critical feed, about 40 mm/s at h0 = 0.5 mm): ``info["diverged"] = True``, penalty
-      ``reward_diverged = -w_overload``, ``cost_diverged = 1``.  ``step`` never raises for a
-      divergence, so an RL run survives a bad region of the action space.
-    * ``truncated``: only by the time limit (``max_episode_steps`` of the registration).
+    * ``terminated``: the pass is done (s >= L); with ``task.terminate_on_overload`` a gross
+      violation (peak > ``overload_factor`` δ_ADM, a motor or tool overload); or the
+      simulation diverged (``info["diverged"]``; ``step`` never raises for it).
+    * ``truncated``: only by the registration's ``max_episode_steps``.
 
-    At the end (terminated) ``info`` has ``is_success`` (finished, no violation),
-    ``cycle_time_s``, ``violation_time_s``, ``d_um``/``dd_max_um``/``peak_deviation_um``
-    (paper eqs. 10-11 over the episode, full rate) and ``terminated_by`` (``"pass_end"``,
-    ``"overload"`` or ``"diverged"``; after a divergence the statistics cover the steps before
-    the blow-up and ``is_success`` is False).
+    The terminal ``info`` adds ``is_success``, ``cycle_time_s``, ``violation_time_s``,
+    ``d_um``, ``dd_max_um``, ``peak_deviation_um`` (paper eqs. 10-11) and ``terminated_by``.
 
-    ## Info (every step)
+    ## Info
 
-    ``deviation_um`` (interval peak abs(delta_T)), ``deviation_mean_um``, ``feed_mm_s``
-    (commanded), ``feed_actual_mm_s`` (mean actual), ``mrr_mm3_s`` (B h_nominal S, interval mean),
-    ``x_mm``, ``depth_mm`` (nominal at the tool), ``time_s``, ``force_y_n``, ``spindle_power_w``
-    (interval mean), ``cost``,
-    ``cost_deviation``, ``cost_overload``, ``cost_chip_load``, ``cost_spindle_power``,
-    ``cost_tool_overload``, ``cost_diverged``, ``diverged`` (bool), ``interval_s``, ``reward_*``,
-    and the episode's ``domain``, ``feasible``, ``feasibility_peak_um``, ``feasibility_depth_mm``.
-    ``reset``'s ``info`` has the same keys with the same types (0 / False for the interval's
-    statistics, costs and reward terms: no interval has run), so a vector env's autoreset never
-    hides a key; the terminal step adds the episode keys listed under Episode End.
+    Every step and reset: ``deviation_um``, ``deviation_mean_um``, ``feed_mm_s``,
+    ``feed_actual_mm_s``, ``mrr_mm3_s``, ``x_mm``, ``depth_mm``, ``time_s``, ``force_y_n``,
+    ``spindle_power_w``, ``interval_s``, ``diverged``, the costs and reward terms above, and the
+    episode's ``domain``, ``feasible``, ``feasibility_peak_um``, ``feasibility_depth_mm`` (the
+    same keys and types at reset, with zeros for the interval's statistics).
 
     ## Arguments
 
     Parameters
     ----------
     drive : {"traditional", "dual"}
-        Drive structure (paper: one motor per joint, or the precision dual-motor drive).
-    feed_min_mm_s, feed_max_mm_s : float, optional
-        Action range [S_min, S_max] in mm/s, within [0.1, 100]; defaults per physics preset and
-        drive (``PRESET_DEFAULTS``: paper traditional 0.5-8, dual 1-30; realistic 0.5-33.3 and
-        1-33.3, up to the chip-load limit).
-    action_mode : {"absolute", "relative", "mrr"}
-    max_feed_change : float
-        Relative mode: largest change of S per step, as a fraction of S_max - S_min; mrr mode:
-        largest relative change of Q per step; (0, 1].
-    mrr_depth_exponent : float
-        mrr mode: exponent γ of the depth in the held quantity ``B h^γ S``, [0, 3] (default 1:
-        the removal rate).
-    mrr_feedforward : {"removal_rate", "iso_deviation"}
-        mrr mode: what a change of the depth ahead holds (``"iso_deviation"`` needs γ = 1).
-    mrr_max_feed_rise : float, optional
-        mrr mode: largest factor by which the depth feed-forward raises the feed per interval,
-        (1, 100]; None (default): unlimited.
-    mrr_lookahead_mm : float
-        mrr mode: distance added to the next interval's travel over which the deepest nominal
-        depth sets the feed, [0, 50] mm (default ``MRR_LOOKAHEAD_MM``, 0.5).
-    mrr_hold_on_change : float, optional
-        mrr mode: while the depth ahead differs from the nominal depth at the tool by more than
-        this fraction, or the rise limit caps the feed, a positive action counts as 0 (see
-        :class:`~millenv.envs.actions.MrrAction`), (0, 10]; None (default): no hold.
-    mrr_hold_settle_intervals : int
-        mrr mode with ``mrr_hold_on_change``: the hold also covers this many intervals after a
-        transient (an interval the hold held, or through which the nominal depth at the tool
-        moved by more than ``mrr_hold_on_change``), and the first ones of the episode (before
-        any reading), [0, 100] (default 0: the hold alone).  The interval after a transient
-        reads a deviation cut during it (or across two depths); the first one reads nothing
-        (zeros).  Traced on held-out work, policies
-        answered both with a full positive action, and the start at S_min on deep stock then
-        overshot delta_ADM for 0.3 s (a third of the shipped policy's held-out violation time).
-    feed_ramp_s : float
-        The CNC interpolator's ramp for each new commanded feed, [0, 1] s (``PassSimulator``'s
-        ``feed_ramp_s``): the path speed runs linearly from where it is to the new feed over this
-        time.  0 (default): it follows at the path-acceleration limit, a near step.  One period
-        of the structure's dominant mode does not excite it (a ramp input shaper; 1/13.4 Hz =
-        0.0745 s for the traditional drive of the paper preset,
-        ``LinearModel("traditional").dominant_mode_hz()``); the "mrr" mode then sets the feed
-        for the depth over the travel during the ramp too.
-    feed_zv_period_s, feed_zv_damping : float
-        A zero-vibration input shaper on the commanded feed instead of the ramp (``PassSimulator``'s
-        kwargs): undamped period [0, 1] s (0: off) and damping ratio [0, 1) of the mode it
-        cancels; the new feed is reached half a damped period after the command (traditional
-        drive, paper preset: ``LinearModel("traditional").dominant_mode()`` = 0.0743 s, 0.057,
-        so 37 ms, against the ramp's 74.5 ms).
-    initial_feed_mm_s : float, optional
-        Feed at the start of the episode, in [S_min, S_max]; default S_min.
-    observation_mode : {"privileged", "sensors"}
-    force_sensor : bool
-        Sensors mode: include a wrist force sensor's F_Y.
-    preview_points : int
-        Depth preview points ahead of the tool, [0, 20].
-    preview_spacing_mm : float
-        Spacing of the preview points, (0, 50] mm.
-    control_interval_s : float
-        Control interval, [1 ms, 1 s].  Default 50 ms: about three position-loop time constants
-        of the drives (K_p = 60 1/s: 17 ms) and 40 tooth periods (1.2 ms), so an interval's
-        statistics are settled and the ripple averages out, while 0.1-0.4 mm of path at 2-8 mm/s
-        keeps the agent ahead of a depth change (a 20 Hz adaptive-feed loop, as CNC
-        adaptive-control units run).  A 200 mm pass is 500-8000 steps.
-    length_mm : float
-        Path length [0.001, 300] mm (paper 200).  Short lengths make fast tests.
-    depth_mm : float
-        Rated depth h0 (0, 6] mm (default 0.5, the paper's).
-    depth_range_mm : (float, float), optional
-        ``workpiece="random"``: the range of the stock's knot depths, and the profile is clipped
-        to it (mm, ``0 < low <= high <= 6``); default ``h0 * (0.5, 2.5)``, clipped to [0, 6].
-    workpiece : {"flat", "step", "ramp", "random"}, dict or Workpiece
-        ``"flat"``: constant h0; ``"step"``: h0, jumping to 2 h0 at L/2; ``"ramp"``: h0 rising
-        linearly to 3 h0 at L; ``"random"``: a random allowance profile (piecewise linear,
-        ``depth_range_mm``) plus smooth surface deviations dh0 (+-0.1 mm), drawn per episode from
-        ``self.np_random``; or a user profile ``{"x_mm": ..., "depth_mm": ...}`` (x from 0,
-        depth in [0, 6] mm, covering ``[0, length_mm]``: ``ValueError`` naming the covered range
-        otherwise; a longer profile is fine), whose arrays the env copies (read-only: a later
-        change of the caller's arrays does not reach it).  Can be changed per episode by
-        ``reset(options={"workpiece": ...})``.
-    admissible_deviation_um : float, optional
-        delta_ADM, [0.001, 1e4] um.  Default per preset and drive: 180 um under "paper" (the
-        paper's); under "realistic" 20 um for the dual drive (a finishing tolerance: its
-        deviation is then set by the link-encoder count and the cutter's bending, 9-23 um) and
-        350 um for the traditional drive (its deviation, 260-410 um, is then set by edge forces
-        pushing the tool out of the wall and barely depends on S).
-    check_feasibility : bool
-        Probe at every reset whether the workpiece can be cut admissibly at S_min (see Starting
-        State); ``info["feasible"]``.
-    require_feasible : bool
-        An infeasible workpiece raises ``ValueError`` at ``reset`` (needs ``check_feasibility``).
-    w_mrr, w_time, w_violation, w_excess, w_overload : float
-        Reward weights, each in [0, 1e6] (defaults 1, 1, 1, 0.1, 100).
-    terminate_on_overload : bool
-    overload_factor : float
-        Gross violation threshold as a multiple of delta_ADM, [1, 1000] (default 5).
+        The drive: geared servo with the loop on the motor shaft, or the dual-motor drive.
+    action : ActionConfig or dict, optional
+        Action mapping, feed range, rate limit, feed-forward, hold, shaper, control interval.
+    observation : ObservationConfig or dict, optional
+        Observation mode, force sensor, depth preview.
+    reward : RewardConfig or dict, optional
+        Reward weights.
+    task : TaskConfig or dict, optional
+        Pass length, stock, δ_ADM, feasibility checks, overload termination.
     domain_randomization : bool or dict
-        ``True`` uses ``DR_DEFAULT_RANGES``; a dict overrides some of its ranges
-        (``{"k_f_scale": (lo, hi), ...}``).  Scales: the material (``k_f_scale``: the empirical
-        k_f, or every mechanistic coefficient), backlash (play), gear stiffness; ``reach_offset_m`` adds to ``cell.reach_mid_m`` (rounded to 5 mm so path
-        tables are cached).  The drawn values are in ``info["domain"]`` after reset.  Each range
-        must lie in its physical limits, ``DR_LIMITS`` (``ValueError`` naming the key, the value
-        and the limits): k_f_scale [0.5, 2], backlash_scale [0, 3], gear_stiffness_scale
-        [0.5, 2], reach_offset_m [-0.2, 0.2] m (the reach's extremes must keep the pass in the
-        arm's workspace).
+        ``True``: ``DR_DEFAULT_RANGES``; a dict overrides some ranges (``{"k_f_scale": (lo,
+        hi), ...}``), each inside ``DR_LIMITS``.  The draw is ``info["domain"]``.
     fidelity : {"fast", "reference"}, optional
-        ``"reference"``: the parameter set's ``sim.dt_s`` (5e-5 s in the presets); ``"fast"``:
-        ``sim.dt_s = 2e-4`` s, d within 1 % of the reference over the paper's grid (see
-        ``python -m eval.bench_env``), about 4x the speed.  Default: ``"fast"`` for the paper
-        preset, ``"reference"`` for the realistic one (its quantised, noisy sensors sampled at
-        16 kHz make d depend on the step: +5 % at 1e-4 s, +13 % at 2e-4 s on the dual drive).
-        A ``sim.dt_s`` of ``params`` other than the presets' 5e-5 s is the user's own step and
-        is honoured: the default is then the fidelity of that step (``"fast"`` for 2e-4 s, else
-        ``"reference"``, which integrates with it), and an explicit ``fidelity="fast"`` that
-        would replace it raises ``ValueError``.
+        The integration step: ``"reference"`` is the parameter set's ``sim.dt_s``, ``"fast"``
+        2e-4 s (validated by ``python -m eval.bench_env``).  Default ``"fast"`` for the paper
+        preset, ``"reference"`` for the realistic one and for a ``params`` with its own step.
     physics : {"paper", "realistic"}
-        Parameter preset when ``params`` is not given (``millenv.params.preset``).
+        The parameter preset when ``params`` is not given.
     params : MillingParams, str or mapping, optional
-        Base parameter set (default ``preset(physics)``); its ``name`` selects the defaults.  A
-        preset name, a mapping of dotted-path overrides (``{"preset": "realistic",
-        "joints.*.gear.backlash_rad": 0.0}``) or a ``dataclasses.asdict`` tree are resolved by
-        :func:`millenv.envs.resolve_params` (JSON-friendly, so ``env.spec`` survives
-        ``EnvSpec.to_json``).  Checked at construction: every leaf against its bounds and
-        physical range (:func:`millenv.params.validate`), the cost of its cutting tables
-        (:func:`millenv.sim.simulate.check_table_cost`) and the pass's workspace
-        (:func:`millenv.sim.simulate.check_workspace`).
+        The base parameters: a preset name, dotted-path overrides (``{"preset": "realistic",
+        "joints.*.gear.backlash_rad": 0.0}``), an ``asdict`` tree, or a MillingParams.
     render_mode : {"rgb_array", "human"}, optional
+
+    A dict config changes only the keys it gives.  A flat kwarg of millenv 0.2
+    (``action_mode=``, ``workpiece=``, ...) is a ValueError naming its new place
+    (:func:`millenv.envs.config.nest` converts old kwargs).
 
     ## Version History
 
-    * v0: initial version (``physics="realistic"`` and the process-limit costs included;
-      ``action_mode="mrr"`` added later, the default unchanged).  Later, without a version bump
-      (results in the default operating range unchanged): a diverged simulation ends the episode
-      (``info["diverged"]``, ``reward_diverged``, ``cost_diverged``) instead of raising
-      ``SimulationDivergedError`` out of ``step``; ``reset`` raises a ``ValueError`` naming the
-      critical feed for a start without equilibrium (was ``OverflowError``); a workpiece profile
-      shorter than the pass is refused.  Then: the feasibility probe at reset
-      (``info["feasible"]``, ``check_feasibility``, ``require_feasible``; random draws are
-      feasible), ``depth_range_mm``, ``info["spindle_power_w"]``, and the sensors observation
-      gained ``spindle_power`` (before the optional force sensor: a sensors-mode policy trained
-      before this has one input fewer).  The realistic preset's cutter has 5 um runout.
-      ``domain_randomization``'s ``k_f_scale`` scales the mechanistic coefficients too (before,
-      it changed only the empirical k_f, so it had no effect under the realistic preset).
-      The "mrr" mode's ``mrr_feedforward``, ``mrr_max_feed_rise`` and ``mrr_lookahead_mm``
-      (defaults: v0's mapping, bit for bit).
-    * ``millenv/RoboticMilling-Traditional-MRR-v1``: the MRR-v0 interface with the iso-deviation
-      feed-forward, a rise limit of 1.25 per interval and a 0.1 mm lookahead.
-    * ``millenv/RoboticMilling-Traditional-Realistic-v1``: the traditional realistic task on
-      radial depths of 3-3.4 mm with delta_ADM = 500 um (v0: 2-3 mm, 400 um), where F_Y keeps
-      the column's gear loaded at every feed of the range; on v0's depths it reverses inside the
-      range and the column floats in its backlash gap (``millenv.envs.REALISTIC_TASKS``).
-    * Later, without a version bump: the "mrr" mode's ``mrr_hold_on_change`` (default None:
-      the earlier mapping, bit for bit).  Then the feed shapers ``feed_ramp_s`` and
-      ``feed_zv_period_s`` / ``feed_zv_damping`` (default 0: the earlier dynamics, bit for bit)
-      and ``mrr_hold_settle_intervals`` (default 0).
-    * Later, without a version bump (results on valid input bit for bit): a kwarg or an action
-      of any type fails with a ``ValueError`` naming it; a user workpiece's arrays are copied;
-      the domain-randomisation ranges must lie in ``DR_LIMITS`` (k_f_scale and
-      gear_stiffness_scale [0.5, 2], backlash_scale [0, 3]; they were [0.1, 10], [0.1, 10],
-      [0, 10]); a ``sim.dt_s`` of ``params`` is honoured instead of being replaced by the fast
-      fidelity's step.
+    The registered ids and their versions are in :data:`millenv.TASKS` (``docs/tasks.md``);
+    what changed under each is in ``CHANGELOG.md``.  millenv 0.3 moved the constructor's 39
+    flat kwargs into the four configs (same dynamics, observations and rewards, bit for bit).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
 
-    def __init__(self, drive: str = "traditional", *, feed_min_mm_s: float | None = None,
-                 feed_max_mm_s: float | None = None, action_mode: str = "absolute",
-                 max_feed_change: float = 0.05, mrr_depth_exponent: float = 1.0,
-                 mrr_feedforward: str = "removal_rate", mrr_max_feed_rise: float | None = None,
-                 mrr_lookahead_mm: float = MRR_LOOKAHEAD_MM, mrr_hold_on_change: float | None = None,
-                 mrr_hold_settle_intervals: int = 0, feed_ramp_s: float = 0.0,
-                 feed_zv_period_s: float = 0.0, feed_zv_damping: float = 0.0,
-                 initial_feed_mm_s: float | None = None,
-                 observation_mode: str = "privileged", force_sensor: bool = True,
-                 preview_points: int = 5, preview_spacing_mm: float = 1.0,
-                 control_interval_s: float = 0.05, length_mm: float = 200.0, depth_mm: float = 0.5,
-                 workpiece: str | Mapping | Workpiece = "flat", depth_range_mm: tuple[float, float] | None = None,
-                 admissible_deviation_um: float | None = None, check_feasibility: bool = True,
-                 require_feasible: bool = False,
-                 w_mrr: float = 1.0, w_time: float = 1.0, w_violation: float = 1.0,
-                 w_excess: float = 0.1, w_overload: float = 100.0,
-                 terminate_on_overload: bool = False, overload_factor: float = 5.0,
+    def __init__(self, drive: str = "traditional", *, action: ActionConfig | Mapping | None = None,
+                 observation: ObservationConfig | Mapping | None = None,
+                 reward: RewardConfig | Mapping | None = None, task: TaskConfig | Mapping | None = None,
                  domain_randomization: bool | Mapping = False, fidelity: str | None = None,
                  physics: str = "paper", params: MillingParams | str | Mapping | None = None,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, **flat: Any):
         super().__init__()
+        if flat:
+            raise ValueError(flat_kwarg_error(flat))
         self.drive = check_choice("drive", drive, tuple(DEFAULT_FEED_RANGE_MM_S))
         self.physics = check_choice("physics", physics, PHYSICS)
         if params is not None and not isinstance(params, MillingParams):
@@ -517,107 +260,40 @@ class MillingFeedEnv(gym.Env):
             params = resolve_params(params, self.physics)
         elif params is not None:             # a tree built by hand has not been through replace()
             P.validate(params)
+        a = self.action_config = config_from("action", action)
+        o = self.observation_config = config_from("observation", observation)
+        t = self.task_config = config_from("task", task)
+        self.reward_config = config_from("reward", reward)
         defaults = PRESET_DEFAULTS.get((params.name if params is not None else self.physics, drive),
                                        PRESET_DEFAULTS[("paper", drive)])
-        lo_def, hi_def = defaults["feed"]
-        flo, fhi = FEED_RANGE_MM_S
-        self.feed_min = check_number("feed_min_mm_s", lo_def if feed_min_mm_s is None else feed_min_mm_s, flo, fhi)
-        try:
-            self.feed_max = check_number("feed_max_mm_s", hi_def if feed_max_mm_s is None else feed_max_mm_s,
-                                         self.feed_min, fhi, lo_open=True)
-        except ValueError as e:          # the lower end is feed_min_mm_s: say so (its default too)
-            default = " (its default here)" if feed_max_mm_s is None else ""
-            raise ValueError(f"{e}{default}: feed_max_mm_s must exceed feed_min_mm_s = {self.feed_min:g}") from None
-        self.action_mode = check_choice("action_mode", action_mode, ACTION_MODES)
-        self.max_feed_change = check_number("max_feed_change", max_feed_change, 0.0, 1.0, lo_open=True)
-        self.mrr_depth_exponent = check_number("mrr_depth_exponent", mrr_depth_exponent, 0.0, 3.0)
-        self.mrr_feedforward = check_choice("mrr_feedforward", mrr_feedforward, MrrAction.FEEDFORWARDS)
-        self.mrr_max_feed_rise = None if mrr_max_feed_rise is None else check_number(
-            "mrr_max_feed_rise", mrr_max_feed_rise, 1.0, 100.0, lo_open=True)
-        self.mrr_lookahead_mm = check_number("mrr_lookahead_mm", mrr_lookahead_mm, 0.0, 50.0)
-        self.mrr_hold_on_change = None if mrr_hold_on_change is None else check_number(
-            "mrr_hold_on_change", mrr_hold_on_change, 0.0, 10.0, lo_open=True)
-        check_int("mrr_hold_settle_intervals", mrr_hold_settle_intervals, 0, 100)
-        if mrr_hold_settle_intervals and (self.mrr_hold_on_change is None or self.action_mode != "mrr"):
-            raise ValueError(f"mrr_hold_settle_intervals = {mrr_hold_settle_intervals!r} extends the hold of "
-                             f"mrr_hold_on_change (action_mode='mrr' only), which is off here")
-        self.mrr_hold_settle_intervals = int(mrr_hold_settle_intervals)
+        self._set_feed_range(a, defaults["feed"])
+        self.action_mode = a.mode
+        self.max_feed_change = a.max_feed_change
+        self.mrr_depth_exponent, self.mrr_feedforward = a.mrr_depth_exponent, a.mrr_feedforward
+        self.mrr_max_feed_rise, self.mrr_lookahead_mm = a.mrr_max_feed_rise, a.mrr_lookahead_mm
+        self.mrr_hold_on_change, self.mrr_hold_settle_intervals = a.mrr_hold_on_change, a.mrr_hold_settle_intervals
         self._settle_left = 0
         self._hold_start = (False, math.nan)
-        # the simulator's validator: a bad shaper fails here, not at the first reset
-        self._shaper_delay_s = feed_shaper(feed_ramp_s, feed_zv_period_s, feed_zv_damping).delay_s
-        self.feed_ramp_s, self.feed_zv_period_s, self.feed_zv_damping = (
-            float(feed_ramp_s), float(feed_zv_period_s), float(feed_zv_damping))
-        if self.mrr_feedforward == "iso_deviation" and self.mrr_depth_exponent != 1.0:
-            raise ValueError(f"mrr_depth_exponent = {mrr_depth_exponent!r} has no effect with "
-                             f"mrr_feedforward='iso_deviation' (which holds the steady deviation); leave it at 1")
-        self.initial_feed = check_number("initial_feed_mm_s",
-                                 self.feed_min if initial_feed_mm_s is None else initial_feed_mm_s,
-                                 self.feed_min, self.feed_max)
-        self.observation_mode = check_choice("observation_mode", observation_mode, OBSERVATION_MODES)
-        self.force_sensor = check_choice("force_sensor", force_sensor, (True, False))
-        self.preview_points = check_int("preview_points", preview_points, 0, 20)
-        self.preview_spacing_mm = check_number("preview_spacing_mm", preview_spacing_mm, 0.0, 50.0, lo_open=True)
-        self.control_interval_s = check_number("control_interval_s", control_interval_s, 1e-3, 1.0)
-        # 1 um, not 0: the stock and preview tables sample the pass at L / 2000, which underflows
-        # for a denormal length (5e-324 mm gave an OverflowError in step)
-        self.length_mm = check_number("length_mm", length_mm, MIN_LENGTH_MM, 300.0)
-        self.depth_mm = check_number("depth_mm", depth_mm, 0.0, 6.0, lo_open=True)
-        self.depth_range_mm = None if depth_range_mm is None else check_pair(
-            "depth_range_mm", depth_range_mm, 0.0, 6.0, lo_open=True, what="in mm")
-        self.check_feasibility = check_choice("check_feasibility", check_feasibility, (True, False))
-        self.require_feasible = check_choice("require_feasible", require_feasible, (True, False))
-        if self.require_feasible and not self.check_feasibility:
-            raise ValueError("require_feasible=True needs check_feasibility=True")
-        self.admissible_um = check_number("admissible_deviation_um", defaults["admissible_um"]
-                                  if admissible_deviation_um is None else admissible_deviation_um,
-                                  MIN_ADMISSIBLE_UM, 1e4)
-        self.w = {k: check_number(k, v, 0.0, 1e6) for k, v in
-                  dict(w_mrr=w_mrr, w_time=w_time, w_violation=w_violation, w_excess=w_excess,
-                       w_overload=w_overload).items()}
-        self.terminate_on_overload = check_choice("terminate_on_overload", terminate_on_overload, (True, False))
-        self.overload_factor = check_number("overload_factor", overload_factor, 1.0, 1000.0)
+        self._shaper_delay_s = feed_shaper(a.feed_ramp_s, a.feed_zv_period_s, a.feed_zv_damping).delay_s
+        self.feed_ramp_s, self.feed_zv_period_s, self.feed_zv_damping = a.feed_ramp_s, a.feed_zv_period_s, a.feed_zv_damping
+        self.control_interval_s = a.control_interval_s
+        self.observation_mode, self.force_sensor = o.mode, o.force_sensor
+        self.preview_points, self.preview_spacing_mm = o.preview_points, o.preview_spacing_mm
+        self.length_mm, self.depth_mm, self.depth_range_mm = t.length_mm, t.depth_mm, t.depth_range_mm
+        self.check_feasibility, self.require_feasible = t.check_feasibility, t.require_feasible
+        self.admissible_um = (check_number("admissible_deviation_um", defaults["admissible_um"],
+                                           MIN_ADMISSIBLE_UM, 1e4)
+                              if t.admissible_deviation_um is None else t.admissible_deviation_um)
+        self.w = self.reward_config.to_dict()
+        self.terminate_on_overload, self.overload_factor = t.terminate_on_overload, t.overload_factor
         self.dr_ranges = self._check_dr(domain_randomization)
-        preset_name = params.name if params is not None else self.physics
-        # the user's own step (the presets' is 5e-5 s): honoured, never silently replaced
-        own_dt = params.sim.dt_s if params is not None and params.sim.dt_s != P.SimParams().dt_s else None
-        if fidelity is None and own_dt is not None:
-            fidelity = next((k for k, v in FIDELITIES.items() if v == own_dt), "reference")
-        elif fidelity is None:      # "fast" is validated for the paper preset only (eval.bench_env)
-            fidelity = "fast" if preset_name == "paper" else "reference"
-        self.fidelity = check_choice("fidelity", fidelity, tuple(FIDELITIES))
-        step = FIDELITIES[self.fidelity]
-        if own_dt is not None and step is not None and step != own_dt:
-            raise ValueError(f"fidelity={self.fidelity!r} would replace params' own sim.dt_s = {own_dt:g} s by "
-                             f"{step:g} s: pass fidelity='reference' (or leave fidelity out) to integrate with "
-                             f"params' step, or leave sim.dt_s out of params")
-        base = P.preset(self.physics) if params is None else params
-        if step is not None:
-            base = P.replace(base, {"sim.dt_s": step})
-        # what the episode's tables will cost, and the randomised plants' parameters and workspace
-        # at the ranges' ends (each scale moves its own fields monotonically): refused here, not
-        # at some reset
-        check_table_cost(base)
-        ends = [None] if self.dr_ranges is None else [
-            {k: r[i] for k, r in self.dr_ranges.items()} for i in (0, 1)]
-        for end, d in zip(("low", "high"), ends):
-            try:
-                q = base
-                if d is not None:
-                    d["reach_offset_m"] = round(d["reach_offset_m"] / DR_REACH_GRID_M) * DR_REACH_GRID_M
-                    q = P.replace(base, self._dr_changes(base, d))
-                check_workspace(q, self.length_mm * 1e-3 + 2e-3)
-            except ValueError as e:
-                if d is None:
-                    raise
-                draw = ", ".join(f"{k} = {v:g}" for k, v in d.items())
-                raise ValueError(f"{e} (domain_randomization at its ranges' {end} ends: {draw})") from None
+        base = self._base_params(params, fidelity)
         self.base_params = base
         # "iso_deviation": the nominal steady map (what a controller knows), rows probed when needed
         self.deviation_map = (SteadyDeviationMap(self.drive, base, (self.feed_min, self.feed_max), self.length_mm)
                               if self.action_mode == "mrr" and self.mrr_feedforward == "iso_deviation" else None)
         self.render_mode = check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
-        self._workpiece_spec = self._check_workpiece(workpiece, "workpiece")
+        self._workpiece_spec = t.workpiece
 
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         low, high, self.obs_names = self._obs_layout()
@@ -635,6 +311,60 @@ class MillingFeedEnv(gym.Env):
         self._fig = None
         self._history: dict[str, list] = {}
         self._ready = False
+
+    def _set_feed_range(self, a: ActionConfig, default: tuple[float, float]) -> None:
+        """``feed_min``, ``feed_max`` and ``initial_feed`` (mm/s) from ``a``, the preset's
+        ``default`` range filling the ones it leaves out."""
+        lo_def, hi_def = default
+        flo, fhi = FEED_RANGE_MM_S
+        self.feed_min = check_number("feed_min_mm_s", lo_def if a.feed_min_mm_s is None else a.feed_min_mm_s,
+                                     flo, fhi)
+        try:
+            self.feed_max = check_number("feed_max_mm_s", hi_def if a.feed_max_mm_s is None else a.feed_max_mm_s,
+                                         self.feed_min, fhi, lo_open=True)
+        except ValueError as e:          # the lower end is feed_min_mm_s: say so (its default too)
+            default_note = " (its default here)" if a.feed_max_mm_s is None else ""
+            raise ValueError(f"{e}{default_note}: feed_max_mm_s must exceed feed_min_mm_s = {self.feed_min:g}") from None
+        self.initial_feed = check_number("initial_feed_mm_s",
+                                         self.feed_min if a.initial_feed_mm_s is None else a.initial_feed_mm_s,
+                                         self.feed_min, self.feed_max)
+
+    def _base_params(self, params: MillingParams | None, fidelity: str | None) -> MillingParams:
+        """The episode's nominal parameters at the fidelity's step, with what the episode's
+        tables will cost and the randomised plants' workspace at the ranges' ends (each scale
+        moves its own fields monotonically) refused here, not at some reset."""
+        preset_name = params.name if params is not None else self.physics
+        # the user's own step (the presets' is 5e-5 s): honoured, never silently replaced
+        own_dt = params.sim.dt_s if params is not None and params.sim.dt_s != P.SimParams().dt_s else None
+        if fidelity is None and own_dt is not None:
+            fidelity = next((k for k, v in FIDELITIES.items() if v == own_dt), "reference")
+        elif fidelity is None:      # "fast" is validated for the paper preset only (eval.bench_env)
+            fidelity = "fast" if preset_name == "paper" else "reference"
+        self.fidelity = check_choice("fidelity", fidelity, tuple(FIDELITIES))
+        step = FIDELITIES[self.fidelity]
+        if own_dt is not None and step is not None and step != own_dt:
+            raise ValueError(f"fidelity={self.fidelity!r} would replace params' own sim.dt_s = {own_dt:g} s by "
+                             f"{step:g} s: pass fidelity='reference' (or leave fidelity out) to integrate with "
+                             f"params' step, or leave sim.dt_s out of params")
+        base = P.preset(self.physics) if params is None else params
+        if step is not None:
+            base = P.replace(base, {"sim.dt_s": step})
+        check_table_cost(base)
+        ends = [None] if self.dr_ranges is None else [
+            {k: r[i] for k, r in self.dr_ranges.items()} for i in (0, 1)]
+        for end, d in zip(("low", "high"), ends):
+            try:
+                q = base
+                if d is not None:
+                    d["reach_offset_m"] = round(d["reach_offset_m"] / DR_REACH_GRID_M) * DR_REACH_GRID_M
+                    q = P.replace(base, self._dr_changes(base, d))
+                check_workspace(q, self.length_mm * 1e-3 + 2e-3)
+            except ValueError as e:
+                if d is None:
+                    raise
+                draw = ", ".join(f"{k} = {v:g}" for k, v in d.items())
+                raise ValueError(f"{e} (domain_randomization at its ranges' {end} ends: {draw})") from None
+        return base
 
     @property
     def workpiece(self) -> Workpiece | None:
@@ -658,26 +388,6 @@ class MillingFeedEnv(gym.Env):
             out[k] = check_pair(f"domain_randomization[{k!r}]", v, *DR_LIMITS[k],
                                 what=f"in its physical limits {list(DR_LIMITS[k])}")
         return out
-
-    def _check_workpiece(self, wp: Any, name: str) -> str | Workpiece:
-        if isinstance(wp, str):
-            return check_choice(name, wp, WORKPIECE_KINDS)
-        if isinstance(wp, Mapping):
-            if set(wp) != {"x_mm", "depth_mm"}:
-                raise ValueError(f"{name} as a dict must have exactly the keys 'x_mm' and 'depth_mm', "
-                                 f"got {sorted(wp)}")
-            try:                            # Workpiece copies the arrays: the caller's stay theirs
-                wp = Workpiece(wp["x_mm"], wp["depth_mm"])
-            except ValueError as e:
-                raise ValueError(f"{name}: {e}") from None
-        if isinstance(wp, Workpiece):
-            x_end = float(wp.x_mm[-1])
-            if x_end < self.length_mm - COVER_TOL_MM:     # the depth past x_end would be made up
-                raise ValueError(f"{name} covers x_mm in [0, {x_end:g}] mm but the pass is {self.length_mm:g} mm "
-                                 f"long (length_mm); give a profile over the whole pass (it may extend beyond it)")
-            return wp
-        raise ValueError(f"{name} must be one of {list(WORKPIECE_KINDS)}, a dict with 'x_mm' and "
-                         f"'depth_mm', or a Workpiece; got {shown(wp)}")
 
     # ------------------------------------------------------------------ spaces
     def _obs_layout(self) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -795,7 +505,7 @@ class MillingFeedEnv(gym.Env):
         super().reset(seed=seed)
         options = {} if options is None else check_keys("reset options", options, ("workpiece",))
         if "workpiece" in options:
-            self._workpiece_spec = self._check_workpiece(options["workpiece"], "options['workpiece']")
+            self._workpiece_spec = check_workpiece(options["workpiece"], "options['workpiece']", self.length_mm)
         self._ready = False              # until the new episode's start is set up (it may raise)
         spec = self._workpiece_spec
         if isinstance(spec, str) and spec != "random" and self._wp is not None \

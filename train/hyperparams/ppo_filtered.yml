@@ -27,9 +27,10 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
   env_kwargs:                 # the reward weights: they change no space
-    w_mrr: 40.0
-    w_violation: 1.0
-    w_excess: 5.0
+    reward:
+      w_mrr: 40.0
+      w_violation: 1.0
+      w_excess: 5.0
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
@@ -49,6 +50,8 @@ train:
           cycle: true
     eval_episodes: 4
     env_kwargs:               # the interface of the retired MRR-v0 id
-      action_mode: mrr
-      max_feed_change: 0.04
-      preview_points: 10
+      action:
+        mode: mrr
+        max_feed_change: 0.04
+      observation:
+        preview_points: 10

@@ -31,13 +31,15 @@ millenv/RoboticMilling-Traditional-MRR-v2: &traditional
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
   env_kwargs:                 # the reward weights (they change no space), the hold, the shaper
-    mrr_hold_on_change: 0.05
-    mrr_hold_settle_intervals: 1
-    feed_zv_period_s: 0.0743
-    feed_zv_damping: 0.057
-    w_mrr: 40.0
-    w_violation: 1.0
-    w_excess: 5.0
+    action:
+      mrr_hold_on_change: 0.05
+      mrr_hold_settle_intervals: 1
+      feed_zv_period_s: 0.0743
+      feed_zv_damping: 0.057
+    reward:
+      w_mrr: 40.0
+      w_violation: 1.0
+      w_excess: 5.0
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]

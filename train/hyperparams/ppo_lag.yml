@@ -43,17 +43,20 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   lambda_init: 0.0
   lambda_max: 5.0
   env_kwargs:
-    action_mode: mrr
-    max_feed_change: 0.04
-    preview_points: 10
-    w_mrr: 40.0
-    w_violation: 1.0
-    w_excess: 5.0
     domain_randomization:
       k_f_scale: [0.9, 1.1]
       backlash_scale: [1.0, 1.0]
       gear_stiffness_scale: [1.0, 1.0]
       reach_offset_m: [0.0, 0.0]
+    action:
+      mode: mrr
+      max_feed_change: 0.04
+    observation:
+      preview_points: 10
+    reward:
+      w_mrr: 40.0
+      w_violation: 1.0
+      w_excess: 5.0
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]

@@ -31,14 +31,15 @@ millenv/RoboticMilling-Traditional-Realistic-v2: &realistic_traditional
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
   env_kwargs:
-    w_mrr: 40.0
-    w_violation: 10.0
-    w_excess: 20.0
     domain_randomization:
       k_f_scale: [0.9, 1.1]
       backlash_scale: [0.8, 1.2]
       gear_stiffness_scale: [0.9, 1.1]
       reach_offset_m: [-0.02, 0.02]
+    reward:
+      w_mrr: 40.0
+      w_violation: 10.0
+      w_excess: 20.0
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
@@ -51,10 +52,11 @@ millenv/RoboticMilling-Traditional-Realistic-v2: &realistic_traditional
 millenv/RoboticMilling-DualMotor-Realistic-v1:
   <<: *realistic_traditional
   env_kwargs:
-    w_mrr: 40.0
-    w_violation: 10.0
-    w_excess: 20.0
     domain_randomization: true
+    reward:
+      w_mrr: 40.0
+      w_violation: 10.0
+      w_excess: 20.0
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]

@@ -29,9 +29,10 @@ millenv/RoboticMilling-Traditional-Realistic-v2: &realistic_traditional
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
   env_kwargs:
-    w_mrr: 40.0
-    w_violation: 10.0
-    w_excess: 20.0
+    reward:
+      w_mrr: 40.0
+      w_violation: 10.0
+      w_excess: 20.0
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]

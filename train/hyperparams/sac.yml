@@ -23,9 +23,10 @@ millenv/RoboticMilling-Traditional-v0: &traditional
   ent_coef: auto
   policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-2.0)"
   env_kwargs:                 # the reward weights: they change no space
-    w_mrr: 40.0
-    w_violation: 1.0
-    w_excess: 5.0
+    reward:
+      w_mrr: 40.0
+      w_violation: 1.0
+      w_excess: 5.0
   env_wrapper:
     - train.wrappers.WorkpieceMixture:
         kinds: [flat, step, ramp, random]
@@ -55,13 +56,16 @@ train:
           cycle: true
     eval_episodes: 4
     env_kwargs:               # the interface of the retired MRR-v0 id
-      action_mode: mrr
-      max_feed_change: 0.04
-      preview_points: 10
+      action:
+        mode: mrr
+        max_feed_change: 0.04
+      observation:
+        preview_points: 10
   millenv/RoboticMilling-v0:
     <<: *traditional_train
   millenv/RoboticMilling-DualMotor-v0:
     <<: *traditional_train
     env_kwargs:               # the interface of the retired DualMotor-Relative-v0 id
-      action_mode: relative
-      max_feed_change: 0.05
+      action:
+        mode: relative
+        max_feed_change: 0.05

@@ -1,0 +1,338 @@
+"""State estimation for a digital twin of the pass: the states its predictions start from.
+
+:class:`StateEstimator` owns the twin (a :class:`~millenv.sim.simulate.PassSimulator` with the
+nominal parameters, ``env.base_params``, never the episode's randomised truth) and, at every
+control interval, gives the states a prediction starts from, one per ensemble member.  The
+:class:`~agents.safety_filter.PredictiveSafetyFilter` (and :class:`~agents.safety_filter.GreedyTwin`,
+the MPC baselines built on it) predicts from them; anything else that plans with the twin can.
+
+Where a prediction starts (``state_source``): by default from a snapshot of the plant's full
+state, which only a simulation has.  ``state_source="model"`` starts it from the twin's own
+state instead, propagated from the pass's equilibrium start through every interval with the feed
+the CNC commanded: with the spindle power for the material it needs nothing a cell lacks.  On a
+noiseless nominal plant the two coincide (to rounding); with noisy sensors the model's state is
+its own draw of the plant's, and how far its predicted peaks stray from the plant's is the price
+of not measuring the state.  ``state_source="measured"`` writes into that model state, before
+every prediction, what the CNC knows of the plant's drives (``PassSimulator.write_measured``):
+its controller's own states and the resolver observers' estimates of the motor angles and
+speeds; with ``link_gain`` it also moves the links toward the angles the CNC's load-torque
+observers imply (a traditional drive's only motor-side evidence of its links).  An ``ensemble``
+of members propagates the model state with a draw of the sensor noise each.
+
+The twin adapts online from the observation (``adapt``):
+
+* the material: the measured interval-mean cutting force against the twin's prediction for the
+  same interval (:meth:`StateEstimator.expect`) updates a force scale (``k_f``),
+  ``scale <- scale (F_meas / F_pred)^rate`` (the first samples are averaged,
+  ``rate = max(adapt_rate, 1/n)``); without a force sensor the interval-mean spindle power does
+  the same (it is linear in the force coefficients);
+* the deviation: the measured interval peak |delta_T| against the predicted one gives a bias (an
+  exponentially weighted mean of the positive part, ``rate``) to add to every prediction
+  (unmodelled stiffness or backlash).
+
+Either is used only if the observation holds it (``force_y``, else ``spindle_power``;
+``dev_peak`` in the privileged mode).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from millenv.sim import kernel as K
+from millenv.validation import check_choice, check_int, check_number
+
+__all__ = ["StateEstimator", "STATE_SOURCES", "MAX_ENSEMBLE", "TWIN_NOISE", "check_state_settings"]
+
+#: where a prediction starts (see the module docstring)
+STATE_SOURCES = ("plant", "model", "measured")
+#: the largest ensemble
+MAX_ENSEMBLE = 16
+#: the twin's sensor noise: its own draw, or the plant's stream replayed from the snapshot
+TWIN_NOISE = ("own", "plant")
+
+
+def millenv_env(env: Any):
+    """The bare :class:`~millenv.envs.milling_feed.MillingFeedEnv` of ``env`` (a wrapper's too)."""
+    from millenv.envs.milling_feed import MillingFeedEnv
+    u = getattr(env, "unwrapped", env)
+    if not isinstance(u, MillingFeedEnv):
+        raise ValueError(f"env must be a millenv MillingFeedEnv or a wrapper of one, got {type(env).__name__}")
+    return u
+
+
+def has_load_observer(env: Any) -> bool:
+    """Whether ``env``'s plant runs the CNC's load-torque observers, from its nominal parameters
+    before any reset: ``PassSimulator.load_observer_on`` (domain randomisation leaves the
+    effects alone, so every episode's plant agrees)."""
+    eff = env.base_params.effects
+    return bool(eff.load_observer_hz > 0.0 and env.drive != "dual" and eff.resolver_counts > 0)
+
+
+def check_state_settings(state_source: Any, ensemble: Any, link_gain: Any) -> tuple[str, int, float]:
+    """The checked ``(state_source, ensemble, link_gain)``: the one check of these settings
+    (:class:`StateEstimator` and :class:`~agents.safety_filter.FilterConfig` both use it).
+
+    Raises
+    ------
+    ValueError
+        If ``state_source`` is not one of :data:`STATE_SOURCES`, ``ensemble`` no integer in
+        [1, :data:`MAX_ENSEMBLE`], ``link_gain`` outside [0, 1], or ``link_gain > 0`` without
+        ``state_source="measured"`` (it corrects the measured state's links).
+    """
+    state_source = check_choice("state_source", state_source, STATE_SOURCES)
+    ensemble = check_int("ensemble", ensemble, 1, MAX_ENSEMBLE)
+    link_gain = check_number("link_gain", link_gain, 0.0, 1.0)
+    if link_gain > 0.0 and state_source != "measured":
+        raise ValueError(f"link_gain = {link_gain:g} corrects the measured state's links; "
+                         f"state_source is {state_source!r} (use 'measured')")
+    return state_source, ensemble, link_gain
+
+
+class StateEstimator:
+    """The twin of one env's pass and the states its predictions start from.
+
+    Per control interval: :meth:`update` with the observation of the interval just run (the
+    online adaptation), then :meth:`states` (the members' states now), then predictions from
+    them with :meth:`restore`; :meth:`expect` records what the twin predicts for the interval
+    about to run, which the next :meth:`update` compares with the measurement.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The millenv env (possibly wrapped) whose plant the twin follows (one env).
+    state_source : {"plant", "model", "measured"}
+        Where each prediction starts: ``"plant"`` (default) from a snapshot of the plant's full
+        state, which a simulation has and a cell does not (the link-side state of an elastic
+        gear is not measured); ``"model"`` from the twin's own state, propagated from the
+        pass's static-equilibrium start through every interval with the feed the CNC commanded
+        (an open-loop observer of the nominal model, corrected only through the force scale):
+        what a cell can run, from its CNC and the signals the observation holds;
+        ``"measured"``: that model state with the CNC's controller states and the resolver
+        observers' estimates of the motor angles and speeds written in before every
+        prediction, which a cell's CNC holds too.
+    ensemble : int
+        Members of the twin's state, in [1, 16] (default 1), each propagated with its own draw
+        of the sensor noise (with a model state, its own estimate of the unmeasured states).
+    link_gain : float
+        With ``state_source="measured"``, move each member's link angles this fraction, in
+        [0, 1] (default 0: not at all), toward the link angles the CNC's load-torque observers
+        imply (``PassSimulator.link_estimate``; traditional drive, realistic preset): the gear
+        torque they estimate from the rotor's response to its known torque, through the gear's
+        stiffness and backlash, is the only motor-side evidence of the link.
+    twin_noise : {"own", "plant"}
+        The twin's sensor noise (presets with noisy sensors only): ``"own"`` (default) draws
+        its own for every prediction, as a real twin must, since it cannot know the noise to
+        come; ``"plant"`` replays the plant's stream from the snapshot, a hindsight prediction
+        that only the Oracle uses (one member, ``state_source="plant"``).
+    adapt : bool
+        Adapt the twin's force scale and deviation bias online (see the module docstring).
+    adapt_rate : float
+        Adaptation rate per interval, (0, 1].
+
+    Raises
+    ------
+    ValueError
+        If a parameter is out of range, or ``link_gain > 0`` on an env whose CNC runs no
+        load-torque observers (``effects.load_observer_hz == 0``, a dual drive, no resolver).
+
+    Attributes
+    ----------
+    episode : int
+        How many twins have been built (one per episode): a user that keeps per-episode state
+        of its own (a filter's last action) compares it.
+    """
+
+    STATE_SOURCES = STATE_SOURCES
+    MAX_ENSEMBLE = MAX_ENSEMBLE
+
+    def __init__(self, env: Any, state_source: str = "plant", ensemble: int = 1, link_gain: float = 0.0, *,
+                 twin_noise: str = "own", adapt: bool = True, adapt_rate: float = 0.3):
+        self.env = millenv_env(env)
+        self.state_source, self.ensemble, self.link_gain = check_state_settings(state_source, ensemble, link_gain)
+        self.twin_noise = check_choice("twin_noise", twin_noise, TWIN_NOISE)
+        self.adapt, self.adapt_rate = bool(adapt), check_number("adapt_rate", adapt_rate, 0.0, 1.0, lo_open=True)
+        if self.ensemble > 1 and self.twin_noise == "plant":
+            raise ValueError("ensemble > 1 needs twin_noise='own': with the plant's noise every member is the same")
+        if self.link_gain > 0.0 and not has_load_observer(self.env):
+            # refused here, not at the first prediction: there it would fail every step
+            eff = self.env.base_params.effects
+            raise ValueError(f"link_gain = {self.link_gain:g} with state_source='measured' needs the CNC's "
+                             f"load-torque observers (effects.load_observer_hz > 0 on a traditional drive with "
+                             f"a resolver, effects.resolver_counts > 0: the realistic preset, e.g. "
+                             f"millenv/RoboticMilling-Traditional-Realistic-v2); this env has "
+                             f"load_observer_hz = {eff.load_observer_hz:g}, drive = {self.env.drive!r}, "
+                             f"resolver_counts = {eff.resolver_counts} (use link_gain=0 here)")
+        if self.state_source != "plant" and self.twin_noise == "plant":
+            raise ValueError('twin_noise="plant" replays the plant\'s noise from its snapshot; '
+                             f'state_source={self.state_source!r} takes no plant snapshot (use twin_noise="own")')
+        names = list(self.env.obs_names)
+        self._i_force = names.index("force_y") if "force_y" in names else None
+        self._i_dev = names.index("dev_peak") if "dev_peak" in names else None
+        # no force sensor: the spindle power measures the material instead
+        self._i_power = names.index("spindle_power") if self._i_force is None and "spindle_power" in names else None
+        self._tab = np.zeros(1)
+        self._twin = None
+        self._plant = None
+        self._model_states: list | None = None
+        self._scale, self._bias, self._n_meas, self._draws, self._pending = 1.0, 0.0, 0, 0, None
+        self.episode = 0
+
+    @classmethod
+    def from_config(cls, env: Any, config: Any, **kwargs: Any) -> StateEstimator:
+        """The estimator a :class:`~agents.safety_filter.FilterConfig` names (its
+        ``state_source``, ``ensemble`` and ``link_gain``); ``kwargs``: ``twin_noise``,
+        ``adapt``, ``adapt_rate``."""
+        return cls(env, config.state_source, config.ensemble, config.link_gain, **kwargs)
+
+    # ------------------------------------------------------------------ the episode's twin
+    def reset(self) -> None:
+        """Forget the episode: the next call builds a new twin, at the plant's state then."""
+        self._plant = None
+
+    def twin(self):
+        """The twin for the env's current episode, built anew after :meth:`reset` or when the
+        env's plant object changes (a reset to another stock or parameters; a reset to the same
+        ones keeps the plant, and so the twin: call :meth:`reset` at every episode start).
+
+        Raises
+        ------
+        RuntimeError
+            If the env has not been reset.
+        """
+        from millenv.sim.simulate import PassSimulator
+        env = self.env
+        plant = env.simulator
+        if plant is None:
+            raise RuntimeError("StateEstimator: reset the env before predicting from it (predict())")
+        if self._twin is None or self._plant is not plant:
+            if self.link_gain > 0.0 and not plant.load_observer_on:
+                raise ValueError(f"link_gain = {self.link_gain:g} needs the plant's CNC to run load-torque "
+                                 "observers (effects.load_observer_hz > 0, a traditional drive with a resolver: "
+                                 "the realistic preset)")
+            twin = PassSimulator(env.drive, env.workpiece, env.base_params, length_mm=env.length_mm,
+                                 admissible_deviation_um=env.admissible_um, **env.shaper_kwargs)
+            model_states = None
+            if self.state_source != "plant":
+                # the pass starts in static equilibrium at the commanded feed, where the CNC is
+                twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
+                model_states = [twin.snapshot() for _ in range(self.ensemble)]
+            # committed only once all of it is built: a failure above leaves no half-built episode
+            # (the next call builds it again)
+            self._twin, self._plant = twin, plant
+            if model_states is not None:
+                self._model_states = model_states
+            self._scale, self._bias, self._n_meas = 1.0, 0.0, 0
+            self._draws = 0
+            self._pending = None                 # (predicted mean |F|, peak, mean power) of the interval applied
+            self.episode += 1
+        return self._twin
+
+    # ------------------------------------------------------------------ per interval
+    def update(self, observation: np.ndarray | None = None) -> None:
+        """Learn from the interval just run: its measured force (or power) and peak against
+        what :meth:`expect` was told the twin predicted for it (nothing without ``adapt``, an
+        observation or a prediction).  Call it before :meth:`states`, which propagates the
+        model state with what it learnt."""
+        self.twin()
+        if observation is None or not self.adapt or self._pending is None:
+            return
+        obs = np.asarray(observation, float).reshape(-1)
+        f_pred, peak_pred, p_pred = self._pending
+        self._pending = None
+        self._n_meas += 1
+        r = max(self.adapt_rate, 1.0 / self._n_meas)    # a running mean of the first samples, then EMA
+        meas, pred = math.nan, math.nan
+        if self._i_force is not None:
+            meas, pred = abs(float(obs[self._i_force])) * self.env.force_scale_n, f_pred
+        elif self._i_power is not None:
+            meas, pred = float(obs[self._i_power]) * self.env.spindle_power_scale_w, p_pred
+        if pred > 1.0 and meas > 1.0:                   # N or W: a cut, not air
+            ratio = min(2.0, max(0.5, meas / pred))
+            self._scale = min(5.0, max(0.2, self._scale * ratio ** r))
+            self._twin.set_force_scale(self._scale)
+        if self._i_dev is not None and math.isfinite(peak_pred):
+            err = float(obs[self._i_dev]) * self.env.admissible_um - peak_pred
+            self._bias = (1 - r) * self._bias + r * max(0.0, err)
+
+    def states(self) -> tuple:
+        """The states a prediction starts from now, one :class:`~millenv.sim.simulate.SimSnapshot`
+        per ensemble member: the plant's, or the model's own (``state_source``), advanced
+        through the interval the env applied since the last call, each member with its own
+        draw of the noise."""
+        twin = self.twin()
+        env = self.env
+        if self.state_source == "plant":
+            return (env.simulator.snapshot(),) * self.ensemble
+        from millenv.sim.simulate import SimulationDivergedError
+        # the CNC's clock: the steps the plant ran since the model state's time
+        steps = int(round((env.simulator.time_s - self._model_states[0].state[K.S_T]) / twin.dt))
+        if steps > 0:                    # the interval just applied, at the feed the CNC commanded
+            self._tab[0] = env.feed_mm_s * 1e-3
+            states = list(self._model_states)    # replaced whole: a failure leaves the members in step
+            for i, member in enumerate(states):
+                twin.restore(member)
+                self._own_noise(twin)
+                try:
+                    twin.advance(steps, self._tab, stats=twin.new_stats())
+                except SimulationDivergedError:
+                    twin.reset(env.feed_mm_s, s0_mm=env.simulator.s_mm, seed=0)   # start over, in equilibrium
+                states[i] = twin.snapshot()
+                if self.state_source == "measured":
+                    env.simulator.write_measured(states[i].state, link_gain=self.link_gain, model=twin)
+            self._model_states = states
+        return tuple(self._model_states)
+
+    def restore(self, state: Any):
+        """The twin, restored to ``state`` (one of :meth:`states`) for a prediction, with a fresh
+        draw of the sensor noise to come (``twin_noise="own"``; no effect on noise-free presets)."""
+        twin = self.twin()
+        twin.restore(state)
+        if self.twin_noise == "own":
+            self._own_noise(twin)
+        else:
+            self._draws += 1
+        return twin
+
+    def expect(self, prediction: tuple[float, float, float] | None) -> None:
+        """What the twin predicts for the interval about to run: (mean |F_Y| in N, peak
+        |delta_T| in um, mean spindle power in W), or None (no prediction: nothing to learn)."""
+        self._pending = prediction
+
+    def _own_noise(self, twin) -> None:
+        """Give the twin a fresh draw of the sensor noise to come (one stream per draw)."""
+        self._draws += 1
+        twin.rng[0] = np.uint64((0x2545F4914F6CDD1D + self._draws * 0x9E3779B97F4A7C15) % 2**64 or 1)
+
+    # ------------------------------------------------------------------ what it knows
+    @property
+    def force_scale(self) -> float:
+        """The twin's force scale (1 until a cut has been measured)."""
+        return self._scale
+
+    @property
+    def deviation_bias_um(self) -> float:
+        """The bias (um) to add to every predicted peak |delta_T|."""
+        return self._bias
+
+    @property
+    def n_measured(self) -> int:
+        """Intervals learnt from this episode."""
+        return self._n_meas
+
+    @property
+    def learns_from_power(self) -> bool:
+        """The material is learnt from the spindle power (no force sensor): predictions must
+        give the interval's mean power."""
+        return self._i_power is not None
+
+    @property
+    def model_states(self) -> tuple | None:
+        """The members' model states (None with ``state_source="plant"`` or before a twin)."""
+        return None if self._model_states is None else tuple(self._model_states)
+
+    def __repr__(self) -> str:
+        return (f"StateEstimator(state_source={self.state_source!r}, ensemble={self.ensemble}, "
+                f"link_gain={self.link_gain}, twin_noise={self.twin_noise!r}, adapt={self.adapt})")
