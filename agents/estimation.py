@@ -315,12 +315,12 @@ class StateEstimator:
     @property
     def deviation_bias_um(self) -> float:
         """The bias (um) to add to every predicted peak |delta_T|."""
-        return self._bias
+        return float(self._bias)
 
     @property
     def n_measured(self) -> int:
         """Intervals learnt from this episode."""
-        return self._n_meas
+        return int(self._n_meas)
 
     @property
     def learns_from_power(self) -> bool:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from . import reproduce
 
-#: the Oracle's plans and pass rows of the default job (a derived artefact: tests/test_main_job.py
+#: the Oracle's plans and pass rows of the default job (a derived artefact: tests/eval/test_main_job.py
 #: checks that today's code finds every one of them and recomputes some)
 ORACLE_CACHE = Path(__file__).with_name("data") / "oracle_cache"
 #: the default job's realistic scenarios: random stock and two held-out families, where the

@@ -132,8 +132,8 @@ RETIRED_IDS = {
         "v2 adds the hold on feed-forward changes and the ZV shaper its shipped policy uses"),
     "millenv/RoboticMilling-DualMotor-Relative-v0": (
         "millenv/RoboticMilling-DualMotor-v0",
-        "the paper-preset dual drive is no learning task; pass action_mode='relative', "
-        "max_feed_change=0.05 for the old interface"),
+        "the paper-preset dual drive is no learning task; pass action={'mode': 'relative', "
+        "'max_feed_change': 0.05} for the old interface"),
     "millenv/RoboticMilling-Traditional-Realistic-v0": (
         "millenv/RoboticMilling-Traditional-Realistic-v2",
         "v1 moved the depths to 3-3.4 mm (the column's load keeps its sign); v2 the cutter's "

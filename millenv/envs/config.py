@@ -149,16 +149,24 @@ class ActionConfig(_Config):
     feed_max_mm_s: float | None = None
     initial_feed_mm_s: float | None = None
     max_feed_change: float = 0.05
+    # the "mrr" mode's depth feed-forward and hold
     mrr_depth_exponent: float = 1.0
     mrr_feedforward: str = "removal_rate"
     mrr_max_feed_rise: float | None = None
     mrr_lookahead_mm: float = MRR_LOOKAHEAD_MM
     mrr_hold_on_change: float | None = None
     mrr_hold_settle_intervals: int = 0
+    # the CNC's shaping of each new feed, and how long an action holds
     feed_ramp_s: float = 0.0
     feed_zv_period_s: float = 0.0
     feed_zv_damping: float = 0.0
     control_interval_s: float = 0.05
+
+    @property
+    def shaper_kwargs(self) -> dict[str, float]:
+        """The feed shaper's settings as :class:`~millenv.sim.simulate.PassSimulator` takes them."""
+        return {"feed_ramp_s": self.feed_ramp_s, "feed_zv_period_s": self.feed_zv_period_s,
+                "feed_zv_damping": self.feed_zv_damping}
 
     def _validate(self) -> None:
         _set(self, "mode", check_choice("mode", self.mode, ACTION_MODES))
@@ -189,12 +197,6 @@ class ActionConfig(_Config):
         if self.mrr_feedforward == "iso_deviation" and self.mrr_depth_exponent != 1.0:
             raise ValueError(f"mrr_depth_exponent = {self.mrr_depth_exponent!r} has no effect with "
                              f"mrr_feedforward='iso_deviation' (which holds the steady deviation); leave it at 1")
-
-    @property
-    def shaper_kwargs(self) -> dict[str, float]:
-        """The feed shaper's settings as :class:`~millenv.sim.simulate.PassSimulator` takes them."""
-        return {"feed_ramp_s": self.feed_ramp_s, "feed_zv_period_s": self.feed_zv_period_s,
-                "feed_zv_damping": self.feed_zv_damping}
 
 
 @dataclass(frozen=True)

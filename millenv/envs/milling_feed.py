@@ -622,8 +622,7 @@ class MillingFeedEnv(gym.Env):
     def shaper_kwargs(self) -> dict[str, float]:
         """The feed shaper's :class:`~millenv.sim.simulate.PassSimulator` kwargs (``feed_ramp_s``,
         ``feed_zv_period_s``, ``feed_zv_damping``): a digital twin of the plant builds with them."""
-        return {"feed_ramp_s": self.feed_ramp_s, "feed_zv_period_s": self.feed_zv_period_s,
-                "feed_zv_damping": self.feed_zv_damping}
+        return self.action_config.shaper_kwargs
 
     @property
     def spindle_power_scale_w(self) -> float:

@@ -1,0 +1,25 @@
+"""eval.bench_env: it measures both interfaces, and its filter options are validated."""
+
+from __future__ import annotations
+
+import pytest
+
+V2 = "millenv/RoboticMilling-Traditional-MRR-v2"
+
+
+def test_bench_env_measures_both_interfaces():
+    from eval import bench_env
+    rates = [bench_env.bench_interface(i, 0.05) for i in bench_env.INTERFACE_BENCH]
+    assert all(r > 0 for r in rates) and V2 in bench_env.INTERFACE_BENCH
+
+
+def test_bench_env_filter_horizon_is_validated():
+    from eval import bench_env
+    with pytest.raises(ValueError, match="--filter-horizon"):
+        bench_env.main(["--filter", "--filter-horizon", "0", "--seconds", "0.01"])
+    with pytest.raises(SystemExit):                  # argparse: not one of plant, model
+        bench_env.main(["--filter", "--filter-state", "snapshot", "--seconds", "0.01"])
+    with pytest.raises(ValueError, match="--filter-ensemble"):
+        bench_env.main(["--filter", "--filter-ensemble", "0", "--seconds", "0.01"])
+    res = bench_env.filter_cost(0.02, horizons=(0.2,), state_source="model", ensemble=2)
+    assert 0.0 <= res[0.2]["constant S_max request interventions"] <= 1.0     # it ran (no timing asserted)
