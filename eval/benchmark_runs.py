@@ -273,11 +273,8 @@ def _suite_folder(out: Path, task_id: str, cases: CaseConfig) -> Path:
 
 
 def _file_digest(path: Path) -> str:
-    h = hashlib.sha1()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()[:12]
+    from millenv.io import file_digest
+    return file_digest(path)[:12]
 
 
 def _model_name(run: TrainedRun) -> str:

@@ -121,12 +121,8 @@ SETTINGS_FILE = "compare.settings.json"
 
 
 def _file_digest(path: str) -> str:
-    import hashlib
-    h = hashlib.sha1()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()[:16]
+    from millenv.io import file_digest
+    return file_digest(path)[:16]
 
 
 def run_settings(job: _Job) -> dict:

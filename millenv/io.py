@@ -1,5 +1,6 @@
 """Atomic file writes, the one writer of the project: a killed run never leaves a half-written
-file, and readers see the old file or the new one."""
+file, and readers see the old file or the new one.  Also the one file digest (model files in
+resume settings and evaluation folders)."""
 
 from __future__ import annotations
 
@@ -37,6 +38,16 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def file_digest(path: str | os.PathLike) -> str:
+    """The SHA-1 hex digest of a file's bytes, read in 1 MiB blocks (a model zip can be large)."""
+    import hashlib
+    h = hashlib.sha1()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def check_out_dir(path: str | os.PathLike, name: str = "--out") -> Path:

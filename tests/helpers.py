@@ -2,6 +2,22 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+#: one thread per subprocess: the suite runs them beside the other xdist worker
+SUBPROCESS_ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def run_command(cmd: list[str]) -> str:
+    """Run a command from the repository root; its output (the tail of it in a failure)."""
+    r = subprocess.run(cmd, cwd=REPO, env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=1800)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, f"{' '.join(cmd)} failed ({r.returncode}):\n{out[-3000:]}"
+    return out
+
 
 def assert_recorded_recipe(meta: dict) -> None:
     """A shipped policy's recorded hyperparameters are its task's ppo.yml entry; the env kwargs it

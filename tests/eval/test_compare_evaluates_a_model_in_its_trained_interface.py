@@ -15,6 +15,7 @@ import pytest
 import yaml
 
 import millenv  # noqa: F401  (registers the ids)
+from tests.helpers import SUBPROCESS_ENV, run_command  # noqa: F401
 from millenv.envs import INTERFACE_IDS
 from millenv.envs.config import override
 
@@ -23,15 +24,9 @@ ENV = "millenv/RoboticMilling-Traditional-v0"
 SLUG = "millenv-RoboticMilling-Traditional-v0"
 #: the shipped traditional interface, as RL Zoo's ``--env-kwargs`` or a YAML entry's env_kwargs give it
 MRR_KW = {"action": {"mode": "mrr", "max_feed_change": 0.04}, "observation": {"preview_points": 10}}
-SUBPROCESS_ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-def _run(cmd: list[str]) -> str:
-    """Run a command from the repository root; its output (the tail of it in a failure)."""
-    r = subprocess.run(cmd, cwd=REPO, env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=1800)
-    out = r.stdout + r.stderr
-    assert r.returncode == 0, f"{' '.join(cmd)} failed ({r.returncode}):\n{out[-3000:]}"
-    return out
+_run = run_command
 
 
 def _tiny_model(path: Path, env_id: str, env_kwargs: dict) -> tuple:

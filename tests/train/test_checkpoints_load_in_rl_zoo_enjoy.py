@@ -13,19 +13,14 @@ from pathlib import Path
 import pytest
 
 import millenv  # noqa: F401  (registers the ids)
+from tests.helpers import SUBPROCESS_ENV, run_command  # noqa: F401
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = "millenv/RoboticMilling-Traditional-v0"
 SLUG = "millenv-RoboticMilling-Traditional-v0"
-SUBPROCESS_ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-def _run(cmd: list[str]) -> str:
-    """Run a command from the repository root; its output (the tail of it in a failure)."""
-    r = subprocess.run(cmd, cwd=REPO, env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=1800)
-    out = r.stdout + r.stderr
-    assert r.returncode == 0, f"{' '.join(cmd)} failed ({r.returncode}):\n{out[-3000:]}"
-    return out
+_run = run_command
 
 
 class _FakeVecNormalize:
