@@ -125,6 +125,7 @@ def test_unreachable_address_fails_fast(tmp_path, monkeypatch, capsys):
     assert not root.exists() and not ray.is_initialized()
 
 
+@pytest.mark.slow      # 45 s of Ray trials; the default suite keeps a local sweep in the crashing-trial test
 def test_local_sweep_two_trials_then_resume_keeps_them_done(tmp_path, capsys):
     root = tmp_path / "sweep"
     argv = [*SHORT, "--seeds", "0", "1", "--env-kwargs", "task:{length_mm: 2.0}", "-params", *SMALL, "-f", str(root)]
@@ -173,6 +174,7 @@ def test_crashing_trial_is_marked_failed_and_the_other_finishes(tmp_path):
     assert "ValueError" in bad["error"] and "k_f_scale" in bad["error"]
 
 
+@pytest.mark.slow      # 50 s: a Ray head in a subprocess and two trials on it
 def test_sweep_on_a_running_ray_head(tmp_path):
     port = _free_port()
     temp_dir = tempfile.mkdtemp(prefix="rsw", dir="/tmp")    # Ray's socket paths must stay short
