@@ -425,9 +425,15 @@ def env_kwarg_names(env_id: str) -> set[str] | None:
                 return None
     except Exception:  # noqa: BLE001 - an unreadable entry point is not checked here
         return None
-    make = inspect.signature(gym.make).parameters.values()
     names = {p.name for p in sig.parameters.values() if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)}
-    return (names | {p.name for p in make if p.kind is p.KEYWORD_ONLY or p.default is not p.empty}) - {"self", "id"}
+    return (names | _make_kwarg_names()) - {"self", "id"}
+
+
+def _make_kwarg_names() -> set[str]:
+    """The keyword arguments ``gymnasium.make`` takes itself (``max_episode_steps``, ...)."""
+    import gymnasium as gym
+    return {p.name for p in inspect.signature(gym.make).parameters.values()
+            if p.kind is p.KEYWORD_ONLY or p.default is not p.empty}
 
 
 def check_env_kwargs(env_id: str, kwargs: dict[str, Any], name: str = "env_kwargs") -> None:
@@ -450,13 +456,9 @@ def check_env_kwargs(env_id: str, kwargs: dict[str, Any], name: str = "env_kwarg
     allowed = env_kwarg_names(env_id)
     if allowed is None and env_id.removeprefix("millenv:").startswith("millenv/"):
         # millenv's env takes **kwargs only to name an old flat kwarg's new place: check its configs
-        import gymnasium as gym
-
         from millenv.envs.config import check_kwargs
-        make = inspect.signature(gym.make).parameters.values()
         try:
-            check_kwargs(kwargs, extra=tuple(p.name for p in make if p.kind is p.KEYWORD_ONLY or
-                                             p.default is not p.empty))
+            check_kwargs(kwargs, extra=tuple(sorted(_make_kwarg_names())))
         except ValueError as e:
             raise ValueError(f"{name}: {e}") from None
         return

@@ -32,7 +32,7 @@ from ..validation import check_choice, check_int, check_number, check_pair, show
 from .actions import ACTION_TYPES, MrrAction
 
 __all__ = ["ActionConfig", "ObservationConfig", "RewardConfig", "TaskConfig", "CONFIGS", "SETTINGS",
-           "INTERFACE_CONFIGS", "config_from", "override", "flatten", "nest", "merge", "as_kwargs",
+           "INTERFACE_CONFIGS", "config_from", "override", "flatten", "nest", "merge",
            "OLD_NAMES", "NOT_INTERFACE", "ENV_KWARGS", "check_kwargs", "flat_kwarg_error", "interface_of", "WORKPIECE_KINDS", "MIN_LENGTH_MM", "MIN_ADMISSIBLE_UM", "MRR_LOOKAHEAD_MM"]
 
 #: the action modes (``millenv.envs.actions``: one class per mode)
@@ -94,10 +94,6 @@ class _Config:
             v = getattr(self, f.name)
             out[f.name] = list(v) if isinstance(v, tuple) else v
         return out
-
-    def replace(self, **changes: Any) -> "_Config":
-        """A copy with ``changes`` (validated)."""
-        return dataclasses.replace(self, **changes)
 
 
 def _field_names(cls: type) -> list[str]:
@@ -245,10 +241,6 @@ class RewardConfig(_Config):
     def _validate(self) -> None:
         for f in dataclasses.fields(self):
             _set(self, f.name, check_number(f.name, getattr(self, f.name), 0.0, 1e6))
-
-    @property
-    def weights(self) -> dict[str, float]:
-        return self.to_dict()
 
 
 @dataclass(frozen=True)
@@ -433,11 +425,6 @@ def flatten(kwargs: Mapping) -> dict:
         else:
             out[k] = v
     return out
-
-
-def as_kwargs(configs: Mapping[str, Any]) -> dict:
-    """Env kwargs with every config as a plain dict (configs serialised, e.g. for JSON)."""
-    return {k: v.to_dict() if isinstance(v, _Config) else v for k, v in configs.items()}
 
 
 #: settings in the interface configs that are no part of a policy's interface
