@@ -147,6 +147,7 @@ def test_random_scenario_is_the_envs_draw_and_seeded():
     assert (wp1["depth_mm"] == wp2["depth_mm"]).all() and not (wp1["depth_mm"] == wp3["depth_mm"]).all()
 
 
+@pytest.mark.slow                        # 60-90 s; the default suite keeps the parallel bad-model test
 @pytest.mark.xdist_group("ray")          # a private Ray instance on both cores (see tests/train/test_sweep.py)
 def test_compare_parallel_equals_serial_and_resumes(tmp_path, monkeypatch):
     cases = CaseConfig(drives=["traditional"], scenarios=["flat_h0.5", "step"], seeds=[0], length_mm=6.0,
