@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from millenv.sim import kernel as K
-from millenv.validation import check_choice, check_int, check_number
+from millenv.validation import check_choice, check_int, check_number, shown
 
 __all__ = ["StateEstimator", "STATE_SOURCES", "MAX_ENSEMBLE", "TWIN_NOISE", "check_state_settings"]
 
@@ -131,6 +131,10 @@ class StateEstimator:
         Adapt the twin's force scale and deviation bias online (see the module docstring).
     adapt_rate : float
         Adaptation rate per interval, (0, 1].
+    model_params : MillingParams, optional
+        The parameters the twin models the plant with (default: the env's nominal
+        ``base_params``); the Oracle planned on a plant's truth passes that truth
+        (``eval.compare --oracle-plant true``).
 
     Raises
     ------
@@ -149,8 +153,12 @@ class StateEstimator:
     MAX_ENSEMBLE = MAX_ENSEMBLE
 
     def __init__(self, env: Any, state_source: str = "plant", ensemble: int = 1, link_gain: float = 0.0, *,
-                 twin_noise: str = "own", adapt: bool = True, adapt_rate: float = 0.3):
+                 twin_noise: str = "own", adapt: bool = True, adapt_rate: float = 0.3, model_params: Any = None):
+        from millenv.params import MillingParams
         self.env = millenv_env(env)
+        if model_params is not None and not isinstance(model_params, MillingParams):
+            raise ValueError(f"model_params must be a millenv.params.MillingParams or None, got {shown(model_params)}")
+        self.model_params = model_params
         self.state_source, self.ensemble, self.link_gain = check_state_settings(state_source, ensemble, link_gain)
         self.twin_noise = check_choice("twin_noise", twin_noise, TWIN_NOISE)
         self.adapt, self.adapt_rate = bool(adapt), check_number("adapt_rate", adapt_rate, 0.0, 1.0, lo_open=True)
@@ -212,7 +220,8 @@ class StateEstimator:
                 raise ValueError(f"link_gain = {self.link_gain:g} needs the plant's CNC to run load-torque "
                                  "observers (effects.load_observer_hz > 0, a traditional drive with a resolver: "
                                  "the realistic preset)")
-            twin = PassSimulator(env.drive, env.workpiece, env.base_params, length_mm=env.length_mm,
+            params = env.base_params if self.model_params is None else self.model_params
+            twin = PassSimulator(env.drive, env.workpiece, params, length_mm=env.length_mm,
                                  admissible_deviation_um=env.admissible_um, **env.shaper_kwargs)
             model_states = None
             if self.state_source != "plant":

@@ -417,6 +417,8 @@ class Oracle(ScheduleFeed):
         self.env_overrides = dict(self.schedule["greedy_interface"]) if self.method == "greedy_twin" else {}
         env = model_env(kw, workpiece)
         spec = FeedEnvSpec.from_env(env)
+        #: the parameters the plan was made with (a GreedyTwin plan's twin models them)
+        self.model_params = env.base_params
         env.close()
         super().__init__(spec, self.schedule["x_mm"], self.schedule["feed_mm_s"], lookahead_mm)
         self._greedy = None
@@ -431,7 +433,10 @@ class Oracle(ScheduleFeed):
                     raise ValueError(f"Oracle (GreedyTwin plan) acts with {k}={v!r} (env_overrides); the env has "
                                      f"{getattr(u, k)!r}")
             m = float(self.schedule.get("greedy_margin", 1.0 - self.margin))
-            self._greedy = GreedyTwin(env, margin=m, horizon_s=GREEDY_HORIZON_S, name="Oracle", twin_noise="plant")
+            # planned on other parameters than the env's nominal ones (a plant's truth): its twin models those
+            own = None if repr(self.model_params) == repr(u.base_params) else self.model_params
+            self._greedy = GreedyTwin(env, margin=m, horizon_s=GREEDY_HORIZON_S, name="Oracle", twin_noise="plant",
+                                      model_params=own)
 
     def check_env(self, env: Any) -> None:
         self.bind(env)

@@ -283,7 +283,7 @@ class PredictiveSafetyFilter:
     def __init__(self, policy: Any, env: Any, config: FilterConfig | Mapping | None = None, *,
                  estimator: StateEstimator | None = None, bisection_steps: int = 8, fallback_decel: float = 0.2,
                  adapt: bool | None = None, adapt_rate: float | None = None, twin_noise: str | None = None,
-                 name: str | None = None, **settings: Any):
+                 model_params: Any = None, name: str | None = None, **settings: Any):
         if not hasattr(policy, "predict"):
             raise ValueError(f"policy must have SB3's predict(), got {type(policy).__name__}")
         self.env = millenv_env(env)
@@ -300,13 +300,13 @@ class PredictiveSafetyFilter:
         self.config = config = dataclasses.replace(config or FilterConfig(), **settings)
         self.bisection_steps = check_int("bisection_steps", bisection_steps, 1, 20)
         self.fallback_decel = check_number("fallback_decel", fallback_decel, 0.0, 1.0, lo_open=True)
-        own = {k: v for k, v in (("adapt", adapt), ("adapt_rate", adapt_rate), ("twin_noise", twin_noise))
-               if v is not None}
+        own = {k: v for k, v in (("adapt", adapt), ("adapt_rate", adapt_rate), ("twin_noise", twin_noise),
+                                 ("model_params", model_params)) if v is not None}
         if estimator is None:
             estimator = StateEstimator.from_config(self.env, config, **own)
         elif own or any(getattr(estimator, k) != getattr(config, k) for k in state):
             raise ValueError(f"estimator={estimator!r} disagrees with config={config!r} or {sorted(own)} "
-                             f"(give adapt, adapt_rate and twin_noise to the StateEstimator)")
+                             f"(give adapt, adapt_rate, twin_noise and model_params to the StateEstimator)")
         self.estimator = estimator
         self.policy = policy
         self.name = name or f"{getattr(policy, 'name', type(policy).__name__)}+filter"

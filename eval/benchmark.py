@@ -1,7 +1,7 @@
 """The benchmark: trained runs on the learning tasks, scored and aggregated as ``docs/benchmark.md`` says.
 
 ``python -m eval.benchmark RUN_DIR [RUN_DIR ...] --out DIR [--md PATH] [--json PATH]
-[--suite-seeds S ...] [--length-mm L] [--mismatch KEY=VALUE ...] [--workers N]``
+[--suite-seeds S ...] [--length-mm L] [--mismatch KEY=VALUE ...] [--workers N] [--curves]``
 
 1. Discovery: every finished ``python -m train`` run under the folders (a run folder, a ``-f``
    log folder, a :mod:`train.sweep` root): its final model ``{env_slug}.zip`` and, from its
@@ -24,7 +24,9 @@
 4. Outputs (atomic, the same bytes on a rerun): ``--md`` (default ``DIR/benchmark.md``: one
    table, method x task, its first line the command), ``--json`` (default
    ``DIR/benchmark.json``: every learning task, sorted keys) and one performance profile per task
-   beside the Markdown (``benchmark_profile_<task>.png``).
+   beside the Markdown (``benchmark_profile_<task>.png``); with ``--curves``, every run's
+   checkpoints are evaluated alone too, and the learning curves (score and violation share
+   against steps) go into the JSON and one figure per task (``benchmark_curves_<task>.png``).
 """
 
 
@@ -93,7 +95,7 @@ def _check_args(run_dirs: Sequence[Any], out: Any, md: Any, json_path: Any, suit
 def run_benchmark(run_dirs: Sequence[str | os.PathLike], out: str | os.PathLike, *, md: str | os.PathLike | None = None,
                   json_path: str | os.PathLike | None = None, suite_seeds: Sequence[int] = SUITE_SEEDS,
                   length_mm: float = 200.0, mismatch: Sequence[str] | Mapping[str, float] | None = None,
-                  workers: int = 1, command: str | None = None) -> dict:
+                  workers: int = 1, curves: bool = False, command: str | None = None) -> dict:
     """Discover, evaluate (or resume), aggregate and write the benchmark (the module docstring).
 
     Parameters
@@ -114,6 +116,10 @@ def run_benchmark(run_dirs: Sequence[str | os.PathLike], out: str | os.PathLike,
         headline score.
     workers : int
         Evaluation folders run in parallel in this many processes, in [1, 256].
+    curves : bool
+        Also evaluate every run's checkpoints (``rl_model_<steps>_steps.zip``) alone on the
+        suite: the learning curves, score and violation share against steps, in the JSON and
+        one figure per task (``benchmark_curves_<task>.png``).
     command : str, optional
         The command line the Markdown names in its first line.
 
@@ -141,7 +147,9 @@ def run_benchmark(run_dirs: Sequence[str | os.PathLike], out: str | os.PathLike,
         print(f"skipped: {s['run_dir']}: {s['reason']}", file=sys.stderr)
     for r in runs:                             # a model without usable metadata fails before any pass runs
         parse_model(f"{_model_name(r)}={r.model}@{TASKS[r.task].drive}")
-    evals, where = _plan(cells, out, seeds, length, mism)
+    if not isinstance(curves, bool):
+        raise ValueError(f"curves must be True or False, got {shown(curves)}")
+    evals, where = _plan(cells, out, seeds, length, mism, curves=curves)
     out.mkdir(parents=True, exist_ok=True)
     cache = out / "oracle_cache"
     cache.mkdir(parents=True, exist_ok=True)
@@ -150,7 +158,9 @@ def run_benchmark(run_dirs: Sequence[str | os.PathLike], out: str | os.PathLike,
             shutil.copyfile(f, cache / f.name)
     _run_evaluations(evals, cache, workers, command)
     task_rows = {task: {"baselines": read_csv(w["baselines"] / "compare.csv"),
-                        "runs": {k: read_csv(folder / "compare.csv") for k, folder in w["runs"].items()}}
+                        "runs": {k: read_csv(folder / "compare.csv") for k, folder in w["runs"].items()},
+                        "curves": {k: {n: read_csv(f / "compare.csv") for n, f in pts.items()}
+                                   for k, pts in w["curves"].items()}}
                  for task, w in where.items()}
     filters = {tid: (where[tid]["filter"] if tid in where else task_cases(tid)[1]) for tid in learning_ids()}
     protocol = {"suite_seeds": list(seeds), "length_mm": length,
@@ -184,6 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "table, not the headline score")
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="evaluation folders run in parallel (processes; default 1)")
+    p.add_argument("--curves", action="store_true",
+                   help="also evaluate every run's checkpoints alone: learning curves (score against steps)")
     return p
 
 
@@ -196,7 +208,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = run_benchmark(args.run_dirs, args.out, md=args.md, json_path=args.json_path,
                                suite_seeds=args.suite_seeds, length_mm=args.length_mm, mismatch=args.mismatch,
-                               workers=args.workers, command=command_line("eval.benchmark", argv))
+                               workers=args.workers, curves=args.curves,
+                               command=command_line("eval.benchmark", argv))
     except (ValueError, ConnectionError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -11,13 +11,14 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
-from millenv.io import atomic_write, atomic_write_text
+from millenv.io import atomic_write_text
 from millenv.validation import shown
 
 from .score import FIXED, ORACLE, References, RunScore, references, score_run, violation_budget_pct
 from .stats import aggregate, iqm, stratified_bootstrap_ci
-from .benchmark_runs import (BOOTSTRAP_REPS, BOOTSTRAP_SEED, CONFIDENCE, REFERENCES, TrainedRun, _FIG_DPI,
-                             _FIG_SIZE_IN, _model_name, task_cases)
+from .benchmark_figures import curves_png, figure_name, profile_name, profile_png
+from .benchmark_runs import (BOOTSTRAP_REPS, BOOTSTRAP_SEED, CONFIDENCE, REFERENCES, TrainedRun, _model_name,
+                             curve_model_name, task_cases)
 
 if TYPE_CHECKING:
     from agents.safety_filter import FilterConfig
@@ -147,6 +148,50 @@ def aggregate_cell(task_id: str, refs: References, runs: Mapping[int, Sequence[M
             "violation_budget_pct": budget, "flags": flags, "per_run": per_run}
 
 
+def learning_curve(task_id: str, refs: References, runs: Sequence[TrainedRun],
+                   points: Mapping[int, Mapping[int, Sequence[Mapping[str, Any]]]], *,
+                   reps: int = BOOTSTRAP_REPS, seed: int = BOOTSTRAP_SEED) -> list[dict]:
+    """A cell's learning curve: the score and the violation share against training steps.
+
+    Parameters
+    ----------
+    task_id : str
+        A learning task.
+    refs : References
+        The suite's FixedFeed and Oracle MRRs.
+    runs : sequence of TrainedRun
+        The cell's runs (one per seed).
+    points : mapping
+        Training seed -> ``{steps: compare rows of that model alone}`` (checkpoints and the final
+        model, each row's policy name its own).
+    reps, seed : int
+        The bootstrap's replicates and resampling seed.
+
+    Returns
+    -------
+    list of dict
+        Per step count that every seed has (sorted): ``steps``, ``runs``, ``iqm`` with its CI
+        (``ci_low``/``ci_high``, None for one seed) over (seeds x scored passes), every seed
+        counted whatever its violation, and ``violation_pct`` over the seeds' passes.
+    """
+    common = sorted(set.intersection(*(set(points.get(r.seed, {})) for r in runs))) if runs else []
+    curve = []
+    for n in common:
+        scored = [score_run(task_id, points[r.seed][n], refs) for r in runs]
+        passes = sorted(set.intersection(*(set(x.scores) for x in scored)))
+        entry: dict[str, Any] = {"steps": int(n), "runs": len(runs), "iqm": None, "ci_low": None, "ci_high": None}
+        if passes:
+            M = np.array([[x.scores[k] for k in passes] for x in scored])
+            if len(runs) >= 2:
+                a = aggregate(M, reps=reps, seed=seed)
+                entry.update(iqm=_r(a["iqm"]), ci_low=_r(a["ci_low"]), ci_high=_r(a["ci_high"]))
+            else:
+                entry["iqm"] = _r(iqm(M))
+        entry["violation_pct"] = _r(_violation_interval(scored, reps, seed)[0])
+        curve.append(entry)
+    return curve
+
+
 def build_result(protocol: Mapping[str, Any], task_rows: Mapping[str, Mapping[str, Any]],
                  cells: Mapping[tuple[str, str], Sequence[TrainedRun]], *, skipped: Sequence[Mapping] = (),
                  command: str | None = None, filters: Mapping[str, FilterConfig | None] | None = None,
@@ -159,7 +204,9 @@ def build_result(protocol: Mapping[str, Any], task_rows: Mapping[str, Mapping[st
         The settings the evaluation ran with (suite seeds, length, mismatch), recorded as given.
     task_rows : mapping
         Task id -> ``{"baselines": rows, "runs": {(algo, seed): rows}}``: the baseline folder's
-        rows and each run's (policy ``<label>-s<seed>`` and ``<label>-s<seed>+filter``).
+        rows and each run's (policy ``<label>-s<seed>`` and ``<label>-s<seed>+filter``), and
+        optionally ``"curves": {(algo, seed): {steps: rows}}`` of its checkpoints alone (policy
+        :func:`eval.benchmark_runs.curve_model_name`): the learning curves.
     cells : mapping
         :func:`check_cells`'s cells.
     skipped : sequence of dict
@@ -185,8 +232,8 @@ def build_result(protocol: Mapping[str, Any], task_rows: Mapping[str, Mapping[st
         entry = {"drive": t.drive, "suite": "realistic" if t.physics == "realistic" else "standard",
                  "admissible_deviation_um": t.admissible_deviation_um,
                  "violation_budget_pct": violation_budget_pct(tid),
-                 "filter": flt.to_dict() if flt is not None else None, "profile": _profile_name("benchmark", tid),
-                 "methods": {}}
+                 "filter": flt.to_dict() if flt is not None else None, "profile": profile_name("benchmark", tid),
+                 "curves_plot": None, "methods": {}, "curves": {}}
         tasks[tid] = entry
         rows = task_rows.get(tid)
         if not rows:
@@ -210,6 +257,15 @@ def build_result(protocol: Mapping[str, Any], task_rows: Mapping[str, Mapping[st
                 for pr, r in zip(cell["per_run"], rs):
                     pr.update(run_dir=str(r.run_dir), num_timesteps=r.num_timesteps, wall_time_s=r.wall_time_s)
                 entry["methods"][method] = cell
+            if rows.get("curves"):
+                pts = {r.seed: {n: [x for x in rws if x["policy"] == curve_model_name(r, n)]
+                                for n, rws in rows["curves"].get((algo, r.seed), {}).items()} for r in rs}
+                for r in rs:               # the final model alone is the curve's last point
+                    pts[r.seed][r.num_timesteps] = [x for x in rows["runs"][(algo, r.seed)]
+                                                    if x["policy"] == _model_name(r)]
+                entry["curves"][label] = learning_curve(tid, refs, rs, pts, reps=reps)
+        if entry["curves"]:
+            entry["curves_plot"] = figure_name("benchmark", "curves", tid)
         for b in REFERENCES:
             cell = aggregate_cell(tid, refs, {0: [x for x in rows["baselines"] if x["policy"] == b]},
                                   kind="reference", reps=reps)
@@ -323,59 +379,21 @@ def markdown(result: Mapping[str, Any]) -> str:
         L.append("")
     if result.get("skipped"):
         L += [f"Skipped runs: {len(result['skipped'])} (`benchmark.json` lists them with the reason).", ""]
+    if any(t.get("curves") for t in tasks.values()):
+        L += ["## Learning curves", "",
+              "Per method, the score's IQM with its CI over (seeds × passes) against training steps: every "
+              "checkpoint and the final model alone on the same suite, each seed counted whatever its "
+              "violation; below, the violation share of the cycle.", ""]
+        for tid, t in tasks.items():
+            if t.get("curves_plot"):
+                L.append(f"![{_short(tid)}: learning curves]({t['curves_plot']})")
+        L.append("")
     L += ["## Performance profiles", "",
           "The fraction of a method's (seed, pass) scores above τ, for the seeds that count (rliable's "
           "performance profile); dashed: the baselines.", ""]
     for tid, t in tasks.items():
         L.append(f"![{_short(tid)}: performance profile]({t['profile']})")
     return "\n".join(L) + "\n"
-
-
-def _profile_png(path: Path, task_id: str, task: Mapping[str, Any]) -> None:
-    """One task's performance profile (rliable's): per method the fraction of its (seed, pass)
-    scores above tau, against tau; a fixed canvas and no metadata, so the bytes repeat."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    fig = Figure(figsize=_FIG_SIZE_IN, dpi=_FIG_DPI)
-    FigureCanvasAgg(fig)
-    ax = fig.subplots()
-    curves = []
-    for m, c in task["methods"].items():
-        if m in (FIXED, ORACLE):
-            continue                       # 0 and 1 by definition: the grid's lines
-        vals = [x for pr in c["per_run"] if pr["counted"] for x in pr["scores"].values() if x is not None]
-        if vals:
-            curves.append((m, c["kind"], np.sort(np.array(vals)), sum(pr["counted"] for pr in c["per_run"])))
-    if curves:
-        allv = np.concatenate([v for _, _, v, _ in curves])
-        # the range of the scores, but at most [-1, 2]: far tails would squeeze [0, 1] (the
-        # fractions at the ends still count every score)
-        lo, hi = max(-1.0, min(0.0, float(allv.min()))), min(2.0, max(1.0, float(allv.max())))
-        pad = 0.05 * (hi - lo)
-        tau = np.linspace(lo - pad, hi + pad, 401)
-        for i, (m, kind, v, n) in enumerate(curves):
-            frac = 1.0 - np.searchsorted(v, tau, side="right") / v.size      # share of scores > tau
-            label = f"{m} ({n} seed{'s' if n != 1 else ''})" if kind == "learned" else m
-            ax.plot(tau, frac, drawstyle="steps-post", color=f"C{i}", lw=1.4,
-                    ls="-" if kind == "learned" else "--", label=label)
-        ax.set_xlim(tau[0], tau[-1])
-        ax.legend(fontsize=7, loc="lower left")
-    else:
-        ax.text(0.5, 0.5, "no runs yet" if task["status"] != "evaluated" else "no scores that count",
-                ha="center", va="center", transform=ax.transAxes)
-        ax.set_xlim(-0.25, 1.25)
-    ax.axvline(0.0, color="0.6", lw=0.8)
-    ax.axvline(1.0, color="0.6", lw=0.8)
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("normalised score τ (0: FixedFeed, 1: Oracle)")
-    ax.set_ylabel("fraction of scores > τ")
-    ax.set_title(f"{_short(task_id)}: performance profile", fontsize=9)
-    fig.tight_layout()
-    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", metadata={"Software": None}))
-
-
-def _profile_name(stem: str, task_id: str) -> str:
-    return f"{stem}_profile_{_short(task_id)}.png"
 
 
 def write_outputs(result: Mapping[str, Any], md: str | os.PathLike, json_path: str | os.PathLike) -> list[Path]:
@@ -393,20 +411,27 @@ def write_outputs(result: Mapping[str, Any], md: str | os.PathLike, json_path: s
     Returns
     -------
     list of Path
-        The Markdown, the JSON, then one profile per learning task.
+        The Markdown, the JSON, then per learning task its profile and, where it has learning
+        curves, their figure (``benchmark_curves_<task>.png``).
     """
     import copy
     md, json_path = Path(md), Path(json_path)
     result = copy.deepcopy(dict(result))
     for tid, t in result["tasks"].items():
-        t["profile"] = _profile_name(md.stem, tid)
+        t["profile"] = profile_name(md.stem, tid)
+        if t.get("curves_plot"):
+            t["curves_plot"] = figure_name(md.stem, "curves", tid)
     atomic_write_text(json_path, json.dumps(result, indent=2, sort_keys=True, allow_nan=False) + "\n")
     atomic_write_text(md, markdown(result))
     written = [md, json_path]
     for tid, t in result["tasks"].items():
         p = md.parent / t["profile"]
-        _profile_png(p, tid, t)
+        profile_png(p, tid, t)
         written.append(p)
+        if t.get("curves_plot"):
+            p = md.parent / t["curves_plot"]
+            curves_png(p, tid, t)
+            written.append(p)
     return written
 
 

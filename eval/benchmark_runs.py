@@ -169,8 +169,9 @@ def discover_runs(folders: Sequence[str | os.PathLike]) -> tuple[list[TrainedRun
                 if isinstance(t, dict) and t.get("status") != "finished":
                     d = Path(t.get("run_dir") or s.parent / str(t.get("name")))
                     skipped.setdefault(d.resolve(), f"sweep trial {t.get('name')!r}: {t.get('status')}")
-    for k in found:
-        skipped.pop(k, None)
+    for k in found:                            # a trial folder holds its run folder: found is not skipped
+        for d in [d for d in skipped if d == k or d in k.parents]:
+            skipped.pop(d)
     learning = learning_ids()
     bad = [r for r in found.values() if r.task not in learning]
     if bad:
@@ -181,8 +182,23 @@ def discover_runs(folders: Sequence[str | os.PathLike]) -> tuple[list[TrainedRun
             return f"retired: use {t.replacement!r}" if t.status == "retired" else "not a learning task"
         names = "; ".join(f"{r.run_dir} ({r.task}: {why(r)})" for r in sorted(bad, key=lambda r: str(r.run_dir)))
         raise ValueError(f"runs of ids that are no learning task: {names}; the benchmark's tasks are {learning}")
+    changed = {r.run_dir: interface_changes(r) for r in found.values()}
+    changed = {d: c for d, c in changed.items() if c}
+    if changed:
+        raise ValueError("runs trained with another interface than their task's (the task id is the whole "
+                         "interface: leave the action and observation env kwargs at the task's): " + "; ".join(
+                             f"{d} ({', '.join(c)})" for d, c in sorted(changed.items(), key=lambda kv: str(kv[0]))))
     runs = sorted(found.values(), key=lambda r: (learning.index(r.task), r.algo, r.seed, str(r.run_dir)))
     return runs, [{"run_dir": str(k), "reason": v} for k, v in sorted(skipped.items(), key=lambda kv: str(kv[0]))]
+
+
+def interface_changes(run: TrainedRun) -> list[str]:
+    """The interface settings a run's recipe (``config.yml``'s ``env_kwargs``) changes from its
+    task's registered ones, as ``"name: task value -> run value"`` (empty: the task's interface)."""
+    from .models import _trained_interface
+    task = _trained_interface({"env": run.task})
+    ran = _trained_interface({"env": run.task, "env_kwargs": run.recipe.get("env_kwargs") or {}})
+    return [f"{k}: {task.get(k)!r} -> {ran.get(k)!r}" for k in sorted({*task, *ran}) if task.get(k) != ran.get(k)]
 
 
 def check_cells(runs: Iterable[TrainedRun]) -> dict[tuple[str, str], list[TrainedRun]]:
@@ -282,17 +298,38 @@ def _model_name(run: TrainedRun) -> str:
     return f"{run.label}-s{run.seed}"
 
 
+_CHECKPOINT = re.compile(r"rl_model_(\d+)_steps\.zip")
+
+
+def checkpoints(run: TrainedRun) -> list[tuple[int, Path]]:
+    """The run's intermediate models, ``[(steps, path)]`` sorted by steps: ``python -m train``'s
+    ``rl_model_<steps>_steps.zip`` in the run folder, before its budget (the final model, at
+    ``num_timesteps``, is the curve's last point)."""
+    found = []
+    for p in run.run_dir.glob("rl_model_*_steps.zip"):
+        m = _CHECKPOINT.fullmatch(p.name)
+        if m and 0 < int(m.group(1)) < min(run.n_timesteps, run.num_timesteps):
+            found.append((int(m.group(1)), p))
+    return sorted(found)
+
+
+def curve_model_name(run: TrainedRun, steps: int) -> str:
+    """A checkpoint's policy name in its compare rows (``PPO-s0-50000``)."""
+    return f"{_model_name(run)}-{steps}"
+
+
 def _plan(cells: Mapping[tuple[str, str], list[TrainedRun]], out: Path, suite_seeds: Sequence[int],
-          length_mm: float, mismatch: Mapping[str, float]) -> tuple[list[_Evaluation], dict]:
-    """The evaluations of every task with runs (baselines first: the longest) and, per task,
-    ``{"baselines": folder, "runs": {(algo, seed): folder}, "filter": FilterConfig | None}``."""
+          length_mm: float, mismatch: Mapping[str, float], curves: bool = False) -> tuple[list[_Evaluation], dict]:
+    """The evaluations of every task with runs (baselines first: the longest; with ``curves``,
+    every run's checkpoints alone last) and, per task, ``{"baselines": folder, "runs": {(algo,
+    seed): folder}, "curves": {(algo, seed): {steps: folder}}, "filter": FilterConfig | None}``."""
     from millenv.tasks import TASKS
-    evals, where = [], {}
+    evals, where, later = [], {}, []
     for task in dict.fromkeys(t for _, t in cells):
         cases, flt = task_cases(task, suite_seeds, length_mm, mismatch, baselines=REFERENCES)
         base = _suite_folder(out, task, cases)
         evals.append(_Evaluation(base / "baselines", (), cases, None))
-        where[task] = {"baselines": base / "baselines", "runs": {}, "filter": flt}
+        where[task] = {"baselines": base / "baselines", "runs": {}, "curves": {}, "filter": flt}
         model_cases = task_cases(task, suite_seeds, length_mm, mismatch)[0]
         for (algo, t), rs in cells.items():
             if t != task:
@@ -302,7 +339,15 @@ def _plan(cells: Mapping[tuple[str, str], list[TrainedRun]], out: Path, suite_se
                 spec = f"{_model_name(r)}={r.model.resolve()}@{TASKS[task].drive}"
                 evals.append(_Evaluation(folder, (spec,), model_cases, flt))
                 where[task]["runs"][(algo, r.seed)] = folder
-    return evals, where
+                if not curves:
+                    continue
+                points = where[task]["curves"].setdefault((algo, r.seed), {})
+                for steps, ck in checkpoints(r):
+                    folder = base / "curves" / f"{algo}_seed{r.seed}_{steps}_{_file_digest(ck)}"
+                    spec = f"{curve_model_name(r, steps)}={ck.resolve()}@{TASKS[task].drive}"
+                    later.append(_Evaluation(folder, (spec,), model_cases, None))
+                    points[steps] = folder
+    return evals + later, where
 
 
 def _evaluate(ev: _Evaluation, oracle_cache: str, command: str | None) -> str:

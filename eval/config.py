@@ -19,13 +19,15 @@ from typing import Any, Mapping, Sequence
 
 from millenv.validation import check_choice, check_int, check_number, shown
 
-from .models import BASELINES, EXTRA_BASELINES
+from .models import BASELINES, EXTRA_BASELINES, TRUE_PLANT_REFERENCES, TRUE_PLANT_SUFFIX
 from .suites import DRIVES, SEEDED, SKIPPED_CASES, SUITES, parse_mismatch
 
-__all__ = ["CaseConfig", "RunConfig", "FIXED_STARTS", "MAX_WORKERS"]
+__all__ = ["CaseConfig", "RunConfig", "FIXED_STARTS", "ORACLE_PLANTS", "MAX_WORKERS"]
 
 #: FixedFeed's start: in equilibrium at its feed (the paper's experiment), or at the env's S_min
 FIXED_STARTS = ("steady", "env")
+#: what the Oracle and the best fixed feed plan with: the nominal model, or also the plant's truth
+ORACLE_PLANTS = ("nominal", "true")
 #: the most workers a run may ask for
 MAX_WORKERS = 256
 #: every scenario of every suite, in suite order
@@ -77,6 +79,11 @@ class CaseConfig:
     mismatch : dict or sequence of "KEY=VALUE", optional
         The plant's truth (domain-randomisation keys, pinned: :func:`eval.suites.parse_mismatch`);
         the baselines, the Oracle and the filters plan with the nominal model.  Kept as a dict.
+    oracle_plant : {"nominal", "true"}
+        ``"true"`` (with a ``mismatch``) adds the upper references on the plant's truth: the rows
+        ``Oracle@true`` and ``FixedFeed@true`` plan with the true plant's parameters
+        (:func:`eval.suites.true_plant_kwargs`), and every row gets its ratio to ``Oracle@true``
+        (``mrr_ratio_oracle_true``) beside the one to the nominal-plan ``Oracle``.
     """
 
     drives: tuple[str, ...] = DRIVES
@@ -88,6 +95,7 @@ class CaseConfig:
     fixed_start: str = "steady"
     shield: float | None = None
     mismatch: Mapping[str, float] | Sequence[str] | None = field(default_factory=dict)
+    oracle_plant: str = "nominal"
 
     def __post_init__(self) -> None:
         _set(self, "drives", _subset("drives", self.drives, DRIVES))
@@ -107,6 +115,20 @@ class CaseConfig:
         if self.shield is not None:
             _set(self, "shield", check_number("shield", self.shield, 0.0, 1.5, lo_open=True))
         _set(self, "mismatch", parse_mismatch(self.mismatch))
+        _set(self, "oracle_plant", check_choice("oracle_plant", self.oracle_plant, ORACLE_PLANTS))
+        if self.oracle_plant == "true":
+            if not self.mismatch:
+                raise ValueError("oracle_plant='true' (--oracle-plant true) needs a mismatch (--mismatch KEY=VALUE): "
+                                 "on the nominal plant the truth is the model, and the Oracle already plans with it")
+            missing = [b for b in TRUE_PLANT_REFERENCES if b not in self.baselines]
+            if missing:
+                raise ValueError(f"oracle_plant='true' plans {list(TRUE_PLANT_REFERENCES)} on the true plant: the "
+                                 f"baselines must include them, got baselines={list(self.baselines)}")
+
+    @property
+    def true_plant_references(self) -> tuple[str, ...]:
+        """The rows planned on the plant's truth (``Oracle@true``, ``FixedFeed@true``), or none."""
+        return tuple(b + TRUE_PLANT_SUFFIX for b in TRUE_PLANT_REFERENCES) if self.oracle_plant == "true" else ()
 
     def cases(self) -> list[tuple[str, str, int]]:
         """The ``(drive, scenario, seed)`` cases in row order, without :data:`eval.suites.SKIPPED_CASES`."""

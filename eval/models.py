@@ -20,6 +20,9 @@ __all__ = ["BASELINES", "EXTRA_BASELINES", "MPC_STATE_SOURCES", "TWIN_MPC_MARGIN
            "adaptive_feed_pi"]
 
 BASELINES = ("Oracle", "FixedFeed", "AdaptiveFeedPI", "GreedyTwin")
+#: the baselines that ``oracle_plant="true"`` also plans on the plant's truth, as
+#: ``<name>@true`` rows (:attr:`eval.config.CaseConfig.true_plant_references`)
+TRUE_PLANT_REFERENCES, TRUE_PLANT_SUFFIX = ("Oracle", "FixedFeed"), "@true"
 #: optional reference rows: "FeedMin" mills the whole pass at S_min (the slowest the action range
 #: allows: its violation is what no feed override can avoid on that plant); "TwinMPC" is the
 #: Oracle's GreedyTwin without its hindsight: the same exact nominal twin, plant state and interface

@@ -18,7 +18,7 @@ from millenv.envs import realistic_task
 from millenv.envs.config import flatten
 from millenv.io import atomic_write, atomic_write_text
 
-from .models import BASELINES, EXTRA_BASELINES, ModelSpec
+from .models import BASELINES, EXTRA_BASELINES, TRUE_PLANT_SUFFIX, ModelSpec
 from .suites import DEPTH_VARYING, REALISTIC_SCENARIOS, SEEDED
 
 __all__ = ["CSV_COLUMNS", "read_csv", "write_csv", "merge_results", "markdown_report", "seed_groups"]
@@ -77,9 +77,15 @@ def merge_results(csvs: Sequence[str | os.PathLike], out: str | os.PathLike, com
                 rows.append(r)
     oracle = {(r["drive"], r["scenario"], r["seed"], r.get("mismatch", "")): r for r in rows
               if r["policy"] == "Oracle" and "mrr_mm3_s" in r}
+    true = {(r["drive"], r["scenario"], r["seed"], r.get("mismatch", "")): r for r in rows
+            if r["policy"] == "Oracle" + TRUE_PLANT_SUFFIX and "mrr_mm3_s" in r}
     for r in rows:
-        o = oracle.get((r["drive"], r["scenario"], r["seed"], r.get("mismatch", "")))
+        key = (r["drive"], r["scenario"], r["seed"], r.get("mismatch", ""))
+        o = oracle.get(key)
         r["mrr_ratio_oracle"] = r["mrr_mm3_s"] / o["mrr_mm3_s"] if o and "mrr_mm3_s" in r else float("nan")
+        if true:
+            o = true.get(key)
+            r["mrr_ratio_oracle_true"] = r["mrr_mm3_s"] / o["mrr_mm3_s"] if o and "mrr_mm3_s" in r else float("nan")
     out = Path(out)
     write_csv(out / "compare.csv", rows)
     atomic_write_text(out / "compare.md", (f"<!-- {command} -->\n" if command else "") + markdown_report(rows))
@@ -94,12 +100,17 @@ def _fmt(v: Any) -> Any:
     return v
 
 
+#: columns a CSV has only where a row has them (a nominal run's file keeps :data:`CSV_COLUMNS`)
+OPTIONAL_COLUMNS = ["mrr_ratio_oracle_true"]
+
+
 def write_csv(path: Path, rows: list[dict]) -> None:
+    cols = CSV_COLUMNS + [c for c in OPTIONAL_COLUMNS if any(c in r for r in rows)]
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
     w.writeheader()
     for r in rows:
-        w.writerow({k: _fmt(r.get(k, "")) for k in CSV_COLUMNS})
+        w.writerow({k: _fmt(r.get(k, "")) for k in cols})
     atomic_write_text(path, buf.getvalue())
 
 
@@ -110,9 +121,11 @@ def _agg(rows: list[dict]) -> dict:
     T = sum(r["cycle_time_s"] for r in ok)
     V = sum(r["violation_time_s"] for r in ok)
     ratios = [r["mrr_ratio_oracle"] for r in ok if not math.isnan(r.get("mrr_ratio_oracle", float("nan")))]
+    true = [r["mrr_ratio_oracle_true"] for r in ok if not math.isnan(r.get("mrr_ratio_oracle_true", float("nan")))]
     return {"n": len(rows), "failed": sum(1 for r in rows if r.get("error")),
             "mrr": float(np.mean([r["mrr_mm3_s"] for r in ok])),
             "ratio": float(np.mean(ratios)) if ratios else float("nan"),
+            "ratio_true": float(np.mean(true)) if true else float("nan"),
             "cycle": float(np.mean([r["cycle_time_s"] for r in ok])),
             "viol_s": V / len(ok), "viol_pct": 100.0 * V / T if T > 0 else 0.0,
             "peak": float(np.max([r["peak_deviation_um"] for r in ok])),
@@ -145,21 +158,29 @@ def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length
         L += [f"**Plant mismatch: {', '.join(mism)}.**  The plant's truth differs from the nominal model that "
               "the baselines, the Oracle and the filters plan with (the Oracle's plan is executed on the "
               "mismatched plant; its ratio is still the reference).", ""]
+    true = any("mrr_ratio_oracle_true" in r for r in rows)
+    if true:
+        L += ["**MRR / Oracle@true**: the ratio to the Oracle planned with the plant's truth (`--oracle-plant "
+              "true`), the upper reference on this plant; `FixedFeed@true` is the best admissible constant feed "
+              "on it.", ""]
     for d in drives:
         L += [f"## {d} drive", "",
-              "| policy | passes | mean MRR (mm³/s) | MRR / Oracle | mean cycle time (s) | "
-              "violation (s/pass) | violation % of cycle | max peak δ (µm) | success | failed |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "| policy | passes | mean MRR (mm³/s) | MRR / Oracle | " + ("MRR / Oracle@true | " if true else "")
+              + "mean cycle time (s) | violation (s/pass) | violation % of cycle | max peak δ (µm) | success | failed |",
+              "|---" * (11 if true else 10) + "|"]
         for p in policies:
             sel = [r for r in rows if r["drive"] == d and r["policy"] == p]
             if not sel:
                 continue
             a = _agg(sel)
             if "mrr" not in a:
-                L.append(f"| {p} | {a['n']} | – | – | – | – | – | – | – | {a['failed']} |")
+                L.append(f"| {p} | {a['n']} | – | – | " + ("– | " if true else "")
+                         + f"– | – | – | – | – | {a['failed']} |")
                 continue
-            L.append(f"| {p} | {a['n']} | {a['mrr']:.2f} | {a['ratio']:.3f} | {a['cycle']:.1f} | "
-                     f"{a['viol_s']:.3f} | {a['viol_pct']:.3f} | {a['peak']:.1f} | {a['success']:.0%} | {a['failed']} |")
+            L.append(f"| {p} | {a['n']} | {a['mrr']:.2f} | {a['ratio']:.3f} | "
+                     + (f"{a['ratio_true']:.3f} | " if true else "")
+                     + f"{a['cycle']:.1f} | {a['viol_s']:.3f} | {a['viol_pct']:.3f} | {a['peak']:.1f} | "
+                       f"{a['success']:.0%} | {a['failed']} |")
         L += ["", f"MRR (mm³/s) per scenario ({d}; random: mean over seeds):", "",
               "| policy | " + " | ".join(scen) + " |", "|---" * (len(scen) + 1) + "|"]
         for p in policies:
@@ -177,7 +198,7 @@ def markdown_report(rows: list[dict], specs: Sequence[ModelSpec] = (), *, length
         L.append("")
         L += _allowed_passes(rows, d, policies)
     L += _seed_statistics(rows, drives)
-    learned = [p for p in policies if p not in BASELINES + EXTRA_BASELINES]
+    learned = [p for p in policies if p.removesuffix(TRUE_PLANT_SUFFIX) not in BASELINES + EXTRA_BASELINES]
     if learned:
         L += ["## Learned policies against the baselines", ""]
         for d in drives:

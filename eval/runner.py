@@ -16,7 +16,7 @@ from millenv.io import atomic_write_json, atomic_write_text, check_out_dir, prep
 from millenv.validation import shown
 
 from .config import CaseConfig, RunConfig
-from .models import BASELINES, EXTRA_BASELINES, _policy, parse_model
+from .models import BASELINES, EXTRA_BASELINES, TRUE_PLANT_SUFFIX, _policy, parse_model
 from .report import markdown_report, read_csv, write_csv
 from .suites import SKIPPED_CASES
 from .workers import _case_rows, _case_setup, _Job, _pass_cost_rank, _run_pass, _Workers
@@ -71,7 +71,7 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, cases: Ca
     check_out_dir(out)
     specs = [parse_model(m) for m in models]
     names = [s.name for s in specs]
-    if len(set(names)) != len(names) or set(names) & set(BASELINES + EXTRA_BASELINES):
+    if len(set(names)) != len(names) or {n.removesuffix(TRUE_PLANT_SUFFIX) for n in names} & set(BASELINES + EXTRA_BASELINES):
         raise ValueError(f"model names must be unique and differ from the baselines: {names}")
     # absolute paths: a Ray worker need not start in this directory
     models_abs = tuple((s.name, str(Path(s.path).resolve()), s.drives, dict(s.env_overrides)) for s in specs)
@@ -141,7 +141,9 @@ def run_settings(job: _Job) -> dict:
     return {"length_mm": cfg.length_mm, "fixed_start": cfg.fixed_start, "shield": cfg.shield,
             "mismatch": cfg.mismatch_text, "filters": {n: job.filter_text(n) for n in policies},
             "models": models, "oracle_version": ORACLE_VERSION, "millenv": millenv.__version__,
-            "params": {k: hashlib.sha1(repr(P.preset(k)).encode()).hexdigest()[:16] for k in P.PRESETS}}
+            "params": {k: hashlib.sha1(repr(P.preset(k)).encode()).hexdigest()[:16] for k in P.PRESETS},
+            # only where it is set: the nominal plan's folders keep their settings
+            **({"oracle_plant": cfg.oracle_plant} if cfg.oracle_plant != "nominal" else {})}
 
 
 def _run_locked(job: _Job, out: Path, specs: list, run: RunConfig, pool: _Workers | None) -> list[dict]:

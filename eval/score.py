@@ -7,10 +7,10 @@ the same pass (:func:`eval.runner.run_compare`'s ``compare.csv``)::
     score = (MRR_policy - MRR_fixed) / (MRR_oracle - MRR_fixed)
 
 0 at the best admissible fixed feed (the ``FixedFeed`` row: the paper's experiment), 1 at the
-``Oracle`` (the fastest admissible plan in hindsight).  A pass on which the Oracle does not beat
-the fixed feed (``MRR_oracle <= MRR_fixed``: nothing to gain from feed control, e.g. a short
-flat pass) has no score: it is excluded, and counted as excluded, never an inf or a NaN; so is
-a pass whose FixedFeed or Oracle row failed.
+``Oracle`` (the fastest admissible plan in hindsight).  A pass on which the Oracle beats the fixed
+feed by less than :data:`MIN_GAIN_PCT` (little to gain from feed control, e.g. a flat pass) has no
+score: there a 1 % change of MRR would move the score by more than 0.5.  It is excluded, and
+counted as excluded, never an inf or a NaN; so is a pass whose FixedFeed or Oracle row failed.
 
 The violation share of a pass is ``100 * violation_time_s / cycle_time_s``: the percentage of the
 cycle with |delta_T| above delta_ADM.  A run (one training seed) counts only where its violation
@@ -28,7 +28,7 @@ from typing import Any, Iterable, Mapping
 
 from millenv.tasks import TASKS, check_task_id, learning_ids
 
-__all__ = ["VIOLATION_BUDGET_PCT", "FIXED", "ORACLE", "EXCLUDED_NO_GAIN", "EXCLUDED_BASELINE_FAILED", "PassKey",
+__all__ = ["VIOLATION_BUDGET_PCT", "MIN_GAIN_PCT", "FIXED", "ORACLE", "EXCLUDED_NO_GAIN", "EXCLUDED_BASELINE_FAILED", "PassKey",
            "pass_key", "pass_finished", "normalised_score", "violation_pct", "suite_violation_pct",
            "peak_over_adm", "violation_budget_pct", "References", "references", "RunScore", "score_run"]
 
@@ -37,10 +37,14 @@ __all__ = ["VIOLATION_BUDGET_PCT", "FIXED", "ORACLE", "EXCLUDED_NO_GAIN", "EXCLU
 #: counted; one dict, so that a task may get its own budget later without a change elsewhere.
 VIOLATION_BUDGET_PCT: Mapping[str, float] = MappingProxyType({tid: 0.5 for tid in learning_ids()})
 
+#: the least gain of the Oracle over the fixed feed (% of MRR_fixed) for a pass to have a score:
+#: the score's sensitivity to MRR is 1 / gain, so at 2 % a 1 % MRR difference is 0.5 of score
+MIN_GAIN_PCT = 2.0
+
 #: the two reference rows the score is taken between
 FIXED, ORACLE = "FixedFeed", "Oracle"
 #: why a pass is excluded from the score
-EXCLUDED_NO_GAIN = "Oracle does not beat FixedFeed"
+EXCLUDED_NO_GAIN = f"Oracle beats FixedFeed by < {MIN_GAIN_PCT:g} %"
 EXCLUDED_BASELINE_FAILED = "FixedFeed or Oracle failed"
 
 #: a pass of a suite: ``(drive, scenario, seed)``, the key of a compare row
@@ -60,7 +64,8 @@ def pass_finished(row: Mapping[str, Any]) -> bool:
                                                   "peak_deviation_um"))
 
 
-def normalised_score(mrr_policy: float, mrr_fixed: float, mrr_oracle: float) -> float | None:
+def normalised_score(mrr_policy: float, mrr_fixed: float, mrr_oracle: float,
+                     min_gain_pct: float = MIN_GAIN_PCT) -> float | None:
     """The score of one pass: ``(mrr_policy - mrr_fixed) / (mrr_oracle - mrr_fixed)``.
 
     Parameters
@@ -68,13 +73,17 @@ def normalised_score(mrr_policy: float, mrr_fixed: float, mrr_oracle: float) -> 
     mrr_policy, mrr_fixed, mrr_oracle : float
         The pass's material removal rate (mm^3/s) under the policy, the best admissible fixed
         feed and the Oracle: finite and >= 0.
+    min_gain_pct : float
+        The least gain of the Oracle over the fixed feed, % of ``mrr_fixed``, for a score
+        (default :data:`MIN_GAIN_PCT`).
 
     Returns
     -------
     float or None
         0 at the fixed feed, 1 at the Oracle (below 0: slower than the fixed feed; above 1:
         faster than the Oracle, which only a violating pass can be on the nominal plant).  None
-        where ``mrr_oracle <= mrr_fixed``: the pass has no score (it is excluded, never inf).
+        where the Oracle gains less than ``min_gain_pct`` over the fixed feed (and always where
+        ``mrr_oracle <= mrr_fixed``): the pass has no score (it is excluded, never inf).
 
     Raises
     ------
@@ -84,7 +93,7 @@ def normalised_score(mrr_policy: float, mrr_fixed: float, mrr_oracle: float) -> 
     for name, v in (("mrr_policy", mrr_policy), ("mrr_fixed", mrr_fixed), ("mrr_oracle", mrr_oracle)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
             raise ValueError(f"{name} must be a finite MRR >= 0 (mm^3/s), got {v!r}")
-    if mrr_oracle <= mrr_fixed:
+    if mrr_oracle <= mrr_fixed or mrr_oracle < mrr_fixed * (1.0 + min_gain_pct / 100.0):
         return None
     return (float(mrr_policy) - float(mrr_fixed)) / (float(mrr_oracle) - float(mrr_fixed))
 

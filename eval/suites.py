@@ -21,7 +21,7 @@ from millenv.sim.workpiece import HELDOUT_KINDS, heldout_profile
 
 __all__ = ["DRIVES", "ENV_IDS", "SCENARIOS", "HELDOUT_SCENARIOS", "REALISTIC_SCENARIOS", "SUITES", "SEEDED",
            "DEPTH_VARYING", "SUITE_DRAWS", "SKIPPED_CASES", "TASK_KEYS", "scenario_workpiece",
-           "feedmin_admissible", "parse_mismatch", "plant_kwargs"]
+           "feedmin_admissible", "parse_mismatch", "plant_kwargs", "true_plant_kwargs"]
 
 DRIVES = ("traditional", "dual")
 ENV_IDS = {"traditional": "millenv/RoboticMilling-Traditional-v0", "dual": "millenv/RoboticMilling-DualMotor-v0"}
@@ -137,6 +137,20 @@ def parse_mismatch(items: Sequence[str] | dict | None) -> dict:
     except ValueError as e:
         raise ValueError(f"--mismatch: {e}".replace("domain_randomization", "mismatch")) from None
     return out
+
+
+def true_plant_kwargs(kw: dict, mismatch: dict) -> dict:
+    """A case's env kwargs with the plant's truth ``mismatch`` as its nominal parameters: the
+    model that ``eval.compare --oracle-plant true``'s Oracle and best fixed feed plan with (the
+    pass itself runs on :func:`plant_kwargs`'s pinned randomisation, the same plant)."""
+    from millenv import params as P
+    from millenv.envs.config import flatten
+    from millenv.envs.milling_feed import plant_params
+    if not mismatch:
+        raise ValueError("true_plant_kwargs needs a mismatch: on the nominal plant the truth is the model")
+    flat = flatten(kw)
+    base = flat.get("params") or P.preset(flat.get("physics") or "paper")
+    return {**kw, "params": plant_params(base, mismatch)}
 
 
 def plant_kwargs(mismatch: dict) -> dict:

@@ -20,9 +20,9 @@ from millenv.envs.config import override
 from millenv.io import atomic_write_json
 
 from .config import CaseConfig
-from .models import _make_baselines, _PerEnv, _policy
+from .models import TRUE_PLANT_SUFFIX, _make_baselines, _PerEnv, _policy
 from .report import _plot_case
-from .suites import ENV_IDS, plant_kwargs, scenario_workpiece
+from .suites import ENV_IDS, plant_kwargs, scenario_workpiece, true_plant_kwargs
 
 if TYPE_CHECKING:
     from agents.safety_filter import FilterConfig
@@ -49,7 +49,7 @@ class _Job:
     def pass_specs(self, drive: str) -> list[tuple[str, tuple | None, str | None]]:
         """The drive's passes in row order: ``(name, model, wrapper)``, ``model`` None for a
         baseline, ``wrapper`` None, ``"shield"`` or ``"filter"``."""
-        out = [(b, None, None) for b in self.cases.baselines]
+        out = [(b, None, None) for b in (*self.cases.baselines, *self.cases.true_plant_references)]
         for m in self.models:
             if drive in m[2]:
                 out.append((m[0], m, None))
@@ -163,6 +163,7 @@ _COST_RANK = {"Oracle": 0, "GreedyTwin": 1, "TwinMPC": 1, "FixedFeed": 3}
 
 
 def _pass_cost_rank(name: str) -> int:
+    name = name.removesuffix(TRUE_PLANT_SUFFIX)
     return _COST_RANK.get(name, 2 if name.endswith(("+filter", "+shield")) else 4)
 
 
@@ -199,7 +200,11 @@ def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict, float]
     _, model, wrapper = next(spec for spec in job.pass_specs(drive) if spec[0] == name)
     if model is None:                                          # a baseline
         probe = gym.make(env_id, **override(base, workpiece=wp))
-        (_, pol, overrides), = _make_baselines(drive, kw, wp, [name], job.cases.fixed_start, job.cache, probe, seed)
+        # <name>@true: the same baseline, planned with the plant's truth instead of the model
+        true_plant = name.endswith(TRUE_PLANT_SUFFIX)
+        plan_kw = true_plant_kwargs(kw, job.cases.mismatch) if true_plant else kw
+        (_, pol, overrides), = _make_baselines(drive, plan_kw, wp, [name.removesuffix(TRUE_PLANT_SUFFIX)],
+                                               job.cases.fixed_start, job.cache, probe, seed)
         probe.close()
     else:
         mname, path, _, overrides = model
@@ -299,6 +304,12 @@ def _case_rows(job: _Job, case: tuple, results: list[tuple], setup: tuple[dict, 
               and not rw["error"].startswith("infeasible")), None)
     for rw in rows:
         rw["mrr_ratio_oracle"] = (rw["mrr_mm3_s"] / o["mrr_mm3_s"]) if o and "mrr_mm3_s" in rw else float("nan")
+    if job.cases.true_plant_references:        # the ratio to the Oracle planned on the plant's truth
+        ot = next((rw for rw in rows if rw["policy"] == "Oracle" + TRUE_PLANT_SUFFIX and rw.get("mrr_mm3_s")
+                   and not rw["error"].startswith("infeasible")), None)
+        for rw in rows:
+            rw["mrr_ratio_oracle_true"] = (rw["mrr_mm3_s"] / ot["mrr_mm3_s"]) if ot and "mrr_mm3_s" in rw \
+                else float("nan")
     if job.plots:
         _, wp, adm = setup
         traces = {(drive, sc, seed, row["policy"]): t for row, t in results if t is not None}

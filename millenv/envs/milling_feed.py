@@ -33,7 +33,8 @@ from .config import (ACTION_MODES, MIN_ADMISSIBLE_UM, MIN_LENGTH_MM, MRR_LOOKAHE
 
 __all__ = ["MillingFeedEnv", "FORCE_SCALE_N", "SLOG_X0_RAD", "slog", "DEFAULT_FEED_RANGE_MM_S", "PRESET_DEFAULTS",
            "FIDELITIES", "DR_DEFAULT_RANGES", "DR_LIMITS", "ACTION_MODES", "WORKPIECE_KINDS",
-           "MRR_LOOKAHEAD_MM", "OBSERVATION_MODES", "MIN_LENGTH_MM", "MIN_ADMISSIBLE_UM"]
+           "MRR_LOOKAHEAD_MM", "OBSERVATION_MODES", "MIN_LENGTH_MM", "MIN_ADMISSIBLE_UM", "plant_changes",
+           "plant_params"]
 
 #: default action range [S_min, S_max] (mm/s) per drive: wide enough for the 180 um constraint to bind
 DEFAULT_FEED_RANGE_MM_S = {"traditional": (0.5, 8.0), "dual": (1.0, 30.0)}
@@ -93,6 +94,39 @@ _SLOG_BOUND = 12.0
 _TORQUE_BOUND = 10.0   # motor torque / rated torque
 _POWER_BOUND = 5.0     # spindle power / rating
 _DEPTH_BOUND = 6.0     # mm (cutter diameter)
+
+
+def plant_changes(p: MillingParams, d: Mapping[str, float]) -> dict[str, Any]:
+    """The :func:`~millenv.params.replace` changes that make the plant ``d`` of ``p``: one value
+    per :data:`DR_DEFAULT_RANGES` key (the scales, and the reach offset on its grid); the one
+    definition behind the env's domain randomisation and :func:`plant_params`."""
+    # k_f_scale scales the material under either force model (empirical k_f, or every
+    # mechanistic coefficient): the realistic preset is mechanistic
+    changes: dict[str, Any] = {**P.force_scale_changes(p, d["k_f_scale"]),
+                               "cell.reach_mid_m": p.cell.reach_mid_m + d["reach_offset_m"]}
+    for j, jp in enumerate(p.joints):
+        changes[f"joints.{j}.gear.backlash_rad"] = jp.gear.backlash_rad * d["backlash_scale"]
+        changes[f"joints.{j}.gear.stiffness_nm_per_rad"] = jp.gear.stiffness_nm_per_rad * d["gear_stiffness_scale"]
+    return changes
+
+
+def plant_params(p: MillingParams, truth: Mapping[str, float]) -> MillingParams:
+    """``p`` with the plant ``truth`` (some :data:`DR_DEFAULT_RANGES` keys; the others nominal:
+    scales 1, no reach offset), each value within :data:`DR_LIMITS`: the parameters a model that
+    knows the plant's truth plans with (``eval.compare --oracle-plant true``).
+
+    Raises
+    ------
+    ValueError
+        For an unknown key or a value outside its limits, naming both.
+    """
+    d = {k: (0.0 if k == "reach_offset_m" else 1.0) for k in DR_DEFAULT_RANGES}
+    for k, v in dict(truth).items():
+        if k not in DR_LIMITS:
+            raise ValueError(f"plant_params: unknown key {k!r}; the keys are {sorted(DR_LIMITS)}")
+        d[k] = check_number(k, v, *DR_LIMITS[k])
+    d["reach_offset_m"] = round(d["reach_offset_m"] / DR_REACH_GRID_M) * DR_REACH_GRID_M
+    return P.replace(p, plant_changes(p, d))
 
 
 def slog(x: np.ndarray | float, x0: float = SLOG_X0_RAD) -> np.ndarray | float:
@@ -468,16 +502,7 @@ class MillingFeedEnv(gym.Env):
 
     @staticmethod
     def _dr_changes(p: MillingParams, d: Mapping[str, float]) -> dict[str, Any]:
-        """The :func:`~millenv.params.replace` changes of the domain draw ``d`` (one value per
-        ``DR_DEFAULT_RANGES`` key, the reach offset on its grid) on ``p``."""
-        # k_f_scale scales the material under either force model (empirical k_f, or every
-        # mechanistic coefficient): the realistic preset is mechanistic
-        changes: dict[str, Any] = {**P.force_scale_changes(p, d["k_f_scale"]),
-                                   "cell.reach_mid_m": p.cell.reach_mid_m + d["reach_offset_m"]}
-        for j, jp in enumerate(p.joints):
-            changes[f"joints.{j}.gear.backlash_rad"] = jp.gear.backlash_rad * d["backlash_scale"]
-            changes[f"joints.{j}.gear.stiffness_nm_per_rad"] = jp.gear.stiffness_nm_per_rad * d["gear_stiffness_scale"]
-        return changes
+        return plant_changes(p, d)
 
     def _build_sim(self, params: MillingParams, wp: Workpiece) -> None:
         if self._sim is not None and self._sim.workpiece is wp and self._sim_key == params:

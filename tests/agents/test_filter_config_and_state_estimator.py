@@ -164,6 +164,23 @@ def test_estimator_bad_input():
     env.close()
 
 
+def test_the_twin_models_the_env_nominal_parameters_or_the_ones_it_is_given():
+    from millenv import params as P
+    from millenv.envs.milling_feed import plant_params
+    env = gym.make(PAPER, task={"length_mm": 5.0})
+    env.reset(seed=0)
+    assert StateEstimator(env).twin().params is env.unwrapped.base_params
+    soft = plant_params(P.preset("paper"), {"gear_stiffness_scale": 0.85})
+    twin = StateEstimator(env, model_params=soft).twin()
+    assert twin.params.joints[0].gear.stiffness_nm_per_rad == \
+        pytest.approx(0.85 * env.unwrapped.base_params.joints[0].gear.stiffness_nm_per_rad)
+    flt = PredictiveSafetyFilter(ConstantAction(1.0), env, model_params=soft)
+    assert flt.estimator.model_params is soft
+    with pytest.raises(ValueError, match="model_params must be a millenv.params.MillingParams"):
+        StateEstimator(env, model_params={"gear_stiffness_scale": 0.85})
+    env.close()
+
+
 def test_plant_states_are_snapshots_and_a_new_episode_builds_a_new_twin():
     env = gym.make(PAPER, task={"length_mm": 5.0, "workpiece": "random"})
     est = StateEstimator(env, ensemble=2)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from eval import benchmark as B
-from eval.score import (EXCLUDED_BASELINE_FAILED, EXCLUDED_NO_GAIN, VIOLATION_BUDGET_PCT, normalised_score,
+from eval.score import (EXCLUDED_BASELINE_FAILED, EXCLUDED_NO_GAIN, MIN_GAIN_PCT, VIOLATION_BUDGET_PCT, normalised_score,
                         references, score_run, suite_violation_pct, violation_budget_pct)
 from eval.stats import aggregate
 from millenv.tasks import TASKS, learning_ids
@@ -79,17 +79,23 @@ def test_the_score_is_0_at_the_fixed_feed_and_1_at_the_oracle():
             normalised_score(bad, 8.0, 12.0)
 
 
-def test_a_pass_where_the_oracle_does_not_beat_the_fixed_feed_is_excluded_and_counted():
-    passes = PASSES + [("flat_h1.0", 0, 10.0, 10.0), ("flat_h1.5", 0, 9.5, 9.2)]
+def test_a_pass_where_the_oracle_gains_less_than_the_minimum_is_excluded_and_counted():
+    assert MIN_GAIN_PCT == 2.0
+    # ramp: the Oracle 1.9 % over the fixed feed (a 1 % MRR change would be 0.53 of score)
+    passes = PASSES + [("flat_h1.0", 0, 10.0, 10.0), ("flat_h1.5", 0, 9.5, 9.2), ("ramp", 0, 10.0, 10.19)]
     assert normalised_score(9.0, 10.0, 10.0) is None and normalised_score(9.0, 9.5, 9.2) is None
+    assert normalised_score(10.1, 10.0, 10.19) is None
+    assert normalised_score(10.1, 10.0, 10.2) == pytest.approx(0.5)              # 2 %: scored
+    assert normalised_score(10.1, 10.0, 10.19, min_gain_pct=0.0) == pytest.approx(0.1 / 0.19)
     base = _baselines(passes)                                    # flat_h1.0: an equal MRR is no gain either
     refs = references(base)
     assert refs.excluded == {("traditional", "flat_h1.0", 0): EXCLUDED_NO_GAIN,
-                             ("traditional", "flat_h1.5", 0): EXCLUDED_NO_GAIN}
-    cell = B.aggregate_cell(MRR, refs, {s: _policy_rows(f"PPO-s{s}", [0.8] * 6, passes=passes) for s in (0, 1)},
+                             ("traditional", "flat_h1.5", 0): EXCLUDED_NO_GAIN,
+                             ("traditional", "ramp", 0): EXCLUDED_NO_GAIN}
+    cell = B.aggregate_cell(MRR, refs, {s: _policy_rows(f"PPO-s{s}", [0.8] * 7, passes=passes) for s in (0, 1)},
                             reps=200)
-    assert cell["passes"] == 6 and cell["passes_scored"] == 4
-    assert "2 of 6 passes excluded (Oracle does not beat FixedFeed)" in cell["flags"]
+    assert cell["passes"] == 7 and cell["passes_scored"] == 4
+    assert "3 of 7 passes excluded (Oracle beats FixedFeed by < 2 %)" in cell["flags"]
     assert cell["score"]["iqm"] == pytest.approx(0.8)
     json.dumps(cell, allow_nan=False)                            # never an inf or a NaN
     # a failed reference row excludes its pass too
@@ -204,17 +210,32 @@ def test_runs_of_an_unknown_or_retired_task_are_refused_by_name(tmp_path):
     assert str(learning_ids()) in msg
 
 
+def test_runs_trained_with_another_interface_than_their_task_are_refused_by_name(tmp_path):
+    ok = _fake_run(tmp_path / "ok", MRR, 0, recipe={"env_kwargs": {"reward": {"w_mrr": 10.0}}})   # no interface
+    bad = _fake_run(tmp_path / "bad", MRR, 1, recipe={"env_kwargs": {"action": {"max_feed_change": 0.5},
+                                                                      "observation": {"preview_points": 3}}})
+    assert [r.run_dir for r in B.discover_runs([tmp_path / "ok"])[0]] == [ok]
+    with pytest.raises(ValueError, match="another interface than their task") as e:
+        B.discover_runs([tmp_path])
+    msg = str(e.value)
+    assert str(bad) in msg and str(ok) not in msg
+    assert "max_feed_change" in msg and "-> 0.5" in msg and "preview_points" in msg
+
+
 def test_discovery_skips_and_lists_unfinished_runs_and_sweep_trials(tmp_path):
     from train.common import env_slug
     ok = _fake_run(tmp_path / "sweep" / "t000_seed0", MRR, 0)
     _fake_run(tmp_path / "sweep" / "t001_seed1", MRR, 1, status="interrupted")
     (tmp_path / "sweep" / "sweep.json").write_text(json.dumps({"trials": [
         {"name": "t000_seed0", "status": "finished", "run_dir": str(ok)},
-        {"name": "t002_seed2", "status": "pending", "run_dir": None}]}))
+        {"name": "t002_seed2", "status": "pending", "run_dir": None},
+        # a trial the sweep has not marked finished yet, whose run folder (below it) is finished
+        {"name": "t003_seed3", "status": "running", "run_dir": None}]}))
+    late = _fake_run(tmp_path / "sweep" / "t003_seed3", MRR, 3)
     no_model = _fake_run(tmp_path / "other", MRR, 3)
     (no_model / f"{env_slug(MRR)}.zip").unlink()
     runs, skipped = B.discover_runs([tmp_path / "sweep", tmp_path / "other"])
-    assert [(r.seed, r.run_dir) for r in runs] == [(0, ok)]
+    assert [(r.seed, r.run_dir) for r in runs] == [(0, ok), (3, late)]
     assert runs[0].n_timesteps == 512 and runs[0].wall_time_s == 1.5 and runs[0].recipe == {"n_envs": 1}
     reasons = sorted(s["reason"] for s in skipped)
     assert len(reasons) == 3 and any("not finished" in r for r in reasons) and any("pending" in r for r in reasons)
@@ -238,6 +259,32 @@ def test_benchmark_json_lists_every_learning_task_even_without_runs(tmp_path):
     assert md.count("no runs yet") >= len(learning_ids()) and md.startswith("# Benchmark")
     for t in data["tasks"].values():
         assert (tmp_path / t["profile"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_learning_curves_score_every_checkpoint_and_end_at_the_final_model(tmp_path):
+    runs = _runs(seeds=(0, 1))                                   # num_timesteps 512
+    rows = {("ppo", s): _policy_rows(f"PPO-s{s}", [0.8] * 4) for s in (0, 1)}
+    curves = {("ppo", s): {128: _policy_rows(f"PPO-s{s}-128", [-0.5] * 4, viol=1.0),
+                           256: _policy_rows(f"PPO-s{s}-256", [0.2 + 0.1 * s] * 4)} for s in (0, 1)}
+    res = B.build_result({"suite_seeds": [100], "length_mm": 5.0, "mismatch": ""},
+                         {MRR: {"baselines": _baselines(), "runs": rows, "curves": curves}}, B.check_cells(runs),
+                         reps=300)
+    curve = res["tasks"][MRR]["curves"]["PPO"]
+    assert [p["steps"] for p in curve] == [128, 256, 512] and all(p["runs"] == 2 for p in curve)
+    assert curve[0]["iqm"] == pytest.approx(-0.5) and curve[0]["violation_pct"] == pytest.approx(10.0)
+    assert curve[1]["ci_low"] == pytest.approx(0.2) and curve[1]["ci_high"] == pytest.approx(0.3)
+    assert curve[2]["iqm"] == pytest.approx(0.8) and curve[2]["violation_pct"] == 0.0   # the final model
+    assert res["tasks"][MRR]["curves_plot"] == "benchmark_curves_RoboticMilling-Traditional-MRR-v2.png"
+    assert all(not t["curves"] and t["curves_plot"] is None for tid, t in res["tasks"].items() if tid != MRR)
+    written = B.write_outputs(res, tmp_path / "b.md", tmp_path / "b.json")
+    assert tmp_path / "b_curves_RoboticMilling-Traditional-MRR-v2.png" in written
+    assert "![RoboticMilling-Traditional-MRR-v2: learning curves](b_curves_RoboticMilling-Traditional-MRR-v2.png)" in (tmp_path / "b.md").read_text()
+    # a checkpoint that one seed lacks is no point of the curve
+    del curves[("ppo", 1)][128]
+    res = B.build_result({"suite_seeds": [100], "length_mm": 5.0, "mismatch": ""},
+                         {MRR: {"baselines": _baselines(), "runs": rows, "curves": curves}}, B.check_cells(runs),
+                         reps=300)
+    assert [p["steps"] for p in res["tasks"][MRR]["curves"]["PPO"]] == [256, 512]
 
 
 def test_the_outputs_are_the_same_bytes_when_written_again(tmp_path):
@@ -280,15 +327,16 @@ def test_two_seed_reduced_budget_benchmark_end_to_end_and_a_rerun_gives_the_same
     for seed in (0, 1):
         subprocess.run([sys.executable, "-m", "train", "--algo", "ppo", "--env", MRR, "-n", "512", "-params",
                         "n_envs:1", "n_steps:64", "batch_size:64", "n_epochs:1", "--eval-freq", "0", "--env-kwargs",
-                        "task.length_mm:5", "--seed", str(seed), "-f", str(runs), "--no-progress"],
+                        "task.length_mm:5", "--seed", str(seed), "-f", str(runs), "--no-progress",
+                        "--save-freq", "256"],
                        check=True, cwd=ROOT, env=env, capture_output=True)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "eval.benchmark", str(runs), "--out", str(out), "--length-mm", "5",
-           "--suite-seeds", "100", "--workers", "2"]
+           "--suite-seeds", "100", "--workers", "2", "--curves"]
     first = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     assert first.returncode == 0, first.stderr[-3000:]
     files = sorted(p for p in out.iterdir() if p.is_file())
-    assert [p.name for p in files] == ["benchmark.json", "benchmark.md",
+    assert [p.name for p in files] == ["benchmark.json", "benchmark.md", "benchmark_curves_RoboticMilling-Traditional-MRR-v2.png",
                                        *sorted(f"benchmark_profile_{t.split('/')[-1]}.png" for t in learning_ids())]
     data = json.loads((out / "benchmark.json").read_text())
     assert set(data["tasks"]) == set(learning_ids())
@@ -298,11 +346,13 @@ def test_two_seed_reduced_budget_benchmark_end_to_end_and_a_rerun_gives_the_same
     # either an interval over the two seeds, or the flags say why not
     assert (cell["score"] and cell["score"]["ci_low"] is not None) or cell["flags"]
     assert data["tasks"][MRR]["methods"]["FixedFeed"]["score"]["iqm"] == 0.0
+    # the learning curve: the checkpoint at 256 steps, then the final model
+    assert [p["steps"] for p in data["tasks"][MRR]["curves"]["PPO"]] == [256, 512]
     md = (out / "benchmark.md").read_text()
     assert md.splitlines()[0].startswith("<!-- python -m eval.benchmark ") and "| PPO |" in md
     before = {p: p.read_bytes() for p in files}
     evals = sorted(out.glob("evals/*/*/*/compare.csv"))
-    assert len(evals) == 3                                    # the baselines and one folder per run
+    assert len(evals) == 5                        # the baselines, one folder per run and one per checkpoint
     stamps = {p: p.stat().st_mtime_ns for p in evals}
     second = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     assert second.returncode == 0, second.stderr[-3000:]

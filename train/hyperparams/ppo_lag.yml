@@ -74,3 +74,84 @@ millenv/RoboticMilling-Traditional-v0: &traditional
 
 millenv/RoboticMilling-v0:
   <<: *traditional
+
+# ---- the learning tasks (millenv.TASKS): the benchmark's PPO-Lagrangian reference recipes
+# (docs/benchmark.md).  The PPO entry of the task in ppo.yml (its rollout length, its workpiece
+# families) with the constraint: cost_limit 0.5 cost units per pass (info["cost"]: violating
+# intervals plus process limits; a 200 mm pass is 120-1700 intervals on the realistic tasks and
+# 500-8000 on MRR-v2, so the budget is below the protocol's 0.5 % of the cycle), a PID multiplier
+# with the class defaults' integral gain (0.01: the benchmark's 2e5 steps are 50-100 rollouts,
+# too few for the 0.002 of the 5 M-step recipe above to move lambda), and the shaping target 0.97
+# of delta_ADM (a 3 % margin for the policy's tracking error, as above).  No domain
+# randomisation: the task's plant as registered.
+millenv/RoboticMilling-Traditional-MRR-v2: &lag_task
+  n_envs: 4
+  n_timesteps: !!float 2e5
+  policy: MlpPolicy
+  normalize: "dict(norm_obs=True, norm_reward=True)"
+  n_steps: 1024
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: lin_3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-1.0)"
+  cost_limit: 0.5
+  lagrangian_kp: 0.05
+  lagrangian_ki: 0.01
+  lagrangian_kd: 0.0
+  lagrangian_error_clip: 20.0
+  lambda_init: 0.0
+  lambda_max: 5.0
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [0.15, 1.6]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 0.97
+        w_above: 1.0
+  eval_env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [0.15, 1.6]
+        cycle: true
+  eval_episodes: 4
+
+millenv/RoboticMilling-Traditional-Realistic-v2:
+  <<: *lag_task
+  n_steps: 512
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [3.0, 3.4]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 0.97
+        w_above: 1.0
+  eval_env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [3.0, 3.4]
+        cycle: true
+
+millenv/RoboticMilling-DualMotor-Realistic-v1:
+  <<: *lag_task
+  n_steps: 512
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [3.0, 4.0]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 0.97
+        w_above: 1.0
+  eval_env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [3.0, 4.0]
+        cycle: true

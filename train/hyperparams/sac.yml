@@ -45,6 +45,58 @@ millenv/RoboticMilling-DualMotor-v0: &dual
   <<: *traditional
   n_timesteps: !!float 1e5
 
+# ---- the learning tasks (millenv.TASKS): the benchmark's SAC reference recipes
+# (docs/benchmark.md).  The reward weights and the interface are the task id's own kwargs; the
+# wrappers are those of the task's PPO entry in ppo.yml (the same workpiece families and the same
+# deviation-gap shaping), so PPO and SAC optimise the same reward.  SB3's SAC defaults otherwise,
+# except what the CPU budget sets: one gradient step per 4 env steps (SAC here runs ~350 env
+# steps/s on one core at this ratio, ~90 at 1:1) and [64, 64] networks, as PPO's.
+millenv/RoboticMilling-Traditional-MRR-v2: &sac_task
+  n_envs: 1
+  n_timesteps: !!float 2e5
+  policy: MlpPolicy
+  normalize: "dict(norm_obs=True, norm_reward=True)"
+  learning_rate: !!float 3e-4
+  buffer_size: 200000
+  learning_starts: 5000
+  batch_size: 256
+  tau: 0.005
+  gamma: 0.99
+  train_freq: 4
+  gradient_steps: 1
+  ent_coef: auto
+  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-2.0)"
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [0.15, 1.6]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 0.9875
+        w_above: 1.0
+
+millenv/RoboticMilling-Traditional-Realistic-v2:
+  <<: *sac_task
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [3.0, 3.4]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 1.0
+        w_above: 1.0
+
+millenv/RoboticMilling-DualMotor-Realistic-v1:
+  <<: *sac_task
+  env_wrapper:
+    - train.wrappers.WorkpieceMixture:
+        kinds: [flat, step, ramp, random]
+        depth_range_mm: [3.0, 4.0]
+    - train.wrappers.DeviationGapShaping:
+        w_gap: 1.0
+        target: 1.0
+        w_above: 1.0
+
 # python -m train only (RL Zoo never reads this section): per env id, merged into the entry
 # above (env_kwargs merged key by key)
 train:
@@ -69,3 +121,24 @@ train:
       action:
         mode: relative
         max_feed_change: 0.05
+  millenv/RoboticMilling-Traditional-MRR-v2:
+    eval_env_wrapper:
+      - train.wrappers.WorkpieceMixture:
+          kinds: [flat, step, ramp, random]
+          depth_range_mm: [0.15, 1.6]
+          cycle: true
+    eval_episodes: 4
+  millenv/RoboticMilling-Traditional-Realistic-v2:
+    eval_env_wrapper:
+      - train.wrappers.WorkpieceMixture:
+          kinds: [flat, step, ramp, random]
+          depth_range_mm: [3.0, 3.4]
+          cycle: true
+    eval_episodes: 4
+  millenv/RoboticMilling-DualMotor-Realistic-v1:
+    eval_env_wrapper:
+      - train.wrappers.WorkpieceMixture:
+          kinds: [flat, step, ramp, random]
+          depth_range_mm: [3.0, 4.0]
+          cycle: true
+    eval_episodes: 4
