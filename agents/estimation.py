@@ -17,7 +17,11 @@ every prediction, what the CNC knows of the plant's drives (``PassSimulator.writ
 its controller's own states and the resolver observers' estimates of the motor angles and
 speeds; with ``link_gain`` it also moves the links toward the angles the CNC's load-torque
 observers imply (a traditional drive's only motor-side evidence of its links).  An ``ensemble``
-of members propagates the model state with a draw of the sensor noise each.
+of members propagates the model state with a draw of the sensor noise each.  ``gear_scales``
+makes the set a set of plants too: one twin per gear stiffness (a scale of the nominal), each
+with its ``ensemble`` members, so that a prediction is the worst over the stiffnesses that are
+still plausible (the gear stiffness is what the default sensors cannot tell from an unmodelled
+backlash, ``python -m eval.identifiability``).
 
 The twin adapts online from the observation (``adapt``):
 
@@ -42,9 +46,11 @@ from typing import Any
 import numpy as np
 
 from millenv.sim import kernel as K
+from millenv.sim.simulate import SimSnapshot
 from millenv.validation import check_choice, check_int, check_number, shown
 
-__all__ = ["StateEstimator", "STATE_SOURCES", "MAX_ENSEMBLE", "TWIN_NOISE", "check_state_settings"]
+__all__ = ["StateEstimator", "STATE_SOURCES", "MAX_ENSEMBLE", "MAX_GEAR_SCALES", "TWIN_NOISE", "check_state_settings",
+           "check_gear_scales", "MemberSnapshot"]
 
 #: where a prediction starts (see the module docstring)
 STATE_SOURCES = ("plant", "model", "measured")
@@ -52,6 +58,41 @@ STATE_SOURCES = ("plant", "model", "measured")
 MAX_ENSEMBLE = 16
 #: the twin's sensor noise: its own draw, or the plant's stream replayed from the snapshot
 TWIN_NOISE = ("own", "plant")
+#: the most gear stiffnesses a twin set models
+MAX_GEAR_SCALES = 5
+
+
+def check_gear_scales(gear_scales: Any) -> tuple[float, ...]:
+    """The checked ``gear_scales``: a sequence of at most :data:`MAX_GEAR_SCALES` distinct gear
+    stiffness scales, each within the randomisation limits
+    (:data:`millenv.envs.milling_feed.DR_LIMITS`); () models the nominal gear alone.
+
+    Raises
+    ------
+    ValueError
+        Naming ``gear_scales``, the value and the allowed range.
+    """
+    from millenv.envs.milling_feed import DR_LIMITS
+    lo, hi = DR_LIMITS["gear_stiffness_scale"]
+    if gear_scales is None:
+        return ()
+    if isinstance(gear_scales, (str, bytes)) or not hasattr(gear_scales, "__iter__"):
+        raise ValueError(f"gear_scales must be a sequence of gear stiffness scales in [{lo:g}, {hi:g}], "
+                         f"got {shown(gear_scales)}")
+    out = tuple(check_number("gear_scales", g, lo, hi) for g in gear_scales)
+    if len(out) > MAX_GEAR_SCALES or len(set(out)) != len(out):
+        raise ValueError(f"gear_scales must hold at most {MAX_GEAR_SCALES} distinct scales, got {shown(list(out))}")
+    return out
+
+
+class MemberSnapshot(SimSnapshot):
+    """A member's state (a :class:`~millenv.sim.simulate.SimSnapshot`) and ``model``, the index
+    of the plant model (in ``gear_scales``) it evolves under: :meth:`StateEstimator.restore`
+    restores it into that model's twin."""
+
+    def __init__(self, snap: SimSnapshot, model: int):
+        super().__init__(snap.state, snap.stats, snap.rng, snap.init_force)
+        object.__setattr__(self, "model", int(model))
 
 
 def millenv_env(env: Any):
@@ -135,6 +176,11 @@ class StateEstimator:
         The parameters the twin models the plant with (default: the env's nominal
         ``base_params``); the Oracle planned on a plant's truth passes that truth
         (``eval.compare --oracle-plant true``).
+    gear_scales : sequence of float
+        Model the plant as a set (default (): the one twin of ``model_params``): one twin per
+        gear stiffness scale of ``model_params``, each scale within the randomisation limits
+        [0.5, 2], at most 5; every one carries ``ensemble`` members, and a prediction is the
+        worst over all (``PredictiveSafetyFilter``).  :meth:`twin` is the first scale's.
 
     Raises
     ------
@@ -153,12 +199,14 @@ class StateEstimator:
     MAX_ENSEMBLE = MAX_ENSEMBLE
 
     def __init__(self, env: Any, state_source: str = "plant", ensemble: int = 1, link_gain: float = 0.0, *,
-                 twin_noise: str = "own", adapt: bool = True, adapt_rate: float = 0.3, model_params: Any = None):
+                 twin_noise: str = "own", adapt: bool = True, adapt_rate: float = 0.3, model_params: Any = None,
+                 gear_scales: Any = ()):
         from millenv.params import MillingParams
         self.env = millenv_env(env)
         if model_params is not None and not isinstance(model_params, MillingParams):
             raise ValueError(f"model_params must be a millenv.params.MillingParams or None, got {shown(model_params)}")
         self.model_params = model_params
+        self.gear_scales = check_gear_scales(gear_scales)
         self.state_source, self.ensemble, self.link_gain = check_state_settings(state_source, ensemble, link_gain)
         self.twin_noise = check_choice("twin_noise", twin_noise, TWIN_NOISE)
         self.adapt, self.adapt_rate = bool(adapt), check_number("adapt_rate", adapt_rate, 0.0, 1.0, lo_open=True)
@@ -183,6 +231,7 @@ class StateEstimator:
         self._i_power = names.index("spindle_power") if self._i_force is None and "spindle_power" in names else None
         self._tab = np.zeros(1)
         self._twin = None
+        self._twins: list = []
         self._plant = None
         self._model_states: list | None = None
         self._scale, self._bias, self._n_meas, self._draws, self._pending = 1.0, 0.0, 0, 0, None
@@ -191,9 +240,10 @@ class StateEstimator:
     @classmethod
     def from_config(cls, env: Any, config: Any, **kwargs: Any) -> StateEstimator:
         """The estimator a :class:`~agents.safety_filter.FilterConfig` names (its
-        ``state_source``, ``ensemble`` and ``link_gain``); ``kwargs``: ``twin_noise``,
-        ``adapt``, ``adapt_rate``."""
-        return cls(env, config.state_source, config.ensemble, config.link_gain, **kwargs)
+        ``state_source``, ``ensemble``, ``link_gain`` and ``gear_scales``); ``kwargs``:
+        ``twin_noise``, ``adapt``, ``adapt_rate``, ``model_params``."""
+        return cls(env, config.state_source, config.ensemble, config.link_gain,
+                   gear_scales=config.gear_scales, **kwargs)
 
     # ------------------------------------------------------------------ the episode's twin
     def reset(self) -> None:
@@ -220,17 +270,20 @@ class StateEstimator:
                 raise ValueError(f"link_gain = {self.link_gain:g} needs the plant's CNC to run load-torque "
                                  "observers (effects.load_observer_hz > 0, a traditional drive with a resolver: "
                                  "the realistic preset)")
-            params = env.base_params if self.model_params is None else self.model_params
-            twin = PassSimulator(env.drive, env.workpiece, params, length_mm=env.length_mm,
-                                 admissible_deviation_um=env.admissible_um, **env.shaper_kwargs)
+            twins = [PassSimulator(env.drive, env.workpiece, params, length_mm=env.length_mm,
+                                   admissible_deviation_um=env.admissible_um, **env.shaper_kwargs)
+                     for params in self._model_set()]
             model_states = None
             if self.state_source != "plant":
-                # the pass starts in static equilibrium at the commanded feed, where the CNC is
-                twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
-                model_states = [twin.snapshot() for _ in range(self.ensemble)]
+                # the pass starts in static equilibrium at the commanded feed, where the CNC is;
+                # each model in its own
+                model_states = []
+                for k, twin in enumerate(twins):
+                    twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
+                    model_states += [MemberSnapshot(twin.snapshot(), k) for _ in range(self.ensemble)]
             # committed only once all of it is built: a failure above leaves no half-built episode
             # (the next call builds it again)
-            self._twin, self._plant = twin, plant
+            self._twin, self._twins, self._plant = twins[0], twins, plant
             if model_states is not None:
                 self._model_states = model_states
             self._scale, self._bias, self._n_meas = 1.0, 0.0, 0
@@ -238,6 +291,21 @@ class StateEstimator:
             self._pending = None                 # (predicted mean |F|, peak, mean power) of the interval applied
             self.episode += 1
         return self._twin
+
+    def _model_set(self) -> list:
+        """The parameters of each twin: ``model_params`` (or the env's nominal ones), with each
+        of ``gear_scales``."""
+        from millenv.envs.milling_feed import plant_params
+        params = self.env.base_params if self.model_params is None else self.model_params
+        if not self.gear_scales:
+            return [params]
+        return [plant_params(params, {"gear_stiffness_scale": g}) for g in self.gear_scales]
+
+    @property
+    def twins(self) -> tuple:
+        """The episode's twins, one per model of the set (:meth:`twin` builds them)."""
+        self.twin()
+        return tuple(self._twins)
 
     # ------------------------------------------------------------------ per interval
     def update(self, observation: np.ndarray | None = None) -> None:
@@ -261,7 +329,8 @@ class StateEstimator:
         if pred > 1.0 and meas > 1.0:                   # N or W: a cut, not air
             ratio = min(2.0, max(0.5, meas / pred))
             self._scale = min(5.0, max(0.2, self._scale * ratio ** r))
-            self._twin.set_force_scale(self._scale)
+            for twin in self._twins:
+                twin.set_force_scale(self._scale)
         if self._i_dev is not None and math.isfinite(peak_pred):
             err = float(obs[self._i_dev]) * self.env.admissible_um - peak_pred
             self._bias = (1 - r) * self._bias + r * max(0.0, err)
@@ -274,7 +343,10 @@ class StateEstimator:
         twin = self.twin()
         env = self.env
         if self.state_source == "plant":
-            return (env.simulator.snapshot(),) * self.ensemble
+            snap = env.simulator.snapshot()
+            if len(self._twins) == 1:
+                return (snap,) * self.ensemble
+            return tuple(MemberSnapshot(snap, k) for k in range(len(self._twins)) for _ in range(self.ensemble))
         from millenv.sim.simulate import SimulationDivergedError
         # the CNC's clock: the steps the plant ran since the model state's time
         steps = int(round((env.simulator.time_s - self._model_states[0].state[K.S_T]) / twin.dt))
@@ -282,13 +354,15 @@ class StateEstimator:
             self._tab[0] = env.feed_mm_s * 1e-3
             states = list(self._model_states)    # replaced whole: a failure leaves the members in step
             for i, member in enumerate(states):
+                k = member.model
+                twin = self._twins[k]
                 twin.restore(member)
                 self._own_noise(twin)
                 try:
                     twin.advance(steps, self._tab, stats=twin.new_stats())
                 except SimulationDivergedError:
                     twin.reset(env.feed_mm_s, s0_mm=env.simulator.s_mm, seed=0)   # start over, in equilibrium
-                states[i] = twin.snapshot()
+                states[i] = MemberSnapshot(twin.snapshot(), k)
                 if self.state_source == "measured":
                     env.simulator.write_measured(states[i].state, link_gain=self.link_gain, model=twin)
             self._model_states = states
@@ -296,8 +370,10 @@ class StateEstimator:
 
     def restore(self, state: Any):
         """The twin, restored to ``state`` (one of :meth:`states`) for a prediction, with a fresh
-        draw of the sensor noise to come (``twin_noise="own"``; no effect on noise-free presets)."""
-        twin = self.twin()
+        draw of the sensor noise to come (``twin_noise="own"``; no effect on noise-free presets).
+        A member of a set of models (``gear_scales``) goes into its model's twin."""
+        self.twin()
+        twin = self._twins[getattr(state, "model", 0)]
         twin.restore(state)
         if self.twin_noise == "own":
             self._own_noise(twin)
@@ -344,4 +420,5 @@ class StateEstimator:
 
     def __repr__(self) -> str:
         return (f"StateEstimator(state_source={self.state_source!r}, ensemble={self.ensemble}, "
-                f"link_gain={self.link_gain}, twin_noise={self.twin_noise!r}, adapt={self.adapt})")
+                f"link_gain={self.link_gain}, twin_noise={self.twin_noise!r}, adapt={self.adapt}"
+                + (f", gear_scales={self.gear_scales}" if self.gear_scales else "") + ")")

@@ -40,7 +40,7 @@ import numpy as np
 from millenv.sim import kernel as K
 from millenv.validation import check_int, check_number, is_choice, shown
 
-from .estimation import MAX_ENSEMBLE, STATE_SOURCES, StateEstimator, check_state_settings, millenv_env
+from .estimation import MAX_ENSEMBLE, STATE_SOURCES, StateEstimator, check_gear_scales, check_state_settings, millenv_env
 
 __all__ = ["PredictiveSafetyFilter", "FilterConfig", "GreedyTwin", "ConstantAction", "SafetyFilterWrapper"]
 
@@ -67,10 +67,10 @@ FILTER_CLASS = "agents.PredictiveSafetyFilter"
 
 
 def _cli(flag: str, help: str, type: Any = float, metavar: str | None = None, dest: str | None = None,
-         choices: tuple | None = None) -> dict:
+         choices: tuple | None = None, nargs: str | None = None) -> dict:
     """A field's command-line option (:meth:`FilterConfig.add_arguments`)."""
     return {"flag": flag, "help": help, "type": type, "metavar": metavar,
-            "dest": dest or flag[2:].replace("-", "_"), "choices": choices}
+            "dest": dest or flag[2:].replace("-", "_"), "choices": choices, "nargs": nargs}
 
 
 @dataclass(frozen=True)
@@ -97,6 +97,11 @@ class FilterConfig:
     link_gain : float
         In [0, 1], with ``state_source="measured"`` only: how far the members' links move toward
         the CNC's load-observer estimate every interval (traditional drive, realistic preset).
+    gear_scales : tuple of float
+        Plan against a set of plants: one twin per gear stiffness scale (each in [0.5, 2], at
+        most 5), each with ``ensemble`` members; an action is admissible only if it is for every
+        one (default (): the nominal gear alone).  A gear's stiffness is known to about +-15 %,
+        and the default sensors cannot tell it from an unmodelled backlash.
 
     Raises
     ------
@@ -123,6 +128,9 @@ class FilterConfig:
     link_gain: float = field(default=0.0, metadata=_cli(
         "--filter-link-gain", "with --filter-state measured: move the twin's links this fraction toward the CNC's "
         "load-observer estimate every interval (traditional drive, realistic preset; default 0)", metavar="GAIN"))
+    gear_scales: tuple = field(default=(), metadata=_cli(
+        "--filter-gear-scales", "plan against one twin per gear stiffness scale (e.g. 0.85 1.0 1.15): an action is "
+        "admissible only if it is for every one (default: the nominal gear alone)", metavar="SCALE", nargs="+"))
 
     def __post_init__(self) -> None:
         horizon, rise = DEFAULT_HORIZON_S if self.horizon_s is None else self.horizon_s, self.max_feed_rise
@@ -132,6 +140,7 @@ class FilterConfig:
                    "horizon_s": check_number("horizon_s", horizon, 0.0, 10.0, lo_open=True), "max_feed_rise": rise}
         checked.update(zip(("state_source", "ensemble", "link_gain"),
                            check_state_settings(self.state_source, self.ensemble, self.link_gain)))
+        checked["gear_scales"] = check_gear_scales(self.gear_scales)
         for k, v in checked.items():
             object.__setattr__(self, k, v)          # a frozen dataclass stores its checked values
 
@@ -162,8 +171,15 @@ class FilterConfig:
             raise ValueError(f"FilterConfig: {e} (the keys are {keys} and 'class')") from None
 
     def to_dict(self) -> dict:
-        """The filter block: ``"class"`` and every setting (:meth:`from_dict` reads it back)."""
-        return {"class": FILTER_CLASS, **dataclasses.asdict(self)}
+        """The filter block: ``"class"`` and every setting (:meth:`from_dict` reads it back);
+        ``gear_scales`` only when set, so that a block of a filter without it is what it was
+        before the setting existed (shipped metadata, evaluation settings)."""
+        d = {"class": FILTER_CLASS, **dataclasses.asdict(self)}
+        if not self.gear_scales:
+            del d["gear_scales"]
+        else:
+            d["gear_scales"] = list(self.gear_scales)
+        return d
 
     @classmethod
     def read(cls, path: str | Path) -> FilterConfig:
@@ -190,6 +206,8 @@ class FilterConfig:
         for f in dataclasses.fields(cls):
             m = f.metadata
             kw = {"choices": m["choices"]} if m["choices"] else {"type": m["type"], "metavar": m["metavar"]}
+            if m["nargs"]:
+                kw["nargs"] = m["nargs"]
             parser.add_argument(m["flag"], default=None, dest=m["dest"], help=m["help"], **kw)
         parser.add_argument("--filter-config", default=None, metavar="PATH", dest="filter_config",
                             help="the filter's settings from a JSON or YAML file (a filter block: "
@@ -210,8 +228,12 @@ class FilterConfig:
     def cli_args(self) -> list[str]:
         """The options (:meth:`add_arguments`) that rebuild this config: ``--filter MARGIN`` and
         every setting that differs from its default."""
-        return [a for f in dataclasses.fields(self) if f.name == "margin" or getattr(self, f.name) != f.default
-                for a in (f.metadata["flag"], str(getattr(self, f.name)))]
+        out = []
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "margin" or v != f.default:
+                out += [f.metadata["flag"], *(map(str, v) if f.metadata["nargs"] else [str(v)])]
+        return out
 
 
 class PredictiveSafetyFilter:
@@ -291,7 +313,7 @@ class PredictiveSafetyFilter:
             config = FilterConfig.from_dict(config)
         elif config is not None and not isinstance(config, FilterConfig):
             raise ValueError(f"config must be a FilterConfig, a dict of its keys or None, got {shown(config)}")
-        state = ("state_source", "ensemble", "link_gain")
+        state = ("state_source", "ensemble", "link_gain", "gear_scales")
         if estimator is not None:
             if not isinstance(estimator, StateEstimator) or estimator.env is not self.env:
                 raise ValueError(f"estimator must be a StateEstimator of this env, got {shown(estimator)}")
@@ -637,7 +659,8 @@ class PredictiveSafetyFilter:
     def __repr__(self) -> str:
         return (f"PredictiveSafetyFilter({self.policy!r}, horizon_s={self.horizon_s}, "
                 f"margin={self.margin}, state_source={self.state_source!r}, max_feed_rise={self.max_feed_rise}, "
-                f"ensemble={self.ensemble}, link_gain={self.link_gain})")
+                f"ensemble={self.ensemble}, link_gain={self.link_gain}"
+                + (f", gear_scales={self.config.gear_scales}" if self.config.gear_scales else "") + ")")
 
 
 

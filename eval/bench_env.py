@@ -22,7 +22,11 @@ fidelity check).  Prints:
 4. the cost of :class:`agents.PredictiveSafetyFilter` per env step (``--filter``): the filter
    around a constant S_max request (every step intervenes: the worst case) and around the
    shipped PPO policy, on ``...-Traditional-MRR-v2``'s step workpiece, as wall time per step
-   minus the unfiltered step.
+   minus the unfiltered step;
+5. the cost of each realistic task's shipped controller per env step on the task itself, with its
+   shipped filter (measured states, the CNC's observers on) and with the same filter planning
+   against the gear-stiffness sets of ``--filter-gear-scales`` side by side
+   (``--filter-realistic``), against the 50 ms control interval a cell gives it.
 """
 
 from __future__ import annotations
@@ -144,27 +148,53 @@ def filter_cost(seconds: float, seed: int = 0, horizons: Sequence[float | None] 
     from agents import ConstantAction, PredictiveSafetyFilter, load_policy
     kw = {"task": {"workpiece": "step"}}
     cases = [("constant S_max request", ConstantAction(1.0)), ("shipped PPO", load_policy(FILTER_BENCH_ID))]
-
-    def per_step(env, actor) -> float:
-        obs, _ = env.reset(seed=seed)
-        n, start, t0 = 0, True, time.perf_counter()
-        while time.perf_counter() - t0 < seconds:
-            a, _ = actor.predict(obs, episode_start=np.array([start]))
-            obs, _, te, tr, _ = env.step(a)
-            n += 1
-            start = te or tr
-            if start:
-                obs, _ = env.reset()
-        return (time.perf_counter() - t0) / max(n, 1)
-
     out: dict = {h: {} for h in horizons}
     for name, pol in cases:
         env = gym.make(FILTER_BENCH_ID, **kw)
-        plain = per_step(env, pol)
+        plain = _seconds_per_step(env, pol, seconds, seed)
         for h in horizons:
             filt = PredictiveSafetyFilter(pol, env, horizon_s=h, state_source=state_source, ensemble=ensemble)
-            out[h][name] = 1e3 * (per_step(env, filt) - plain)
+            out[h][name] = 1e3 * (_seconds_per_step(env, filt, seconds, seed) - plain)
             out[h][name + " interventions"] = filt.interventions / max(filt.steps, 1)
+    return out
+
+
+def _seconds_per_step(env, actor, seconds: float, seed: int) -> float:
+    """Wall time (s) per env step of ``actor`` in ``env`` over about ``seconds``, resetting at
+    each episode's end."""
+    obs, _ = env.reset(seed=seed)
+    n, start, t0 = 0, True, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        a, _ = actor.predict(obs, episode_start=np.array([start]))
+        obs, _, te, tr, _ = env.step(a)
+        n += 1
+        start = te or tr
+        if start:
+            obs, _ = env.reset()
+    return (time.perf_counter() - t0) / max(n, 1)
+
+
+def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[float]] = ((),),
+                          seed: int = 0) -> dict:
+    """Wall time (ms) per env step of each realistic task's shipped filter (its checks only: the
+    step with the filter less the policy's step alone), on the task itself, for each set of
+    gear stiffness scales in ``gear_scale_sets`` (() : the shipped filter as shipped).  Returns
+    ``{task_id: {set: ms}}``."""
+    import dataclasses
+
+    from agents import PredictiveSafetyFilter, load_policy
+    from millenv.envs import REALISTIC_TASK_IDS
+    out: dict = {}
+    for tid in REALISTIC_TASK_IDS.values():
+        pol = load_policy(tid)
+        env = pol.make_env()
+        shipped = pol.controller(env)
+        plain = _seconds_per_step(env, pol, seconds, seed)
+        out[tid] = {}
+        for gs in gear_scale_sets:
+            filt = PredictiveSafetyFilter(pol, env, dataclasses.replace(shipped.config, gear_scales=tuple(gs)))
+            out[tid][tuple(gs)] = 1e3 * (_seconds_per_step(env, filt, seconds, seed) - plain)
+        env.close()
     return out
 
 
@@ -228,7 +258,24 @@ def main(argv: list[str] | None = None) -> None:
                     help="the filter's state sources to measure, one after the other (default: plant)")
     ap.add_argument("--filter-ensemble", type=int, nargs="+", default=[1], metavar="K",
                     help="the filter's ensemble sizes to measure, one after the other (default: 1)")
+    ap.add_argument("--filter-realistic", action="store_true",
+                    help="only measure the realistic tasks' shipped filters on their tasks, and with each "
+                         "--filter-gear-scales set")
+    ap.add_argument("--filter-gear-scales", nargs="+", default=[], metavar="SET",
+                    help="with --filter-realistic: gear stiffness sets to time beside the shipped filter, each "
+                         "comma-separated (e.g. 0.85,1.0 0.85,1.0,1.15)")
     args = ap.parse_args(argv)
+    try:
+        gear_sets = [()] + [tuple(float(x) for x in g.split(",")) for g in args.filter_gear_scales]
+    except ValueError:
+        ap.error(f"--filter-gear-scales: each set is comma-separated numbers, got {args.filter_gear_scales}")
+    if args.filter_realistic:
+        from agents.estimation import check_gear_scales
+        for g in gear_sets:
+            try:
+                check_gear_scales(g)
+            except ValueError as e:
+                ap.error(f"--filter-gear-scales: {e}")
     for h in args.filter_horizon:
         if h is not None:
             check_number("--filter-horizon", h, 0.0, 10.0, lo_open=True)
@@ -242,6 +289,14 @@ def main(argv: list[str] | None = None) -> None:
         print(f"fresh process, {env_id}: import {t['import_s']:.2f} s, first reset {t['first_reset_s']:.2f} s "
               f"(median of 3, numba cache compiled; goal <= 1 s)")
     if args.first_reset:
+        return
+    if args.filter_realistic:
+        for tid, res in realistic_filter_cost(args.seconds, gear_sets).items():
+            print(f"shipped filter cost per env step on {tid} (its own task, its shipped state source, one core; "
+                  f"the control interval is 50 ms)")
+            for gs, v in res.items():
+                label = "as shipped" if not gs else f"gear_scales={','.join(f'{g:g}' for g in gs)}"
+                print(f"  {label:40s} {v:8.2f} ms/step")
         return
     if args.filter:
         for src in args.filter_state:

@@ -43,8 +43,10 @@ class _Job:
         """The filter settings of pass ``name`` (its CSV ``filter`` column; empty without a filter)."""
         if not name.endswith("+filter") or self.safety_filter is None:
             return ""
-        return " ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
-                        for k, v in self.safety_filter.to_dict().items() if v is not None and k != "class")
+        def text(v):
+            return f"{v:g}" if isinstance(v, float) else ",".join(map(text, v)) if isinstance(v, list) else f"{v}"
+        return " ".join(f"{k}={text(v)}" for k, v in self.safety_filter.to_dict().items()
+                        if v is not None and k != "class")
 
     def pass_specs(self, drive: str) -> list[tuple[str, tuple | None, str | None]]:
         """The drive's passes in row order: ``(name, model, wrapper)``, ``model`` None for a

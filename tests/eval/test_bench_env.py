@@ -23,3 +23,13 @@ def test_bench_env_filter_horizon_is_validated():
         bench_env.main(["--filter", "--filter-ensemble", "0", "--seconds", "0.01"])
     res = bench_env.filter_cost(0.02, horizons=(0.2,), state_source="model", ensemble=2)
     assert 0.0 <= res[0.2]["constant S_max request interventions"] <= 1.0     # it ran (no timing asserted)
+
+
+def test_bench_env_gear_scale_sets_are_validated_and_timed(capsys):
+    from eval import bench_env
+    for bad in (["0.3"], ["0.85,x"], ["0.9,0.9"]):
+        with pytest.raises(SystemExit):
+            bench_env.main(["--filter-realistic", "--seconds", "0.01", "--filter-gear-scales", *bad])
+        assert "--filter-gear-scales" in capsys.readouterr().err
+    res = bench_env.realistic_filter_cost(0.02, ((), (0.85, 1.0)))
+    assert all(set(r) == {(), (0.85, 1.0)} for r in res.values()) and len(res) == 2   # it ran (no timing asserted)

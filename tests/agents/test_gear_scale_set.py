@@ -1,0 +1,86 @@
+"""A twin set over the gear stiffness (FilterConfig/StateEstimator ``gear_scales``): one twin per
+stiffness, every member in its own model, the filter's prediction the worst over them; the
+setting's round trips and its bad input."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import millenv  # noqa: F401  (registers the ids)
+from agents import FilterConfig, PredictiveSafetyFilter, StateEstimator
+from agents.estimation import MemberSnapshot
+from agents.safety_filter import ConstantAction
+
+PAPER = "millenv/RoboticMilling-Traditional-v0"
+
+
+def _stiffness(sim) -> float:
+    return sim.params.joints[1].gear.stiffness_nm_per_rad
+
+
+def test_the_config_round_trips_through_dict_json_and_cli():
+    c = FilterConfig(margin=0.95, gear_scales=[0.85, 1.0, 1.15])
+    assert c.gear_scales == (0.85, 1.0, 1.15)
+    d = c.to_dict()
+    assert d["gear_scales"] == [0.85, 1.0, 1.15]
+    assert FilterConfig.from_dict(json.loads(json.dumps(d))) == c
+    p = argparse.ArgumentParser()
+    FilterConfig.add_arguments(p)
+    assert FilterConfig.from_args(p.parse_args(c.cli_args())) == c
+    assert "gear_scales" not in FilterConfig().to_dict()
+
+
+@pytest.mark.parametrize("bad", [(0.3,), (1.0, 2.5), "0.85", (0.9, 0.9), (0.6, 0.7, 0.8, 0.9, 1.0, 1.1)])
+def test_bad_gear_scales_are_refused_naming_the_setting(bad):
+    with pytest.raises(ValueError, match="gear_scales"):
+        FilterConfig(gear_scales=bad)
+    env = gym.make(PAPER, task={"length_mm": 5.0})
+    with pytest.raises(ValueError, match="gear_scales"):
+        StateEstimator(env, gear_scales=bad)
+    env.close()
+
+
+@pytest.mark.parametrize("source", ["plant", "model"])
+def test_every_member_lives_in_its_own_model(source):
+    env = gym.make(PAPER, task={"length_mm": 8.0})
+    est = StateEstimator(env, source, ensemble=2, gear_scales=(0.85, 1.15))
+    env.reset(seed=0)
+    twins = est.twins
+    nominal = _stiffness(env.unwrapped.simulator)
+    assert [_stiffness(t) for t in twins] == pytest.approx([0.85 * nominal, 1.15 * nominal])
+    assert est.twin() is twins[0]
+    for _ in range(3):
+        env.step(np.array([0.2], np.float32))
+    states = est.states()
+    assert [s.model for s in states] == [0, 0, 1, 1] and all(isinstance(s, MemberSnapshot) for s in states)
+    for s in states:
+        assert est.restore(s) is twins[s.model]
+    if source == "model":     # each model's state evolved under its own stiffness: they differ
+        assert not np.allclose(states[0].state, states[2].state)
+    env.close()
+
+
+def test_a_softer_gear_in_the_set_makes_the_filter_predict_more_and_allow_no_more():
+    kw = {"task": {"length_mm": 30.0, "depth_mm": 1.6}}
+    peaks, actions = {}, {}
+    for gs in [(), (0.85, 1.0)]:
+        env = gym.make(PAPER, **kw)
+        f = PredictiveSafetyFilter(ConstantAction(1.0), env, margin=0.9, horizon_s=0.3, gear_scales=gs)
+        obs, _ = env.reset(seed=0)
+        a, _ = f.predict(obs)
+        peaks[gs], actions[gs] = f.last["predicted_peak_um"], float(a[0])
+        env.close()
+    assert peaks[(0.85, 1.0)] >= peaks[()] - 1e-9
+    assert actions[(0.85, 1.0)] <= actions[()] + 1e-12
+    # and the softer twin alone predicts more than the nominal one at the same feed
+    env = gym.make(PAPER, **kw)
+    env.reset(seed=0)
+    soft = PredictiveSafetyFilter(ConstantAction(1.0), env, gear_scales=(0.85,))
+    nom = PredictiveSafetyFilter(ConstantAction(1.0), env)
+    assert soft._rollout(soft.estimator.states(), 0.5)[0] > nom._rollout(nom.estimator.states(), 0.5)[0]
+    env.close()
