@@ -21,7 +21,14 @@ of members propagates the model state with a draw of the sensor noise each.  ``g
 makes the set a set of plants too: one twin per gear stiffness (a scale of the nominal), each
 with its ``ensemble`` members, so that a prediction is the worst over the stiffnesses that are
 still plausible (the gear stiffness is what the default sensors cannot tell from an unmodelled
-backlash, ``python -m eval.identifiability``).
+backlash, ``python -m eval.identifiability``).  With ``plausibility`` the set shrinks to what the
+sensors still allow, a multiple-model estimator (Magill 1965): every interval each stiffness's
+members predict the interval just run from where they were, and the sensor means the observation
+holds (motor and link encoder errors, motor currents, spindle power) weigh each model by its
+innovations, each channel normalised by the models' mean squared innovation (a channel that no
+model predicts better than another, the noise-dominated ones, does not discriminate), with a
+forgetting factor; a model whose posterior falls below ``plausibility`` is left out of the
+predictions (it keeps being propagated and weighed, and comes back if the evidence turns).
 
 The twin adapts online from the observation (``adapt``):
 
@@ -60,6 +67,10 @@ MAX_ENSEMBLE = 16
 TWIN_NOISE = ("own", "plant")
 #: the most gear stiffnesses a twin set models
 MAX_GEAR_SCALES = 5
+#: the multiple-model weights' forgetting factor per interval (a memory of about 5 s at 50 ms)
+MODEL_FORGETTING = 0.99
+#: ... and the smoothing of each channel's mean squared innovation
+INNOVATION_SMOOTHING = 0.05
 
 
 def check_gear_scales(gear_scales: Any) -> tuple[float, ...]:
@@ -181,6 +192,11 @@ class StateEstimator:
         gear stiffness scale of ``model_params``, each scale within the randomisation limits
         [0.5, 2], at most 5; every one carries ``ensemble`` members, and a prediction is the
         worst over all (``PredictiveSafetyFilter``).  :meth:`twin` is the first scale's.
+    plausibility : float
+        In [0, 0.5): with two or more ``gear_scales`` and a model state (``state_source``
+        ``"model"`` or ``"measured"``), leave out of the predictions every stiffness whose
+        posterior probability falls below it (module docstring); 0 (default): plan against
+        the whole set.
 
     Raises
     ------
@@ -200,13 +216,18 @@ class StateEstimator:
 
     def __init__(self, env: Any, state_source: str = "plant", ensemble: int = 1, link_gain: float = 0.0, *,
                  twin_noise: str = "own", adapt: bool = True, adapt_rate: float = 0.3, model_params: Any = None,
-                 gear_scales: Any = ()):
+                 gear_scales: Any = (), plausibility: float = 0.0):
         from millenv.params import MillingParams
         self.env = millenv_env(env)
         if model_params is not None and not isinstance(model_params, MillingParams):
             raise ValueError(f"model_params must be a millenv.params.MillingParams or None, got {shown(model_params)}")
         self.model_params = model_params
         self.gear_scales = check_gear_scales(gear_scales)
+        self.plausibility = check_number("plausibility", plausibility, 0.0, 0.5, hi_open=True)
+        if self.plausibility > 0.0 and (len(self.gear_scales) < 2 or state_source == "plant"):
+            raise ValueError(f"plausibility = {self.plausibility:g} weighs two or more gear_scales by how well their "
+                             f"model states predict the sensors: give gear_scales (got {list(self.gear_scales)}) "
+                             f"and state_source 'model' or 'measured' (got {state_source!r})")
         self.state_source, self.ensemble, self.link_gain = check_state_settings(state_source, ensemble, link_gain)
         self.twin_noise = check_choice("twin_noise", twin_noise, TWIN_NOISE)
         self.adapt, self.adapt_rate = bool(adapt), check_number("adapt_rate", adapt_rate, 0.0, 1.0, lo_open=True)
@@ -234,7 +255,13 @@ class StateEstimator:
         self._twins: list = []
         self._plant = None
         self._model_states: list | None = None
+        self._weigh_states: list = []
         self._scale, self._bias, self._n_meas, self._draws, self._pending = 1.0, 0.0, 0, 0, None
+        self._channels = self._sensor_channels(names)
+        self._measured: np.ndarray | None = None      # the last observation's sensor means, for the weights
+        self._wrec = np.zeros((1, K.REC_SIZE))        # a member's record row of the interval it is propagated
+        self._loglik = np.zeros(max(1, len(self.gear_scales)))
+        self._msq: np.ndarray | None = None
         self.episode = 0
 
     @classmethod
@@ -243,7 +270,7 @@ class StateEstimator:
         ``state_source``, ``ensemble``, ``link_gain`` and ``gear_scales``); ``kwargs``:
         ``twin_noise``, ``adapt``, ``adapt_rate``, ``model_params``."""
         return cls(env, config.state_source, config.ensemble, config.link_gain,
-                   gear_scales=config.gear_scales, **kwargs)
+                   gear_scales=config.gear_scales, plausibility=config.gear_plausibility, **kwargs)
 
     # ------------------------------------------------------------------ the episode's twin
     def reset(self) -> None:
@@ -281,12 +308,15 @@ class StateEstimator:
                 for k, twin in enumerate(twins):
                     twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
                     model_states += [MemberSnapshot(twin.snapshot(), k) for _ in range(self.ensemble)]
+                # each model's open-loop member for the weights (plausibility): its first member
+                weigh_states = [m for m in model_states if m is model_states[m.model * self.ensemble]]
             # committed only once all of it is built: a failure above leaves no half-built episode
             # (the next call builds it again)
             self._twin, self._twins, self._plant = twins[0], twins, plant
             if model_states is not None:
-                self._model_states = model_states
+                self._model_states, self._weigh_states = model_states, weigh_states
             self._scale, self._bias, self._n_meas = 1.0, 0.0, 0
+            self._loglik, self._msq, self._measured = np.zeros(len(twins)), None, None
             self._draws = 0
             self._pending = None                 # (predicted mean |F|, peak, mean power) of the interval applied
             self.episode += 1
@@ -314,6 +344,8 @@ class StateEstimator:
         observation or a prediction).  Call it before :meth:`states`, which propagates the
         model state with what it learnt."""
         self.twin()
+        if observation is not None and self.plausibility > 0.0:
+            self._measured = self._sensor_means(np.asarray(observation, float).reshape(-1))
         if observation is None or not self.adapt or self._pending is None:
             return
         obs = np.asarray(observation, float).reshape(-1)
@@ -366,7 +398,96 @@ class StateEstimator:
                 if self.state_source == "measured":
                     env.simulator.write_measured(states[i].state, link_gain=self.link_gain, model=twin)
             self._model_states = states
+            if self.plausibility > 0.0:
+                self._propagate_and_weigh(steps)
+        if self.plausibility > 0.0:
+            keep = self.plausible_models
+            return tuple(m for m in self._model_states if m.model in keep)
         return tuple(self._model_states)
+
+    # ------------------------------------------------------------------ the multiple-model weights
+    @staticmethod
+    def _sensor_channels(names: list[str]) -> dict[str, list[int]]:
+        """The observation's indices of each sensor mean the weights use."""
+        pick = {g: [i for i, n in enumerate(names) if n.startswith(g)]
+                for g in ("motor_error_", "link_error_", "motor_torque_")}
+        pick["spindle_power"] = [names.index("spindle_power")] if "spindle_power" in names else []
+        return pick
+
+    def _sensor_means(self, obs: np.ndarray) -> np.ndarray:
+        """The measured interval means the observation holds, in physical units (rad, torque
+        ratio, W): the encoder errors are shown compressed (``slog``)."""
+        from millenv.envs.milling_feed import SLOG_X0_RAD
+        c = self._channels
+        enc = obs[c["motor_error_"] + (c["link_error_"] if self.env.drive == "dual" else [])]
+        enc = np.sign(enc) * SLOG_X0_RAD * (10.0 ** np.abs(enc) - 1.0)
+        power = obs[c["spindle_power"]] * self.env.spindle_power_scale_w
+        return np.concatenate([enc, obs[c["motor_torque_"]], power])
+
+    def _sensor_prediction(self, row: np.ndarray, twin) -> np.ndarray:
+        """A twin's interval means (one record row) of the channels of :meth:`_sensor_means`."""
+        from millenv.sim.simulate import joint_columns
+        enc = [joint_columns(row[None, :], K.RJ_MOTOR_ERR)[0]]
+        if self.env.drive == "dual":
+            enc.append(joint_columns(row[None, :], K.RJ_LINK_ERR)[0])
+        torque = joint_columns(row[None, :], K.RJ_TAU_M)[0] / twin.rated_torque_nm
+        enc = np.concatenate(enc)
+        return np.concatenate([enc, torque, [row[K.R_POWER]] if self._channels["spindle_power"] else []])
+
+    def _propagate_and_weigh(self, steps: int) -> None:
+        """Advance each model's open-loop member through the interval just applied and, if the
+        observation of it was given (:meth:`update`), weigh the models by their predictions of
+        it.  The weighing members are the models' own, never written with the plant's
+        measurements: a member whose motor states are the plant's predicts the motor-side
+        readings alike under any stiffness (and misleads the weights, measured on the
+        traditional realistic task)."""
+        from millenv.sim.simulate import SimulationDivergedError
+        meas, weigh = self._measured, self._measured is not None
+        self._measured = None
+        pred = np.zeros((len(self._twins), len(meas))) if weigh else None
+        states = list(self._weigh_states)
+        for k, (twin, member) in enumerate(zip(self._twins, states)):
+            twin.restore(member)
+            self._own_noise(twin)
+            try:
+                _, _, pos = twin.advance(steps, self._tab, stats=twin.new_stats(), record=self._wrec if weigh else None,
+                                         record_n=steps if weigh else None)
+                if weigh:
+                    if pos > 0:
+                        pred[k] = self._sensor_prediction(self._wrec[0], twin)
+                    else:
+                        weigh = False            # the interval was cut short (the pass's end): no weights
+            except SimulationDivergedError:
+                twin.reset(self.env.feed_mm_s, s0_mm=self.env.simulator.s_mm, seed=0)
+                weigh = False
+            states[k] = MemberSnapshot(twin.snapshot(), k)
+        self._weigh_states = states
+        if weigh:
+            self._weigh(pred, meas)
+
+    def _weigh(self, pred: np.ndarray, meas: np.ndarray) -> None:
+        """One interval's update of the models' log-likelihoods from their predictions
+        ``pred`` (models x channels) of the measured means ``meas``."""
+        r2 = (pred - meas[None, :]) ** 2
+        m = r2.mean(axis=0)
+        self._msq = m if self._msq is None else (1 - INNOVATION_SMOOTHING) * self._msq + INNOVATION_SMOOTHING * m
+        ll = -0.5 * (r2 / (self._msq[None, :] + 1e-300)).sum(axis=1)
+        self._loglik = MODEL_FORGETTING * self._loglik + ll
+        self._loglik -= self._loglik.max()
+
+    @property
+    def model_probabilities(self) -> np.ndarray:
+        """The posterior probability of each of ``gear_scales`` (uniform until weighed)."""
+        w = np.exp(self._loglik - self._loglik.max())
+        return w / w.sum()
+
+    @property
+    def plausible_models(self) -> tuple[int, ...]:
+        """The indices of the gear models the predictions use: those whose probability is at
+        least ``plausibility``, and always the most probable one."""
+        p = self.model_probabilities
+        keep = {int(np.argmax(p))} | {k for k in range(len(p)) if p[k] >= self.plausibility}
+        return tuple(sorted(keep))
 
     def restore(self, state: Any):
         """The twin, restored to ``state`` (one of :meth:`states`) for a prediction, with a fresh
@@ -421,4 +542,5 @@ class StateEstimator:
     def __repr__(self) -> str:
         return (f"StateEstimator(state_source={self.state_source!r}, ensemble={self.ensemble}, "
                 f"link_gain={self.link_gain}, twin_noise={self.twin_noise!r}, adapt={self.adapt}"
-                + (f", gear_scales={self.gear_scales}" if self.gear_scales else "") + ")")
+                + (f", gear_scales={self.gear_scales}" if self.gear_scales else "")
+                + (f", plausibility={self.plausibility:g}" if self.plausibility else "") + ")")

@@ -102,6 +102,10 @@ class FilterConfig:
         most 5), each with ``ensemble`` members; an action is admissible only if it is for every
         one (default (): the nominal gear alone).  A gear's stiffness is known to about +-15 %,
         and the default sensors cannot tell it from an unmodelled backlash.
+    gear_plausibility : float
+        In [0, 0.5), with two or more ``gear_scales`` and a model state: plan only against the
+        stiffnesses whose posterior probability from the sensors is at least this
+        (:class:`~agents.estimation.StateEstimator`'s ``plausibility``); 0 (default): all.
 
     Raises
     ------
@@ -131,6 +135,10 @@ class FilterConfig:
     gear_scales: tuple = field(default=(), metadata=_cli(
         "--filter-gear-scales", "plan against one twin per gear stiffness scale (e.g. 0.85 1.0 1.15): an action is "
         "admissible only if it is for every one (default: the nominal gear alone)", metavar="SCALE", nargs="+"))
+    gear_plausibility: float = field(default=0.0, metadata=_cli(
+        "--filter-gear-plausibility", "with two or more --filter-gear-scales and a model state: plan only against the "
+        "stiffnesses whose posterior probability from the sensors is at least this (e.g. 0.01; default 0: all)",
+        metavar="P"))
 
     def __post_init__(self) -> None:
         horizon, rise = DEFAULT_HORIZON_S if self.horizon_s is None else self.horizon_s, self.max_feed_rise
@@ -141,6 +149,13 @@ class FilterConfig:
         checked.update(zip(("state_source", "ensemble", "link_gain"),
                            check_state_settings(self.state_source, self.ensemble, self.link_gain)))
         checked["gear_scales"] = check_gear_scales(self.gear_scales)
+        checked["gear_plausibility"] = check_number("gear_plausibility", self.gear_plausibility, 0.0, 0.5,
+                                                    hi_open=True)
+        if checked["gear_plausibility"] > 0.0 and (len(checked["gear_scales"]) < 2
+                                                   or checked["state_source"] == "plant"):
+            raise ValueError(f"gear_plausibility = {checked['gear_plausibility']:g} needs two or more gear_scales "
+                             f"(got {list(checked['gear_scales'])}) and state_source 'model' or 'measured' "
+                             f"(got {checked['state_source']!r})")
         for k, v in checked.items():
             object.__setattr__(self, k, v)          # a frozen dataclass stores its checked values
 
@@ -172,13 +187,15 @@ class FilterConfig:
 
     def to_dict(self) -> dict:
         """The filter block: ``"class"`` and every setting (:meth:`from_dict` reads it back);
-        ``gear_scales`` only when set, so that a block of a filter without it is what it was
+        ``gear_scales`` and ``gear_plausibility`` only when set, so that a block of a filter without it is what it was
         before the setting existed (shipped metadata, evaluation settings)."""
         d = {"class": FILTER_CLASS, **dataclasses.asdict(self)}
         if not self.gear_scales:
             del d["gear_scales"]
         else:
             d["gear_scales"] = list(self.gear_scales)
+        if not self.gear_plausibility:
+            del d["gear_plausibility"]
         return d
 
     @classmethod
@@ -313,12 +330,14 @@ class PredictiveSafetyFilter:
             config = FilterConfig.from_dict(config)
         elif config is not None and not isinstance(config, FilterConfig):
             raise ValueError(f"config must be a FilterConfig, a dict of its keys or None, got {shown(config)}")
-        state = ("state_source", "ensemble", "link_gain", "gear_scales")
+        # the config's state settings and the estimator's names for them
+        state = {"state_source": "state_source", "ensemble": "ensemble", "link_gain": "link_gain",
+                 "gear_scales": "gear_scales", "gear_plausibility": "plausibility"}
         if estimator is not None:
             if not isinstance(estimator, StateEstimator) or estimator.env is not self.env:
                 raise ValueError(f"estimator must be a StateEstimator of this env, got {shown(estimator)}")
             if config is None:
-                config = FilterConfig(**{k: getattr(estimator, k) for k in state})
+                config = FilterConfig(**{k: getattr(estimator, e) for k, e in state.items()})
         self.config = config = dataclasses.replace(config or FilterConfig(), **settings)
         self.bisection_steps = check_int("bisection_steps", bisection_steps, 1, 20)
         self.fallback_decel = check_number("fallback_decel", fallback_decel, 0.0, 1.0, lo_open=True)
@@ -326,7 +345,7 @@ class PredictiveSafetyFilter:
                                  ("model_params", model_params)) if v is not None}
         if estimator is None:
             estimator = StateEstimator.from_config(self.env, config, **own)
-        elif own or any(getattr(estimator, k) != getattr(config, k) for k in state):
+        elif own or any(getattr(estimator, e) != getattr(config, k) for k, e in state.items()):
             raise ValueError(f"estimator={estimator!r} disagrees with config={config!r} or {sorted(own)} "
                              f"(give adapt, adapt_rate, twin_noise and model_params to the StateEstimator)")
         self.estimator = estimator
@@ -601,9 +620,18 @@ class PredictiveSafetyFilter:
                      "intervened": intervened, "infeasible": infeasible, "twin_failed": twin_failed,
                      "force_scale": self.estimator.force_scale,
                      "deviation_bias_um": self.estimator.deviation_bias_um,
+                     "gear_scales_planned": self._planned_gear_scales(),
                      "requested_action": action, "action": chosen, "clipped": clipped,
                      "reason": "; ".join(reasons) if intervened else None}
         return chosen
+
+    def _planned_gear_scales(self) -> tuple:
+        """The gear stiffness scales the last prediction planned against (() without a set)."""
+        est = self.estimator
+        if not est.gear_scales:
+            return ()
+        keep = est.plausible_models if est.plausibility > 0.0 else range(len(est.gear_scales))
+        return tuple(est.gear_scales[k] for k in keep)
 
     def applied(self, action: float) -> None:
         """Tell the filter that the env applied ``action`` instead of its last choice (DAgger's

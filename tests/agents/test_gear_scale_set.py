@@ -84,3 +84,38 @@ def test_a_softer_gear_in_the_set_makes_the_filter_predict_more_and_allow_no_mor
     nom = PredictiveSafetyFilter(ConstantAction(1.0), env)
     assert soft._rollout(soft.estimator.states(), 0.5)[0] > nom._rollout(nom.estimator.states(), 0.5)[0]
     env.close()
+
+
+def test_plausibility_needs_a_set_and_a_model_state():
+    env = gym.make(PAPER, task={"length_mm": 5.0})
+    with pytest.raises(ValueError, match="gear_plausibility"):
+        FilterConfig(state_source="model", gear_scales=(1.0,), gear_plausibility=0.01)
+    with pytest.raises(ValueError, match="gear_plausibility"):
+        FilterConfig(state_source="plant", gear_scales=(0.85, 1.0), gear_plausibility=0.01)
+    with pytest.raises(ValueError, match="gear_plausibility"):
+        FilterConfig(state_source="model", gear_scales=(0.85, 1.0), gear_plausibility=0.5)
+    with pytest.raises(ValueError, match="plausibility"):
+        StateEstimator(env, "plant", gear_scales=(0.85, 1.0), plausibility=0.01)
+    c = FilterConfig(state_source="model", gear_scales=(0.85, 1.0), gear_plausibility=0.01)
+    assert FilterConfig.from_dict(json.loads(json.dumps(c.to_dict()))) == c
+    env.close()
+
+
+@pytest.mark.parametrize("truth, expect", [(1.0, 1), (0.85, 0)])
+def test_the_sensors_single_out_the_true_gear_and_the_filter_plans_on_it(truth, expect):
+    """The realistic dual task's sensors (the motor encoders see the wind-up): within 2 s the
+    posterior has the true stiffness, and the filter plans against it alone."""
+    from eval.suites import plant_kwargs
+    env = gym.make("millenv/RoboticMilling-DualMotor-Realistic-v1", task={"length_mm": 40.0},
+                   **plant_kwargs({"gear_stiffness_scale": truth}))
+    f = PredictiveSafetyFilter(ConstantAction(-0.5), env, state_source="model", horizon_s=0.2,
+                               gear_scales=(0.85, 1.0), gear_plausibility=0.01)
+    obs, _ = env.reset(seed=3)
+    for _ in range(40):
+        a, _ = f.predict(obs)
+        obs, *_ = env.step(a)
+    p = f.estimator.model_probabilities
+    assert p[expect] > 0.99
+    assert f.last["gear_scales_planned"] == ((0.85, 1.0)[expect],)
+    assert all(s.model == expect for s in f.estimator.states())
+    env.close()
