@@ -71,6 +71,9 @@ MAX_GEAR_SCALES = 5
 MODEL_FORGETTING = 0.99
 #: ... and the smoothing of each channel's mean squared innovation
 INNOVATION_SMOOTHING = 0.05
+#: the material scale's physical range: an estimate outside it is not trusted, and a set of gear
+#: models is then planned against whole (the weights come from the same readings)
+MATERIAL_SCALE_RANGE = (0.3, 3.0)
 
 
 def check_gear_scales(gear_scales: Any) -> tuple[float, ...]:
@@ -484,8 +487,11 @@ class StateEstimator:
     @property
     def plausible_models(self) -> tuple[int, ...]:
         """The indices of the gear models the predictions use: those whose probability is at
-        least ``plausibility``, and always the most probable one."""
+        least ``plausibility``, and always the most probable one; all of them while the
+        material estimate is outside :data:`MATERIAL_SCALE_RANGE` (:attr:`estimate_in_range`)."""
         p = self.model_probabilities
+        if not self.estimate_in_range:
+            return tuple(range(len(p)))
         keep = {int(np.argmax(p))} | {k for k in range(len(p)) if p[k] >= self.plausibility}
         return tuple(sorted(keep))
 
@@ -517,6 +523,11 @@ class StateEstimator:
     def force_scale(self) -> float:
         """The twin's force scale (1 until a cut has been measured)."""
         return self._scale
+
+    @property
+    def estimate_in_range(self) -> bool:
+        """The material estimate lies in its physical range, :data:`MATERIAL_SCALE_RANGE`."""
+        return MATERIAL_SCALE_RANGE[0] <= self._scale <= MATERIAL_SCALE_RANGE[1]
 
     @property
     def deviation_bias_um(self) -> float:

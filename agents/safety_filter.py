@@ -621,6 +621,7 @@ class PredictiveSafetyFilter:
                      "force_scale": self.estimator.force_scale,
                      "deviation_bias_um": self.estimator.deviation_bias_um,
                      "gear_scales_planned": self._planned_gear_scales(),
+                     "estimate_in_range": self.estimator.estimate_in_range,
                      "requested_action": action, "action": chosen, "clipped": clipped,
                      "reason": "; ".join(reasons) if intervened else None}
         return chosen

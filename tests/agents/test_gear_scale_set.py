@@ -119,3 +119,20 @@ def test_the_sensors_single_out_the_true_gear_and_the_filter_plans_on_it(truth, 
     assert f.last["gear_scales_planned"] == ((0.85, 1.0)[expect],)
     assert all(s.model == expect for s in f.estimator.states())
     env.close()
+
+
+def test_a_material_estimate_out_of_its_range_plans_against_the_whole_set():
+    env = gym.make("millenv/RoboticMilling-DualMotor-Realistic-v1", task={"length_mm": 20.0})
+    f = PredictiveSafetyFilter(ConstantAction(-0.5), env, state_source="model", horizon_s=0.2,
+                               gear_scales=(0.85, 1.0), gear_plausibility=0.01)
+    obs, _ = env.reset(seed=3)
+    for _ in range(30):
+        a, _ = f.predict(obs)
+        obs, *_ = env.step(a)
+    est = f.estimator
+    assert est.estimate_in_range and f.last["estimate_in_range"] and len(est.plausible_models) == 1
+    est._scale = 3.5                      # as if the power had read a material 3.5x harder
+    assert not est.estimate_in_range and est.plausible_models == (0, 1)
+    a, _ = f.predict(obs)                 # no raise: it plans against both, and says so
+    assert f.last["estimate_in_range"] is False and f.last["gear_scales_planned"] == (0.85, 1.0)
+    env.close()
