@@ -91,7 +91,7 @@ def curves_png(path: Path, task_id: str, task: Mapping[str, Any]) -> None:
     av.set_yscale("symlog", linthresh=0.1)
     av.set_xlabel("training steps")
     ax.legend(fontsize=7, loc="lower right")
-    ax.set_title(f"{_short(task_id)}: learning curves (dashed below: the violation budget)", fontsize=9)
+    ax.set_title(f"{_short(task_id)}: learning curves\n(dashed below: the violation budget)", fontsize=9)
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", metadata={"Software": None}))
 

@@ -335,7 +335,10 @@ def markdown(result: Mapping[str, Any]) -> str:
     -------
     str
     """
-    tasks = result["tasks"]
+    # the catalogue's order (a JSON read back has its keys sorted)
+    from millenv.tasks import learning_ids
+    order = [t for t in learning_ids() if t in result["tasks"]]
+    tasks = {tid: result["tasks"][tid] for tid in order + sorted(set(result["tasks"]) - set(order))}
     proto = result["protocol"]
     learned: list[str] = []
     for t in tasks.values():

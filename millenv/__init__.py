@@ -24,4 +24,4 @@ def __getattr__(name: str):
         from .tasks import TASKS
         return TASKS
     raise AttributeError(f"module 'millenv' has no attribute {name!r}")
-__version__ = "0.3.0"
+__version__ = "0.4.0"
