@@ -351,8 +351,9 @@ def test_two_seed_reduced_budget_benchmark_end_to_end_and_a_rerun_gives_the_same
     md = (out / "benchmark.md").read_text()
     assert md.splitlines()[0].startswith("<!-- python -m eval.benchmark ") and "| PPO |" in md
     before = {p: p.read_bytes() for p in files}
-    evals = sorted(out.glob("evals/*/*/*/compare.csv"))
-    assert len(evals) == 5                        # the baselines, one folder per run and one per checkpoint
+    evals = sorted((out / "evals").rglob("compare.csv"))
+    # the baselines, one folder per run, and one per checkpoint (under the suite's curves/)
+    assert len(evals) == 5 and sum(p.parts[-3] == "curves" for p in evals) == 2
     stamps = {p: p.stat().st_mtime_ns for p in evals}
     second = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     assert second.returncode == 0, second.stderr[-3000:]
