@@ -175,11 +175,12 @@ def _seconds_per_step(env, actor, seconds: float, seed: int) -> float:
 
 
 def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[float]] = ((),),
-                          seed: int = 0) -> dict:
+                          seed: int = 0, plausibilities: Sequence[float] | None = None) -> dict:
     """Wall time (ms) per env step of each realistic task's shipped filter (its checks only: the
     step with the filter less the policy's step alone), on the task itself, for each set of
-    gear stiffness scales in ``gear_scale_sets`` (() : the shipped filter as shipped).  Returns
-    ``{task_id: {set: ms}}``."""
+    gear stiffness scales in ``gear_scale_sets`` (() : the shipped filter as shipped), each with
+    its ``gear_plausibility`` from ``plausibilities`` (default 0).  Returns
+    ``{task_id: {(set, plausibility): ms}}``."""
     import dataclasses
 
     from agents import PredictiveSafetyFilter, load_policy
@@ -191,9 +192,10 @@ def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[flo
         shipped = pol.controller(env)
         plain = _seconds_per_step(env, pol, seconds, seed)
         out[tid] = {}
-        for gs in gear_scale_sets:
-            filt = PredictiveSafetyFilter(pol, env, dataclasses.replace(shipped.config, gear_scales=tuple(gs)))
-            out[tid][tuple(gs)] = 1e3 * (_seconds_per_step(env, filt, seconds, seed) - plain)
+        for gs, pl in zip(gear_scale_sets, plausibilities or [0.0] * len(gear_scale_sets)):
+            filt = PredictiveSafetyFilter(pol, env, dataclasses.replace(shipped.config, gear_scales=tuple(gs),
+                                                                        gear_plausibility=pl))
+            out[tid][(tuple(gs), pl)] = 1e3 * (_seconds_per_step(env, filt, seconds, seed) - plain)
         env.close()
     return out
 
@@ -263,17 +265,22 @@ def main(argv: list[str] | None = None) -> None:
                          "--filter-gear-scales set")
     ap.add_argument("--filter-gear-scales", nargs="+", default=[], metavar="SET",
                     help="with --filter-realistic: gear stiffness sets to time beside the shipped filter, each "
-                         "comma-separated (e.g. 0.85,1.0 0.85,1.0,1.15)")
+                         "comma-separated, optionally with a gear_plausibility after '@' (e.g. 0.85,1.0 "
+                         "0.85,1.0,1.15@0.01)")
     args = ap.parse_args(argv)
     try:
-        gear_sets = [()] + [tuple(float(x) for x in g.split(",")) for g in args.filter_gear_scales]
+        specs = [g.partition("@") for g in args.filter_gear_scales]
+        gear_sets = [()] + [tuple(float(x) for x in g.split(",")) for g, _, _ in specs]
+        plaus = [0.0] + [float(p) if p else 0.0 for _, _, p in specs]
     except ValueError:
-        ap.error(f"--filter-gear-scales: each set is comma-separated numbers, got {args.filter_gear_scales}")
+        ap.error(f"--filter-gear-scales: each set is comma-separated numbers, optionally '@P', "
+                 f"got {args.filter_gear_scales}")
     if args.filter_realistic:
         from agents.estimation import check_gear_scales
-        for g in gear_sets:
+        for g, p in zip(gear_sets, plaus):
             try:
                 check_gear_scales(g)
+                check_number("gear_plausibility", p, 0.0, 0.5, hi_open=True)
             except ValueError as e:
                 ap.error(f"--filter-gear-scales: {e}")
     for h in args.filter_horizon:
@@ -291,12 +298,13 @@ def main(argv: list[str] | None = None) -> None:
     if args.first_reset:
         return
     if args.filter_realistic:
-        for tid, res in realistic_filter_cost(args.seconds, gear_sets).items():
+        for tid, res in realistic_filter_cost(args.seconds, gear_sets, plausibilities=plaus).items():
             print(f"shipped filter cost per env step on {tid} (its own task, its shipped state source, one core; "
                   f"the control interval is 50 ms)")
-            for gs, v in res.items():
+            for (gs, pl), v in res.items():
                 label = "as shipped" if not gs else f"gear_scales={','.join(f'{g:g}' for g in gs)}"
-                print(f"  {label:40s} {v:8.2f} ms/step")
+                label += f", gear_plausibility={pl:g}" if pl else ""
+                print(f"  {label:52s} {v:8.2f} ms/step")
         return
     if args.filter:
         for src in args.filter_state:

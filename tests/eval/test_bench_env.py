@@ -27,9 +27,9 @@ def test_bench_env_filter_horizon_is_validated():
 
 def test_bench_env_gear_scale_sets_are_validated_and_timed(capsys):
     from eval import bench_env
-    for bad in (["0.3"], ["0.85,x"], ["0.9,0.9"]):
+    for bad in (["0.3"], ["0.85,x"], ["0.9,0.9"], ["0.85,1.0@0.7"]):
         with pytest.raises(SystemExit):
             bench_env.main(["--filter-realistic", "--seconds", "0.01", "--filter-gear-scales", *bad])
         assert "--filter-gear-scales" in capsys.readouterr().err
-    res = bench_env.realistic_filter_cost(0.02, ((), (0.85, 1.0)))
-    assert all(set(r) == {(), (0.85, 1.0)} for r in res.values()) and len(res) == 2   # it ran (no timing asserted)
+    res = bench_env.realistic_filter_cost(0.02, ((), (0.85, 1.0)), plausibilities=(0.0, 0.01))
+    assert all(set(r) == {((), 0.0), ((0.85, 1.0), 0.01)} for r in res.values()) and len(res) == 2   # it ran
