@@ -48,6 +48,7 @@ Either is used only if the observation holds it (``force_y``, else ``spindle_pow
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -231,6 +232,12 @@ class StateEstimator:
             raise ValueError(f"plausibility = {self.plausibility:g} weighs two or more gear_scales by how well their "
                              f"model states predict the sensors: give gear_scales (got {list(self.gear_scales)}) "
                              f"and state_source 'model' or 'measured' (got {state_source!r})")
+        if self.plausibility > 0.0 and self.env.drive != "dual":
+            # measured: on the traditional realistic task the material and the stiffness confound
+            warnings.warn(f"plausibility = {self.plausibility:g} on the {self.env.drive} drive: the gear weights are "
+                          "not reliable there (the material estimate and the stiffness explain the same readings; "
+                          "docs/safe-control.md, 'A robust twin set over the gear stiffness'); plan against the whole "
+                          "set (plausibility 0) instead", UserWarning, stacklevel=2)
         self.state_source, self.ensemble, self.link_gain = check_state_settings(state_source, ensemble, link_gain)
         self.twin_noise = check_choice("twin_noise", twin_noise, TWIN_NOISE)
         self.adapt, self.adapt_rate = bool(adapt), check_number("adapt_rate", adapt_rate, 0.0, 1.0, lo_open=True)

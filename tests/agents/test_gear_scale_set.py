@@ -136,3 +136,10 @@ def test_a_material_estimate_out_of_its_range_plans_against_the_whole_set():
     a, _ = f.predict(obs)                 # no raise: it plans against both, and says so
     assert f.last["estimate_in_range"] is False and f.last["gear_scales_planned"] == (0.85, 1.0)
     env.close()
+
+
+def test_plausibility_on_the_traditional_drive_warns_that_it_is_not_reliable_there():
+    env = gym.make("millenv/RoboticMilling-Traditional-Realistic-v2", task={"length_mm": 5.0})
+    with pytest.warns(UserWarning, match="not reliable"):
+        StateEstimator(env, "measured", gear_scales=(0.85, 1.0), plausibility=0.01)
+    env.close()
