@@ -31,5 +31,6 @@ def test_bench_env_gear_scale_sets_are_validated_and_timed(capsys):
         with pytest.raises(SystemExit):
             bench_env.main(["--filter-realistic", "--seconds", "0.01", "--filter-gear-scales", *bad])
         assert "--filter-gear-scales" in capsys.readouterr().err
-    res = bench_env.realistic_filter_cost(0.02, ((), (0.85, 1.0)), plausibilities=(0.0, 0.01))
+    with pytest.warns(UserWarning, match="not reliable"):        # plausibility on the traditional task
+        res = bench_env.realistic_filter_cost(0.02, ((), (0.85, 1.0)), plausibilities=(0.0, 0.01))
     assert all(set(r) == {((), 0.0), ((0.85, 1.0), 0.01)} for r in res.values()) and len(res) == 2   # it ran
