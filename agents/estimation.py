@@ -58,7 +58,7 @@ from millenv.sim.simulate import SimSnapshot
 from millenv.validation import check_choice, check_int, check_number, shown
 
 __all__ = ["StateEstimator", "STATE_SOURCES", "MAX_ENSEMBLE", "MAX_GEAR_SCALES", "TWIN_NOISE", "check_state_settings",
-           "check_gear_scales", "MemberSnapshot"]
+           "check_gear_scales", "check_gear_settings", "MemberSnapshot"]
 
 #: where a prediction starts (see the module docstring)
 STATE_SOURCES = ("plant", "model", "measured")
@@ -98,6 +98,28 @@ def check_gear_scales(gear_scales: Any) -> tuple[float, ...]:
     if len(out) > MAX_GEAR_SCALES or len(set(out)) != len(out):
         raise ValueError(f"gear_scales must hold at most {MAX_GEAR_SCALES} distinct scales, got {shown(list(out))}")
     return out
+
+
+def check_gear_settings(gear_scales: Any, plausibility: Any, state_source: str,
+                        name: str = "plausibility") -> tuple[tuple[float, ...], float]:
+    """The checked ``(gear_scales, plausibility)``: the one check of the gear set's settings
+    (:class:`StateEstimator` and :class:`~agents.safety_filter.FilterConfig`, where the
+    plausibility is called ``name``); :func:`check_gear_scales`, then ``plausibility`` in
+    [0, 0.5), which needs two or more scales and a model state (``state_source`` not
+    ``"plant"``).
+
+    Raises
+    ------
+    ValueError
+        Naming the setting, its value and what it needs.
+    """
+    gear_scales = check_gear_scales(gear_scales)
+    plausibility = check_number(name, plausibility, 0.0, 0.5, hi_open=True)
+    if plausibility > 0.0 and (len(gear_scales) < 2 or state_source == "plant"):
+        raise ValueError(f"{name} = {plausibility:g} weighs two or more gear_scales by how well their model states "
+                         f"predict the sensors: give gear_scales (got {list(gear_scales)}) and state_source 'model' "
+                         f"or 'measured' (got {state_source!r})")
+    return gear_scales, plausibility
 
 
 class MemberSnapshot(SimSnapshot):
@@ -226,12 +248,7 @@ class StateEstimator:
         if model_params is not None and not isinstance(model_params, MillingParams):
             raise ValueError(f"model_params must be a millenv.params.MillingParams or None, got {shown(model_params)}")
         self.model_params = model_params
-        self.gear_scales = check_gear_scales(gear_scales)
-        self.plausibility = check_number("plausibility", plausibility, 0.0, 0.5, hi_open=True)
-        if self.plausibility > 0.0 and (len(self.gear_scales) < 2 or state_source == "plant"):
-            raise ValueError(f"plausibility = {self.plausibility:g} weighs two or more gear_scales by how well their "
-                             f"model states predict the sensors: give gear_scales (got {list(self.gear_scales)}) "
-                             f"and state_source 'model' or 'measured' (got {state_source!r})")
+        self.gear_scales, self.plausibility = check_gear_settings(gear_scales, plausibility, state_source)
         if self.plausibility > 0.0 and self.env.drive != "dual":
             # measured: on the traditional realistic task the material and the stiffness confound
             warnings.warn(f"plausibility = {self.plausibility:g} on the {self.env.drive} drive: the gear weights are "
@@ -319,7 +336,7 @@ class StateEstimator:
                     twin.reset(env.feed_mm_s, s0_mm=plant.s_mm, seed=0)
                     model_states += [MemberSnapshot(twin.snapshot(), k) for _ in range(self.ensemble)]
                 # each model's open-loop member for the weights (plausibility): its first member
-                weigh_states = [m for m in model_states if m is model_states[m.model * self.ensemble]]
+                weigh_states = model_states[::self.ensemble]
             # committed only once all of it is built: a failure above leaves no half-built episode
             # (the next call builds it again)
             self._twin, self._twins, self._plant = twins[0], twins, plant
@@ -494,10 +511,11 @@ class StateEstimator:
     @property
     def plausible_models(self) -> tuple[int, ...]:
         """The indices of the gear models the predictions use: those whose probability is at
-        least ``plausibility``, and always the most probable one; all of them while the
-        material estimate is outside :data:`MATERIAL_SCALE_RANGE` (:attr:`estimate_in_range`)."""
+        least ``plausibility``, and always the most probable one; all of them without a
+        ``plausibility`` or while the material estimate is outside :data:`MATERIAL_SCALE_RANGE`
+        (:attr:`estimate_in_range`)."""
         p = self.model_probabilities
-        if not self.estimate_in_range:
+        if self.plausibility == 0.0 or not self.estimate_in_range:
             return tuple(range(len(p)))
         keep = {int(np.argmax(p))} | {k for k in range(len(p)) if p[k] >= self.plausibility}
         return tuple(sorted(keep))

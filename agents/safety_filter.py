@@ -40,7 +40,7 @@ import numpy as np
 from millenv.sim import kernel as K
 from millenv.validation import check_int, check_number, is_choice, shown
 
-from .estimation import MAX_ENSEMBLE, STATE_SOURCES, StateEstimator, check_gear_scales, check_state_settings, millenv_env
+from .estimation import MAX_ENSEMBLE, STATE_SOURCES, StateEstimator, check_gear_settings, check_state_settings, millenv_env
 
 __all__ = ["PredictiveSafetyFilter", "FilterConfig", "GreedyTwin", "ConstantAction", "SafetyFilterWrapper"]
 
@@ -148,14 +148,8 @@ class FilterConfig:
                    "horizon_s": check_number("horizon_s", horizon, 0.0, 10.0, lo_open=True), "max_feed_rise": rise}
         checked.update(zip(("state_source", "ensemble", "link_gain"),
                            check_state_settings(self.state_source, self.ensemble, self.link_gain)))
-        checked["gear_scales"] = check_gear_scales(self.gear_scales)
-        checked["gear_plausibility"] = check_number("gear_plausibility", self.gear_plausibility, 0.0, 0.5,
-                                                    hi_open=True)
-        if checked["gear_plausibility"] > 0.0 and (len(checked["gear_scales"]) < 2
-                                                   or checked["state_source"] == "plant"):
-            raise ValueError(f"gear_plausibility = {checked['gear_plausibility']:g} needs two or more gear_scales "
-                             f"(got {list(checked['gear_scales'])}) and state_source 'model' or 'measured' "
-                             f"(got {checked['state_source']!r})")
+        checked["gear_scales"], checked["gear_plausibility"] = check_gear_settings(
+            self.gear_scales, self.gear_plausibility, checked["state_source"], name="gear_plausibility")
         for k, v in checked.items():
             object.__setattr__(self, k, v)          # a frozen dataclass stores its checked values
 
@@ -629,10 +623,7 @@ class PredictiveSafetyFilter:
     def _planned_gear_scales(self) -> tuple:
         """The gear stiffness scales the last prediction planned against (() without a set)."""
         est = self.estimator
-        if not est.gear_scales:
-            return ()
-        keep = est.plausible_models if est.plausibility > 0.0 else range(len(est.gear_scales))
-        return tuple(est.gear_scales[k] for k in keep)
+        return tuple(est.gear_scales[k] for k in est.plausible_models) if est.gear_scales else ()
 
     def applied(self, action: float) -> None:
         """Tell the filter that the env applied ``action`` instead of its last choice (DAgger's

@@ -276,11 +276,10 @@ def main(argv: list[str] | None = None) -> None:
         ap.error(f"--filter-gear-scales: each set is comma-separated numbers, optionally '@P', "
                  f"got {args.filter_gear_scales}")
     if args.filter_realistic:
-        from agents.estimation import check_gear_scales
+        from agents.estimation import check_gear_settings
         for g, p in zip(gear_sets, plaus):
-            try:
-                check_gear_scales(g)
-                check_number("gear_plausibility", p, 0.0, 0.5, hi_open=True)
+            try:                         # the realistic tasks' shipped filters run a model state
+                check_gear_settings(g, p, "model", name="gear_plausibility")
             except ValueError as e:
                 ap.error(f"--filter-gear-scales: {e}")
     for h in args.filter_horizon:

@@ -101,19 +101,26 @@ def test_plausibility_needs_a_set_and_a_model_state():
     env.close()
 
 
+def _dual_identified(length_mm: float, steps: int, mismatch: dict | None = None):
+    """The realistic dual task (the plant's truth ``mismatch``) run ``steps`` intervals behind a
+    filter that weighs the gear set {0.85, 1.0}: the env, the filter and the last observation."""
+    from eval.suites import plant_kwargs
+    env = gym.make("millenv/RoboticMilling-DualMotor-Realistic-v1", task={"length_mm": length_mm},
+                   **(plant_kwargs(mismatch) if mismatch else {}))
+    f = PredictiveSafetyFilter(ConstantAction(-0.5), env, state_source="model", horizon_s=0.2,
+                               gear_scales=(0.85, 1.0), gear_plausibility=0.01)
+    obs, _ = env.reset(seed=3)
+    for _ in range(steps):
+        a, _ = f.predict(obs)
+        obs, *_ = env.step(a)
+    return env, f, obs
+
+
 @pytest.mark.parametrize("truth, expect", [(1.0, 1), (0.85, 0)])
 def test_the_sensors_single_out_the_true_gear_and_the_filter_plans_on_it(truth, expect):
     """The realistic dual task's sensors (the motor encoders see the wind-up): within 2 s the
     posterior has the true stiffness, and the filter plans against it alone."""
-    from eval.suites import plant_kwargs
-    env = gym.make("millenv/RoboticMilling-DualMotor-Realistic-v1", task={"length_mm": 40.0},
-                   **plant_kwargs({"gear_stiffness_scale": truth}))
-    f = PredictiveSafetyFilter(ConstantAction(-0.5), env, state_source="model", horizon_s=0.2,
-                               gear_scales=(0.85, 1.0), gear_plausibility=0.01)
-    obs, _ = env.reset(seed=3)
-    for _ in range(40):
-        a, _ = f.predict(obs)
-        obs, *_ = env.step(a)
+    env, f, _ = _dual_identified(40, 40, {"gear_stiffness_scale": truth})
     p = f.estimator.model_probabilities
     assert p[expect] > 0.99
     assert f.last["gear_scales_planned"] == ((0.85, 1.0)[expect],)
@@ -122,13 +129,7 @@ def test_the_sensors_single_out_the_true_gear_and_the_filter_plans_on_it(truth, 
 
 
 def test_a_material_estimate_out_of_its_range_plans_against_the_whole_set():
-    env = gym.make("millenv/RoboticMilling-DualMotor-Realistic-v1", task={"length_mm": 20.0})
-    f = PredictiveSafetyFilter(ConstantAction(-0.5), env, state_source="model", horizon_s=0.2,
-                               gear_scales=(0.85, 1.0), gear_plausibility=0.01)
-    obs, _ = env.reset(seed=3)
-    for _ in range(30):
-        a, _ = f.predict(obs)
-        obs, *_ = env.step(a)
+    env, f, obs = _dual_identified(20, 30)
     est = f.estimator
     assert est.estimate_in_range and f.last["estimate_in_range"] and len(est.plausible_models) == 1
     est._scale = 3.5                      # as if the power had read a material 3.5x harder
