@@ -16,7 +16,7 @@ from millenv.validation import check_number
 
 from .suites import DRIVES
 
-__all__ = ["BASELINES", "EXTRA_BASELINES", "MPC_STATE_SOURCES", "TWIN_MPC_MARGIN", "ModelSpec", "parse_model",
+__all__ = ["BASELINES", "EXTRA_BASELINES", "FILTER_BASELINES", "learning_interface", "MPC_STATE_SOURCES", "TWIN_MPC_MARGIN", "ModelSpec", "parse_model",
            "adaptive_feed_pi"]
 
 BASELINES = ("Oracle", "FixedFeed", "AdaptiveFeedPI", "GreedyTwin")
@@ -34,7 +34,13 @@ TRUE_PLANT_REFERENCES, TRUE_PLANT_SUFFIX = ("Oracle", "FixedFeed"), "@true"
 #: adapts the material from the spindle power: a controller a cell can run.  "MeasuredMPC" is
 #: ModelMPC with what the CNC knows of the plant written into that state before every prediction
 #: (its controller states and the resolvers' estimates of the motors: ``state_source="measured"``).
-EXTRA_BASELINES = ("FeedMin", "TwinMPC", "ModelMPC", "MeasuredMPC")
+#: "FilterMPC" is the run's own ``--filter`` settings (sensor-only states, gear sets and link encoders
+#: included) around a constant request for the largest action, in the interface of the drive's
+#: learning task of the case's physics (:func:`learning_interface`): the twin as the controller, with
+#: nothing learnt, beside the models behind the same filter.
+EXTRA_BASELINES = ("FeedMin", "TwinMPC", "ModelMPC", "MeasuredMPC", "FilterMPC")
+#: the baselines that need the run's filter settings
+FILTER_BASELINES = ("FilterMPC",)
 #: the MPC baselines -> the state their predictions start from (PredictiveSafetyFilter's state_source)
 MPC_STATE_SOURCES = {"TwinMPC": "plant", "ModelMPC": "model", "MeasuredMPC": "measured"}
 #: TwinMPC's margin (fraction of delta_ADM; assumed: the --filter margin the tables use)
@@ -74,6 +80,19 @@ def _trained_interface(meta: dict) -> dict:
     kw = merge(registered_interface(meta.get("env")), meta.get("env_kwargs") or {})
     interface = flatten({k: kw[k] for k in INTERFACE_CONFIGS if k in kw})
     return {k: v for k, v in interface.items() if k not in NOT_INTERFACE}
+
+
+def learning_interface(drive: str, physics: str | None) -> dict:
+    """The interface settings (by name) of the current learning task of ``drive`` on the
+    ``physics`` preset (default "paper"), or ``{}`` (the env's default interface) where there is
+    none: the interface ``FilterMPC`` runs in, the one the models of that task are filtered in."""
+    from millenv.tasks import TASKS, learning_ids
+    physics = physics or "paper"
+    for tid in learning_ids():
+        t = TASKS[tid]
+        if t.drive == drive and t.physics == physics:
+            return _trained_interface({"env": tid})
+    return {}
 
 
 def _infer_drives(path: Path, meta: dict) -> tuple[str, ...]:
@@ -154,11 +173,13 @@ def adaptive_feed_pi(drive: str, kw: dict, wp: dict, env: Any, ref_scale: float 
 
 
 def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_start: str,
-                    cache_dir: Path | None, env: Any, seed: int = 0) -> list[tuple[str, Any, dict]]:
+                    cache_dir: Path | None, env: Any, seed: int = 0,
+                    safety_filter: Any = None) -> list[tuple[str, Any, dict]]:
     """The baselines of one case, ``(name, policy, env overrides)`` (the overrides are settings by
     name, for :func:`millenv.envs.config.override`).  The Oracle and the best fixed feed are
     planned for the pass as it will run, its seed included (which draws the realistic preset's
-    sensor noise): upper references in hindsight."""
+    sensor noise): upper references in hindsight.  ``safety_filter`` (a FilterConfig) is the
+    run's filter, which :data:`FILTER_BASELINES` need."""
     from agents import FixedFeed, Oracle, best_fixed_feed
     out = []
     for b in which:
@@ -182,6 +203,12 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
             out.append((b, _PerEnv(lambda e, _b=b, _src=src: GreedyTwin(
                 e, margin=TWIN_MPC_MARGIN, horizon_s=GREEDY_HORIZON_S, twin_noise="own", state_source=_src,
                 name=_b)), dict(GREEDY_INTERFACES[0])))
+        elif b == "FilterMPC":
+            if safety_filter is None:
+                raise ValueError("baseline 'FilterMPC' needs the filter's settings (--filter MARGIN or --filter-config PATH)")
+            from agents import GreedyTwin
+            out.append(("FilterMPC", _PerEnv(lambda e, _c=safety_filter: GreedyTwin(e, _c, name="FilterMPC")),
+                        learning_interface(drive, kw.get("physics"))))
         elif b == "FeedMin":
             from agents import ConstantAction
             out.append(("FeedMin", ConstantAction(-1.0), {"action_mode": "absolute"}))

@@ -16,7 +16,7 @@ from millenv.io import atomic_write_json, atomic_write_text, check_out_dir, prep
 from millenv.validation import shown
 
 from .config import CaseConfig, RunConfig
-from .models import BASELINES, EXTRA_BASELINES, TRUE_PLANT_SUFFIX, _policy, parse_model
+from .models import BASELINES, EXTRA_BASELINES, FILTER_BASELINES, TRUE_PLANT_SUFFIX, _policy, parse_model
 from .report import markdown_report, read_csv, write_csv
 from .suites import SKIPPED_CASES
 from .workers import _case_rows, _case_setup, _Job, _pass_cost_rank, _run_pass, _Workers
@@ -69,6 +69,9 @@ def run_compare(out: str | os.PathLike, models: Sequence[str] = (), *, cases: Ca
     if not out:
         raise ValueError("--out is required (an output directory)")
     check_out_dir(out)
+    needs_filter = [b for b in cases.baselines if b in FILTER_BASELINES]
+    if needs_filter and safety_filter is None:
+        raise ValueError(f"baseline(s) {needs_filter} need the filter's settings (--filter MARGIN or --filter-config PATH)")
     specs = [parse_model(m) for m in models]
     names = [s.name for s in specs]
     if len(set(names)) != len(names) or {n.removesuffix(TRUE_PLANT_SUFFIX) for n in names} & set(BASELINES + EXTRA_BASELINES):

@@ -20,7 +20,7 @@ from millenv.envs.config import override
 from millenv.io import atomic_write_json
 
 from .config import CaseConfig
-from .models import TRUE_PLANT_SUFFIX, _make_baselines, _PerEnv, _policy
+from .models import FILTER_BASELINES, TRUE_PLANT_SUFFIX, _make_baselines, _PerEnv, _policy
 from .report import _plot_case
 from .suites import ENV_IDS, LINK_ENCODER_PARAMS, plant_kwargs, scenario_workpiece, true_plant_kwargs
 
@@ -41,7 +41,7 @@ class _Job:
 
     def filter_text(self, name: str) -> str:
         """The filter settings of pass ``name`` (its CSV ``filter`` column; empty without a filter)."""
-        if not name.endswith("+filter") or self.safety_filter is None:
+        if not (name.endswith("+filter") or name in FILTER_BASELINES) or self.safety_filter is None:
             return ""
         def text(v):
             return f"{v:g}" if isinstance(v, float) else ",".join(map(text, v)) if isinstance(v, list) else f"{v}"
@@ -208,7 +208,7 @@ def _run_pass(job: _Job, case: tuple, name: str, setup: tuple[dict, dict, float]
         true_plant = name.endswith(TRUE_PLANT_SUFFIX)
         plan_kw = true_plant_kwargs(kw, job.cases.mismatch) if true_plant else kw
         (_, pol, overrides), = _make_baselines(drive, plan_kw, wp, [name.removesuffix(TRUE_PLANT_SUFFIX)],
-                                               job.cases.fixed_start, job.cache, probe, seed)
+                                               job.cases.fixed_start, job.cache, probe, seed, job.safety_filter)
         probe.close()
     else:
         mname, path, _, overrides = model

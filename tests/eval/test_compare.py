@@ -79,7 +79,7 @@ def test_case_and_run_configs_name_the_bad_field_its_value_and_what_is_allowed()
                     ({"seeds": []}, r"seeds must be a non-empty sequence of non-negative integers, got \[\]"),
                     ({"length_mm": -3.0}, r"length_mm must lie in \(0.0, 300.0\], got -3.0"),
                     ({"length_mm": "long"}, r"length_mm must be a number in \(0.0, 300.0\], got 'long'"),
-                    ({"baselines": ["Oracle", "Guess"]}, r"baselines must be a subset of \[.*'MeasuredMPC'\], got \['Oracle', 'Guess'\]"),
+                    ({"baselines": ["Oracle", "Guess"]}, r"baselines must be a subset of \[.*'MeasuredMPC', 'FilterMPC'\], got \['Oracle', 'Guess'\]"),
                     ({"fixed_start": "late"}, r"fixed_start must be one of \['steady', 'env'\], got 'late'"),
                     ({"shield": 2.0}, r"shield must lie in \(0.0, 1.5\], got 2.0"),
                     ({"mismatch": ["k_f_scale=11"]}, r"--mismatch: .*k_f_scale")]:

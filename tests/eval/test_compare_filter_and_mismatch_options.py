@@ -65,3 +65,41 @@ def test_filter_cli_args_carry_a_shipped_filter_into_eval_compare():
         assert FilterConfig.from_args(args) == config
     with pytest.raises(ValueError, match="FilterConfig: unknown key 'adapt_rate'"):
         FilterConfig.from_dict({"class": "agents.PredictiveSafetyFilter", "margin": 0.98, "adapt_rate": 0.3})
+
+
+def test_filter_mpc_is_the_runs_filter_around_the_largest_request_in_the_tasks_interface(tmp_path):
+    """FilterMPC: the --filter settings (here the traditional drive's sensor-only ones with its link
+    encoders and the identified gear set) around a constant request of +1, in the realistic task's
+    interface; its row is the pass GreedyTwin mills with that config, and it carries the settings."""
+    import gymnasium as gym
+
+    from agents import GreedyTwin, run_episode
+    from eval.compare import CaseConfig, RunConfig, run_compare
+    from eval.models import learning_interface
+    from eval.suites import ENV_IDS, LINK_ENCODER_PARAMS, scenario_workpiece
+    from eval.workers import _without_drive
+    from millenv.envs.config import override
+    iface = learning_interface("traditional", "realistic")
+    assert iface["action_mode"] == "mrr" and iface["max_feed_change"] == 0.1 and iface["observation_mode"] == "sensors"
+    assert learning_interface("dual", "paper") == {}          # no learning task: the env's default interface
+    cfg = FilterConfig(margin=0.98, horizon_s=1.0, state_source="measured", max_feed_rise=0.1, ensemble=2,
+                       link_gain=0.4, link_source="encoder", gear_scales=(0.85, 1.0, 1.15), gear_plausibility=0.01)
+    cases = CaseConfig(drives=["traditional"], suite="realistic", scenarios=["realistic_random"], seeds=[3],
+                       length_mm=15.0, baselines=["FilterMPC"], link_encoders=True)
+    (row,) = run_compare(tmp_path / "c", cases=cases, safety_filter=cfg, run=RunConfig(plots=False, progress=False))
+    assert row["policy"] == "FilterMPC" and row["error"] == "" and row["finished"]
+    assert "gear_scales=0.85,1,1.15" in row["filter"] and "link_source=encoder" in row["filter"]
+    kw, wp = scenario_workpiece("realistic_random", "traditional", 3, 15.0)
+    env = gym.make(ENV_IDS["traditional"], **override(_without_drive({**kw, "params": dict(LINK_ENCODER_PARAMS)}),
+                                                      workpiece=wp, **iface))
+    r = run_episode(env, GreedyTwin(env, cfg), seed=3).metrics()
+    env.close()
+    assert row["mrr_mm3_s"] == pytest.approx(r["mrr_mm3_s"], rel=1e-12)
+    assert row["violation_time_s"] == pytest.approx(r["violation_time_s"], abs=1e-12)
+
+
+def test_filter_mpc_without_filter_settings_is_refused_before_any_work(tmp_path):
+    from eval.compare import CaseConfig, run_compare
+    with pytest.raises(ValueError, match=r"\['FilterMPC'\] need the filter's settings \(--filter MARGIN"):
+        run_compare(tmp_path / "c", cases=CaseConfig(drives=["traditional"], scenarios=["step"], baselines=["FilterMPC"]))
+    assert not (tmp_path / "c").exists()
