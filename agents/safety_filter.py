@@ -76,7 +76,7 @@ def _cli(flag: str, help: str, type: Any = float, metavar: str | None = None, de
 
 #: the settings a filter block holds only when they differ from their defaults (they came after
 #: the shipped blocks were written)
-LATER_SETTINGS = ("link_source", "gear_scales", "gear_plausibility")
+LATER_SETTINGS = ("link_source", "gear_scales", "gear_plausibility", "request_floor")
 
 
 @dataclass(frozen=True)
@@ -115,6 +115,12 @@ class FilterConfig:
         In [0, 0.5), with two or more ``gear_scales`` and a model state: plan only against the
         stiffnesses whose posterior probability from the sensors is at least this
         (:class:`~agents.estimation.StateEstimator`'s ``plausibility``); 0 (default): all.
+    request_floor : float, optional
+        In (0, ``margin``]: raise a request below the largest action the twin predicts within this
+        fraction of delta_ADM to that action, before the rise limits and the check (default None:
+        no floor).  The twin's own plan, at a lower margin, becomes a floor under the policy: a
+        policy trained on the nominal plant asks too little where the plant allows more (a stiffer
+        gear, a softer material), which the identified twin sees.
 
     Raises
     ------
@@ -152,6 +158,10 @@ class FilterConfig:
         "--filter-gear-plausibility", "with two or more --filter-gear-scales and a model state: plan only against the "
         "stiffnesses whose posterior probability from the sensors is at least this (e.g. 0.01; default 0: all)",
         metavar="P"))
+    request_floor: float | None = field(default=None, metadata=_cli(
+        "--filter-request-floor", "raise a request below the largest action the twin predicts within this fraction "
+        "of delta_ADM (<= the margin, e.g. 0.9) to that action: the twin's plan as a floor under the policy "
+        "(default: none)", metavar="FRACTION"))
 
     def __post_init__(self) -> None:
         horizon, rise = DEFAULT_HORIZON_S if self.horizon_s is None else self.horizon_s, self.max_feed_rise
@@ -163,6 +173,9 @@ class FilterConfig:
                            check_state_settings(self.state_source, self.ensemble, self.link_gain, self.link_source)))
         checked["gear_scales"], checked["gear_plausibility"] = check_gear_settings(
             self.gear_scales, self.gear_plausibility, checked["state_source"], name="gear_plausibility")
+        if self.request_floor is not None:
+            checked["request_floor"] = check_number("request_floor", self.request_floor, 0.0, checked["margin"],
+                                                    lo_open=True)
         for k, v in checked.items():
             object.__setattr__(self, k, v)          # a frozen dataclass stores its checked values
 
@@ -194,7 +207,7 @@ class FilterConfig:
 
     def to_dict(self) -> dict:
         """The filter block: ``"class"`` and every setting (:meth:`from_dict` reads it back);
-        ``link_source``, ``gear_scales`` and ``gear_plausibility`` only when set, so that a block
+        the :data:`LATER_SETTINGS` only when set, so that a block
         of a filter without them is what it was before they existed (shipped metadata,
         evaluation settings)."""
         d = {"class": FILTER_CLASS, **dataclasses.asdict(self), "gear_scales": list(self.gear_scales)}
@@ -359,6 +372,7 @@ class PredictiveSafetyFilter:
         self.name = name or f"{getattr(policy, 'name', type(policy).__name__)}+filter"
         self._rec = np.zeros((1, K.REC_SIZE))
         self._last_action: float | None = None
+        self._last_floor: float | None = None    # the last floor found (request_floor's warm start)
         self._episode = None                 # the estimator's episode that _last_action belongs to
         self.reset_counters()
 
@@ -388,7 +402,7 @@ class PredictiveSafetyFilter:
         """Build the episode's twin if needed; a new episode forgets the last chosen action."""
         self.estimator.twin()
         if self._episode != self.estimator.episode:
-            self._episode, self._last_action = self.estimator.episode, None
+            self._episode, self._last_action, self._last_floor = self.estimator.episode, None, None
 
     def _episode_twin(self):
         """The estimator's twin for the current episode (as before the estimator moved out)."""
@@ -522,6 +536,28 @@ class PredictiveSafetyFilter:
                 return -1.0, hard
         return a_fb, lo_r
 
+    def _floor_action(self, states: Sequence, a_req: float) -> float:
+        """The largest action in [``a_req``, 1] the twin predicts within ``request_floor`` of
+        delta_ADM (the search of a rejected request, warm-started at the last floor), or
+        ``a_req`` if even that is predicted above it."""
+        limit = self.config.request_floor * self.env.admissible_um
+        r_top = self._rollout(states, 1.0, limit)
+        if r_top[0] <= limit:
+            return 1.0
+        top, a_prev = 1.0, self._last_floor
+        if a_prev is not None and a_req < a_prev < 1.0:
+            # warm start: the floor moves little between intervals
+            r_prev = self._rollout(states, a_prev, limit)
+            if r_prev[0] <= limit:
+                self._last_floor = self._search(states, limit, (a_prev, r_prev), (1.0, r_top))[0]
+                return self._last_floor
+            top, r_top = a_prev, r_prev
+        r_lo = self._rollout(states, a_req, limit)
+        if not r_lo[0] <= limit:
+            return a_req
+        self._last_floor = self._search(states, limit, (a_req, r_lo), (top, r_top))[0]
+        return self._last_floor
+
     def _decide(self, action: float, obs: np.ndarray | None, bad: str | None) -> float:
         """Estimate (learn from ``obs``, then the states now), then certify ``action``."""
         self.estimator.update(obs)
@@ -571,6 +607,12 @@ class PredictiveSafetyFilter:
         else:
             a_req = min(1.0, max(-1.0, action))
             clipped = a_req != action        # the env clips it the same way: not the filter's doing
+            floored = False
+            if self.config.request_floor is not None and a_req < 1.0:
+                a_floor = self._floor_action(states, a_req)
+                if a_floor > a_req + self.ACTION_ATOL:
+                    a_req, floored = a_floor, True
+                    reasons.append("raised to the twin's floor")
             capped = False
             if self.estimator.adapt and self.estimator.n_measured == 0:
                 # nothing measured yet (the material may differ from the model): do not speed up
@@ -587,7 +629,7 @@ class PredictiveSafetyFilter:
                     a_req, rise_capped = min(a_req, env.action_for_feed(cap)), True
                     reasons.append("max_feed_rise")
             peak, f1, p1, w1 = self._rollout(states, a_req, limit)
-            chosen, intervened, infeasible = a_req, rise_capped or capped, False
+            chosen, intervened, infeasible = a_req, rise_capped or capped or floored, False
             if not peak <= limit:
                 intervened = True
                 reasons.append("predicted violation")

@@ -177,14 +177,15 @@ def _seconds_per_step(env, actor, seconds: float, seed: int) -> float:
 
 def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[float]] = ((),),
                           seed: int = 0, plausibilities: Sequence[float] | None = None,
-                          link_encoders: bool = False) -> dict:
+                          link_encoders: bool = False, request_floors: Sequence[float | None] = (None,)) -> dict:
     """Wall time (ms) per env step of each realistic task's shipped filter (its checks only: the
     step with the filter less the policy's step alone), on the task itself, for each set of
     gear stiffness scales in ``gear_scale_sets`` (() : the shipped filter as shipped), each with
     its ``gear_plausibility`` from ``plausibilities`` (default 0).  With ``link_encoders`` the
     traditional task's plant has its optional link encoders and each filter takes its links from
-    them (``link_source="encoder"``, ``link_gain`` :data:`ENCODER_LINK_GAIN`).  Returns
-    ``{task_id: {(set, plausibility): ms}}``."""
+    them (``link_source="encoder"``, ``link_gain`` :data:`ENCODER_LINK_GAIN`).  Each set is timed
+    with each of ``request_floors`` (None: no floor).  Returns ``{task_id: {(set, plausibility,
+    floor): ms}}``."""
     import dataclasses
 
     from agents import PredictiveSafetyFilter, load_policy
@@ -200,9 +201,10 @@ def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[flo
         plain = _seconds_per_step(env, pol, seconds, seed)
         out[tid] = {}
         for gs, pl in zip(gear_scale_sets, plausibilities or [0.0] * len(gear_scale_sets)):
-            filt = PredictiveSafetyFilter(pol, env, dataclasses.replace(cfg, gear_scales=tuple(gs),
-                                                                        gear_plausibility=pl))
-            out[tid][(tuple(gs), pl)] = 1e3 * (_seconds_per_step(env, filt, seconds, seed) - plain)
+            for fl in request_floors:
+                filt = PredictiveSafetyFilter(pol, env, dataclasses.replace(cfg, gear_scales=tuple(gs),
+                                                                            gear_plausibility=pl, request_floor=fl))
+                out[tid][(tuple(gs), pl, fl)] = 1e3 * (_seconds_per_step(env, filt, seconds, seed) - plain)
         env.close()
     return out
 
@@ -277,7 +279,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--link-encoders", action="store_true",
                     help="with --filter-realistic: the traditional task's plant with its optional link encoders, "
                          "each filter taking its links from them")
+    ap.add_argument("--filter-request-floor", type=float, default=None, metavar="FRACTION",
+                    help="with --filter-realistic: time every set also with this request floor "
+                         "(FilterConfig.request_floor)")
     args = ap.parse_args(argv)
+    if args.filter_request_floor is not None:
+        from agents import FilterConfig
+        try:
+            FilterConfig(request_floor=args.filter_request_floor)
+        except ValueError as e:
+            ap.error(f"--filter-request-floor: {e}")
     try:
         specs = [g.partition("@") for g in args.filter_gear_scales]
         gear_sets = [()] + [tuple(float(x) for x in g.split(",")) for g, _, _ in specs]
@@ -307,15 +318,17 @@ def main(argv: list[str] | None = None) -> None:
     if args.first_reset:
         return
     if args.filter_realistic:
+        floors = (None,) if args.filter_request_floor is None else (None, args.filter_request_floor)
         for tid, res in realistic_filter_cost(args.seconds, gear_sets, plausibilities=plaus,
-                                              link_encoders=args.link_encoders).items():
+                                              link_encoders=args.link_encoders, request_floors=floors).items():
             enc = args.link_encoders and "Traditional" in tid
             print(f"shipped filter cost per env step on {tid} (its own task, its shipped state source"
                   + (f", link encoders with link_gain {ENCODER_LINK_GAIN:g}" if enc else "")
                   + ", one core; the control interval is 50 ms)")
-            for (gs, pl), v in res.items():
+            for (gs, pl, fl), v in res.items():
                 label = "as shipped" if not gs else f"gear_scales={','.join(f'{g:g}' for g in gs)}"
                 label += f", gear_plausibility={pl:g}" if pl else ""
+                label += f", request_floor={fl:g}" if fl is not None else ""
                 print(f"  {label:52s} {v:8.2f} ms/step")
         return
     if args.filter:

@@ -54,7 +54,7 @@ def test_from_dict_reads_a_shipped_block_and_to_dict_round_trips(file):
     d = c.to_dict()
     # the link source and the gear settings only when set: a block without them is what it was
     # before they existed
-    later = {"link_source", "gear_scales", "gear_plausibility"}
+    later = {"link_source", "gear_scales", "gear_plausibility", "request_floor"}
     assert d["class"] == "agents.PredictiveSafetyFilter" and set(d) == {"class", *FilterConfig.keys()} - later
     assert FilterConfig.from_dict(d) == c and FilterConfig.from_dict(json.loads(json.dumps(d))) == c
     custom = FilterConfig(margin=0.9, horizon_s=0.7, state_source="measured", max_feed_rise=0.05, ensemble=3,
@@ -64,7 +64,7 @@ def test_from_dict_reads_a_shipped_block_and_to_dict_round_trips(file):
 
 def test_from_dict_names_the_config_the_key_and_the_allowed_keys():
     keys = (r"\['margin', 'horizon_s', 'state_source', 'max_feed_rise', 'ensemble', 'link_gain', 'link_source', "
-            r"'gear_scales', 'gear_plausibility'\]")
+            r"'gear_scales', 'gear_plausibility', 'request_floor'\]")
     with pytest.raises(ValueError, match=rf"FilterConfig: unknown key 'adapt_rate'; the keys are {keys}"):
         FilterConfig.from_dict({"class": "agents.PredictiveSafetyFilter", "margin": 0.98, "adapt_rate": 0.3})
     with pytest.raises(ValueError, match=rf"FilterConfig: ensemble must be an integer in \[1, 16\], got 'two'.*{keys}"):
@@ -82,7 +82,7 @@ def test_from_dict_names_the_config_the_key_and_the_allowed_keys():
     ({"margin": 0.0}, "margin"), ({"margin": 1.5}, "margin"), ({"horizon_s": 0.0}, "horizon_s"),
     ({"horizon_s": 11.0}, "horizon_s"), ({"state_source": "link"}, "state_source"),
     ({"max_feed_rise": 0.0}, "max_feed_rise"), ({"ensemble": 17}, "ensemble"), ({"ensemble": True}, "ensemble"),
-    ({"link_gain": -0.1, "state_source": "measured"}, "link_gain")])
+    ({"link_gain": -0.1, "state_source": "measured"}, "link_gain"), ({"request_floor": 0.99}, "request_floor")])
 def test_config_checks_every_setting(kw, name):
     with pytest.raises(ValueError, match=name):
         FilterConfig(**kw)

@@ -32,5 +32,11 @@ def test_bench_env_gear_scale_sets_are_validated_and_timed(capsys):
             bench_env.main(["--filter-realistic", "--seconds", "0.01", "--filter-gear-scales", *bad])
         assert "--filter-gear-scales" in capsys.readouterr().err
     with pytest.warns(UserWarning, match="not reliable"):        # plausibility on the traditional task
-        res = bench_env.realistic_filter_cost(0.02, ((), (0.85, 1.0)), plausibilities=(0.0, 0.01))
-    assert all(set(r) == {((), 0.0), ((0.85, 1.0), 0.01)} for r in res.values()) and len(res) == 2   # it ran
+        res = bench_env.realistic_filter_cost(0.02, ((), (0.85, 1.0)), plausibilities=(0.0, 0.01),
+                                              request_floors=(None, 0.9))
+    assert all(set(r) == {((), 0.0, None), ((), 0.0, 0.9), ((0.85, 1.0), 0.01, None), ((0.85, 1.0), 0.01, 0.9)}
+               for r in res.values()) and len(res) == 2   # it ran
+    for bad in ("0", "1.5", "x"):
+        with pytest.raises(SystemExit):
+            bench_env.main(["--filter-realistic", "--seconds", "0.01", "--filter-request-floor", bad])
+        assert "--filter-request-floor" in capsys.readouterr().err
