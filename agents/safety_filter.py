@@ -120,7 +120,8 @@ class FilterConfig:
         fraction of delta_ADM to that action, before the rise limits and the check (default None:
         no floor).  The twin's own plan, at a lower margin, becomes a floor under the policy: a
         policy trained on the nominal plant asks too little where the plant allows more (a stiffer
-        gear, a softer material), which the identified twin sees.
+        gear, a softer material), which the identified twin sees.  With ``gear_scales`` the floor
+        acts only while every stiffness planned against is at least the nominal one.
 
     Raises
     ------
@@ -536,6 +537,14 @@ class PredictiveSafetyFilter:
                 return -1.0, hard
         return a_fb, lo_r
 
+    def _floor_applies(self) -> bool:
+        """Whether the request floor acts now: while every gear stiffness the twin plans against is
+        at least the nominal one (always without a gear set).  The policy was trained on the
+        nominal plant, so it asks too little only where the plant is easier; where a softer gear
+        is still plausible its twin is the least certain one, and a floor there only adds risk."""
+        planned = self._planned_gear_scales()
+        return not planned or min(planned) >= 1.0
+
     def _floor_action(self, states: Sequence, a_req: float) -> float:
         """The largest action in [``a_req``, 1] the twin predicts within ``request_floor`` of
         delta_ADM (the search of a rejected request, warm-started at the last floor), or
@@ -608,7 +617,7 @@ class PredictiveSafetyFilter:
             a_req = min(1.0, max(-1.0, action))
             clipped = a_req != action        # the env clips it the same way: not the filter's doing
             floored = False
-            if self.config.request_floor is not None and a_req < 1.0:
+            if self.config.request_floor is not None and a_req < 1.0 and self._floor_applies():
                 a_floor = self._floor_action(states, a_req)
                 if a_floor > a_req + self.ACTION_ATOL:
                     a_req, floored = a_floor, True

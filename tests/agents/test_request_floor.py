@@ -76,3 +76,16 @@ def test_a_floored_policy_at_s_min_mills_like_the_twin_and_keeps_the_rise_limit(
     assert (feeds[1:] / feeds[:-1]).max() <= 1.05 + 1e-6        # the rise limit holds after the floor
     g = run_episode(step_env, GreedyTwin(step_env, margin=0.9, max_feed_rise=0.05), seed=0)
     assert r.mrr_mm3_s == pytest.approx(g.mrr_mm3_s, rel=0.03)   # the floor is the twin's plan at 0.9
+
+
+def test_the_floor_acts_only_while_every_planned_gear_is_at_least_nominal(step_env):
+    """With a softer gear in the planned set the floor stays off (the pass is the unfloored one, bit
+    for bit); with every planned gear at least nominal it lifts an S_min request."""
+    def mrr(**kw):
+        f = PredictiveSafetyFilter(ConstantAction(-1.0), step_env, margin=0.98, **kw)
+        return run_episode(step_env, f, seed=0).mrr_mm3_s, f
+    plain, _ = mrr(gear_scales=(0.85, 1.0))
+    off, _ = mrr(gear_scales=(0.85, 1.0), request_floor=0.9)
+    assert off == plain
+    on, _ = mrr(gear_scales=(1.0, 1.15), request_floor=0.9)
+    assert on > 1.2 * plain
