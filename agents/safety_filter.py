@@ -744,7 +744,8 @@ class PredictiveSafetyFilter:
         return (f"PredictiveSafetyFilter({self.policy!r}, horizon_s={self.horizon_s}, "
                 f"margin={self.margin}, state_source={self.state_source!r}, max_feed_rise={self.max_feed_rise}, "
                 f"ensemble={self.ensemble}, link_gain={self.link_gain}"
-                + (f", gear_scales={self.config.gear_scales}" if self.config.gear_scales else "") + ")")
+                + (f", gear_scales={self.config.gear_scales}" if self.config.gear_scales else "")
+                + (f", request_floor={self.config.request_floor}" if self.config.request_floor is not None else "") + ")")
 
 
 

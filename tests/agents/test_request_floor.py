@@ -70,7 +70,7 @@ def test_a_floored_policy_at_s_min_mills_like_the_twin_and_keeps_the_rise_limit(
     r_min = run_episode(step_env, ConstantAction(-1.0), seed=0)
     f = PredictiveSafetyFilter(ConstantAction(-1.0), step_env, margin=0.98, request_floor=0.9, max_feed_rise=0.05)
     r = run_episode(step_env, f, seed=0)
-    assert r.finished and r.violation_time_s == 0.0
+    assert r.finished and r.violation_time_s == 0.0 and "request_floor=0.9" in repr(f)
     assert r.mrr_mm3_s > 1.2 * r_min.mrr_mm3_s
     feeds = np.asarray(r.feed_mm_s)
     assert (feeds[1:] / feeds[:-1]).max() <= 1.05 + 1e-6        # the rise limit holds after the floor
