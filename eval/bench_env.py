@@ -175,6 +175,12 @@ def _seconds_per_step(env, actor, seconds: float, seed: int) -> float:
     return (time.perf_counter() - t0) / max(n, 1)
 
 
+def _with_encoders(task_id: str, link_encoders: bool) -> bool:
+    """Whether ``task_id``'s plant gets the optional link encoders: the traditional drive's only."""
+    from millenv.tasks import TASKS
+    return link_encoders and TASKS[task_id].drive == "traditional"
+
+
 def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[float]] = ((),),
                           seed: int = 0, plausibilities: Sequence[float] | None = None,
                           link_encoders: bool = False, request_floors: Sequence[float | None] = (None,)) -> dict:
@@ -193,7 +199,7 @@ def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[flo
     out: dict = {}
     for tid in REALISTIC_TASK_IDS.values():
         pol = load_policy(tid)
-        encoders = link_encoders and "Traditional" in tid
+        encoders = _with_encoders(tid, link_encoders)
         env = pol.make_env(**({"params": dict(LINK_ENCODER_PARAMS)} if encoders else {}))
         shipped = pol.controller(env)
         cfg = (dataclasses.replace(shipped.config, link_gain=ENCODER_LINK_GAIN, link_source="encoder") if encoders
@@ -321,7 +327,7 @@ def main(argv: list[str] | None = None) -> None:
         floors = (None,) if args.filter_request_floor is None else (None, args.filter_request_floor)
         for tid, res in realistic_filter_cost(args.seconds, gear_sets, plausibilities=plaus,
                                               link_encoders=args.link_encoders, request_floors=floors).items():
-            enc = args.link_encoders and "Traditional" in tid
+            enc = _with_encoders(tid, args.link_encoders)
             print(f"shipped filter cost per env step on {tid} (its own task, its shipped state source"
                   + (f", link encoders with link_gain {ENCODER_LINK_GAIN:g}" if enc else "")
                   + ", one core; the control interval is 50 ms)")

@@ -15,6 +15,7 @@ this command on its first line.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -95,8 +96,10 @@ def run_mismatch(out: str | Path, drive: str, models: Sequence[str] = (), *, see
     return res
 
 
-def _reference(case: str) -> str:
-    return "Oracle" if case == "nominal" else "Oracle" + TRUE_PLANT_SUFFIX
+def _reference(case: str) -> tuple[str, str]:
+    """A case's reference row and the rows' ratio column to it (:func:`eval.workers._case_rows`)."""
+    return ("Oracle", "mrr_ratio_oracle") if case == "nominal" else \
+        ("Oracle" + TRUE_PLANT_SUFFIX, "mrr_ratio_oracle_true")
 
 
 def mismatch_table(results: dict[str, list[dict]], command: str | None = None) -> str:
@@ -118,10 +121,10 @@ def mismatch_table(results: dict[str, list[dict]], command: str | None = None) -
                                      if r["policy"] not in skip))
     for p in controllers:
         for case, rows in results.items():
-            ref = _reference(case)
-            refs = {(r["scenario"], int(r["seed"])): r for r in rows if r["policy"] == ref}
-            cut = {k for k, r in refs.items() if not str(r.get("error", "")).startswith("infeasible")
-                   and "mrr_mm3_s" in r}
+            ref, col = _reference(case)
+            # a pass is rated where its reference has a ratio (to itself): an infeasible one has none
+            cut = {(r["scenario"], int(r["seed"])) for r in rows
+                   if r["policy"] == ref and math.isfinite(r.get(col, math.nan))}
             mine = [r for r in rows if r["policy"] == p]
             if not mine:
                 continue
@@ -132,7 +135,7 @@ def mismatch_table(results: dict[str, list[dict]], command: str | None = None) -
             if not ok:
                 L.append(f"| {p} | {case} | 0 | {n_out} | – | – | – | – |")
                 continue
-            ratio = {int(r["seed"]): r["mrr_mm3_s"] / refs[(r["scenario"], int(r["seed"]))]["mrr_mm3_s"] for r in ok}
+            ratio = {int(r["seed"]): r[col] for r in ok}
             viol = {int(r["seed"]): 100.0 * r["violation_time_s"] / r["cycle_time_s"] for r in ok}
             T = sum(r["cycle_time_s"] for r in ok)
             V = sum(r["violation_time_s"] for r in ok)

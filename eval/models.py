@@ -179,7 +179,8 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
     name, for :func:`millenv.envs.config.override`).  The Oracle and the best fixed feed are
     planned for the pass as it will run, its seed included (which draws the realistic preset's
     sensor noise): upper references in hindsight.  ``safety_filter`` (a FilterConfig) is the
-    run's filter, which :data:`FILTER_BASELINES` need."""
+    run's filter, which :data:`FILTER_BASELINES` need (:func:`eval.runner.run_compare` refuses a
+    run that names them without one)."""
     from agents import FixedFeed, Oracle, best_fixed_feed
     out = []
     for b in which:
@@ -204,8 +205,6 @@ def _make_baselines(drive: str, kw: dict, wp: dict, which: Sequence[str], fixed_
                 e, margin=TWIN_MPC_MARGIN, horizon_s=GREEDY_HORIZON_S, twin_noise="own", state_source=_src,
                 name=_b)), dict(GREEDY_INTERFACES[0])))
         elif b == "FilterMPC":
-            if safety_filter is None:
-                raise ValueError("baseline 'FilterMPC' needs the filter's settings (--filter MARGIN or --filter-config PATH)")
             from agents import GreedyTwin
             out.append(("FilterMPC", _PerEnv(lambda e, _c=safety_filter: GreedyTwin(e, _c, name="FilterMPC")),
                         learning_interface(drive, kw.get("physics"))))

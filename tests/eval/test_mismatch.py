@@ -35,6 +35,19 @@ def _row(policy, seed, mrr=None, cycle=10.0, viol=0.0, error=""):
     return r
 
 
+def _with_ratios(rows, true):
+    """The rows with their ratio columns, as the runner fills them in per pass (eval.workers._case_rows)."""
+    from types import SimpleNamespace
+
+    from eval.workers import _case_rows
+    job = SimpleNamespace(cases=SimpleNamespace(true_plant_references=("Oracle@true",) if true else ()), plots=False)
+    out = []
+    for seed in sorted({r["seed"] for r in rows}):
+        out += _case_rows(job, ("traditional", "realistic_random", seed),
+                          [(r, None) for r in rows if r["seed"] == seed], None)
+    return out
+
+
 def test_table_rates_against_the_true_plant_on_the_passes_it_can_cut():
     rows = {"nominal": [_row("Oracle", 0, 100.0), _row("Oracle", 1, 200.0),
                         _row("C", 0, 90.0, viol=0.1), _row("C", 1, 190.0)],
@@ -42,6 +55,7 @@ def test_table_rates_against_the_true_plant_on_the_passes_it_can_cut():
                                _row("Oracle", 1, 150.0), _row("Oracle@true", 1, 160.0),
                                _row("FixedFeed@true", 1, 100.0), _row("C", 0, 40.0, viol=5.0),
                                _row("C", 1, 120.0, cycle=20.0, viol=0.2)]}
+    rows = {case: _with_ratios(r, case != "nominal") for case, r in rows.items()}
     text = mismatch_table(rows, "python -m eval.mismatch --out x --drive traditional")
     assert text.splitlines()[0] == "<!-- python -m eval.mismatch --out x --drive traditional -->"
     lines = [ln for ln in text.splitlines() if ln.startswith("| C |")]
