@@ -186,12 +186,12 @@ def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[flo
                           link_encoders: bool = False, request_floors: Sequence[float | None] = (None,)) -> dict:
     """Wall time (ms) per env step of each realistic task's shipped filter (its checks only: the
     step with the filter less the policy's step alone), on the task itself, for each set of
-    gear stiffness scales in ``gear_scale_sets`` (() : the shipped filter as shipped), each with
-    its ``gear_plausibility`` from ``plausibilities`` (default 0).  With ``link_encoders`` the
-    traditional task's plant has its optional link encoders and each filter takes its links from
-    them (``link_source="encoder"``, ``link_gain`` :data:`ENCODER_LINK_GAIN`).  Each set is timed
-    with each of ``request_floors`` (None: no floor).  Returns ``{task_id: {(set, plausibility,
-    floor): ms}}``."""
+    gear stiffness scales in ``gear_scale_sets`` (() : the nominal gear alone), each with its
+    ``gear_plausibility`` from ``plausibilities`` (default 0), and as shipped (:func:`shipped_key`).
+    With ``link_encoders`` the traditional task's plant has its optional link encoders and each
+    filter takes its links from them (``link_source="encoder"``, ``link_gain``
+    :data:`ENCODER_LINK_GAIN`).  Each set is timed with each of ``request_floors`` (None: no
+    floor).  Returns ``{task_id: {(set, plausibility, floor): ms}}``, the shipped settings first."""
     import dataclasses
 
     from agents import PredictiveSafetyFilter, load_policy
@@ -205,14 +205,21 @@ def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[flo
         cfg = (dataclasses.replace(shipped.config, link_gain=ENCODER_LINK_GAIN, link_source="encoder") if encoders
                else shipped.config)
         plain = _seconds_per_step(env, pol, seconds, seed)
+        combos = [shipped_key(pol.filter_spec)] + [(tuple(gs), pl, fl) for gs, pl in
+                                                   zip(gear_scale_sets, plausibilities or [0.0] * len(gear_scale_sets))
+                                                   for fl in request_floors]
         out[tid] = {}
-        for gs, pl in zip(gear_scale_sets, plausibilities or [0.0] * len(gear_scale_sets)):
-            for fl in request_floors:
-                filt = PredictiveSafetyFilter(pol, env, dataclasses.replace(cfg, gear_scales=tuple(gs),
-                                                                            gear_plausibility=pl, request_floor=fl))
-                out[tid][(tuple(gs), pl, fl)] = 1e3 * (_seconds_per_step(env, filt, seconds, seed) - plain)
+        for gs, pl, fl in dict.fromkeys(combos):
+            filt = PredictiveSafetyFilter(pol, env, dataclasses.replace(cfg, gear_scales=gs, gear_plausibility=pl,
+                                                                        request_floor=fl))
+            out[tid][(gs, pl, fl)] = 1e3 * (_seconds_per_step(env, filt, seconds, seed) - plain)
         env.close()
     return out
+
+
+def shipped_key(config) -> tuple:
+    """A filter config's ``(gear set, plausibility, floor)``: a :func:`realistic_filter_cost` key."""
+    return tuple(config.gear_scales), config.gear_plausibility, config.request_floor
 
 
 #: what a fresh process times (:func:`first_reset_seconds`): the import, then the first reset
@@ -324,6 +331,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.first_reset:
         return
     if args.filter_realistic:
+        from agents import load_policy
         floors = (None,) if args.filter_request_floor is None else (None, args.filter_request_floor)
         for tid, res in realistic_filter_cost(args.seconds, gear_sets, plausibilities=plaus,
                                               link_encoders=args.link_encoders, request_floors=floors).items():
@@ -331,10 +339,12 @@ def main(argv: list[str] | None = None) -> None:
             print(f"shipped filter cost per env step on {tid} (its own task, its shipped state source"
                   + (f", link encoders with link_gain {ENCODER_LINK_GAIN:g}" if enc else "")
                   + ", one core; the control interval is 50 ms)")
+            shipped = shipped_key(load_policy(tid).filter_spec)
             for (gs, pl, fl), v in res.items():
-                label = "as shipped" if not gs else f"gear_scales={','.join(f'{g:g}' for g in gs)}"
+                label = "nominal gear" if not gs else f"gear_scales={','.join(f'{g:g}' for g in gs)}"
                 label += f", gear_plausibility={pl:g}" if pl else ""
                 label += f", request_floor={fl:g}" if fl is not None else ""
+                label += " (as shipped)" if (gs, pl, fl) == shipped else ""
                 print(f"  {label:52s} {v:8.2f} ms/step")
         return
     if args.filter:

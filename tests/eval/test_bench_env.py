@@ -34,8 +34,12 @@ def test_bench_env_gear_scale_sets_are_validated_and_timed(capsys):
     with pytest.warns(UserWarning, match="not reliable"):        # plausibility on the traditional task
         res = bench_env.realistic_filter_cost(0.02, ((), (0.85, 1.0)), plausibilities=(0.0, 0.01),
                                               request_floors=(None, 0.9))
-    assert all(set(r) == {((), 0.0, None), ((), 0.0, 0.9), ((0.85, 1.0), 0.01, None), ((0.85, 1.0), 0.01, 0.9)}
-               for r in res.values()) and len(res) == 2   # it ran
+    from agents import load_policy
+    asked = {((), 0.0, None), ((), 0.0, 0.9), ((0.85, 1.0), 0.01, None), ((0.85, 1.0), 0.01, 0.9)}
+    assert len(res) == 2                                          # it ran, each task also as shipped, first
+    for tid, r in res.items():
+        shipped = bench_env.shipped_key(load_policy(tid).filter_spec)
+        assert set(r) == asked | {shipped} and next(iter(r)) == shipped
     for bad in ("0", "1.5", "x"):
         with pytest.raises(SystemExit):
             bench_env.main(["--filter-realistic", "--seconds", "0.01", "--filter-request-floor", bad])
