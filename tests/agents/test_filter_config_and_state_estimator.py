@@ -50,11 +50,11 @@ def test_config_defaults_are_the_filters():
 def test_from_dict_reads_a_shipped_block_and_to_dict_round_trips(file):
     spec = _shipped(file)
     c = FilterConfig.from_dict(spec)
-    assert {k: getattr(c, k) for k in spec if k != "class"} == {k: v for k, v in spec.items() if k != "class"}
     d = c.to_dict()
-    # the link source and the gear settings only when set: a block without them is what it was
-    # before they existed
-    later = {"link_source", "gear_scales", "gear_plausibility", "request_floor"}
+    assert {k: d[k] for k in spec} == spec                 # the block as written, gear_scales a list
+    # the link source, the gear settings and the floor only when set: a block without them is what
+    # it was before they existed
+    later = {"link_source", "gear_scales", "gear_plausibility", "request_floor"} - set(spec)
     assert d["class"] == "agents.PredictiveSafetyFilter" and set(d) == {"class", *FilterConfig.keys()} - later
     assert FilterConfig.from_dict(d) == c and FilterConfig.from_dict(json.loads(json.dumps(d))) == c
     custom = FilterConfig(margin=0.9, horizon_s=0.7, state_source="measured", max_feed_rise=0.05, ensemble=3,
@@ -300,5 +300,5 @@ def test_shipped_policy_filter_spec_is_its_config():
     env = pol.make_env(task={"length_mm": 3.0})
     ctrl = pol.controller(env)
     assert isinstance(ctrl, PredictiveSafetyFilter) and ctrl.config == pol.filter_spec
-    assert ctrl.estimator.state_source == "model"
+    assert ctrl.estimator.state_source == "model" and ctrl.estimator.gear_scales == (0.85, 1.0, 1.15)
     env.close()

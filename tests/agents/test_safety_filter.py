@@ -239,9 +239,9 @@ def test_filter_wrapper_reports_in_info_and_pickles(step_env):
 
 def test_shipped_realistic_request_policy_behind_the_model_state_filter():
     """The dual realistic task's policy records its recipe, violates alone, and behind the sensor-only
-    filter (state_source="model") keeps almost all of the cycle admissible at several times
-    S_min's removal rate (measured, 40 mm, seeds 0 / 1: violation 0.69 / 0.32 s alone, 0.002 /
-    0.013 s filtered, MRR 3.6x / 3.9x S_min)."""
+    filter (state_source="model", the identified gear set, the request floor) keeps almost all of
+    the cycle admissible at several times S_min's removal rate (measured, 40 mm, seeds 0 / 1:
+    violation 0.71 / 0.36 s alone, 0.008 / 0.002 s filtered, MRR 3.6x / 4.0x S_min)."""
     import json
     from agents import load_policy
     from agents.sb3 import shipped_policy_path
@@ -253,8 +253,8 @@ def test_shipped_realistic_request_policy_behind_the_model_state_filter():
     env = pol.make_env(task={"workpiece": "random", "length_mm": 40.0})
     assert env.unwrapped.observation_mode == "sensors" and not env.unwrapped.force_sensor
     alone = run_episode(env, pol, seed=0)
-    assert pol.filter_spec == FilterConfig(margin=meta["filter"]["margin"], horizon_s=meta["filter"]["horizon_s"],
-                                           state_source="model")
+    assert pol.filter_spec == FilterConfig(margin=0.98, horizon_s=1.0, state_source="model", gear_scales=(0.85, 1.0, 1.15),
+                                           gear_plausibility=0.01, request_floor=0.9)
     f = pol.controller(env)
     filt = run_episode(env, f, seed=0)
     slow = run_episode(env, ConstantAction(-1.0), seed=0)
