@@ -2,7 +2,7 @@
 peak |delta_T| from the state it knows.
 
 ``python -m eval.predictability [--drive traditional dual] [--task-id ID ...] [--seeds 0 1 2]
-[--length-mm 200] [--by-force] [--link-gain 0.4] [--load-observer-hz HZ]``
+[--length-mm 200] [--by-force] [--link-gain 0.4] [--load-observer-hz HZ] [--link-encoders]``
 
 A plant and its nominal twin (the same parameters, each with its own draw of the sensor noise)
 mill a random workpiece of the drive's current realistic task
@@ -19,6 +19,9 @@ with the plant's:
 * ``observed``: ``measured``, and the link angles moved toward the CNC's load-torque observers'
   estimate by ``link_gain`` (``write_measured(link_gain=...)``; traditional drive, where the
   preset runs the observers);
+* ``encoder`` (``--link-encoders``): ``measured``, and the link angles moved toward the link
+  encoders' reading by ``link_gain`` (``write_measured(link_source="encoder")``; the traditional
+  drive gets its optional ``effects.secondary_link_encoders``, the dual drive has them);
 * ``drive``: every drive-side state the controller measures or holds itself (motor angles and
   speeds, the velocity observers, the speed-loop and link-loop integrators, the current-loop
   torques, the loader motor);
@@ -76,15 +79,19 @@ STATE_SETS = {"model": [], "measured": [], "observed": [], "drive": _DRIVE, "dri
 MEASURED = "measured"
 #: ... and the CNC's view with its load observers' link estimate (where the plant runs them)
 OBSERVED = "observed"
-#: the default link gain of ``observed``: the shipped traditional filter's
+#: ... and the CNC's view with its link encoders' reading (``link_encoders``)
+ENCODER = "encoder"
+#: the default link gain of ``observed`` and ``encoder``: the shipped traditional filter's
 LINK_GAIN = 0.4
 
 
 def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_id: str | None = None,
                       force_out: list | None = None, link_gain: float = LINK_GAIN,
-                      load_observer_hz: float | None = None, task: dict | None = None) -> dict[str, np.ndarray]:
+                      load_observer_hz: float | None = None, task: dict | None = None,
+                      link_encoders: bool = False) -> dict[str, np.ndarray]:
     """Relative errors ``pred / true - 1`` of the twin's next-interval peak |delta_T|, per state set
-    (``observed`` only where the plant runs load observers).
+    (``observed`` only where the plant runs load observers; ``encoder`` only with
+    ``link_encoders``, which gives the traditional drive its optional link encoders).
 
     ``task_id`` names a realistic task of ``drive`` (default: its current one), or ``task`` gives
     a task's kwargs instead (e.g. a retired one's, ``millenv.envs.RETIRED_KWARGS``); ``force_out``,
@@ -98,6 +105,8 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
     params = P.preset(task["physics"])
     if load_observer_hz is not None:
         params = P.replace(params, {"effects.load_observer_hz": float(load_observer_hz)})
+    if link_encoders and drive == "traditional":
+        params = P.replace(params, {"effects.secondary_link_encoders": True})
     rng = np.random.default_rng(seed)
     depths = task["task"]["depth_range_mm"]
     wp = random_profile(rng, length_mm, depths, clip_mm=depths)
@@ -109,6 +118,8 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
 
     plant, twin = sim(), sim()
     sets = [n for n in STATE_SETS if n != OBSERVED or plant.load_observer_on]
+    if link_encoders:
+        sets.insert(sets.index("drive"), ENCODER)
     feed = float(np.sqrt(lo * hi) / 2)
     plant.reset(feed, seed=2 * seed + 1)
     twin.reset(feed, seed=2 * seed + 2)
@@ -123,9 +134,10 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
         preds = {}
         for name in sets:
             snap = own[name]
-            snap.state[STATE_SETS[name]] = plant.state[STATE_SETS[name]]
-            if name in (MEASURED, OBSERVED):
-                plant.write_measured(snap.state, link_gain=link_gain if name == OBSERVED else 0.0, model=twin)
+            snap.state[STATE_SETS.get(name, [])] = plant.state[STATE_SETS.get(name, [])]
+            if name in (MEASURED, OBSERVED, ENCODER):
+                plant.write_measured(snap.state, link_gain=0.0 if name == MEASURED else link_gain, model=twin,
+                                     link_source="encoder" if name == ENCODER else "observer")
             twin.restore(snap)
             twin.rng[0] = np.uint64(0x9E3779B97F4A7C15 + 7919 * k)    # the twin's own noise to come
             st = twin.new_stats()
@@ -155,10 +167,10 @@ def _bin_label(lo: float, hi: float) -> str:
 
 def summary(task_ids: Sequence[str], seeds: Sequence[int], length_mm: float = 200.0, *,
             by_force: bool = False, link_gain: float = LINK_GAIN,
-            load_observer_hz: float | None = None) -> list[dict]:
+            load_observer_hz: float | None = None, link_encoders: bool = False) -> list[dict]:
     """One row per (task, state set), and with ``by_force`` per mean-F_Y bin (N,
     :data:`FORCE_BINS_N`) too: ``task, state, force_bin, n, bias, rms, p99`` of the relative error
-    (``link_gain``, ``load_observer_hz``: as :func:`prediction_errors`)."""
+    (``link_gain``, ``load_observer_hz``, ``link_encoders``: as :func:`prediction_errors`)."""
     if not seeds or any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 for s in seeds):
         raise ValueError(f"seeds must be non-negative integers, got {list(seeds)}")
     rows = []
@@ -167,7 +179,7 @@ def summary(task_ids: Sequence[str], seeds: Sequence[int], length_mm: float = 20
         drive = REALISTIC_TASKS[check_choice("task_id", tid, tuple(REALISTIC_TASKS))]["drive"]
         forces: list[float] = []
         per = [prediction_errors(drive, s, length_mm, task_id=tid, force_out=forces, link_gain=link_gain,
-                                 load_observer_hz=load_observer_hz) for s in seeds]
+                                 load_observer_hz=load_observer_hz, link_encoders=link_encoders) for s in seeds]
         fy = np.asarray(forces)
         for name in per[0]:
             e = np.concatenate([p[name] for p in per])
@@ -192,11 +204,14 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"the observed set's link gain, [0, 1] (default {LINK_GAIN}, the shipped filter's)")
     ap.add_argument("--load-observer-hz", type=float, default=None, metavar="HZ",
                     help="the plant's load-observer bandwidth instead of the preset's (0: none)")
+    ap.add_argument("--link-encoders", action="store_true",
+                    help="also the 'encoder' state: the links moved toward the link encoders' reading by --link-gain "
+                         "(the traditional drive with its optional effects.secondary_link_encoders)")
     a = ap.parse_args(argv)
     tasks = a.task_id or [REALISTIC_TASK_IDS[d] for d in a.drive]
     try:
         rows = summary(tasks, a.seeds, a.length_mm, by_force=a.by_force, link_gain=a.link_gain,
-                       load_observer_hz=a.load_observer_hz)
+                       load_observer_hz=a.load_observer_hz, link_encoders=a.link_encoders)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -79,3 +79,19 @@ def test_the_observed_state_predicts_the_traditional_task_better():
     assert "observed" not in prediction_errors("dual", 0, length_mm=40.0)
     with pytest.raises(ValueError, match="link_gain"):
         prediction_errors("traditional", 0, link_gain=1.5)
+
+
+def test_the_link_encoder_state_predicts_the_traditional_task_better():
+    """eval.predictability's ``encoder`` set (measured + the links moved toward the optional link
+    encoders' reading) predicts the traditional task's next interval better than ``measured``
+    (measured, 200 mm, seeds 0 / 1 / 2: rms 1.61 / 1.99 / 2.06 % against 2.53 / 3.00 / 2.80 %),
+    and the encoders leave every other set's errors as they were (they feed no loop)."""
+    from eval.predictability import main, prediction_errors
+    e = prediction_errors("traditional", 0, link_encoders=True)
+    rms = {k: float(np.sqrt(np.mean(v ** 2))) for k, v in e.items()}
+    assert rms["encoder"] < 0.8 * rms["measured"] and rms["plant"] < rms["encoder"]
+    short = prediction_errors("traditional", 0, length_mm=40.0)
+    assert "encoder" not in short
+    with_enc = prediction_errors("traditional", 0, length_mm=40.0, link_encoders=True)
+    assert all(np.array_equal(short[k], with_enc[k]) for k in short)
+    assert main(["--link-encoders", "--link-gain", "2"]) == 2
