@@ -331,7 +331,6 @@ def main(argv: list[str] | None = None) -> None:
     if args.first_reset:
         return
     if args.filter_realistic:
-        from agents import load_policy
         floors = (None,) if args.filter_request_floor is None else (None, args.filter_request_floor)
         for tid, res in realistic_filter_cost(args.seconds, gear_sets, plausibilities=plaus,
                                               link_encoders=args.link_encoders, request_floors=floors).items():
@@ -339,13 +338,13 @@ def main(argv: list[str] | None = None) -> None:
             print(f"shipped filter cost per env step on {tid} (its own task, its shipped state source"
                   + (f", link encoders with link_gain {ENCODER_LINK_GAIN:g}" if enc else "")
                   + ", one core; the control interval is 50 ms)")
-            shipped = shipped_key(load_policy(tid).filter_spec)
+            shipped = next(iter(res))                    # realistic_filter_cost times it first
             for (gs, pl, fl), v in res.items():
                 label = "nominal gear" if not gs else f"gear_scales={','.join(f'{g:g}' for g in gs)}"
                 label += f", gear_plausibility={pl:g}" if pl else ""
                 label += f", request_floor={fl:g}" if fl is not None else ""
                 label += " (as shipped)" if (gs, pl, fl) == shipped else ""
-                print(f"  {label:52s} {v:8.2f} ms/step")
+                print(f"  {label:80s} {v:8.2f} ms/step")
         return
     if args.filter:
         for src in args.filter_state:

@@ -96,7 +96,7 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
     ``task_id`` names a realistic task of ``drive`` (default: its current one), or ``task`` gives
     a task's kwargs instead (e.g. a retired one's, ``millenv.envs.RETIRED_KWARGS``); ``force_out``,
     if given, receives each counted interval's mean F_Y (N) of the plant; ``link_gain`` is the
-    ``observed`` set's, in [0, 1]; ``load_observer_hz`` overrides the preset's
+    ``observed`` and ``encoder`` sets', in [0, 1]; ``load_observer_hz`` overrides the preset's
     ``effects.load_observer_hz``.
     """
     check_number("length_mm", length_mm, 10.0, 1000.0)
@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--length-mm", type=float, default=200.0)
     ap.add_argument("--by-force", action="store_true", help="also split the errors by the interval's mean F_Y")
     ap.add_argument("--link-gain", type=float, default=LINK_GAIN,
-                    help=f"the observed set's link gain, [0, 1] (default {LINK_GAIN}, the shipped filter's)")
+                    help=f"the observed and encoder sets' link gain, [0, 1] (default {LINK_GAIN}, the shipped filter's)")
     ap.add_argument("--load-observer-hz", type=float, default=None, metavar="HZ",
                     help="the plant's load-observer bandwidth instead of the preset's (0: none)")
     ap.add_argument("--link-encoders", action="store_true",
