@@ -205,7 +205,7 @@ def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[flo
         cfg = (dataclasses.replace(shipped.config, link_gain=ENCODER_LINK_GAIN, link_source="encoder") if encoders
                else shipped.config)
         plain = _seconds_per_step(env, pol, seconds, seed)
-        combos = [shipped_key(pol.filter_spec)] + [(tuple(gs), pl, fl) for gs, pl in
+        combos = [shipped_key(shipped.config)] + [(tuple(gs), pl, fl) for gs, pl in
                                                    zip(gear_scale_sets, plausibilities or [0.0] * len(gear_scale_sets))
                                                    for fl in request_floors]
         out[tid] = {}

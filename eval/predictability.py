@@ -73,8 +73,8 @@ def _joint(*fields: int) -> list[int]:
 _DRIVE = _joint(K.J_THP, K.J_OMP, K.J_IV, K.J_U, K.J_THL, K.J_OML, K.J_THE, K.J_OME, K.J_QE, K.J_QDE,
                 K.J_TQ, K.J_TQL)
 #: state set name -> the state-vector indices copied from the plant before each prediction
-STATE_SETS = {"model": [], "measured": [], "observed": [], "drive": _DRIVE, "drive+link": _DRIVE + _joint(K.J_Q, K.J_QD),
-              "plant": list(range(K.STATE_SIZE))}
+STATE_SETS = {"model": [], "measured": [], "observed": [], "encoder": [], "drive": _DRIVE,
+              "drive+link": _DRIVE + _joint(K.J_Q, K.J_QD), "plant": list(range(K.STATE_SIZE))}
 #: the state set that takes the CNC's view (``PassSimulator.write_measured``) instead of indices
 MEASURED = "measured"
 #: ... and the CNC's view with its load observers' link estimate (where the plant runs them)
@@ -117,9 +117,7 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
                              admissible_deviation_um=task["task"]["admissible_deviation_um"])
 
     plant, twin = sim(), sim()
-    sets = [n for n in STATE_SETS if n != OBSERVED or plant.load_observer_on]
-    if link_encoders:
-        sets.insert(sets.index("drive"), ENCODER)
+    sets = [n for n in STATE_SETS if (n != OBSERVED or plant.load_observer_on) and (n != ENCODER or link_encoders)]
     feed = float(np.sqrt(lo * hi) / 2)
     plant.reset(feed, seed=2 * seed + 1)
     twin.reset(feed, seed=2 * seed + 2)
@@ -134,7 +132,7 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
         preds = {}
         for name in sets:
             snap = own[name]
-            snap.state[STATE_SETS.get(name, [])] = plant.state[STATE_SETS.get(name, [])]
+            snap.state[STATE_SETS[name]] = plant.state[STATE_SETS[name]]
             if name in (MEASURED, OBSERVED, ENCODER):
                 plant.write_measured(snap.state, link_gain=0.0 if name == MEASURED else link_gain, model=twin,
                                      link_source="encoder" if name == ENCODER else "observer")
