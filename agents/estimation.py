@@ -17,7 +17,9 @@ every prediction, what the CNC knows of the plant's drives (``PassSimulator.writ
 its controller's own states and the resolver observers' estimates of the motor angles and
 speeds; with ``link_gain`` it also moves the links toward the angles the CNC's load-torque
 observers imply (a traditional drive's only motor-side evidence of its links), or, with
-``link_source="encoder"``, toward what optional link-side encoders read.  An ``ensemble``
+``link_source="encoder"``, toward what optional link-side encoders read (with
+``link_window_ms``, toward a line fitted to their log over the interval's end less the twin's own
+link angles, whose slope corrects the link speeds too).  An ``ensemble``
 of members propagates the model state with a draw of the sensor noise each.  ``gear_scales``
 makes the set a set of plants too: one twin per gear stiffness (a scale of the nominal), each
 with its ``ensemble`` members, so that a prediction is the worst over the stiffnesses that are
@@ -221,6 +223,14 @@ class StateEstimator:
         load-torque observers' estimate, which assumes the model's gear stiffness; ``"encoder"``,
         the link encoders' reading (``PassSimulator.link_encoder_reading``: the traditional
         drive's optional ``effects.secondary_link_encoders``, or the dual drive's own).
+    link_window_ms : int
+        With ``link_source="encoder"``: fit the encoders' reading less each member's own link
+        angles over the last this many ms of the interval (in [0, 50]; default 0: the last
+        reading alone), and move the angles ``link_gain`` of the fit's end value
+        (``PassSimulator.write_measured``).
+    link_speed_gain : float
+        With ``link_window_ms``: move the link speeds this fraction, in [0, 1] (default 0), of
+        the fit's slope.
     twin_noise : {"own", "plant"}
         The twin's sensor noise (presets with noisy sensors only): ``"own"`` (default) draws
         its own for every prediction, as a real twin must, since it cannot know the noise to
@@ -265,7 +275,8 @@ class StateEstimator:
     def __init__(self, env: Any, state_source: str = "plant", ensemble: int = 1, link_gain: float = 0.0, *,
                  link_source: str = "observer", twin_noise: str = "own", adapt: bool = True, adapt_rate: float = 0.3,
                  model_params: Any = None,
-                 gear_scales: Any = (), plausibility: float = 0.0):
+                 gear_scales: Any = (), plausibility: float = 0.0, link_window_ms: int = 0,
+                 link_speed_gain: float = 0.0):
         from millenv.params import MillingParams
         self.env = millenv_env(env)
         if model_params is not None and not isinstance(model_params, MillingParams):
@@ -281,6 +292,9 @@ class StateEstimator:
                           "set (plausibility 0) instead", UserWarning, stacklevel=2)
         self.state_source, self.ensemble, self.link_gain, self.link_source = check_state_settings(
             state_source, ensemble, link_gain, link_source)
+        from millenv.sim.simulate import check_link_fit
+        self.link_window_ms, self.link_speed_gain = check_link_fit(link_window_ms, link_speed_gain, self.link_gain,
+                                                                   self.link_source)
         self.twin_noise = check_choice("twin_noise", twin_noise, TWIN_NOISE)
         self.adapt, self.adapt_rate = bool(adapt), check_number("adapt_rate", adapt_rate, 0.0, 1.0, lo_open=True)
         if self.ensemble > 1 and self.twin_noise == "plant":
@@ -318,6 +332,9 @@ class StateEstimator:
         self._weigh_groups = self._weighing_groups()
         self._measured: np.ndarray | None = None      # the last observation's sensor means, for the weights
         self._wrec = np.zeros((1, K.REC_SIZE))        # a member's record row of the interval it is propagated
+        # a member's link angles over the end of the interval it is propagated (no rows: no fit)
+        from millenv.sim.simulate import LINK_LOG_ROWS
+        self._member_log = np.full((LINK_LOG_ROWS if self.link_window_ms > 0 else 0, K.N_JOINTS), np.nan)
         self._loglik = np.zeros(max(1, len(self.gear_scales)))
         self._msq: np.ndarray | None = None
         self.episode = 0
@@ -328,7 +345,8 @@ class StateEstimator:
         ``state_source``, ``ensemble``, ``link_gain`` and ``gear_scales``); ``kwargs``:
         ``twin_noise``, ``adapt``, ``adapt_rate``, ``model_params``."""
         return cls(env, config.state_source, config.ensemble, config.link_gain, link_source=config.link_source,
-                   gear_scales=config.gear_scales, plausibility=config.gear_plausibility, **kwargs)
+                   gear_scales=config.gear_scales, plausibility=config.gear_plausibility,
+                   link_window_ms=config.link_window_ms, link_speed_gain=config.link_speed_gain, **kwargs)
 
     # ------------------------------------------------------------------ the episode's twin
     def reset(self) -> None:
@@ -448,14 +466,19 @@ class StateEstimator:
                 twin = self._twins[k]
                 twin.restore(member)
                 self._own_noise(twin)
+                log = self._member_log
+                log.fill(np.nan)
                 try:
-                    twin.advance(steps, self._tab, stats=twin.new_stats())
+                    # the member's own link angles where the CNC logs the encoders' (a fit's model)
+                    twin.advance(steps, self._tab, stats=twin.new_stats(), link_log=log)
                 except SimulationDivergedError:
                     twin.reset(env.feed_mm_s, s0_mm=env.simulator.s_mm, seed=0)   # start over, in equilibrium
+                    log.fill(np.nan)
                 states[i] = MemberSnapshot(twin.snapshot(), k)
                 if self.state_source == "measured":
                     env.simulator.write_measured(states[i].state, link_gain=self.link_gain, model=twin,
-                                                 link_source=self.link_source)
+                                                 link_source=self.link_source, link_window_ms=self.link_window_ms,
+                                                 link_speed_gain=self.link_speed_gain, model_log=log)
             self._model_states = states
             if self.plausibility > 0.0:
                 self._propagate_and_weigh(steps)
@@ -631,4 +654,6 @@ class StateEstimator:
                 f"link_gain={self.link_gain}, link_source={self.link_source!r}, twin_noise={self.twin_noise!r}, "
                 f"adapt={self.adapt}"
                 + (f", gear_scales={self.gear_scales}" if self.gear_scales else "")
-                + (f", plausibility={self.plausibility:g}" if self.plausibility else "") + ")")
+                + (f", plausibility={self.plausibility:g}" if self.plausibility else "")
+                + (f", link_window_ms={self.link_window_ms}, link_speed_gain={self.link_speed_gain:g}"
+                   if self.link_window_ms else "") + ")")

@@ -38,7 +38,7 @@ import gymnasium as gym
 import numpy as np
 
 from millenv.sim import kernel as K
-from millenv.sim.simulate import LINK_SOURCES
+from millenv.sim.simulate import LINK_SOURCES, check_link_fit
 from millenv.validation import check_int, check_number, is_choice, shown
 
 from .estimation import MAX_ENSEMBLE, STATE_SOURCES, StateEstimator, check_gear_settings, check_state_settings, millenv_env
@@ -76,7 +76,8 @@ def _cli(flag: str, help: str, type: Any = float, metavar: str | None = None, de
 
 #: the settings a filter block holds only when they differ from their defaults (they came after
 #: the shipped blocks were written)
-LATER_SETTINGS = ("link_source", "gear_scales", "gear_plausibility", "request_floor")
+LATER_SETTINGS = ("link_source", "link_window_ms", "link_speed_gain", "gear_scales", "gear_plausibility",
+                  "request_floor")
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,13 @@ class FilterConfig:
     link_source : {"observer", "encoder"}
         With ``link_gain > 0``: the load observers' estimate (default), or the link encoders'
         reading (the traditional drive's optional ``effects.secondary_link_encoders``).
+    link_window_ms : int
+        With ``link_source="encoder"``: fit the encoders' reading less the twin's own link
+        angles over the last this many ms of every interval, in [0, 50] (default 0: the last
+        reading alone); the links move ``link_gain`` of the fit's end value.
+    link_speed_gain : float
+        In [0, 1], with ``link_window_ms``: how far the link speeds move by the fit's slope
+        (default 0).
     gear_scales : tuple of float
         Plan against a set of plants: one twin per gear stiffness scale (each in [0.5, 2], at
         most 5), each with ``ensemble`` members; an action is admissible only if it is for every
@@ -152,6 +160,13 @@ class FilterConfig:
         "--filter-link-source", "with --filter-link-gain: where the links are taken from, the load observers' estimate "
         "(default) or the link encoders (a traditional drive with effects.secondary_link_encoders, e.g. "
         "eval.compare --link-encoders)", type=None, choices=LINK_SOURCES))
+    link_window_ms: int = field(default=0, metadata=_cli(
+        "--filter-link-window", "with --filter-link-source encoder: fit the encoders' reading less the twin's links "
+        "over the last this many ms of every interval (e.g. 30; default 0: the last reading)", type=int,
+        metavar="MS"))
+    link_speed_gain: float = field(default=0.0, metadata=_cli(
+        "--filter-link-speed-gain", "with --filter-link-window: move the twin's link speeds this fraction of the fit's "
+        "slope (e.g. 0.6; default 0)", metavar="GAIN"))
     gear_scales: tuple = field(default=(), metadata=_cli(
         "--filter-gear-scales", "plan against one twin per gear stiffness scale (e.g. 0.85 1.0 1.15): an action is "
         "admissible only if it is for every one (default: the nominal gear alone)", metavar="SCALE", nargs="+"))
@@ -172,6 +187,8 @@ class FilterConfig:
                    "horizon_s": check_number("horizon_s", horizon, 0.0, 10.0, lo_open=True), "max_feed_rise": rise}
         checked.update(zip(("state_source", "ensemble", "link_gain", "link_source"),
                            check_state_settings(self.state_source, self.ensemble, self.link_gain, self.link_source)))
+        checked["link_window_ms"], checked["link_speed_gain"] = check_link_fit(
+            self.link_window_ms, self.link_speed_gain, checked["link_gain"], checked["link_source"])
         checked["gear_scales"], checked["gear_plausibility"] = check_gear_settings(
             self.gear_scales, self.gear_plausibility, checked["state_source"], name="gear_plausibility")
         if self.request_floor is not None:
@@ -352,7 +369,9 @@ class PredictiveSafetyFilter:
             raise ValueError(f"config must be a FilterConfig, a dict of its keys or None, got {shown(config)}")
         # the config's state settings and the estimator's names for them
         state = {"state_source": "state_source", "ensemble": "ensemble", "link_gain": "link_gain",
-                 "link_source": "link_source", "gear_scales": "gear_scales", "gear_plausibility": "plausibility"}
+                 "link_source": "link_source", "link_window_ms": "link_window_ms",
+                 "link_speed_gain": "link_speed_gain", "gear_scales": "gear_scales",
+                 "gear_plausibility": "plausibility"}
         if estimator is not None:
             if not isinstance(estimator, StateEstimator) or estimator.env is not self.env:
                 raise ValueError(f"estimator must be a StateEstimator of this env, got {shown(estimator)}")

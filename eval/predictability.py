@@ -2,7 +2,8 @@
 peak |delta_T| from the state it knows.
 
 ``python -m eval.predictability [--drive traditional dual] [--task-id ID ...] [--seeds 0 1 2]
-[--length-mm 200] [--by-force] [--link-gain 0.4] [--load-observer-hz HZ] [--link-encoders]``
+[--length-mm 200] [--by-force] [--link-gain 0.4] [--load-observer-hz HZ] [--link-encoders
+[--link-window-ms 30] [--fit-link-gain 0.6] [--link-speed-gain 0.6]]``
 
 A plant and its nominal twin (the same parameters, each with its own draw of the sensor noise)
 mill a random workpiece of the drive's current realistic task
@@ -22,6 +23,11 @@ with the plant's:
 * ``encoder`` (``--link-encoders``): ``measured``, and the link angles moved toward the link
   encoders' reading by ``link_gain`` (``write_measured(link_source="encoder")``; the traditional
   drive gets its optional ``effects.secondary_link_encoders``, the dual drive has them);
+* ``encoder-fit`` (``--link-encoders``): ``measured``, and a line fitted to the link encoders'
+  log over the last ``--link-window-ms`` of the interval less the twin's own link angles: the
+  angles move ``--fit-link-gain`` of its end value, the speeds ``--link-speed-gain`` of its slope
+  (``write_measured(link_window_ms=...)``; the twin's trajectory carries the links' ringing, so
+  that the fit follows the slow drift between model and plant);
 * ``drive``: every drive-side state the controller measures or holds itself (motor angles and
   speeds, the velocity observers, the speed-loop and link-loop integrators, the current-loop
   torques, the loader motor);
@@ -50,9 +56,9 @@ import numpy as np
 from millenv import params as P
 from millenv.envs import REALISTIC_TASK_IDS, REALISTIC_TASKS, realistic_task
 from millenv.sim import kernel as K
-from millenv.sim.simulate import PassSimulator
+from millenv.sim.simulate import LINK_LOG_ROWS, PassSimulator
 from millenv.sim.workpiece import random_profile
-from millenv.validation import check_choice, check_number
+from millenv.validation import check_choice, check_int, check_number
 
 __all__ = ["STATE_SETS", "FORCE_BINS_N", "prediction_errors", "main"]
 
@@ -73,7 +79,7 @@ def _joint(*fields: int) -> list[int]:
 _DRIVE = _joint(K.J_THP, K.J_OMP, K.J_IV, K.J_U, K.J_THL, K.J_OML, K.J_THE, K.J_OME, K.J_QE, K.J_QDE,
                 K.J_TQ, K.J_TQL)
 #: state set name -> the state-vector indices copied from the plant before each prediction
-STATE_SETS = {"model": [], "measured": [], "observed": [], "encoder": [], "drive": _DRIVE,
+STATE_SETS = {"model": [], "measured": [], "observed": [], "encoder": [], "encoder-fit": [], "drive": _DRIVE,
               "drive+link": _DRIVE + _joint(K.J_Q, K.J_QD), "plant": list(range(K.STATE_SIZE))}
 #: the state set that takes the CNC's view (``PassSimulator.write_measured``) instead of indices
 MEASURED = "measured"
@@ -81,17 +87,25 @@ MEASURED = "measured"
 OBSERVED = "observed"
 #: ... and the CNC's view with its link encoders' reading (``link_encoders``)
 ENCODER = "encoder"
+#: ... and the CNC's view with a line fitted to its link encoders' log over the interval's end
+ENCODER_FIT = "encoder-fit"
 #: the default link gain of ``observed`` and ``encoder``: the shipped traditional filter's
 LINK_GAIN = 0.4
+#: the defaults of ``encoder-fit``: its window (ms), its angle and its speed gain
+LINK_WINDOW_MS, FIT_LINK_GAIN, LINK_SPEED_GAIN = 30, 0.6, 0.6
 
 
 def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_id: str | None = None,
                       force_out: list | None = None, link_gain: float = LINK_GAIN,
                       load_observer_hz: float | None = None, task: dict | None = None,
-                      link_encoders: bool = False) -> dict[str, np.ndarray]:
+                      link_encoders: bool = False, fit: tuple[int, float, float] = (
+                          LINK_WINDOW_MS, FIT_LINK_GAIN, LINK_SPEED_GAIN)) -> dict[str, np.ndarray]:
     """Relative errors ``pred / true - 1`` of the twin's next-interval peak |delta_T|, per state set
     (``observed`` only where the plant runs load observers; ``encoder`` only with
-    ``link_encoders``, which gives the traditional drive its optional link encoders).
+    ``link_encoders``, which gives the traditional drive its optional link encoders; so does
+    ``encoder-fit``, which fits a line to their log, ``fit = (window_ms, angle_gain,
+    speed_gain)``, ``PassSimulator.write_measured``'s ``link_window_ms``, ``link_gain`` and
+    ``link_speed_gain``).
 
     ``task_id`` names a realistic task of ``drive`` (default: its current one), or ``task`` gives
     a task's kwargs instead (e.g. a retired one's, ``millenv.envs.RETIRED_KWARGS``); ``force_out``,
@@ -101,6 +115,9 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
     """
     check_number("length_mm", length_mm, 10.0, 1000.0)
     link_gain = check_number("link_gain", link_gain, 0.0, 1.0)
+    window = check_int("link_window_ms", fit[0], 1, 50)
+    fit_gain = check_number("fit link_gain", fit[1], 0.0, 1.0, lo_open=True)
+    speed_gain = check_number("link_speed_gain", fit[2], 0.0, 1.0)
     task = realistic_task(drive, task_id) if task is None else dict(task)
     params = P.preset(task["physics"])
     if load_observer_hz is not None:
@@ -117,12 +134,15 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
                              admissible_deviation_um=task["task"]["admissible_deviation_um"])
 
     plant, twin = sim(), sim()
-    sets = [n for n in STATE_SETS if (n != OBSERVED or plant.load_observer_on) and (n != ENCODER or link_encoders)]
+    sets = [n for n in STATE_SETS if (n != OBSERVED or plant.load_observer_on)
+            and (n not in (ENCODER, ENCODER_FIT) or link_encoders)]
     feed = float(np.sqrt(lo * hi) / 2)
     plant.reset(feed, seed=2 * seed + 1)
     twin.reset(feed, seed=2 * seed + 2)
     n = int(round(INTERVAL_S / plant.dt))
     own = {name: twin.snapshot() for name in sets}
+    # each set's twin link angles over the end of its last interval (encoder-fit's model)
+    logs = {name: np.full((LINK_LOG_ROWS, K.N_JOINTS), np.nan) for name in sets}
     tab = np.zeros(1)
     errs: dict[str, list[float]] = {name: [] for name in sets}
     k = 0
@@ -133,22 +153,25 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
         for name in sets:
             snap = own[name]
             snap.state[STATE_SETS[name]] = plant.state[STATE_SETS[name]]
-            if name in (MEASURED, OBSERVED, ENCODER):
+            if name == ENCODER_FIT:
+                plant.write_measured(snap.state, link_gain=fit_gain, model=twin, link_source="encoder",
+                                     link_window_ms=window, link_speed_gain=speed_gain, model_log=logs[name])
+            elif name in (MEASURED, OBSERVED, ENCODER):
                 plant.write_measured(snap.state, link_gain=0.0 if name == MEASURED else link_gain, model=twin,
                                      link_source="encoder" if name == ENCODER else "observer")
             twin.restore(snap)
             twin.rng[0] = np.uint64(0x9E3779B97F4A7C15 + 7919 * k)    # the twin's own noise to come
             st = twin.new_stats()
-            twin.advance(n, tab, stats=st)
+            logs[name].fill(np.nan)
+            twin.advance(n, tab, stats=st, link_log=logs[name])
             preds[name] = st[K.ST_MAX_ABS]
             own[name] = twin.snapshot()
-        sp = plant.new_stats()
-        plant.advance(n, tab, stats=sp)
-        if k >= WARMUP_INTERVALS and sp[K.ST_MAX_ABS] > 0:
+        iv = plant.run_interval(n, feed)          # as an env runs it: the CNC logs the link encoders
+        if k >= WARMUP_INTERVALS and iv.peak_abs_deviation_m > 0:
             for name in sets:
-                errs[name].append(preds[name] / sp[K.ST_MAX_ABS] - 1.0)
+                errs[name].append(preds[name] / iv.peak_abs_deviation_m - 1.0)
             if force_out is not None:
-                force_out.append(sp[K.ST_INT_FY] / sp[K.ST_TIME])
+                force_out.append(iv.mean_force_y_n)
         k += 1
     return {name: np.asarray(v) for name, v in errs.items()}
 
@@ -165,10 +188,11 @@ def _bin_label(lo: float, hi: float) -> str:
 
 def summary(task_ids: Sequence[str], seeds: Sequence[int], length_mm: float = 200.0, *,
             by_force: bool = False, link_gain: float = LINK_GAIN,
-            load_observer_hz: float | None = None, link_encoders: bool = False) -> list[dict]:
+            load_observer_hz: float | None = None, link_encoders: bool = False,
+            fit: tuple[int, float, float] = (LINK_WINDOW_MS, FIT_LINK_GAIN, LINK_SPEED_GAIN)) -> list[dict]:
     """One row per (task, state set), and with ``by_force`` per mean-F_Y bin (N,
     :data:`FORCE_BINS_N`) too: ``task, state, force_bin, n, bias, rms, p99`` of the relative error
-    (``link_gain``, ``load_observer_hz``, ``link_encoders``: as :func:`prediction_errors`)."""
+    (``link_gain``, ``load_observer_hz``, ``link_encoders``, ``fit``: as :func:`prediction_errors`)."""
     if not seeds or any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 for s in seeds):
         raise ValueError(f"seeds must be non-negative integers, got {list(seeds)}")
     rows = []
@@ -177,7 +201,8 @@ def summary(task_ids: Sequence[str], seeds: Sequence[int], length_mm: float = 20
         drive = REALISTIC_TASKS[check_choice("task_id", tid, tuple(REALISTIC_TASKS))]["drive"]
         forces: list[float] = []
         per = [prediction_errors(drive, s, length_mm, task_id=tid, force_out=forces, link_gain=link_gain,
-                                 load_observer_hz=load_observer_hz, link_encoders=link_encoders) for s in seeds]
+                                 load_observer_hz=load_observer_hz, link_encoders=link_encoders, fit=fit)
+               for s in seeds]
         fy = np.asarray(forces)
         for name in per[0]:
             e = np.concatenate([p[name] for p in per])
@@ -204,12 +229,20 @@ def main(argv: list[str] | None = None) -> int:
                     help="the plant's load-observer bandwidth instead of the preset's (0: none)")
     ap.add_argument("--link-encoders", action="store_true",
                     help="also the 'encoder' state: the links moved toward the link encoders' reading by --link-gain "
-                         "(the traditional drive with its optional effects.secondary_link_encoders)")
+                         "(the traditional drive with its optional effects.secondary_link_encoders), and the "
+                         "'encoder-fit' state: a line fitted to their log less the twin's links")
+    ap.add_argument("--link-window-ms", type=int, default=LINK_WINDOW_MS, metavar="MS",
+                    help=f"encoder-fit's window, [1, 50] ms (default {LINK_WINDOW_MS})")
+    ap.add_argument("--fit-link-gain", type=float, default=FIT_LINK_GAIN, metavar="GAIN",
+                    help=f"encoder-fit's angle gain, (0, 1] (default {FIT_LINK_GAIN})")
+    ap.add_argument("--link-speed-gain", type=float, default=LINK_SPEED_GAIN, metavar="GAIN",
+                    help=f"encoder-fit's speed gain on the fit's slope, [0, 1] (default {LINK_SPEED_GAIN})")
     a = ap.parse_args(argv)
     tasks = a.task_id or [REALISTIC_TASK_IDS[d] for d in a.drive]
     try:
         rows = summary(tasks, a.seeds, a.length_mm, by_force=a.by_force, link_gain=a.link_gain,
-                       load_observer_hz=a.load_observer_hz, link_encoders=a.link_encoders)
+                       load_observer_hz=a.load_observer_hz, link_encoders=a.link_encoders,
+                       fit=(a.link_window_ms, a.fit_link_gain, a.link_speed_gain))
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

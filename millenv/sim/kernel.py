@@ -933,12 +933,28 @@ def _record(out, rec_pos, acc, cnt, wmin, wmax, rec_n, t, s, v, dy, fxw, fyw, de
 
 # ---- the step loop -----------------------------------------------------------------------------
 
+@njit(cache=True, inline="always")
+def _log_links(st, llog, row, read, enc_step):
+    """Write the link angles into ``llog[row]`` (if ``row >= 0``): as the link encoders read
+    them (``read``: the held noise added, quantised) or the true ones."""
+    if row >= 0:
+        for j in range(N_JOINTS):
+            b = S_JOINT0 + j * S_JSTRIDE
+            llog[row, j] = _quant(st[b + J_Q] + st[b + J_NE], enc_step) if read else st[b + J_Q]
+    _keep_alive((st, llog))
+
+
 @njit(cache=True, error_model="numpy")
 def run(st, n_steps, dt, dp, fp, eff,
         node_ds, q_n, dq_n, minv_n, jac_n, g_n, cm_n, cor_n,
         wp_tab, wp_ds, feed_tab, feed_ds, ftab, tab_dh, tab_np, rtab, rng,
-        s_end, stats, out, rec_n, rec_pos):
+        s_end, stats, out, rec_n, rec_pos, llog, llog_every, llog_read):
     """Advance the system; returns ``(status, steps_done, records_written)``.
+
+    ``llog`` (rows, N_JOINTS), if it has rows, receives the link angles every ``llog_every``
+    steps over the last rows of the ``n_steps``, its last row at the end: the link encoders'
+    reading with ``llog_read`` (what a CNC logs), else the true angles (a twin's own).  Rows
+    the run does not reach (it ended early, or is shorter) are left as they were.
 
     Stops early with ``STATUS_END`` when the path position reaches ``s_end`` and with
     ``STATUS_DIVERGED`` when the deviation is not finite or exceeds ``eff[E_DIVERGE]``.
@@ -999,12 +1015,16 @@ def run(st, n_steps, dt, dp, fp, eff,
     r_c = np.zeros(RUNOUT_CHANNELS)
     v_pow_at = -1.0                               # no path speed yet
     v_pow = 0.0
+    n_llog = llog.shape[0]
+    enc_step = eff[E_ENC_STEP]
     k_last = -1
     wmin = 1e300
     wmax = -1e300
     cnt = 0
     status = STATUS_OK
     step = 0
+    if n_llog > 0 and n_steps % llog_every == 0:                  # the reading at the start
+        _log_links(st, llog, n_llog - 1 - n_steps // llog_every, llog_read, enc_step)
     while step < n_steps:
         s, v, phi = _advance_path(st, feed_tab, feed_ds, amax, ramp_t, zv_half, zv_a1, omega, dt)
         kn, f1, fr = _node(s, node_ds, n_nodes)
@@ -1065,6 +1085,8 @@ def run(st, n_steps, dt, dp, fp, eff,
         f2_max_seen = _accumulate_stats(stats, dt, dy, dcut, fxw, fyw, fzw, depth, power, v, max_torq,
                                         adm, fz_per_v, fz_max, p_max, f_max2, f2_max_seen)
         step += 1
+        if n_llog > 0 and (n_steps - step) % llog_every == 0:
+            _log_links(st, llog, n_llog - 1 - (n_steps - step) // llog_every, llog_read, enc_step)
         if rec_n > 0:
             rec_pos, cnt, wmin, wmax = _record(out, rec_pos, acc, cnt, wmin, wmax, rec_n, st[S_T], s, v,
                                                dy, fxw, fyw, depth, dcut, power)

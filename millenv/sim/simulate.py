@@ -18,7 +18,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from ..params import MechanisticCoeffs, MillingParams, preset
-from ..validation import as_float_array, check_choice, check_keys, check_number, shown
+from ..validation import as_float_array, check_choice, check_int, check_keys, check_number, shown
 from ..params import replace as replace_params
 from ..params import validate as validate_params
 from . import kernel as K
@@ -39,6 +39,52 @@ def has_link_encoders(drive: str, params: MillingParams) -> bool:
     """Whether link-side encoders read the links of ``drive`` with ``params``: the dual drive's
     own, or the traditional drive's optional ``effects.secondary_link_encoders``."""
     return bool(drive == "dual" or params.effects.secondary_link_encoders)
+
+
+def _log_line(measured: np.ndarray, model: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The least-squares line through ``measured - model`` (rows at :data:`LINK_LOG_DT_S`, the
+    last at t = 0): its value at t = 0 and its slope (per s), per column; None if a row is
+    missing (NaN)."""
+    d = measured - model
+    if not np.all(np.isfinite(d)):
+        return None
+    t = (np.arange(d.shape[0]) - (d.shape[0] - 1)) * LINK_LOG_DT_S
+    tc = t - t.mean()
+    slope = tc @ (d - d.mean(axis=0)) / float(tc @ tc)
+    return d.mean(axis=0) - slope * t.mean(), slope
+
+
+def check_link_fit(link_window_ms, link_speed_gain, link_gain: float, link_source: str) -> tuple[int, float]:
+    """The checked ``(link_window_ms, link_speed_gain)`` of a twin that fits the link encoders'
+    log (:meth:`PassSimulator.write_measured`), given the checked ``link_gain`` and
+    ``link_source``: the one check of these settings (the filter's config and state estimator
+    use it too).
+
+    Raises
+    ------
+    ValueError
+        If ``link_window_ms`` is no integer in [0, 50], ``link_speed_gain`` outside [0, 1], a
+        window without ``link_source="encoder"`` and ``link_gain > 0``, or a speed gain without
+        a window.
+    """
+    window = check_int("link_window_ms", link_window_ms, 0, int(round((LINK_LOG_ROWS - 1) * LINK_LOG_DT_S * 1e3)))
+    speed_gain = check_number("link_speed_gain", link_speed_gain, 0.0, 1.0)
+    if window > 0 and (link_source != "encoder" or link_gain == 0.0):
+        raise ValueError(f"link_window_ms = {window} fits the link encoders' log; it needs link_source 'encoder' "
+                         f"with link_gain > 0 (got {link_source!r}, link_gain {link_gain:g})")
+    if speed_gain > 0.0 and window == 0:
+        raise ValueError(f"link_speed_gain = {speed_gain:g} corrects the link speeds with the slope of a fit over "
+                         "the link encoders' log; link_window_ms is 0 (give it in [1, 50])")
+    return window, speed_gain
+
+
+#: the CNC's log of the link encoders over the end of every control interval
+#: (:attr:`PassSimulator.link_encoder_log`): one row per LINK_LOG_DT_S, the last at the interval's
+#: end.  It covers the largest window a twin fits to (:meth:`PassSimulator.write_measured`).
+LINK_LOG_DT_S = 1e-3
+LINK_LOG_ROWS = 51
+
+
 DEPTH_RANGE_MM = (0.0, 6.0)
 LENGTH_RANGE_MM = (0.0, 300.0)
 FEED_TABLE_STEP_M = 1e-4
@@ -689,10 +735,15 @@ class PassSimulator:
         # run_interval's reused buffers: the constant feed table and its one record row
         self._iv_feed = np.zeros(1)
         self._iv_rec = np.zeros((1, K.REC_SIZE))
+        # the CNC's log of the link encoders over the last interval's end (none without encoders)
+        self._llog_every = max(1, int(round(LINK_LOG_DT_S / self.dt)))
+        self._link_log = np.full((LINK_LOG_ROWS if self.link_encoders_on else 0, K.N_JOINTS), np.nan)
 
     # ------------------------------------------------------------------ set-up helpers
     #: the largest test load (N): 100 x the cutter's bending limit in the presets, beyond any cell
     EXTERNAL_FORCE_MAX_N = 1e5
+    #: the kernel's link log when none is asked for (no rows: never written)
+    _no_log = np.zeros((0, K.N_JOINTS))
 
     @classmethod
     def _check_external(cls, ext) -> dict:
@@ -859,6 +910,7 @@ class PassSimulator:
         self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = eq.force_n
         self.state = self._initial_state(v0, s0, k, eq)
         self.stats = self.new_stats()
+        self._link_log.fill(np.nan)                 # no interval run yet
 
     def _equilibrium(self, v0: float, s0: float, k: int) -> "_Equilibrium":
         """The static equilibrium the pass starts in at node ``k`` (path position ``s0``, m) and
@@ -960,6 +1012,7 @@ class PassSimulator:
         self.stats[:] = snap.stats
         self.rng[:] = snap.rng
         self.fp[K.F_INIT_X:K.F_INIT_Z + 1] = snap.init_force
+        self._link_log.fill(np.nan)                 # the log was of another state's interval
 
     @property
     def _resolver_on(self) -> bool:
@@ -1016,8 +1069,27 @@ class PassSimulator:
         step = float(self.eff[K.E_ENC_STEP])
         return step * np.floor(q / step + 0.5) if step > 0.0 else q      # the kernel's _quant
 
+    @property
+    def link_encoder_log(self) -> np.ndarray:
+        """(:data:`LINK_LOG_ROWS`, 4): the link angles (rad) the link encoders read every
+        :data:`LINK_LOG_DT_S` over the end of the last :meth:`run_interval`, the last row at its
+        end (a copy).  NaN rows are readings the log does not hold: before the first interval,
+        after :meth:`reset` or :meth:`restore` (the log was of another state), beyond an
+        interval's start, and after a diverged one.  Needs :attr:`link_encoders_on`.
+
+        Raises
+        ------
+        ValueError
+            On a traditional drive without ``effects.secondary_link_encoders``."""
+        if not self.link_encoders_on:
+            raise ValueError("link_encoder_log needs link encoders: the dual drive, or "
+                             "effects.secondary_link_encoders = True on the traditional drive (it is False here)")
+        return self._link_log.copy()
+
     def write_measured(self, state: np.ndarray, link_gain: float = 0.0,
-                       model: "PassSimulator | None" = None, link_source: str = "observer") -> None:
+                       model: "PassSimulator | None" = None, link_source: str = "observer", *,
+                       link_window_ms: int = 0, link_speed_gain: float = 0.0,
+                       model_log: np.ndarray | None = None) -> None:
         """Write what the cell's CNC knows of this plant's drives into ``state``, a digital
         twin's state vector of the same layout: the controller's own states (speed- and
         link-loop integrators, the motor- and link-angle observers, the current loops' torques)
@@ -1037,7 +1109,22 @@ class PassSimulator:
 
         ``link_source="encoder"`` moves them toward :meth:`link_encoder_reading` instead, the
         link encoders' angles (it needs :attr:`link_encoders_on`): they measure the links
-        whatever the gear's stiffness, which the load observer's estimate assumes."""
+        whatever the gear's stiffness, which the load observer's estimate assumes.
+
+        ``link_window_ms`` > 0 (with ``link_source="encoder"``, an integer in [1, 50]) fits a
+        line to the encoders' reading less the twin's own link angles over the last
+        ``link_window_ms`` of the interval (:attr:`link_encoder_log` against ``model_log``, the
+        twin's true link angles at the same times, ``advance(link_log=...)``): the link angles
+        move ``link_gain`` of the line's value at the end, and the link speeds
+        ``link_speed_gain`` (in [0, 1]) of its slope.  The twin's trajectory carries the links'
+        ringing, which a difference of readings cannot follow, so that what is left to fit is
+        the slow drift between model and plant; fitting many readings also averages the
+        encoder's quantisation.  On the traditional realistic task with the optional encoders,
+        only the column's speed moves the next interval's peak (the one joint that moves the
+        tool normal to the path), and a 30 ms window at gains 0.6 and 0.6 predicts it as well
+        as the true link speeds do (``python -m eval.predictability --link-encoders``).  Where the log lacks a reading of the window
+        (an interval shorter than it, the pass's first), the last reading is used instead, for
+        the angles only."""
         if not isinstance(state, np.ndarray) or state.shape != self.state.shape:
             raise ValueError(f"write_measured needs a state vector of shape {self.state.shape}")
         link_gain = check_number("link_gain", link_gain, 0.0, 1.0)
@@ -1049,6 +1136,12 @@ class PassSimulator:
         elif link_gain > 0.0 and not self.load_observer_on:
             raise ValueError(f"link_gain = {link_gain:g} needs the CNC's load-torque observer "
                              "(effects.load_observer_hz > 0, traditional drive with a resolver)")
+        window, link_speed_gain = check_link_fit(link_window_ms, link_speed_gain, link_gain, link_source)
+        rows = int(round(window * 1e-3 / LINK_LOG_DT_S)) + 1
+        if window > 0 and not (isinstance(model_log, np.ndarray) and model_log.ndim == 2
+                               and model_log.shape[0] >= rows and model_log.shape[1] == K.N_JOINTS):
+            raise ValueError(f"link_window_ms = {window} needs model_log, the twin's link angles over the "
+                             f"window: an array of shape (>= {rows}, {K.N_JOINTS}), got {np.shape(model_log)}")
         st, motor_obs = self.state, self._resolver_on
         for j in range(K.N_JOINTS):
             b = K.S_JOINT0 + j * K.S_JSTRIDE
@@ -1057,12 +1150,17 @@ class PassSimulator:
             state[b + K.J_THP] = st[b + (K.J_THE if motor_obs else K.J_THP)]
             state[b + K.J_OMP] = st[b + (K.J_OME if motor_obs else K.J_OMP)]
         if link_gain > 0.0:
-            # the angle only: the estimate's speed (rotor speed less the wind-up rate) is noisier
-            # than the twin's own (traditional drive, realistic task, module docstring)
-            q = self.link_encoder_reading() if link_source == "encoder" else self.link_estimate(model)[0]
-            for j in range(K.N_JOINTS):
-                b = K.S_JOINT0 + j * K.S_JSTRIDE
-                state[b + K.J_Q] += link_gain * (q[j] - state[b + K.J_Q])
+            bq = K.S_JOINT0 + np.arange(K.N_JOINTS) * K.S_JSTRIDE + K.J_Q
+            fit = _log_line(self._link_log[-rows:], model_log[-rows:]) if window > 0 else None
+            if fit is not None:
+                offset, slope = fit
+                state[bq] += link_gain * offset
+                state[bq + (K.J_QD - K.J_Q)] += link_speed_gain * slope
+            else:
+                # the angle only: the estimate's speed (rotor speed less the wind-up rate) is noisier
+                # than the twin's own (traditional drive, realistic task, docstring)
+                q = self.link_encoder_reading() if link_source == "encoder" else self.link_estimate(model)[0]
+                state[bq] += link_gain * (q - state[bq])
 
     @property
     def feed_zv_half_s(self) -> float:
@@ -1113,11 +1211,16 @@ class PassSimulator:
 
     def advance(self, n_steps: int, feed_tab: np.ndarray, *, stats: np.ndarray | None = None,
                 record: np.ndarray | None = None, rec_pos: int = 0,
-                s_end_mm: float | None = None, record_n: int | None = None) -> tuple[int, int, int]:
+                s_end_mm: float | None = None, record_n: int | None = None,
+                link_log: np.ndarray | None = None, link_log_read: bool = False) -> tuple[int, int, int]:
         """Advance up to ``n_steps``; returns ``(status, steps_done, records_written_until)``.
 
         ``record`` rows are means over ``record_n`` steps (default ``rec_n``, the
-        ``sim.record_dt_s`` window).
+        ``sim.record_dt_s`` window).  ``link_log``, a float array of shape (rows, 4), receives
+        the link angles (rad) every :data:`LINK_LOG_DT_S` over the last rows of the
+        ``n_steps``, its last row at the end: as the link encoders read them
+        (``link_log_read``, which needs :attr:`link_encoders_on`) or the true ones; rows the
+        run does not reach are left as they were.
 
         Raises
         ------
@@ -1128,10 +1231,19 @@ class PassSimulator:
         out = np.zeros((0, K.REC_SIZE)) if record is None else record
         rec_n = (self.rec_n if record_n is None else int(record_n)) if record is not None else 0
         s_end = (self.length_mm if s_end_mm is None else s_end_mm) * 1e-3
+        if link_log is None:
+            link_log = self._no_log
+        elif not (isinstance(link_log, np.ndarray) and link_log.dtype == np.float64 and link_log.ndim == 2
+                  and link_log.shape[1] == K.N_JOINTS and link_log.flags.c_contiguous):
+            raise ValueError(f"link_log must be a C-contiguous float64 array of shape (rows, {K.N_JOINTS}), got "
+                             f"{getattr(link_log, 'dtype', type(link_log).__name__)} {np.shape(link_log)}")
+        if link_log_read and not self.link_encoders_on:
+            raise ValueError("link_log_read needs link encoders: the dual drive, or "
+                             "effects.secondary_link_encoders = True on the traditional drive")
         status, done, pos = K.run(self.state, int(n_steps), self.dt, self.dp, self.fp, self.eff,
                                   *self._nodes, self.wp_tab, self.wp_ds, feed_tab, FEED_TABLE_STEP_M,
                                   self.ftab, self.tab_dh, self.ftab.shape[1], self.rtab, self.rng, s_end, stats, out,
-                                  rec_n, rec_pos)
+                                  rec_n, rec_pos, link_log, self._llog_every, bool(link_log_read))
         if status == K.STATUS_DIVERGED:
             raise SimulationDivergedError(
                 f"simulation diverged at t = {self.state[K.S_T]:.4f} s, x = {self.s_mm:.2f} mm "
@@ -1171,13 +1283,16 @@ class PassSimulator:
         s0 = self.s_mm
         part = self.new_stats()
         self._iv_feed[0] = feed_mm_s * 1e-3
+        log = self._link_log
+        log.fill(np.nan)                            # rows the interval does not reach stay unknown
         try:
             # one record row of n_steps: the interval's means
             status, _, pos = self.advance(n_steps, self._iv_feed, stats=part, record=self._iv_rec,
-                                          record_n=n_steps)
+                                          record_n=n_steps, link_log=log, link_log_read=log.shape[0] > 0)
             diverged = False
         except SimulationDivergedError:
             status, pos, diverged = K.STATUS_DIVERGED, 0, True   # the record row is incomplete
+            log.fill(np.nan)                                     # ... and so is the log
         merge_stats(self.stats, part)
         if pos > 0:
             r = self._iv_rec[0]

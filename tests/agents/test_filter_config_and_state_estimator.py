@@ -52,9 +52,10 @@ def test_from_dict_reads_a_shipped_block_and_to_dict_round_trips(file):
     c = FilterConfig.from_dict(spec)
     d = c.to_dict()
     assert {k: d[k] for k in spec} == spec                 # the block as written, gear_scales a list
-    # the link source, the gear settings and the floor only when set: a block without them is what
-    # it was before they existed
-    later = {"link_source", "gear_scales", "gear_plausibility", "request_floor"} - set(spec)
+    # the link source and fit, the gear settings and the floor only when set: a block without them
+    # is what it was before they existed
+    later = {"link_source", "link_window_ms", "link_speed_gain", "gear_scales", "gear_plausibility",
+             "request_floor"} - set(spec)
     assert d["class"] == "agents.PredictiveSafetyFilter" and set(d) == {"class", *FilterConfig.keys()} - later
     assert FilterConfig.from_dict(d) == c and FilterConfig.from_dict(json.loads(json.dumps(d))) == c
     custom = FilterConfig(margin=0.9, horizon_s=0.7, state_source="measured", max_feed_rise=0.05, ensemble=3,
@@ -64,7 +65,7 @@ def test_from_dict_reads_a_shipped_block_and_to_dict_round_trips(file):
 
 def test_from_dict_names_the_config_the_key_and_the_allowed_keys():
     keys = (r"\['margin', 'horizon_s', 'state_source', 'max_feed_rise', 'ensemble', 'link_gain', 'link_source', "
-            r"'gear_scales', 'gear_plausibility', 'request_floor'\]")
+            r"'link_window_ms', 'link_speed_gain', 'gear_scales', 'gear_plausibility', 'request_floor'\]")
     with pytest.raises(ValueError, match=rf"FilterConfig: unknown key 'adapt_rate'; the keys are {keys}"):
         FilterConfig.from_dict({"class": "agents.PredictiveSafetyFilter", "margin": 0.98, "adapt_rate": 0.3})
     with pytest.raises(ValueError, match=rf"FilterConfig: ensemble must be an integer in \[1, 16\], got 'two'.*{keys}"):
