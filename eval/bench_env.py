@@ -43,7 +43,7 @@ from millenv.envs.milling_feed import MillingFeedEnv
 from millenv.validation import check_int, check_number
 
 from .bench import pin_to_core
-from .suites import ENCODER_LINK_GAIN, LINK_ENCODER_PARAMS
+from .suites import ENCODER_FIT, ENCODER_LINK_GAIN, LINK_ENCODER_PARAMS
 
 
 def steps_per_second(env, seconds: float, seed: int = 0, warmup: int = 50) -> float:
@@ -183,14 +183,16 @@ def _with_encoders(task_id: str, link_encoders: bool) -> bool:
 
 def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[float]] = ((),),
                           seed: int = 0, plausibilities: Sequence[float] | None = None,
-                          link_encoders: bool = False, request_floors: Sequence[float | None] = (None,)) -> dict:
+                          link_encoders: bool = False, request_floors: Sequence[float | None] = (None,),
+                          link_fit: bool = False) -> dict:
     """Wall time (ms) per env step of each realistic task's shipped filter (its checks only: the
     step with the filter less the policy's step alone), on the task itself, for each set of
     gear stiffness scales in ``gear_scale_sets`` (() : the nominal gear alone), each with its
     ``gear_plausibility`` from ``plausibilities`` (default 0), and as shipped (:func:`shipped_key`).
     With ``link_encoders`` the traditional task's plant has its optional link encoders and each
     filter takes its links from them (``link_source="encoder"``, ``link_gain``
-    :data:`ENCODER_LINK_GAIN`).  Each set is timed with each of ``request_floors`` (None: no
+    :data:`ENCODER_LINK_GAIN`; with ``link_fit`` they fit the encoders' log instead,
+    :data:`~eval.suites.ENCODER_FIT`).  Each set is timed with each of ``request_floors`` (None: no
     floor).  Returns ``{task_id: {(set, plausibility, floor): ms}}``, the shipped settings first."""
     import dataclasses
 
@@ -202,8 +204,8 @@ def realistic_filter_cost(seconds: float, gear_scale_sets: Sequence[Sequence[flo
         encoders = _with_encoders(tid, link_encoders)
         env = pol.make_env(**({"params": dict(LINK_ENCODER_PARAMS)} if encoders else {}))
         shipped = pol.controller(env)
-        cfg = (dataclasses.replace(shipped.config, link_gain=ENCODER_LINK_GAIN, link_source="encoder") if encoders
-               else shipped.config)
+        link = ENCODER_FIT if link_fit else {"link_gain": ENCODER_LINK_GAIN}
+        cfg = dataclasses.replace(shipped.config, link_source="encoder", **link) if encoders else shipped.config
         plain = _seconds_per_step(env, pol, seconds, seed)
         combos = [shipped_key(shipped.config)] + [(tuple(gs), pl, fl) for gs, pl in
                                                    zip(gear_scale_sets, plausibilities or [0.0] * len(gear_scale_sets))
@@ -292,10 +294,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--link-encoders", action="store_true",
                     help="with --filter-realistic: the traditional task's plant with its optional link encoders, "
                          "each filter taking its links from them")
+    ap.add_argument("--link-fit", action="store_true",
+                    help="with --link-encoders: each filter fits the encoders' log (eval.suites.ENCODER_FIT: "
+                         + ", ".join(f"{k} {v:g}" for k, v in ENCODER_FIT.items()) + ")")
     ap.add_argument("--filter-request-floor", type=float, default=None, metavar="FRACTION",
                     help="with --filter-realistic: time every set also with this request floor "
                          "(FilterConfig.request_floor)")
     args = ap.parse_args(argv)
+    if args.link_fit and not (args.link_encoders and args.filter_realistic):
+        ap.error("--link-fit fits the link encoders' log: give it with --filter-realistic --link-encoders")
     if args.filter_request_floor is not None:
         from agents import FilterConfig
         try:
@@ -333,10 +340,12 @@ def main(argv: list[str] | None = None) -> None:
     if args.filter_realistic:
         floors = (None,) if args.filter_request_floor is None else (None, args.filter_request_floor)
         for tid, res in realistic_filter_cost(args.seconds, gear_sets, plausibilities=plaus,
-                                              link_encoders=args.link_encoders, request_floors=floors).items():
+                                              link_encoders=args.link_encoders, request_floors=floors,
+                                              link_fit=args.link_fit).items():
             enc = _with_encoders(tid, args.link_encoders)
             print(f"shipped filter cost per env step on {tid} (its own task, its shipped state source"
-                  + (f", link encoders with link_gain {ENCODER_LINK_GAIN:g}" if enc else "")
+                  + ((", link encoders fitted with " + ", ".join(f"{k} {v:g}" for k, v in ENCODER_FIT.items())
+                      if args.link_fit else f", link encoders with link_gain {ENCODER_LINK_GAIN:g}") if enc else "")
                   + ", one core; the control interval is 50 ms)")
             shipped = next(iter(res))                    # realistic_filter_cost times it first
             for (gs, pl, fl), v in res.items():

@@ -60,6 +60,8 @@ from millenv.sim.simulate import LINK_LOG_ROWS, PassSimulator
 from millenv.sim.workpiece import random_profile
 from millenv.validation import check_choice, check_int, check_number
 
+from .suites import ENCODER_FIT as FIT_SETTINGS
+
 __all__ = ["STATE_SETS", "FORCE_BINS_N", "prediction_errors", "main"]
 
 #: per-interval log-normal step of the feed walk
@@ -92,7 +94,8 @@ ENCODER_FIT = "encoder-fit"
 #: the default link gain of ``observed`` and ``encoder``: the shipped traditional filter's
 LINK_GAIN = 0.4
 #: the defaults of ``encoder-fit``: its window (ms), its angle and its speed gain
-LINK_WINDOW_MS, FIT_LINK_GAIN, LINK_SPEED_GAIN = 30, 0.6, 0.6
+LINK_WINDOW_MS, FIT_LINK_GAIN, LINK_SPEED_GAIN = (FIT_SETTINGS[k] for k in ("link_window_ms", "link_gain",
+                                                                          "link_speed_gain"))
 
 
 def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_id: str | None = None,

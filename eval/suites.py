@@ -22,7 +22,7 @@ from millenv.sim.workpiece import HELDOUT_KINDS, heldout_profile
 __all__ = ["DRIVES", "ENV_IDS", "SCENARIOS", "HELDOUT_SCENARIOS", "REALISTIC_SCENARIOS", "SUITES", "SEEDED",
            "DEPTH_VARYING", "SUITE_DRAWS", "SKIPPED_CASES", "TASK_KEYS", "scenario_workpiece",
            "feedmin_admissible", "parse_mismatch", "plant_kwargs", "true_plant_kwargs", "LINK_ENCODER_PARAMS",
-           "ENCODER_LINK_GAIN"]
+           "ENCODER_LINK_GAIN", "ENCODER_FIT"]
 
 DRIVES = ("traditional", "dual")
 ENV_IDS = {"traditional": "millenv/RoboticMilling-Traditional-v0", "dual": "millenv/RoboticMilling-DualMotor-v0"}
@@ -145,6 +145,9 @@ def parse_mismatch(items: Sequence[str] | dict | None) -> dict:
 LINK_ENCODER_PARAMS = {"effects.secondary_link_encoders": True}
 #: the traditional realistic filter's ``link_gain`` with ``link_source="encoder"`` (docs/safe-control.md)
 ENCODER_LINK_GAIN = 0.4
+#: ... and its settings when it fits the encoders' log (``FilterConfig.link_window_ms``), chosen on
+#: ``eval.predictability``'s walks (docs/safe-control.md, "State sources")
+ENCODER_FIT = {"link_gain": 0.6, "link_window_ms": 30, "link_speed_gain": 0.6}
 
 
 def true_plant_kwargs(kw: dict, mismatch: dict) -> dict:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 V2 = "millenv/RoboticMilling-Traditional-MRR-v2"
@@ -44,3 +45,28 @@ def test_bench_env_gear_scale_sets_are_validated_and_timed(capsys):
         with pytest.raises(SystemExit):
             bench_env.main(["--filter-realistic", "--seconds", "0.01", "--filter-request-floor", bad])
         assert "--filter-request-floor" in capsys.readouterr().err
+
+
+def test_bench_env_times_the_encoder_fit_and_refuses_it_without_encoders(capsys, monkeypatch):
+    """``--link-fit`` runs the traditional task's filters with ENCODER_FIT on the plant with link
+    encoders (each filter ran: its config has the fit); without ``--link-encoders`` it is refused."""
+    from agents import PredictiveSafetyFilter
+    from eval import bench_env
+    from eval.suites import ENCODER_FIT
+    with pytest.raises(SystemExit):
+        bench_env.main(["--filter-realistic", "--seconds", "0.01", "--link-fit"])
+    assert "--link-fit" in capsys.readouterr().err
+    seen = []
+    init = PredictiveSafetyFilter.__init__
+
+    def spy(self, *a, **kw):
+        init(self, *a, **kw)
+        seen.append((self.env.drive, self.config))
+    monkeypatch.setattr(PredictiveSafetyFilter, "__init__", spy)
+    res = bench_env.realistic_filter_cost(0.02, link_encoders=True, link_fit=True)
+    assert len(res) == 2 and all(np.isfinite(v) for r in res.values() for v in r.values())
+    trad = [c for d, c in seen if d == "traditional"][1:]         # the first: the shipped controller, read
+    assert trad and all(c.link_source == "encoder" and c.link_window_ms == ENCODER_FIT["link_window_ms"]
+                        and c.link_speed_gain == ENCODER_FIT["link_speed_gain"]
+                        and c.link_gain == ENCODER_FIT["link_gain"] for c in trad)
+    assert all(c.link_window_ms == 0 for d, c in seen if d == "dual")
