@@ -284,12 +284,6 @@ class StateEstimator:
         self.model_params = model_params
         self.gear_scales, self.plausibility = check_gear_settings(gear_scales, plausibility, state_source)
         self._link_channel = has_link_encoders(self.env)      # the weights read the link encoders
-        if self.plausibility > 0.0 and not self._link_channel:
-            # measured: on the traditional realistic task the material and the stiffness confound
-            warnings.warn(f"plausibility = {self.plausibility:g} on the {self.env.drive} drive: the gear weights are "
-                          "not reliable there (the material estimate and the stiffness explain the same readings; "
-                          "docs/safe-control.md, 'A robust twin set over the gear stiffness'); plan against the whole "
-                          "set (plausibility 0) instead", UserWarning, stacklevel=2)
         self.state_source, self.ensemble, self.link_gain, self.link_source = check_state_settings(
             state_source, ensemble, link_gain, link_source)
         from millenv.sim.simulate import check_link_fit
@@ -316,6 +310,13 @@ class StateEstimator:
         if self.state_source != "plant" and self.twin_noise == "plant":
             raise ValueError('twin_noise="plant" replays the plant\'s noise from its snapshot; '
                              f'state_source={self.state_source!r} takes no plant snapshot (use twin_noise="own")')
+        if self.plausibility > 0.0 and not self._link_channel:
+            # after the errors: a setting refused is not warned about too.  Measured: on the
+            # traditional realistic task the material and the stiffness confound
+            warnings.warn(f"plausibility = {self.plausibility:g} on the {self.env.drive} drive: the gear weights are "
+                          "not reliable there (the material estimate and the stiffness explain the same readings; "
+                          "docs/safe-control.md, 'A robust twin set over the gear stiffness'); plan against the whole "
+                          "set (plausibility 0) instead", UserWarning, stacklevel=2)
         names = list(self.env.obs_names)
         self._i_force = names.index("force_y") if "force_y" in names else None
         self._i_dev = names.index("dev_peak") if "dev_peak" in names else None
