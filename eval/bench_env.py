@@ -45,6 +45,9 @@ from millenv.validation import check_int, check_number
 from .bench import pin_to_core
 from .suites import ENCODER_FIT, ENCODER_LINK_GAIN, LINK_ENCODER_PARAMS
 
+#: ``ENCODER_FIT`` as the help and the report spell it
+_FIT_LABEL = ", ".join(f"{k} {v:g}" for k, v in ENCODER_FIT.items())
+
 
 def steps_per_second(env, seconds: float, seed: int = 0, warmup: int = 50) -> float:
     """Env steps/s of ``env`` under a seeded random policy, resetting at the end of each pass,
@@ -295,8 +298,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="with --filter-realistic: the traditional task's plant with its optional link encoders, "
                          "each filter taking its links from them")
     ap.add_argument("--link-fit", action="store_true",
-                    help="with --link-encoders: each filter fits the encoders' log (eval.suites.ENCODER_FIT: "
-                         + ", ".join(f"{k} {v:g}" for k, v in ENCODER_FIT.items()) + ")")
+                    help=f"with --link-encoders: each filter fits the encoders' log (eval.suites.ENCODER_FIT: {_FIT_LABEL})")
     ap.add_argument("--filter-request-floor", type=float, default=None, metavar="FRACTION",
                     help="with --filter-realistic: time every set also with this request floor "
                          "(FilterConfig.request_floor)")
@@ -344,8 +346,8 @@ def main(argv: list[str] | None = None) -> None:
                                               link_fit=args.link_fit).items():
             enc = _with_encoders(tid, args.link_encoders)
             print(f"shipped filter cost per env step on {tid} (its own task, its shipped state source"
-                  + ((", link encoders fitted with " + ", ".join(f"{k} {v:g}" for k, v in ENCODER_FIT.items())
-                      if args.link_fit else f", link encoders with link_gain {ENCODER_LINK_GAIN:g}") if enc else "")
+                  + ((f", link encoders fitted with {_FIT_LABEL}" if args.link_fit
+                      else f", link encoders with link_gain {ENCODER_LINK_GAIN:g}") if enc else "")
                   + ", one core; the control interval is 50 ms)")
             shipped = next(iter(res))                    # realistic_filter_cost times it first
             for (gs, pl, fl), v in res.items():

@@ -56,9 +56,9 @@ import numpy as np
 from millenv import params as P
 from millenv.envs import REALISTIC_TASK_IDS, REALISTIC_TASKS, realistic_task
 from millenv.sim import kernel as K
-from millenv.sim.simulate import LINK_LOG_ROWS, PassSimulator
+from millenv.sim.simulate import LINK_LOG_ROWS, MAX_LINK_WINDOW_MS, PassSimulator, check_link_fit
 from millenv.sim.workpiece import random_profile
-from millenv.validation import check_choice, check_int, check_number
+from millenv.validation import check_choice, check_number
 
 from .suites import ENCODER_FIT as FIT_SETTINGS
 
@@ -118,9 +118,11 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
     """
     check_number("length_mm", length_mm, 10.0, 1000.0)
     link_gain = check_number("link_gain", link_gain, 0.0, 1.0)
-    window = check_int("link_window_ms", fit[0], 1, 50)
     fit_gain = check_number("fit link_gain", fit[1], 0.0, 1.0, lo_open=True)
-    speed_gain = check_number("link_speed_gain", fit[2], 0.0, 1.0)
+    window, speed_gain = check_link_fit(fit[0], fit[2], fit_gain, "encoder")
+    if window == 0:
+        raise ValueError(f"link_window_ms must be an integer in [1, {MAX_LINK_WINDOW_MS}] for the encoder-fit set, "
+                         "got 0")
     task = realistic_task(drive, task_id) if task is None else dict(task)
     params = P.preset(task["physics"])
     if load_observer_hz is not None:
@@ -144,8 +146,8 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
     twin.reset(feed, seed=2 * seed + 2)
     n = int(round(INTERVAL_S / plant.dt))
     own = {name: twin.snapshot() for name in sets}
-    # each set's twin link angles over the end of its last interval (encoder-fit's model)
-    logs = {name: np.full((LINK_LOG_ROWS, K.N_JOINTS), np.nan) for name in sets}
+    # encoder-fit's twin link angles over the end of its last interval (the fit's model)
+    fit_log = np.full((LINK_LOG_ROWS, K.N_JOINTS), np.nan)
     tab = np.zeros(1)
     errs: dict[str, list[float]] = {name: [] for name in sets}
     k = 0
@@ -158,15 +160,16 @@ def prediction_errors(drive: str, seed: int, length_mm: float = 200.0, *, task_i
             snap.state[STATE_SETS[name]] = plant.state[STATE_SETS[name]]
             if name == ENCODER_FIT:
                 plant.write_measured(snap.state, link_gain=fit_gain, model=twin, link_source="encoder",
-                                     link_window_ms=window, link_speed_gain=speed_gain, model_log=logs[name])
+                                     link_window_ms=window, link_speed_gain=speed_gain, model_log=fit_log)
             elif name in (MEASURED, OBSERVED, ENCODER):
                 plant.write_measured(snap.state, link_gain=0.0 if name == MEASURED else link_gain, model=twin,
                                      link_source="encoder" if name == ENCODER else "observer")
             twin.restore(snap)
             twin.rng[0] = np.uint64(0x9E3779B97F4A7C15 + 7919 * k)    # the twin's own noise to come
             st = twin.new_stats()
-            logs[name].fill(np.nan)
-            twin.advance(n, tab, stats=st, link_log=logs[name])
+            if name == ENCODER_FIT:
+                fit_log.fill(np.nan)
+            twin.advance(n, tab, stats=st, link_log=fit_log if name == ENCODER_FIT else None)
             preds[name] = st[K.ST_MAX_ABS]
             own[name] = twin.snapshot()
         iv = plant.run_interval(n, feed)          # as an env runs it: the CNC logs the link encoders

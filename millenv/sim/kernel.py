@@ -934,13 +934,17 @@ def _record(out, rec_pos, acc, cnt, wmin, wmax, rec_n, t, s, v, dy, fxw, fyw, de
 # ---- the step loop -----------------------------------------------------------------------------
 
 @njit(cache=True, inline="always")
-def _log_links(st, llog, row, read, enc_step):
-    """Write the link angles into ``llog[row]`` (if ``row >= 0``): as the link encoders read
-    them (``read``: the held noise added, quantised) or the true ones."""
-    if row >= 0:
-        for j in range(N_JOINTS):
-            b = S_JOINT0 + j * S_JSTRIDE
-            llog[row, j] = _quant(st[b + J_Q] + st[b + J_NE], enc_step) if read else st[b + J_Q]
+def _log_links(st, llog, left, every, read, enc_step):
+    """With ``left`` steps of the run to go: if a row of ``llog`` is due (every ``every``
+    steps, the last at the end) and the log reaches back that far, write the link angles
+    into it, as the link encoders read them (``read``: the held noise added, quantised) or
+    the true ones."""
+    if llog.shape[0] > 0 and left % every == 0:        # no log (the hot path's case): one test
+        row = llog.shape[0] - 1 - left // every
+        if row >= 0:
+            for j in range(N_JOINTS):
+                b = S_JOINT0 + j * S_JSTRIDE
+                llog[row, j] = _quant(st[b + J_Q] + st[b + J_NE], enc_step) if read else st[b + J_Q]
     _keep_alive((st, llog))
 
 
@@ -1015,7 +1019,6 @@ def run(st, n_steps, dt, dp, fp, eff,
     r_c = np.zeros(RUNOUT_CHANNELS)
     v_pow_at = -1.0                               # no path speed yet
     v_pow = 0.0
-    n_llog = llog.shape[0]
     enc_step = eff[E_ENC_STEP]
     k_last = -1
     wmin = 1e300
@@ -1023,8 +1026,7 @@ def run(st, n_steps, dt, dp, fp, eff,
     cnt = 0
     status = STATUS_OK
     step = 0
-    if n_llog > 0 and n_steps % llog_every == 0:                  # the reading at the start
-        _log_links(st, llog, n_llog - 1 - n_steps // llog_every, llog_read, enc_step)
+    _log_links(st, llog, n_steps, llog_every, llog_read, enc_step)        # the reading at the start
     while step < n_steps:
         s, v, phi = _advance_path(st, feed_tab, feed_ds, amax, ramp_t, zv_half, zv_a1, omega, dt)
         kn, f1, fr = _node(s, node_ds, n_nodes)
@@ -1085,8 +1087,7 @@ def run(st, n_steps, dt, dp, fp, eff,
         f2_max_seen = _accumulate_stats(stats, dt, dy, dcut, fxw, fyw, fzw, depth, power, v, max_torq,
                                         adm, fz_per_v, fz_max, p_max, f_max2, f2_max_seen)
         step += 1
-        if n_llog > 0 and (n_steps - step) % llog_every == 0:
-            _log_links(st, llog, n_llog - 1 - (n_steps - step) // llog_every, llog_read, enc_step)
+        _log_links(st, llog, n_steps - step, llog_every, llog_read, enc_step)
         if rec_n > 0:
             rec_pos, cnt, wmin, wmax = _record(out, rec_pos, acc, cnt, wmin, wmax, rec_n, st[S_T], s, v,
                                                dy, fxw, fyw, depth, dcut, power)

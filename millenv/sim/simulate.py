@@ -41,6 +41,15 @@ def has_link_encoders(drive: str, params: MillingParams) -> bool:
     return bool(drive == "dual" or params.effects.secondary_link_encoders)
 
 
+#: the CNC's log of the link encoders over the end of every control interval
+#: (:attr:`PassSimulator.link_encoder_log`): one row per LINK_LOG_DT_S, the last at the interval's
+#: end.  It covers the largest window a twin fits to (:meth:`PassSimulator.write_measured`).
+LINK_LOG_DT_S = 1e-3
+LINK_LOG_ROWS = 51
+#: the longest window a twin may fit to the log (ms)
+MAX_LINK_WINDOW_MS = int(round((LINK_LOG_ROWS - 1) * LINK_LOG_DT_S * 1e3))
+
+
 def _log_line(measured: np.ndarray, model: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """The least-squares line through ``measured - model`` (rows at :data:`LINK_LOG_DT_S`, the
     last at t = 0): its value at t = 0 and its slope (per s), per column; None if a row is
@@ -63,26 +72,21 @@ def check_link_fit(link_window_ms, link_speed_gain, link_gain: float, link_sourc
     Raises
     ------
     ValueError
-        If ``link_window_ms`` is no integer in [0, 50], ``link_speed_gain`` outside [0, 1], a
-        window without ``link_source="encoder"`` and ``link_gain > 0``, or a speed gain without
-        a window.
+        If ``link_window_ms`` is no integer in [0, :data:`MAX_LINK_WINDOW_MS`],
+        ``link_speed_gain`` outside [0, 1], a window without ``link_source="encoder"`` and
+        ``link_gain > 0``, or a speed gain without a window.
     """
-    window = check_int("link_window_ms", link_window_ms, 0, int(round((LINK_LOG_ROWS - 1) * LINK_LOG_DT_S * 1e3)))
+    window = check_int("link_window_ms", link_window_ms, 0, MAX_LINK_WINDOW_MS)
     speed_gain = check_number("link_speed_gain", link_speed_gain, 0.0, 1.0)
     if window > 0 and (link_source != "encoder" or link_gain == 0.0):
         raise ValueError(f"link_window_ms = {window} fits the link encoders' log; it needs link_source 'encoder' "
                          f"with link_gain > 0 (got {link_source!r}, link_gain {link_gain:g})")
     if speed_gain > 0.0 and window == 0:
         raise ValueError(f"link_speed_gain = {speed_gain:g} corrects the link speeds with the slope of a fit over "
-                         "the link encoders' log; link_window_ms is 0 (give it in [1, 50])")
+                         f"the link encoders' log; link_window_ms is 0 (give it in [1, {MAX_LINK_WINDOW_MS}])")
     return window, speed_gain
 
 
-#: the CNC's log of the link encoders over the end of every control interval
-#: (:attr:`PassSimulator.link_encoder_log`): one row per LINK_LOG_DT_S, the last at the interval's
-#: end.  It covers the largest window a twin fits to (:meth:`PassSimulator.write_measured`).
-LINK_LOG_DT_S = 1e-3
-LINK_LOG_ROWS = 51
 
 
 DEPTH_RANGE_MM = (0.0, 6.0)
@@ -1061,9 +1065,7 @@ class PassSimulator:
         ------
         ValueError
             On a traditional drive without ``effects.secondary_link_encoders``."""
-        if not self.link_encoders_on:
-            raise ValueError("link_encoder_reading needs link encoders: the dual drive, or "
-                             "effects.secondary_link_encoders = True on the traditional drive (it is False here)")
+        self._require_link_encoders("link_encoder_reading")
         b = K.S_JOINT0 + np.arange(K.N_JOINTS) * K.S_JSTRIDE
         q = self.state[b + K.J_Q] + self.state[b + K.J_NE]
         step = float(self.eff[K.E_ENC_STEP])
@@ -1081,10 +1083,14 @@ class PassSimulator:
         ------
         ValueError
             On a traditional drive without ``effects.secondary_link_encoders``."""
-        if not self.link_encoders_on:
-            raise ValueError("link_encoder_log needs link encoders: the dual drive, or "
-                             "effects.secondary_link_encoders = True on the traditional drive (it is False here)")
+        self._require_link_encoders("link_encoder_log")
         return self._link_log.copy()
+
+    def _require_link_encoders(self, what: str) -> None:
+        """Refuse ``what`` on a plant without link encoders (:attr:`link_encoders_on`)."""
+        if not self.link_encoders_on:
+            raise ValueError(f"{what} needs link encoders: the dual drive, or effects.secondary_link_encoders = "
+                             "True on the traditional drive (it is False here)")
 
     def write_measured(self, state: np.ndarray, link_gain: float = 0.0,
                        model: "PassSimulator | None" = None, link_source: str = "observer", *,
@@ -1111,7 +1117,8 @@ class PassSimulator:
         link encoders' angles (it needs :attr:`link_encoders_on`): they measure the links
         whatever the gear's stiffness, which the load observer's estimate assumes.
 
-        ``link_window_ms`` > 0 (with ``link_source="encoder"``, an integer in [1, 50]) fits a
+        ``link_window_ms`` > 0 (with ``link_source="encoder"``, an integer up to
+        :data:`MAX_LINK_WINDOW_MS`) fits a
         line to the encoders' reading less the twin's own link angles over the last
         ``link_window_ms`` of the interval (:attr:`link_encoder_log` against ``model_log``, the
         twin's true link angles at the same times, ``advance(link_log=...)``): the link angles
@@ -1122,22 +1129,20 @@ class PassSimulator:
         encoder's quantisation.  On the traditional realistic task with the optional encoders,
         only the column's speed moves the next interval's peak (the one joint that moves the
         tool normal to the path), and a 30 ms window at gains 0.6 and 0.6 predicts it as well
-        as the true link speeds do (``python -m eval.predictability --link-encoders``).  Where the log lacks a reading of the window
-        (an interval shorter than it, the pass's first), the last reading is used instead, for
-        the angles only."""
+        as the true link speeds do (``python -m eval.predictability --link-encoders``).  Where
+        the log lacks a reading of the window (an interval shorter than it, the pass's first),
+        the last reading is used instead, for the angles only."""
         if not isinstance(state, np.ndarray) or state.shape != self.state.shape:
             raise ValueError(f"write_measured needs a state vector of shape {self.state.shape}")
         link_gain = check_number("link_gain", link_gain, 0.0, 1.0)
         link_source = check_choice("link_source", link_source, LINK_SOURCES)
         if link_gain > 0.0 and link_source == "encoder":
-            if not self.link_encoders_on:
-                raise ValueError(f"link_gain = {link_gain:g} with link_source='encoder' needs link encoders (the "
-                                 "dual drive, or effects.secondary_link_encoders = True on the traditional drive)")
+            self._require_link_encoders(f"link_gain = {link_gain:g} with link_source='encoder'")
         elif link_gain > 0.0 and not self.load_observer_on:
             raise ValueError(f"link_gain = {link_gain:g} needs the CNC's load-torque observer "
                              "(effects.load_observer_hz > 0, traditional drive with a resolver)")
         window, link_speed_gain = check_link_fit(link_window_ms, link_speed_gain, link_gain, link_source)
-        rows = int(round(window * 1e-3 / LINK_LOG_DT_S)) + 1
+        rows = int(round(window * 1e-3 / LINK_LOG_DT_S)) + 1      # the window's readings, both ends
         if window > 0 and not (isinstance(model_log, np.ndarray) and model_log.ndim == 2
                                and model_log.shape[0] >= rows and model_log.shape[1] == K.N_JOINTS):
             raise ValueError(f"link_window_ms = {window} needs model_log, the twin's link angles over the "
@@ -1237,9 +1242,8 @@ class PassSimulator:
                   and link_log.shape[1] == K.N_JOINTS and link_log.flags.c_contiguous):
             raise ValueError(f"link_log must be a C-contiguous float64 array of shape (rows, {K.N_JOINTS}), got "
                              f"{getattr(link_log, 'dtype', type(link_log).__name__)} {np.shape(link_log)}")
-        if link_log_read and not self.link_encoders_on:
-            raise ValueError("link_log_read needs link encoders: the dual drive, or "
-                             "effects.secondary_link_encoders = True on the traditional drive")
+        if link_log_read:
+            self._require_link_encoders("link_log_read")
         status, done, pos = K.run(self.state, int(n_steps), self.dt, self.dp, self.fp, self.eff,
                                   *self._nodes, self.wp_tab, self.wp_ds, feed_tab, FEED_TABLE_STEP_M,
                                   self.ftab, self.tab_dh, self.ftab.shape[1], self.rtab, self.rng, s_end, stats, out,
